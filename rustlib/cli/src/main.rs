@@ -1,0 +1,3 @@
+fn main() {
+    println!("limber {}", env!("CARGO_PKG_VERSION"));
+}

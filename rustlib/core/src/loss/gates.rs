@@ -1,0 +1,1 @@
+//! See loss/mod.rs.

@@ -1,0 +1,2 @@
+//! The pipelines: each exposes `Input`, `Config` (serde, paper defaults),
+//! `Output`, `Report` and `run(&Input, &Config, &Job)`.
