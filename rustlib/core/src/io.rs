@@ -1,1 +1,4 @@
-//! See DESIGN.md section 2 for what this module holds.
+//! File formats: glTF read/write (the only place Y-up meets Z-up), image
+//! sequences and JSON reports.
+
+pub mod scene;

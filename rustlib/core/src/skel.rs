@@ -1,1 +1,75 @@
-//! See DESIGN.md section 2 for what this module holds.
+//! Skeletons, poses, forward kinematics, linear blend skinning with the root
+//! factored out, sparse top-K weights and the MorphGS morphology
+//! parameterisation.
+
+use glam::Mat4;
+
+use crate::error::{Error, Result};
+
+/// A bone hierarchy in armature space (Blender Z up).
+///
+/// Invariants (checked by [`Skeleton::new`]): names unique and non-empty,
+/// `parents[i] < i` for every non-root bone (bones sorted parents first),
+/// rest matrices finite. `armature_from_bone_rest[i]` maps bone-local
+/// coordinates of bone `i` at rest to armature space; its translation is the
+/// bone's head.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Skeleton {
+    pub names: Vec<String>,
+    pub parents: Vec<Option<usize>>,
+    pub armature_from_bone_rest: Vec<Mat4>,
+}
+
+impl Skeleton {
+    /// Validates and builds a skeleton.
+    pub fn new(
+        names: Vec<String>,
+        parents: Vec<Option<usize>>,
+        armature_from_bone_rest: Vec<Mat4>,
+    ) -> Result<Self> {
+        let n = names.len();
+        if n == 0 {
+            return Err(Error::input("skeleton has no bones"));
+        }
+        if parents.len() != n || armature_from_bone_rest.len() != n {
+            return Err(Error::input(format!(
+                "skeleton arrays disagree: {n} names, {} parents, {} rest matrices",
+                parents.len(),
+                armature_from_bone_rest.len()
+            )));
+        }
+        let mut seen = std::collections::HashSet::new();
+        for (i, name) in names.iter().enumerate() {
+            if name.is_empty() {
+                return Err(Error::input(format!("bone {i} has an empty name")));
+            }
+            if !seen.insert(name.as_str()) {
+                return Err(Error::input(format!("bone name {name:?} is used twice")));
+            }
+        }
+        for (i, p) in parents.iter().enumerate() {
+            if let Some(p) = *p {
+                if p >= i {
+                    return Err(Error::input(format!(
+                        "bone {i} ({:?}) has parent {p}; bones must be sorted parents first",
+                        names[i]
+                    )));
+                }
+            }
+        }
+        if let Some(i) = armature_from_bone_rest.iter().position(|m| !m.is_finite()) {
+            return Err(Error::input(format!("bone {i} has a non-finite rest matrix")));
+        }
+        Ok(Self { names, parents, armature_from_bone_rest })
+    }
+
+    /// Number of bones.
+    pub fn len(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Always false for a validated skeleton; present for clippy.
+    pub fn is_empty(&self) -> bool {
+        self.names.is_empty()
+    }
+}
