@@ -19,6 +19,7 @@ pub mod nn;
 pub mod optim;
 pub mod pipeline;
 pub mod provider;
+pub mod real;
 pub mod render;
 pub mod skel;
 pub mod solve;
