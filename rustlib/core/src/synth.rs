@@ -1,0 +1,1 @@
+//! Procedural characters with known skeletons, weights and motion, for tests, benchmarks and the demo.
