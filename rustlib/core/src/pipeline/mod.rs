@@ -1,2 +1,3 @@
 //! The pipelines: each exposes `Input`, `Config` (serde, paper defaults),
 //! `Output`, `Report` and `run(&Input, &Config, &Job)`.
+pub mod rig_from_motion;

@@ -1,0 +1,5 @@
+//! Rig from motion (RfM, paper 001): a skeleton and skin weights discovered
+//! from motion, with a dense medial skeleton pruned by Hard Concrete gates.
+
+pub mod bones;
+pub mod metrics;
