@@ -1,5 +1,22 @@
 //! Triangle meshes: validation, topology, normals, areas, surface anchors,
 //! BVH closest-point queries, kNN and robust voxelisation.
+//!
+//! Submodules: [`topology`] (edges, adjacency, one-rings, components,
+//! welding), [`surface`] (normals, areas, SFG surface anchors), [`shapes`]
+//! (analytic test meshes). The most used items are re-exported here.
+
+pub mod bvh;
+pub mod knn;
+pub mod shapes;
+pub mod surface;
+pub mod topology;
+pub mod voxel;
+
+pub use bvh::{closest_point_brute_force, Bvh, ClosestHit};
+pub use knn::{knn_brute_force, KdTree, Neighbours};
+pub use surface::{face_normals, triangle_areas, vertex_normals, SurfaceAnchors};
+pub use voxel::{voxelize, VoxelGrid, WindingNumber};
+pub use topology::{apply_weld, connected_components, weld_by_position, Components, Topology, WeldMap};
 
 use glam::Vec3;
 

@@ -1,1 +1,43 @@
-//! See DESIGN.md section 2 for what this module holds.
+//! Differentiable rendering, nvdiffrast-style: a few primitive operations,
+//! each a forward returning its output (plus what its backward needs) and a
+//! hand-written backward.
+//!
+//! Data flow of one differentiable render (every arrow has a backward):
+//!
+//! ```text
+//! p_world --camera::CameraView::project--> screen (x_px, y_px, depth)
+//!   --raster::rasterize--> per pixel (triangle, perspective-correct barycentrics, depth)
+//!   --interp::interpolate / texture::sample_bilinear / shade::*--> colour image
+//!   --antialias::antialias--> image whose silhouette coverage moves with the vertices
+//!   --loss::image::*--> scalar
+//! ```
+//!
+//! Gradients reach vertex positions two ways: through the barycentrics
+//! (interior shading, [`raster::rasterize_backward`]) and across silhouette
+//! edges through the antialias pass ([`antialias::antialias_backward`]),
+//! whose cost grows with the silhouette length, not with pixels x faces.
+//! [`soft`] gives a SoftRas-like soft silhouette with a wider basin for the
+//! start of an optimisation; [`splat`] composites screen-space Gaussians
+//! front to back (RfM supplement A, MorphGS).
+//!
+//! Conventions (DESIGN.md section 3): pixel centres at `i + 0.5`, image row 0
+//! at the top, images stored row-major with channels innermost. Every output
+//! is deterministic: tiles and rows are processed in parallel, but each
+//! reduction runs in a fixed order, so results are bit-identical on any
+//! number of threads.
+
+pub mod antialias;
+pub mod camera;
+pub mod interp;
+pub mod raster;
+pub mod shade;
+pub mod splat;
+pub mod texture;
+
+pub use antialias::{antialias, antialias_backward, antialias_events, AntialiasEvents, EdgeTopology};
+pub use camera::{Camera, CameraKind, CameraView, Projection, SensorFit};
+pub use interp::{interpolate, interpolate_backward};
+pub use raster::{
+    rasterize, rasterize_backward, rasterize_backward_reference, rasterize_reference, Raster,
+    ScreenVertices, NO_TRIANGLE, TILE_SIZE,
+};

@@ -2,6 +2,17 @@
 //! factored out, sparse top-K weights and the MorphGS morphology
 //! parameterisation.
 
+pub mod fk;
+pub mod lbs;
+pub mod morph;
+pub mod rbf;
+pub mod rot;
+pub mod tree;
+
+pub use fk::{FkRig, FkTape, Pose, PoseGrad, PoseTape, Rotations};
+pub use lbs::SparseWeights;
+pub use rot::{Affine, M3, V3};
+
 use glam::Mat4;
 
 use crate::error::{Error, Result};
@@ -71,5 +82,35 @@ impl Skeleton {
     /// Always false for a validated skeleton; present for clippy.
     pub fn is_empty(&self) -> bool {
         self.names.is_empty()
+    }
+
+    /// Children of every bone, increasing index order ([`tree::children`]).
+    pub fn children(&self) -> Vec<Vec<usize>> {
+        tree::children(&self.parents)
+    }
+
+    /// Depth of every bone, roots 0 ([`tree::depths`]).
+    pub fn depths(&self) -> Vec<usize> {
+        tree::depths(&self.parents)
+    }
+
+    /// Edges between bones `a` and `b` on the tree, `None` across trees.
+    pub fn tree_distance(&self, a: usize, b: usize) -> Option<usize> {
+        tree::tree_distance(&self.parents, &self.depths(), a, b)
+    }
+
+    /// Maximal single-child chains ([`tree::chains`]).
+    pub fn chains(&self) -> Vec<Vec<usize>> {
+        tree::chains(&self.parents)
+    }
+
+    /// Rest head (joint) positions: the rest matrices' translations.
+    pub fn rest_heads(&self) -> Vec<glam::Vec3> {
+        self.armature_from_bone_rest.iter().map(|m| m.w_axis.truncate()).collect()
+    }
+
+    /// Index of the bone called `name`.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
     }
 }

@@ -1,3 +1,4 @@
 //! The pipelines: each exposes `Input`, `Config` (serde, paper defaults),
 //! `Output`, `Report` and `run(&Input, &Config, &Job)`.
 pub mod rig_from_motion;
+pub mod roundtrip;

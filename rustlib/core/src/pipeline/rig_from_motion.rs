@@ -2,4 +2,8 @@
 //! from motion, with a dense medial skeleton pruned by Hard Concrete gates.
 
 pub mod bones;
+pub mod config;
 pub mod metrics;
+pub mod rigid_fit;
+
+pub use config::Config;

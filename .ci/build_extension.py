@@ -1,0 +1,103 @@
+#!/usr/bin/env python3
+"""Build Limber's Blender extension zip(s) the way Blender builds extensions.
+
+1. copy ``addon/`` (the extension root) to ``<out>/source``,
+2. put the newest ``limber_core`` wheel of ``--wheels`` into its ``wheels/``,
+3. write that wheel's name into ``blender_manifest.toml``,
+4. ``blender_ext.py validate`` then ``build --split-platforms`` (one zip per
+   platform, each with only its wheel) into ``<out>``.
+
+Prints the path of each zip built. Exit status 1 with a message on failure.
+Usage: .ci/build_extension.py --wheels build/wheels --out build/extension
+"""
+
+import argparse
+import importlib.util
+import pathlib
+import re
+import shutil
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def blender_ext_script():
+    """Blender's own extension packager, shipped inside the bpy module (found
+    without importing bpy, which takes seconds)."""
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or not spec.submodule_search_locations:
+        sys.exit(
+            "build_extension: the bpy module is not installed for this Python; "
+            "run `make setup` (it installs bpy==5.0.1) and use .venv/bin/python"
+        )
+    package = pathlib.Path(list(spec.submodule_search_locations)[0])
+    candidates = sorted(package.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+    if not candidates:
+        sys.exit(f"build_extension: no blender_ext.py under {package}")
+    return candidates[-1]
+
+
+def newest_wheel(wheels_dir):
+    wheels = sorted(
+        pathlib.Path(wheels_dir).glob("limber_core-*.whl"), key=lambda p: p.stat().st_mtime
+    )
+    if not wheels:
+        sys.exit(f"build_extension: no limber_core-*.whl in {wheels_dir}; run `make wheel`")
+    return wheels[-1]
+
+
+def set_manifest_wheels(manifest, wheel_names):
+    text = manifest.read_text(encoding="utf-8")
+    listed = ", ".join(f'"./wheels/{name}"' for name in wheel_names)
+    new, count = re.subn(r"(?m)^wheels\s*=\s*\[.*\]\s*$", f"wheels = [{listed}]", text)
+    if count != 1:
+        sys.exit(f"build_extension: {manifest} must have exactly one `wheels = [...]` line")
+    manifest.write_text(new, encoding="utf-8")
+
+
+def run(cmd):
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        sys.stderr.write(result.stdout + result.stderr)
+        sys.exit(f"build_extension: {' '.join(map(str, cmd))} failed")
+    return result.stdout
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--wheels", default=str(ROOT / "build" / "wheels"))
+    parser.add_argument("--out", default=str(ROOT / "build" / "extension"))
+    parser.add_argument("--addon", default=str(ROOT / "addon"))
+    args = parser.parse_args(argv)
+
+    out = pathlib.Path(args.out).resolve()
+    source = out / "source"
+    if source.exists():
+        shutil.rmtree(source)
+    for old in out.glob("limber-*.zip"):
+        old.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    shutil.copytree(
+        args.addon, source, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "wheels")
+    )
+    wheel = newest_wheel(args.wheels)
+    (source / "wheels").mkdir()
+    shutil.copy2(wheel, source / "wheels" / wheel.name)
+    set_manifest_wheels(source / "blender_manifest.toml", [wheel.name])
+
+    script = blender_ext_script()
+    python = sys.executable
+    run([python, script, "validate", str(source)])
+    run([python, script, "build", "--source-dir", str(source), "--output-dir", str(out),
+         "--split-platforms"])
+    zips = sorted(out.glob("limber-*.zip"))
+    if not zips:
+        sys.exit(f"build_extension: blender_ext.py built no zip in {out}")
+    for z in zips:
+        print(z)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,200 @@
+"""Background-script entry of the Limber extension.
+
+Run through the installed extension (``.ci/with_extension.py -- demo --out
+out``, what ``make demo`` does) or with a Blender binary::
+
+    blender -b --python-exit-code 1 --python batch.py -- demo --out out
+
+Commands:
+
+``demo --out DIR [--fixture FILE.glb]``
+    Imports a character (default: the bundled CesiumMan), runs the main job
+    through the ``limber.roundtrip`` operator, and writes ``DIR/demo.blend``,
+    ``DIR/demo.glb`` (the job's output, written by the core's glTF writer),
+    ``DIR/demo.png`` (a small Cycles CPU render) and ``DIR/demo_report.json``.
+
+``roundtrip --input FILE.glb --out DIR [--render]``
+    The same job on any glTF character, writing ``DIR/<stem>.blend`` and
+    ``DIR/<stem>.glb`` (and ``<stem>.png`` with ``--render``).
+"""
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+
+import bpy
+from mathutils import Vector
+
+
+class BatchError(RuntimeError):
+    """A batch command that cannot run; the message says why."""
+
+
+def _default_fixture():
+    for base in (pathlib.Path.cwd(), *pathlib.Path(__file__).resolve().parents):
+        candidate = base / "tests" / "fixtures" / "CesiumMan.glb"
+        if candidate.is_file():
+            return candidate
+    raise BatchError(
+        "CesiumMan.glb not found under tests/fixtures; pass --fixture PATH or run from the repository"
+    )
+
+
+def _character_mesh():
+    """The mesh to rebuild: the largest mesh deformed by an armature, else the largest mesh."""
+    meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
+    if not meshes:
+        raise BatchError("the imported file has no mesh object")
+
+    def rigged(obj):
+        return any(m.type == "ARMATURE" and m.object for m in obj.modifiers)
+
+    return max(meshes, key=lambda o: (rigged(o), len(o.data.vertices)))
+
+
+def _import(path):
+    path = pathlib.Path(path).resolve()
+    if not path.is_file():
+        raise BatchError(f"{path} does not exist")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_scene.gltf(filepath=str(path))
+    return _character_mesh()
+
+
+def _run_job(source, gltf_path):
+    context = bpy.context
+    for obj in context.view_layer.objects:
+        obj.select_set(False)
+    source.select_set(True)
+    context.view_layer.objects.active = source
+    started = time.perf_counter()
+    result = bpy.ops.limber.roundtrip(gltf_path=str(gltf_path), hide_source=True)
+    seconds = time.perf_counter() - started
+    if result != {"FINISHED"}:
+        raise BatchError(f"limber.roundtrip returned {result}; see the messages above")
+    last = json.loads(context.window_manager["limber_last_report"])
+    last["operator_seconds"] = seconds
+    return bpy.data.objects[last["object"]], last
+
+
+def _frame_camera(scene, target, resolution):
+    """A camera in front of the character (on -Y, looking along +Y, DESIGN.md
+    section 3) framing its world bounding box, a sun and a grey world."""
+    corners = [target.matrix_world @ Vector(c) for c in target.bound_box]
+    lo = Vector([min(c[i] for c in corners) for i in range(3)])
+    hi = Vector([max(c[i] for c in corners) for i in range(3)])
+    centre = (lo + hi) / 2
+    size = max(hi.z - lo.z, hi.x - lo.x, 1e-3)
+    camera_data = bpy.data.cameras.new("limber_demo_camera")
+    camera_data.lens = 50.0
+    camera = bpy.data.objects.new("limber_demo_camera", camera_data)
+    scene.collection.objects.link(camera)
+    half_fov = math.atan(camera_data.sensor_width / (2 * camera_data.lens))
+    distance = 0.65 * size / math.tan(half_fov) + (hi.y - lo.y)
+    camera.location = (centre.x, centre.y - distance, centre.z)
+    camera.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    scene.camera = camera
+    sun_data = bpy.data.lights.new("limber_demo_sun", type="SUN")
+    sun_data.energy = 3.0
+    sun = bpy.data.objects.new("limber_demo_sun", sun_data)
+    sun.rotation_euler = (math.radians(50), 0.0, math.radians(-30))
+    scene.collection.objects.link(sun)
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("limber_demo_world")
+    scene.world.use_nodes = True
+    background = scene.world.node_tree.nodes.get("Background")
+    if background is not None:
+        background.inputs["Color"].default_value = (0.6, 0.62, 0.65, 1.0)
+        background.inputs["Strength"].default_value = 0.8
+    render = scene.render
+    render.engine = "CYCLES"
+    render.resolution_x = render.resolution_y = resolution
+    render.resolution_percentage = 100
+    render.image_settings.file_format = "PNG"
+    scene.cycles.device = "CPU"
+    scene.cycles.samples = 16
+    scene.cycles.use_denoising = False
+
+
+def _render(path, target, resolution=256, frame=None):
+    scene = bpy.context.scene
+    _frame_camera(scene, target, resolution)
+    if frame is not None:
+        scene.frame_set(frame)
+    scene.render.filepath = str(path)
+    bpy.ops.render.render(write_still=True)
+    if not pathlib.Path(path).is_file():
+        raise BatchError(f"the render did not write {path}")
+
+
+def _save(path):
+    bpy.ops.wm.save_as_mainfile(filepath=str(path), check_existing=False)
+
+
+def cmd_demo(args):
+    out = pathlib.Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
+    source = _import(fixture)
+    target, last = _run_job(source, out / "demo.glb")
+    _render(out / "demo.png", target, resolution=args.resolution, frame=args.frame)
+    _save(out / "demo.blend")
+    last["fixture"] = str(fixture)
+    last["outputs"] = {name: str(out / name) for name in ("demo.blend", "demo.glb", "demo.png")}
+    (out / "demo_report.json").write_text(json.dumps(last, indent=2) + "\n")
+    report = last["report"]
+    print(
+        f"limber demo: rebuilt {last['source']} -> {last['object']}: {report['vertices']} vertices, "
+        f"{report['bones']} bones, {report['action_frames']} action frames, "
+        f"{report['surface_points']} surface points; wrote {out}/demo.blend, demo.glb, demo.png"
+    )
+    return 0
+
+
+def cmd_roundtrip(args):
+    out = pathlib.Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    stem = pathlib.Path(args.input).stem
+    source = _import(args.input)
+    target, last = _run_job(source, out / f"{stem}.glb")
+    if args.render:
+        _render(out / f"{stem}.png", target)
+    _save(out / f"{stem}.blend")
+    (out / f"{stem}_report.json").write_text(json.dumps(last, indent=2) + "\n")
+    print(f"limber roundtrip: {args.input} -> {out}/{stem}.blend, {stem}.glb")
+    return 0
+
+
+def parser():
+    p = argparse.ArgumentParser(prog="limber batch", description="Limber background commands")
+    sub = p.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="run the main job on the bundled character")
+    demo.add_argument("--out", required=True, help="output folder")
+    demo.add_argument("--fixture", help="glTF character (default: tests/fixtures/CesiumMan.glb)")
+    demo.add_argument("--resolution", type=int, default=256)
+    demo.add_argument("--frame", type=int, default=12, help="frame to render")
+    demo.set_defaults(func=cmd_demo)
+    rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
+    rt.add_argument("--input", required=True)
+    rt.add_argument("--out", required=True)
+    rt.add_argument("--render", action="store_true")
+    rt.set_defaults(func=cmd_roundtrip)
+    return p
+
+
+def main(argv=None):
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except BatchError as error:
+        print(f"limber batch: {error}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    # Under a Blender binary, our arguments follow "--".
+    argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else sys.argv[1:]
+    sys.exit(main(argv))

@@ -1,0 +1,125 @@
+//! Settings of the rig-from-motion pipeline. Every default comes from the
+//! RfM paper (001): Table S3 for hyperparameters, supplement G for the
+//! schedule and learning rates, Sec. 4 for the structure.
+
+use serde::{Deserialize, Serialize};
+
+/// All settings, serialisable to and from JSON (`limber rig --config`).
+/// Unknown fields are rejected so a typo is an error, not a silent default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Seed of every random draw (gate noise, vertex subsets).
+    pub seed: u64,
+
+    // --- Dense skeleton (Sec. 4.1) ---
+    /// Voxels along the longest side of the mesh (Table S3: 256).
+    pub voxel_resolution: usize,
+    /// Standard deviation, in voxels, of the 3D Gaussian that closes gaps
+    /// between shells before thinning (Eq. 5; Table S3: 3.0).
+    pub smoothing_sigma: f32,
+    /// Binarisation threshold of the smoothed occupancy (Sec. 4.1: 0.5).
+    pub binarize_threshold: f32,
+    /// Minimum spacing of consecutive joints along a chain, in normalised
+    /// units (Table S3: 2e-2). Normalised units: the mesh is centred on its
+    /// bounding box and scaled so its longest side spans 2 (the [-1, 1]
+    /// cube the paper's cameras at distance 3-4 with 45 degrees FOV frame).
+    pub d_min: f32,
+
+    // --- Animation model (Sec. 4.2) ---
+    /// Nearest joints per vertex in the RBF skin weights (Eq. 6; Table S3: 3).
+    pub rbf_neighbours: usize,
+    /// Initial RBF radius as a multiple of `d_min` (the paper leaves it
+    /// open; about two joint spacings makes neighbouring kernels overlap).
+    pub initial_radius_factor: f32,
+    /// Minimum tree distance for the self-crossing barrier (Eq. 9: 10).
+    pub crossing_min_tree_distance: usize,
+
+    // --- Stochastic skeleton (Sec. 4.3, Eq. 2-4) ---
+    /// Hard Concrete temperature T (Table S3: 1.0).
+    pub hc_temperature: f32,
+    /// Hard Concrete lower stretch gamma (Table S3: -0.1).
+    pub hc_gamma: f32,
+    /// Hard Concrete upper stretch zeta (Table S3: 1.1).
+    pub hc_zeta: f32,
+    /// Initial gate logit x_n (the paper leaves it open; a positive start
+    /// keeps every joint's motion available while kinematics form).
+    pub initial_logit: f32,
+    /// Spatial sparsity radius r (Eq. 12-13; Table S3: 0.1, normalised units).
+    pub sparsity_radius: f32,
+
+    // --- Objective weights (Eq. 15, Table S3) ---
+    pub w_smooth: f32,
+    pub w_sym: f32,
+    pub w_ground: f32,
+    pub w_gravity: f32,
+    pub w_crossing: f32,
+    pub w_sparse: f32,
+    /// Weight of the data term (vertex error for example motion, rendering
+    /// losses for video). The SDS term of Eq. 15 has weight 1; the data terms
+    /// that replace it for the other sources take this weight.
+    pub w_data: f32,
+
+    // --- Schedule (supplement G) ---
+    /// Warm-up steps per motion ("2000 steps, scaling with the number of
+    /// prompts").
+    pub warmup_steps_per_motion: usize,
+    /// Refinement steps after pruning (3000).
+    pub refine_steps: usize,
+    /// Learning rate of rotations and radii at the start of warm-up (1e-3),
+    /// decayed linearly to `lr_kinematics_end` (1e-4) over warm-up.
+    pub lr_kinematics_start: f32,
+    pub lr_kinematics_end: f32,
+    /// Learning rate of the gate logits (0.2).
+    pub lr_logits: f32,
+    /// Constant learning rate of rotations and radii during refinement (1e-3).
+    pub lr_refine: f32,
+
+    // --- Post-process (Sec. 4.3, "Skeleton Postprocess") ---
+    /// Joints whose logit is below this are pruned (the paper: 0).
+    pub prune_logit: f32,
+    /// DBSCAN radius merging nearby active joints, normalised units (the
+    /// paper gives no value; one `d_min` merges only immediate neighbours).
+    pub dbscan_eps: f32,
+    /// Junction-merging distance (Table S3: 0.3, normalised units).
+    pub d_junction: f32,
+    /// Largest number of bone influences per vertex in the output.
+    pub max_influences: usize,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            seed: 0,
+            voxel_resolution: 256,
+            smoothing_sigma: 3.0,
+            binarize_threshold: 0.5,
+            d_min: 0.02,
+            rbf_neighbours: 3,
+            initial_radius_factor: 2.0,
+            crossing_min_tree_distance: 10,
+            hc_temperature: 1.0,
+            hc_gamma: -0.1,
+            hc_zeta: 1.1,
+            initial_logit: 2.0,
+            sparsity_radius: 0.1,
+            w_smooth: 1e4,
+            w_sym: 1e4,
+            w_ground: 1e5,
+            w_gravity: 1e2,
+            w_crossing: 1e5,
+            w_sparse: 5.0,
+            w_data: 1e4,
+            warmup_steps_per_motion: 2000,
+            refine_steps: 3000,
+            lr_kinematics_start: 1e-3,
+            lr_kinematics_end: 1e-4,
+            lr_logits: 0.2,
+            lr_refine: 1e-3,
+            prune_logit: 0.0,
+            dbscan_eps: 0.02,
+            d_junction: 0.3,
+            max_influences: 4,
+        }
+    }
+}

@@ -1,0 +1,284 @@
+//! Validation of numpy arguments: dtype (never silently cast), shape,
+//! C-contiguity (refused, not copied: pass `numpy.ascontiguousarray`),
+//! finiteness and index ranges. Every message names the argument.
+
+use glam::{Mat4, Vec3};
+use numpy::{
+    dtype, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods,
+};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::errors::input;
+
+/// Expected size of one axis.
+#[derive(Clone, Copy)]
+pub enum Dim {
+    /// Any size (including 0 where the caller allows it).
+    Any,
+    Is(usize),
+}
+
+fn shape_text(dims: &[Dim]) -> String {
+    let parts: Vec<String> = dims
+        .iter()
+        .map(|d| match d {
+            Dim::Any => "N".to_string(),
+            Dim::Is(n) => n.to_string(),
+        })
+        .collect();
+    format!("[{}]", parts.join(", "))
+}
+
+/// Checks that `obj` is a C-contiguous numpy array of `dims`, and returns
+/// it untyped together with its shape.
+fn checked<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    dims: &[Dim],
+    dtype_text: &str,
+) -> PyResult<(Bound<'py, PyUntypedArray>, Vec<usize>)> {
+    let py = obj.py();
+    let arr = obj.cast::<PyUntypedArray>().map_err(|_| {
+        let ty = obj
+            .get_type()
+            .name()
+            .map(|n| n.to_string())
+            .unwrap_or_default();
+        input(
+            py,
+            format!(
+                "{name} must be a numpy array of {dtype_text} with shape {}, got a {ty}",
+                shape_text(dims)
+            ),
+        )
+    })?;
+    let shape = arr.shape().to_vec();
+    let ok = shape.len() == dims.len()
+        && shape.iter().zip(dims).all(|(s, d)| match d {
+            Dim::Any => true,
+            Dim::Is(n) => s == n,
+        });
+    if !ok {
+        return Err(input(
+            py,
+            format!("{name} has shape {shape:?}, expected {}", shape_text(dims)),
+        ));
+    }
+    if !arr.is_c_contiguous() {
+        return Err(input(
+            py,
+            format!(
+                "{name} is not C-contiguous (a strided view or a transpose); pass \
+                 numpy.ascontiguousarray({name}) so no hidden copy is made"
+            ),
+        ));
+    }
+    Ok((arr.clone(), shape))
+}
+
+fn dtype_name(arr: &Bound<'_, PyUntypedArray>) -> String {
+    arr.dtype()
+        .str()
+        .map(|s| s.to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// A float32 array: values copied out (the GIL is released afterwards),
+/// every value finite.
+pub fn f32s(obj: &Bound<'_, PyAny>, name: &str, dims: &[Dim]) -> PyResult<(Vec<f32>, Vec<usize>)> {
+    let py = obj.py();
+    let (arr, shape) = checked(obj, name, dims, "float32")?;
+    if !arr.dtype().is_equiv_to(&dtype::<f32>(py)) {
+        return Err(input(
+            py,
+            format!(
+                "{name} has dtype {}, expected float32; convert with {name}.astype(numpy.float32)",
+                dtype_name(&arr)
+            ),
+        ));
+    }
+    let typed = arr.cast::<PyArrayDyn<f32>>()?;
+    let ro = typed.readonly();
+    let data = ro
+        .as_slice()
+        .map_err(|e| input(py, format!("{name}: {e}")))?
+        .to_vec();
+    if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+        let row: usize = shape.iter().skip(1).product::<usize>().max(1);
+        return Err(input(
+            py,
+            format!(
+                "{name} holds a non-finite value ({}) at row {} (flat index {i}); NaN and \
+                 infinite values are not allowed",
+                data[i],
+                i / row
+            ),
+        ));
+    }
+    Ok((data, shape))
+}
+
+/// An index array of dtype uint32 or int32: negative values are refused,
+/// and with `bound`, values `>= bound` too (`what` names what they index).
+pub fn indices(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    dims: &[Dim],
+    bound: Option<(usize, &str)>,
+) -> PyResult<(Vec<u32>, Vec<usize>)> {
+    let py = obj.py();
+    let (arr, shape) = checked(obj, name, dims, "uint32 or int32")?;
+    let descr = arr.dtype();
+    let data: Vec<u32> = if descr.is_equiv_to(&dtype::<u32>(py)) {
+        let t = arr.cast::<PyArrayDyn<u32>>()?.readonly();
+        t.as_slice()
+            .map_err(|e| input(py, format!("{name}: {e}")))?
+            .to_vec()
+    } else if descr.is_equiv_to(&dtype::<i32>(py)) {
+        let t = arr.cast::<PyArrayDyn<i32>>()?.readonly();
+        let s = t
+            .as_slice()
+            .map_err(|e| input(py, format!("{name}: {e}")))?;
+        if let Some(i) = s.iter().position(|&x| x < 0) {
+            return Err(input(
+                py,
+                format!("{name} holds a negative index ({}) at flat index {i}", s[i]),
+            ));
+        }
+        s.iter().map(|&x| x as u32).collect()
+    } else {
+        return Err(input(
+            py,
+            format!(
+                "{name} has dtype {}, expected uint32 or int32; convert with \
+                 {name}.astype(numpy.uint32)",
+                dtype_name(&arr)
+            ),
+        ));
+    };
+    if let Some((n, what)) = bound {
+        if let Some(i) = data.iter().position(|&x| x as usize >= n) {
+            return Err(input(
+                py,
+                format!(
+                    "{name} holds index {} at flat index {i}, but there are only {n} {what}",
+                    data[i]
+                ),
+            ));
+        }
+    }
+    Ok((data, shape))
+}
+
+/// Parent indices: int32, -1 for roots, otherwise in `[0, count)`.
+pub fn parents(obj: &Bound<'_, PyAny>, name: &str, count: usize) -> PyResult<Vec<Option<usize>>> {
+    let py = obj.py();
+    let (arr, _) = checked(obj, name, &[Dim::Is(count)], "int32")?;
+    if !arr.dtype().is_equiv_to(&dtype::<i32>(py)) {
+        return Err(input(
+            py,
+            format!(
+                "{name} has dtype {}, expected int32 (-1 for a root)",
+                dtype_name(&arr)
+            ),
+        ));
+    }
+    let t = arr.cast::<PyArrayDyn<i32>>()?.readonly();
+    let s = t
+        .as_slice()
+        .map_err(|e| input(py, format!("{name}: {e}")))?;
+    s.iter()
+        .enumerate()
+        .map(|(i, &p)| match p {
+            -1 => Ok(None),
+            p if p >= 0 && (p as usize) < count => Ok(Some(p as usize)),
+            p => Err(input(
+                py,
+                format!("{name}[{i}] is {p}; use -1 for a root or a bone index below {count}"),
+            )),
+        })
+        .collect()
+}
+
+/// A bool array.
+pub fn bools(obj: &Bound<'_, PyAny>, name: &str, count: usize) -> PyResult<Vec<bool>> {
+    let py = obj.py();
+    let (arr, _) = checked(obj, name, &[Dim::Is(count)], "bool")?;
+    if !arr.dtype().is_equiv_to(&dtype::<bool>(py)) {
+        return Err(input(
+            py,
+            format!("{name} has dtype {}, expected bool", dtype_name(&arr)),
+        ));
+    }
+    let t = arr.cast::<PyArrayDyn<bool>>()?.readonly();
+    Ok(t.as_slice()
+        .map_err(|e| input(py, format!("{name}: {e}")))?
+        .to_vec())
+}
+
+/// Rows of three floats as points.
+pub fn vec3s(flat: &[f32]) -> Vec<Vec3> {
+    flat.chunks_exact(3).map(Vec3::from_slice).collect()
+}
+
+/// 4x4 matrices stored rows first (`m[row, col]`, numpy's and
+/// `numpy.array(blender_matrix)`'s order) into glam's column-major `Mat4`.
+pub fn mat4s(flat: &[f32]) -> Vec<Mat4> {
+    flat.chunks_exact(16)
+        .map(|c| {
+            let mut a = [0f32; 16];
+            a.copy_from_slice(c);
+            Mat4::from_cols_array(&a).transpose()
+        })
+        .collect()
+}
+
+/// A required item of a dict argument.
+pub fn item<'py>(
+    d: &Bound<'py, PyDict>,
+    dict_name: &str,
+    key: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    d.get_item(key)?
+        .filter(|v| !v.is_none())
+        .ok_or_else(|| input(d.py(), format!("{dict_name}[{key:?}] is missing")))
+}
+
+/// An optional item of a dict argument (`None` counts as absent).
+pub fn opt_item<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Option<Bound<'py, PyAny>>> {
+    Ok(d.get_item(key)?.filter(|v| !v.is_none()))
+}
+
+/// A dict argument.
+pub fn dict<'py>(obj: &Bound<'py, PyAny>, name: &str) -> PyResult<Bound<'py, PyDict>> {
+    obj.cast::<PyDict>()
+        .map(|d| d.clone())
+        .map_err(|_| input(obj.py(), format!("{name} must be a dict")))
+}
+
+/// A list of strings of a given length.
+pub fn strings(obj: &Bound<'_, PyAny>, name: &str, count: Option<usize>) -> PyResult<Vec<String>> {
+    let v: Vec<String> = obj
+        .extract()
+        .map_err(|_| input(obj.py(), format!("{name} must be a list of str")))?;
+    if let Some(n) = count {
+        if v.len() != n {
+            return Err(input(
+                obj.py(),
+                format!("{name} has {} names, expected {n}", v.len()),
+            ));
+        }
+    }
+    Ok(v)
+}
+
+/// Extracts a scalar with a named error.
+pub fn scalar<'py, T: pyo3::conversion::FromPyObjectOwned<'py>>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    what: &str,
+) -> PyResult<T> {
+    obj.extract::<T>()
+        .map_err(|_| input(obj.py(), format!("{name} must be {what}")))
+}
