@@ -50,6 +50,20 @@ def _get(collection, attribute, count, width, dtype):
     return buffer.reshape(shape)
 
 
+def _attribute_values(mesh, name, field, count, width, dtype):
+    """A built-in attribute's values through its raw array, or None if absent.
+
+    Blender stores int attributes as int32; the buffer is read as int32 and
+    viewed as `dtype` (uint32 indices are never negative).
+    """
+    attribute = mesh.attributes.get(name)
+    if attribute is None or len(attribute.data) != count:
+        return None
+    storage = np.int32 if np.dtype(dtype).kind in "iu" else dtype
+    values = _get(attribute.data, field, count, width, storage)
+    return values.view(dtype) if storage is not dtype else values
+
+
 def _matrix(matrix):
     return np.ascontiguousarray(np.array(matrix, dtype=np.float32).reshape(4, 4))
 
@@ -166,13 +180,29 @@ def read_mesh(obj, depsgraph):
         if len(tris) == 0 and len(mesh.polygons) > 0:
             mesh.calc_loop_triangles()
         tri_count = len(tris)
+        # Generic per-item foreach_get costs ~0.1 us an item; attribute arrays
+        # are copied as raw memory, so read through them where they exist and
+        # derive the rest with numpy (triangles = corner_verts[tri_loops]).
+        corner_verts = _attribute_values(mesh, ".corner_vert", "value", corner_count, 1, np.uint32)
+        if corner_verts is None:
+            corner_verts = _get(mesh.loops, "vertex_index", corner_count, 1, np.uint32)
+        tri_loops = _get(tris, "loops", tri_count, 3, np.uint32)
+        tri_polygons = _get(mesh.loop_triangle_polygons, "value", tri_count, 1, np.int32)
+        face_material = _attribute_values(
+            mesh, "material_index", "value", len(mesh.polygons), 1, np.int32
+        )
+        positions = _attribute_values(mesh, "position", "vector", vertex_count, 3, np.float32)
         out = {
-            "positions": _positions(mesh),
-            "triangles": _get(tris, "vertices", tri_count, 3, np.uint32),
-            "tri_loops": _get(tris, "loops", tri_count, 3, np.uint32),
-            "corner_verts": _get(mesh.loops, "vertex_index", corner_count, 1, np.uint32),
+            "positions": positions if positions is not None else _positions(mesh),
+            "triangles": np.ascontiguousarray(corner_verts[tri_loops]),
+            "tri_loops": tri_loops,
+            "corner_verts": corner_verts,
             "normals": _get(mesh.vertex_normals, "vector", vertex_count, 3, np.float32),
-            "tri_material": _get(tris, "material_index", tri_count, 1, np.int32),
+            "tri_material": (
+                np.ascontiguousarray(face_material[tri_polygons])
+                if face_material is not None
+                else np.zeros(tri_count, dtype=np.int32)
+            ),
         }
         uv_layer = mesh.uv_layers.active
         if uv_layer is not None:
@@ -442,7 +472,10 @@ def sample_mesh_animation(obj, depsgraph, frame_start, frame_end, context=None):
     Returns f32[F,V,3] in object space, F = frame_end - frame_start + 1. Any
     deformer works (shape keys, armature, mesh cache / Alembic, geometry
     nodes) since it reads the depsgraph's result. The scene's current frame
-    is restored afterwards. Raises SceneDataError if the vertex count changes
+    is restored afterwards. `depsgraph` is accepted for the shared contract;
+    each frame is evaluated through `context.evaluated_depsgraph_get()` after
+    `scene.frame_set`, which is the depsgraph that frame change updates.
+    Raises SceneDataError if the vertex count changes
     between frames (topology-changing animation cannot be sampled this way).
     """
     if obj is None:

@@ -50,7 +50,7 @@ class PayloadError(ValueError):
 
 _MAX_NAME_BYTES = 63  # Blender truncates longer ID / bone / attribute names
 _MIN_BONE_LENGTH = 1e-4  # Blender deletes shorter edit bones when leaving edit mode
-_FAST_WEIGHTS_MIN_CALLS = 4096  # below this, per-weight add() calls beat a node tree
+_FAST_WEIGHTS_MIN_CALLS = 60_000  # fewer (bone, weight) pairs: add() calls beat the node tree
 
 
 # ------------------------------------------------------------- validation
@@ -298,7 +298,15 @@ def validate_payload(target_obj, payload):
         _check_action(spec, bone_names, f"actions[{i}]")
         for i, spec in enumerate(payload.get("actions") or [])
     ]
-    _unique_names([a["name"] for a in actions], "actions")
+    action_names = [a["name"] for a in actions]
+    if payload.get("shape_keys") is not None and payload["shape_keys"].get("animation") is not None:
+        action_names.append(payload["shape_keys"]["animation"].get("name", mesh.name + "_shapes"))
+    _unique_names(action_names, "actions + shape_keys.animation")
+    for name in action_names:
+        if name in bpy.data.actions:
+            raise PayloadError(
+                f"write_character: an action named '{name}' already exists; choose another name"
+            )
     if actions:
         plan["actions"] = actions
     if payload.get("shape_keys") is not None:
@@ -567,6 +575,9 @@ def _weights_by_nodes(context, target_obj, bone_names, skin, rollback):
             target_obj.modifiers.remove(found)
 
     rollback.add("remove temporary weight modifier", remove_modifier)
+    # Hidden from the viewport so the depsgraph updates around the operator
+    # do not evaluate it; modifier_apply still evaluates it once.
+    modifier.show_viewport = False
     modifier.node_group = tree
     _make_active(context, target_obj)
     with context.temp_override(object=target_obj, active_object=target_obj):
@@ -894,7 +905,10 @@ def write_character(context, target_obj, payload, undo_push=False, _weights_path
         except RuntimeError:
             pass
         failures = rollback.run()
-        ui_state.restore()
+        try:
+            ui_state.restore()
+        except Exception as restore_error:  # never mask the original error
+            failures.append(f"restore mode and selection: {restore_error}")
         if failures:
             error.add_note("Limber could not fully undo the partial write: " + "; ".join(failures))
         raise

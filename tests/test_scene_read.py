@@ -360,3 +360,23 @@ def test_bad_image_inputs_give_clear_errors(empty_scene, tmp_path):
     with pytest.raises(scene_read.SceneDataError, match="a_2.png"):
         scene_read.read_image_sequence(str(tmp_path))
     assert datablock_names()["images"] == []
+
+
+def test_jpeg_frames_have_no_alpha_and_truncation_is_caught(empty_scene, tmp_path):
+    image = bpy.data.images.new("jpg", 8, 6)
+    grey = np.full((6, 8, 4), 0.5, np.float32)
+    grey[..., 3] = 1.0
+    image.pixels.foreach_set(grey.reshape(-1))
+    image.filepath_raw = str(tmp_path / "clip_0001.jpg")
+    image.file_format = "JPEG"
+    image.save()
+    bpy.data.images.remove(image)
+    got = scene_read.read_image_sequence(str(tmp_path))
+    assert got["frames"].shape == (1, 6, 8, 3)
+    np.testing.assert_array_equal(got["masks"], np.ones((1, 6, 8), np.float32))
+    # A flat grey survives JPEG to within one 8-bit step.
+    np.testing.assert_allclose(got["frames"], _srgb_to_linear(np.float32(0.5)), atol=0.01)
+    whole = (tmp_path / "clip_0001.jpg").read_bytes()
+    (tmp_path / "clip_0001.jpg").write_bytes(whole[:-40])
+    with pytest.raises(scene_read.SceneDataError, match="not a complete JPEG"):
+        scene_read.read_image_sequence(str(tmp_path))

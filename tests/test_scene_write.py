@@ -149,7 +149,8 @@ def test_every_kind_round_trips_through_blender_data(tube):
     key = tube.data.shape_keys
     key_action = key.animation_data.action
     assert key_action.name == created["shape_key_action"]
-    assert key.animation_data.action_slot.target_id_type == "KEY"
+    slot = key.animation_data.action_slot
+    assert getattr(slot, "target_id_type", getattr(slot, "id_root", None)) == "KEY"  # 5.0 / 4.5 name
     key_curves = scene_read.read_action_fcurves(key_action)
     values = payload["shape_keys"]["animation"]["values"]
     for index, name in enumerate(payload["shape_keys"]["names"]):
@@ -330,13 +331,20 @@ def _bad_payloads(obj):
     def long_name(p):
         p["colors"][0]["name"] = "x" * 80
 
-    cases = [nan_head, inf_delta, bad_index, negative_index, short_weights, unsorted_parents,
+    def taken_action_name(p):
+        p["actions"][0]["name"] = "UserAction"
+
+    def same_action_names(p):
+        p["shape_keys"]["animation"]["name"] = p["actions"][1]["name"]
+
+    cases = [taken_action_name, same_action_names, nan_head, inf_delta, bad_index, negative_index, short_weights, unsorted_parents,
              duplicate_bone, zero_bone, wrong_color_count, float_labels, wrong_quat_width,
              zero_fps, unknown_key, skin_without_armature, long_name]
     return [(case.__name__, with_change(case)) for case in cases]
 
 
 def test_invalid_payloads_raise_before_creating_anything(tube):
+    bpy.data.actions.new("UserAction")
     cases = _bad_payloads(tube)
     before = scene_fingerprint()
     for name, payload in cases:
@@ -446,3 +454,64 @@ def test_write_pushes_no_undo_step_of_its_own(tube):
         assert len(calls) == 1
     finally:
         bpy.ops.ed = original_ed
+
+
+# ----------------------------------------------------- called from an operator
+
+_OPERATOR_PAYLOAD = {}
+
+
+class LIMBER_OT_test_write_character(bpy.types.Operator):
+    """How the add-on's operators call write_character: inside execute()."""
+
+    bl_idname = "limber_test.write_character"
+    bl_label = "Limber test write"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        try:
+            _OPERATOR_PAYLOAD["created"] = scene_write.write_character(
+                context, context.view_layer.objects.active, _OPERATOR_PAYLOAD["payload"])
+        except (scene_write.PayloadError, RuntimeError) as error:
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+@pytest.fixture
+def test_operator():
+    bpy.utils.register_class(LIMBER_OT_test_write_character)
+    yield bpy.ops.limber_test.write_character
+    bpy.utils.unregister_class(LIMBER_OT_test_write_character)
+
+
+def test_write_inside_an_undo_operator(tube, test_operator, monkeypatch):
+    # The nested operators (mode_set, modifier_apply, convert) must work from
+    # inside another operator's execute(), which is where the add-on runs them.
+    bpy.context.view_layer.objects.active = tube
+    payload = mf.character_payload(tube, bones=4, frames=3, shape_keys=2, seed=8)
+    _OPERATOR_PAYLOAD["payload"] = payload
+    monkeypatch.setattr(scene_write, "_FAST_WEIGHTS_MIN_CALLS", 1)  # exercise modifier_apply too
+    assert test_operator() == {"FINISHED"}
+    created = _OPERATOR_PAYLOAD["created"]
+    assert bpy.data.objects[created["armature_object"]].type == "ARMATURE"
+    assert bpy.data.objects[created["point_clouds"][0]].type == "POINTCLOUD"
+    np.testing.assert_array_equal(
+        scene_read.read_vertex_groups(tube)["weights"],
+        dense(payload["skin"]["indices"], payload["skin"]["weights"], 4),
+    )
+    # A failing write inside the operator cancels it and leaves nothing behind.
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    obj = mf.tube_mesh("Body", rings=10, segments=8)
+    bpy.context.view_layer.update()
+    bpy.context.view_layer.objects.active = obj
+    before = scene_fingerprint()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected failure")
+
+    monkeypatch.setattr(scene_write, "_write_point_cloud", broken)
+    # Headless, an operator's ERROR report surfaces as a RuntimeError.
+    with pytest.raises(RuntimeError, match="injected failure"):
+        test_operator()
+    assert scene_fingerprint() == before

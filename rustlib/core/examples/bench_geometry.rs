@@ -66,7 +66,11 @@ fn write_f32(path: &std::path::Path, data: &[f32]) -> std::io::Result<()> {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out_dir = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or_else(|| "/tmp/limber_bench_geometry".into()));
+    let out_dir = std::path::PathBuf::from(
+        std::env::args()
+            .nth(1)
+            .unwrap_or_else(|| "/tmp/limber_bench_geometry".into()),
+    );
     std::fs::create_dir_all(&out_dir)?;
     let mesh = bench_mesh();
     let (lo, hi) = mesh.bounds();
@@ -82,9 +86,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             )
         })
         .collect();
-    write_f32(&out_dir.join("vertices.f32"), &mesh.positions.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>())?;
-    write_f32(&out_dir.join("queries.f32"), &queries.iter().flat_map(|p| p.to_array()).collect::<Vec<_>>())?;
-    let tris: Vec<u8> = mesh.triangles.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    write_f32(
+        &out_dir.join("vertices.f32"),
+        &mesh
+            .positions
+            .iter()
+            .flat_map(|p| p.to_array())
+            .collect::<Vec<_>>(),
+    )?;
+    write_f32(
+        &out_dir.join("queries.f32"),
+        &queries
+            .iter()
+            .flat_map(|p| p.to_array())
+            .collect::<Vec<_>>(),
+    )?;
+    let tris: Vec<u8> = mesh
+        .triangles
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     std::fs::write(out_dir.join("triangles.u32"), tris)?;
 
     let threads = rayon::current_num_threads();
@@ -93,14 +115,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let hits = hits?;
     let mean_distance = hits.iter().map(|h| h.distance as f64).sum::<f64>() / hits.len() as f64;
     // Brute-force bound on a 1,000-point subset (serial), scaled to 100k.
-    let (brute_subset, _) = best_of(1, || queries[..1000].iter().map(|q| closest_point_brute_force(&mesh, *q)).collect::<Vec<_>>());
+    let (brute_subset, _) = best_of(1, || {
+        queries[..1000]
+            .iter()
+            .map(|q| closest_point_brute_force(&mesh, *q))
+            .collect::<Vec<_>>()
+    });
     let brute_estimate = brute_subset * (n_points as f64 / 1000.0) / threads as f64;
 
     let (kd_build, tree) = best_of(5, || KdTree::build(&queries));
     let tree = tree?;
     let (knn, nb) = best_of(5, || tree.knn(&queries, 8));
     let nb = nb?;
-    let mean_knn_d2 = nb.distances_sq.iter().map(|&d| d as f64).sum::<f64>() / nb.distances_sq.len() as f64;
+    let mean_knn_d2 =
+        nb.distances_sq.iter().map(|&d| d as f64).sum::<f64>() / nb.distances_sq.len() as f64;
 
     let job = Job::new();
     let (voxel, grid) = best_of(3, || voxelize(&mesh, 256, 0, &job));

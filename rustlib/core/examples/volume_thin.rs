@@ -17,13 +17,17 @@ use limber_core::volume::{smooth_and_binarize, thin_lee, GaussianConfig, VoxelGr
 use limber_core::Job;
 
 fn parse(arg: &str, what: &str) -> Result<usize, String> {
-    arg.parse().map_err(|_| format!("{what} must be a positive integer, got {arg:?}"))
+    arg.parse()
+        .map_err(|_| format!("{what} must be a positive integer, got {arg:?}"))
 }
 
 fn run(args: &[String]) -> Result<(), String> {
-    let usage = "usage: volume_thin [--smooth SIGMA] IN.raw NX NY NZ OUT.raw | --thin2d IN.raw W H OUT.raw";
+    let usage =
+        "usage: volume_thin [--smooth SIGMA] IN.raw NX NY NZ OUT.raw | --thin2d IN.raw W H OUT.raw";
     if args.first().map(String::as_str) == Some("--thin2d") {
-        let [_, input, w, h, output] = args else { return Err(usage.into()) };
+        let [_, input, w, h, output] = args else {
+            return Err(usage.into());
+        };
         let (w, h) = (parse(w, "W")?, parse(h, "H")?);
         let data = std::fs::read(input).map_err(|e| format!("{input}: {e}"))?;
         let mask = Mask::new(w, h, data).map_err(|e| e.to_string())?;
@@ -32,19 +36,28 @@ fn run(args: &[String]) -> Result<(), String> {
     }
     let (sigma, rest) = match args.first().map(String::as_str) {
         Some("--smooth") => {
-            let s: f32 = args.get(1).ok_or(usage)?.parse().map_err(|_| "SIGMA must be a number".to_string())?;
+            let s: f32 = args
+                .get(1)
+                .ok_or(usage)?
+                .parse()
+                .map_err(|_| "SIGMA must be a number".to_string())?;
             (Some(s), &args[2..])
         }
         _ => (None, args),
     };
-    let [input, nx, ny, nz, output] = rest else { return Err(usage.into()) };
+    let [input, nx, ny, nz, output] = rest else {
+        return Err(usage.into());
+    };
     let dims = [parse(nx, "NX")?, parse(ny, "NY")?, parse(nz, "NZ")?];
     let data = std::fs::read(input).map_err(|e| format!("{input}: {e}"))?;
     let grid = VoxelGrid::new(dims, glam::Vec3::ZERO, 1.0, data).map_err(|e| e.to_string())?;
     let job = Job::new();
     let out = match sigma {
         Some(sigma) => {
-            let cfg = GaussianConfig { sigma_voxels: sigma, ..Default::default() };
+            let cfg = GaussianConfig {
+                sigma_voxels: sigma,
+                ..Default::default()
+            };
             smooth_and_binarize(&grid, &cfg, &job)
         }
         None => thin_lee(&grid, &job),

@@ -22,22 +22,31 @@ pub mod warp;
 use crate::error::{Error, Result};
 use crate::real::Real;
 
-pub use colour::{lab_to_linear, lab_to_srgb, linear_to_lab, linear_to_srgb, srgb_to_lab, srgb_to_linear, ColourSpace};
+pub use colour::{
+    convert, delta_e76, lab_to_linear, lab_to_srgb, linear_to_lab, linear_to_srgb, srgb_to_lab,
+    srgb_to_linear, ColourSpace,
+};
 pub use components::{label_components, label_components_reference, Components, Connectivity};
 pub use distance::{distance_transform, distance_transform_reference, DistanceMap};
-pub use morph::{close, dilate, erode, open, Footprint};
+pub use morph::{close, dilate, erode, morph_reference, open, Footprint};
 pub use sample::{sample_bilinear, sample_bilinear_backward, Sample};
 pub use thin::thin_zhang;
 pub use warp::{warp_image, warp_image_backward, BsplineGrid, WarpSaved};
 
 fn check_size(width: usize, height: usize, len: usize, per_pixel: usize, what: &str) -> Result<()> {
     if width == 0 || height == 0 {
-        return Err(Error::input(format!("{what} must be at least 1x1 pixels, got {width}x{height}")));
+        return Err(Error::input(format!(
+            "{what} must be at least 1x1 pixels, got {width}x{height}"
+        )));
     }
     let need = width
         .checked_mul(height)
         .and_then(|n| n.checked_mul(per_pixel))
-        .ok_or_else(|| Error::input(format!("{what} of {width}x{height} pixels overflows the address space")))?;
+        .ok_or_else(|| {
+            Error::input(format!(
+                "{what} of {width}x{height} pixels overflows the address space"
+            ))
+        })?;
     if len != need {
         return Err(Error::input(format!(
             "{what} of {width}x{height} pixels needs {need} values, got {len}"
@@ -69,7 +78,11 @@ impl Image {
                 data[i]
             )));
         }
-        Ok(Self { width, height, data })
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     /// An image with every pixel set to `rgba`.
@@ -86,7 +99,11 @@ impl Image {
 
     /// The alpha channel as a mask: set where alpha > `threshold`.
     pub fn alpha_mask(&self, threshold: f32) -> Mask {
-        Mask { width: self.width, height: self.height, data: self.data.iter().map(|p| (p[3] > threshold) as u8).collect() }
+        Mask {
+            width: self.width,
+            height: self.height,
+            data: self.data.iter().map(|p| (p[3] > threshold) as u8).collect(),
+        }
     }
 
     /// The image as a 4-channel raster of `T` (for differentiable ops).
@@ -95,19 +112,33 @@ impl Image {
             width: self.width,
             height: self.height,
             channels: 4,
-            data: self.data.iter().flat_map(|p| p.map(|v| T::of(v as f64))).collect(),
+            data: self
+                .data
+                .iter()
+                .flat_map(|p| p.map(|v| T::of(v as f64)))
+                .collect(),
         }
     }
 
     /// Builds an image from a 4-channel raster.
     pub fn from_raster<T: Real>(raster: &Raster<T>) -> Result<Self> {
         if raster.channels != 4 {
-            return Err(Error::input(format!("an RGBA image needs 4 channels, the raster has {}", raster.channels)));
+            return Err(Error::input(format!(
+                "an RGBA image needs 4 channels, the raster has {}",
+                raster.channels
+            )));
         }
         let data = raster
             .data
             .chunks_exact(4)
-            .map(|c| [c[0].to64() as f32, c[1].to64() as f32, c[2].to64() as f32, c[3].to64() as f32])
+            .map(|c| {
+                [
+                    c[0].to64() as f32,
+                    c[1].to64() as f32,
+                    c[2].to64() as f32,
+                    c[3].to64() as f32,
+                ]
+            })
             .collect();
         Self::new(raster.width, raster.height, data)
     }
@@ -134,7 +165,11 @@ impl Mask {
                 data[i]
             )));
         }
-        Ok(Self { width, height, data })
+        Ok(Self {
+            width,
+            height,
+            data,
+        })
     }
 
     /// A mask with every pixel unset.
@@ -187,12 +222,20 @@ impl<T: Real> Raster<T> {
                 i % channels
             )));
         }
-        Ok(Self { width, height, channels, data })
+        Ok(Self {
+            width,
+            height,
+            channels,
+            data,
+        })
     }
 
     /// A raster of zeros.
     pub fn zeros(width: usize, height: usize, channels: usize) -> Result<Self> {
-        let n = width.checked_mul(height).and_then(|n| n.checked_mul(channels)).unwrap_or(0);
+        let n = width
+            .checked_mul(height)
+            .and_then(|n| n.checked_mul(channels))
+            .unwrap_or(0);
         Self::new(width, height, channels, vec![T::zero(); n])
     }
 

@@ -6,11 +6,13 @@
 //! a full disk never leaves a partial file where a good one was expected.
 
 mod accessor;
-// pub mod camera;
+pub mod camera;
 pub mod gltf;
 mod gltf_read;
+#[cfg(test)]
+mod gltf_tests;
 mod gltf_write;
-// pub mod images;
+pub mod images;
 pub mod scene;
 
 use std::fs;
@@ -32,15 +34,21 @@ static TEMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 /// [`Error::Io`] naming the path), `path` is untouched and no temporary file
 /// is left behind. The parent directory must exist.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let file_name = path
-        .file_name()
-        .ok_or_else(|| Error::Io(format!("{}: not a file path (no file name)", path.display())))?;
+    let file_name = path.file_name().ok_or_else(|| {
+        Error::Io(format!(
+            "{}: not a file path (no file name)",
+            path.display()
+        ))
+    })?;
     let dir = match path.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
     if !dir.is_dir() {
-        return Err(Error::io(path, "the directory does not exist; create it first"));
+        return Err(Error::io(
+            path,
+            "the directory does not exist; create it first",
+        ));
     }
     let tmp = dir.join(format!(
         ".{}.tmp-{}-{}",
@@ -79,8 +87,12 @@ pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<()> {
 /// [`Error::Format`] giving the line and column.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    serde_json::from_str(&text)
-        .map_err(|e| Error::format(format!("{}: not valid JSON for this file: {e}", path.display())))
+    serde_json::from_str(&text).map_err(|e| {
+        Error::format(format!(
+            "{}: not valid JSON for this file: {e}",
+            path.display()
+        ))
+    })
 }
 
 #[cfg(test)]
@@ -101,14 +113,19 @@ mod tests {
         write_atomic(&path, b"first").unwrap();
         write_atomic(&path, b"second").unwrap();
         assert_eq!(fs::read(&path).unwrap(), b"second");
-        let names: Vec<_> = fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 1, "{names:?}");
         fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn atomic_write_into_missing_directory_is_io_error() {
-        let path = std::env::temp_dir().join("limber-no-such-dir-xyz").join("a.bin");
+        let path = std::env::temp_dir()
+            .join("limber-no-such-dir-xyz")
+            .join("a.bin");
         match write_atomic(&path, b"x") {
             Err(Error::Io(msg)) => assert!(msg.contains("does not exist"), "{msg}"),
             other => panic!("expected Io error, got {other:?}"),
@@ -124,8 +141,14 @@ mod tests {
         let back: serde_json::Value = read_json(&path).unwrap();
         assert_eq!(back, value);
         fs::write(&path, "{not json").unwrap();
-        assert!(matches!(read_json::<serde_json::Value>(&path), Err(Error::Format(_))));
-        assert!(matches!(read_json::<serde_json::Value>(&dir.join("missing.json")), Err(Error::Io(_))));
+        assert!(matches!(
+            read_json::<serde_json::Value>(&path),
+            Err(Error::Format(_))
+        ));
+        assert!(matches!(
+            read_json::<serde_json::Value>(&dir.join("missing.json")),
+            Err(Error::Io(_))
+        ));
         fs::remove_dir_all(&dir).unwrap();
     }
 }

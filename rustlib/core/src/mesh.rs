@@ -15,8 +15,10 @@ pub mod voxel;
 pub use bvh::{closest_point_brute_force, Bvh, ClosestHit};
 pub use knn::{knn_brute_force, KdTree, Neighbours};
 pub use surface::{face_normals, triangle_areas, vertex_normals, SurfaceAnchors};
+pub use topology::{
+    apply_weld, connected_components, weld_by_position, Components, Topology, WeldMap,
+};
 pub use voxel::{voxelize, VoxelGrid, WindingNumber};
-pub use topology::{apply_weld, connected_components, weld_by_position, Components, Topology, WeldMap};
 
 use glam::Vec3;
 
@@ -49,13 +51,19 @@ impl TriMesh {
             )));
         }
         let n = positions.len() as u64;
-        if let Some(t) = triangles.iter().position(|tri| tri.iter().any(|&v| v as u64 >= n)) {
+        if let Some(t) = triangles
+            .iter()
+            .position(|tri| tri.iter().any(|&v| v as u64 >= n))
+        {
             return Err(Error::input(format!(
                 "triangle {t} refers to vertex {:?}, but the mesh has only {n} vertices",
                 triangles[t]
             )));
         }
-        Ok(Self { positions, triangles })
+        Ok(Self {
+            positions,
+            triangles,
+        })
     }
 
     /// Number of vertices.
@@ -71,7 +79,11 @@ impl TriMesh {
     /// The three corner positions of triangle `t`.
     pub fn corners(&self, t: usize) -> [Vec3; 3] {
         let [a, b, c] = self.triangles[t];
-        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+        [
+            self.positions[a as usize],
+            self.positions[b as usize],
+            self.positions[c as usize],
+        ]
     }
 
     /// Axis-aligned bounds (min, max).

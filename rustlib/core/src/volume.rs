@@ -49,14 +49,21 @@ impl<T: Copy> VoxelGrid<T> {
             )));
         }
         if !origin.is_finite() {
-            return Err(Error::input(format!("voxel grid origin {origin:?} is not finite")));
+            return Err(Error::input(format!(
+                "voxel grid origin {origin:?} is not finite"
+            )));
         }
         if !(cell_size.is_finite() && cell_size > 0.0) {
             return Err(Error::input(format!(
                 "voxel cell size must be finite and > 0, got {cell_size}"
             )));
         }
-        Ok(Self { dims, origin, cell_size, data })
+        Ok(Self {
+            dims,
+            origin,
+            cell_size,
+            data,
+        })
     }
 
     /// A grid of the given geometry with every voxel set to `value`.
@@ -118,8 +125,18 @@ impl<T: Copy> VoxelGrid<T> {
 impl VoxelGrid<u8> {
     /// An occupancy grid (1 = inside) from booleans, x fastest; for callers
     /// such as a mesh voxeliser that produce a `Vec<bool>`.
-    pub fn from_occupancy(dims: [usize; 3], origin: Vec3, cell_size: f32, inside: &[bool]) -> Result<Self> {
-        Self::new(dims, origin, cell_size, inside.iter().map(|&b| b as u8).collect())
+    pub fn from_occupancy(
+        dims: [usize; 3],
+        origin: Vec3,
+        cell_size: f32,
+        inside: &[bool],
+    ) -> Result<Self> {
+        Self::new(
+            dims,
+            origin,
+            cell_size,
+            inside.iter().map(|&b| b as u8).collect(),
+        )
     }
 
     /// Checks that every value is 0 or 1, naming the first offender.
@@ -154,13 +171,27 @@ impl VoxelGrid<u8> {
     }
 }
 
+impl From<crate::mesh::VoxelGrid> for VoxelGrid<u8> {
+    /// Takes over the mesh voxeliser's occupancy without copying: both use
+    /// the same layout (x fastest, origin at the centre of voxel (0, 0, 0)).
+    fn from(grid: crate::mesh::VoxelGrid) -> Self {
+        Self { dims: grid.dims, origin: grid.origin, cell_size: grid.cell, data: grid.occupied }
+    }
+}
+
 fn checked_count(dims: [usize; 3]) -> Result<usize> {
-    if dims.iter().any(|&d| d == 0) {
-        return Err(Error::input(format!("voxel grid dims must all be >= 1, got {dims:?}")));
+    if dims.contains(&0) {
+        return Err(Error::input(format!(
+            "voxel grid dims must all be >= 1, got {dims:?}"
+        )));
     }
     dims.iter()
         .try_fold(1usize, |acc, &d| acc.checked_mul(d))
-        .ok_or_else(|| Error::input(format!("voxel grid dims {dims:?} overflow the address space")))
+        .ok_or_else(|| {
+            Error::input(format!(
+                "voxel grid dims {dims:?} overflow the address space"
+            ))
+        })
 }
 
 #[cfg(test)]

@@ -119,6 +119,13 @@ pub fn hdbscan(
                 let mut d: Vec<(f64, f64)> = (0..n)
                     .map(|j| (if i == j { 0.0 } else { dist(i, j) }, w[j]))
                     .collect();
+                // Every weight is >= 1, so the first min_samples nearest
+                // points always reach the threshold: sort only those.
+                let m = min_samples.min(n);
+                if m < n {
+                    d.select_nth_unstable_by(m - 1, |a, b| a.0.total_cmp(&b.0));
+                    d.truncate(m);
+                }
                 d.sort_by(|a, b| a.0.total_cmp(&b.0));
                 let mut acc = 0.0;
                 for (dj, wj) in d {

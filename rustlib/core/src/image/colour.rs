@@ -32,7 +32,11 @@ pub enum ColourSpace {
 pub fn srgb_to_linear(c: f32) -> f32 {
     let c = c as f64;
     let a = c.abs();
-    let l = if a <= 0.04045 { a / 12.92 } else { ((a + 0.055) / 1.055).powf(2.4) };
+    let l = if a <= 0.04045 {
+        a / 12.92
+    } else {
+        ((a + 0.055) / 1.055).powf(2.4)
+    };
     (l.copysign(c)) as f32
 }
 
@@ -40,16 +44,26 @@ pub fn srgb_to_linear(c: f32) -> f32 {
 pub fn linear_to_srgb(l: f32) -> f32 {
     let l = l as f64;
     let a = l.abs();
-    let c = if a <= 0.003_130_8 { 12.92 * a } else { 1.055 * a.powf(1.0 / 2.4) - 0.055 };
+    let c = if a <= 0.003_130_8 {
+        12.92 * a
+    } else {
+        1.055 * a.powf(1.0 / 2.4) - 0.055
+    };
     (c.copysign(l)) as f32
 }
 
 /// XYZ from linear sRGB (IEC 61966-2-1, D65), rows X, Y, Z.
 fn xyz_from_linear() -> DMat3 {
     DMat3::from_cols_array(&[
-        0.412_456_4, 0.212_672_9, 0.019_333_9, // column R
-        0.357_576_1, 0.715_152_2, 0.119_192_0, // column G
-        0.180_437_5, 0.072_175_0, 0.950_304_1, // column B
+        0.412_456_4,
+        0.212_672_9,
+        0.019_333_9, // column R
+        0.357_576_1,
+        0.715_152_2,
+        0.119_192_0, // column G
+        0.180_437_5,
+        0.072_175_0,
+        0.950_304_1, // column B
     ])
 }
 
@@ -84,7 +98,11 @@ fn lab_f_inv(f: f64) -> f64 {
 pub fn linear_to_lab(rgb: [f32; 3]) -> [f32; 3] {
     let xyz = xyz_from_linear() * DVec3::new(rgb[0] as f64, rgb[1] as f64, rgb[2] as f64) / white();
     let (fx, fy, fz) = (lab_f(xyz.x), lab_f(xyz.y), lab_f(xyz.z));
-    [(116.0 * fy - 16.0) as f32, (500.0 * (fx - fy)) as f32, (200.0 * (fy - fz)) as f32]
+    [
+        (116.0 * fy - 16.0) as f32,
+        (500.0 * (fx - fy)) as f32,
+        (200.0 * (fy - fz)) as f32,
+    ]
 }
 
 /// Linear sRGB of a CIELAB (D65) colour (may fall outside [0, 1]).
@@ -168,11 +186,27 @@ mod tests {
     #[test]
     fn cielab_known_values() {
         // Reference values: Lindbloom's calculator, sRGB, D65, 2 degrees.
-        assert!(close3(srgb_to_lab([1.0, 1.0, 1.0]), [100.0, 0.0, 0.0], 1e-4));
+        assert!(close3(
+            srgb_to_lab([1.0, 1.0, 1.0]),
+            [100.0, 0.0, 0.0],
+            1e-4
+        ));
         assert!(close3(srgb_to_lab([0.0, 0.0, 0.0]), [0.0, 0.0, 0.0], 1e-6));
-        assert!(close3(srgb_to_lab([1.0, 0.0, 0.0]), [53.2408, 80.0925, 67.2032], 2e-3));
-        assert!(close3(srgb_to_lab([0.0, 1.0, 0.0]), [87.7347, -86.1827, 83.1793], 2e-3));
-        assert!(close3(srgb_to_lab([0.0, 0.0, 1.0]), [32.2970, 79.1875, -107.8602], 2e-3));
+        assert!(close3(
+            srgb_to_lab([1.0, 0.0, 0.0]),
+            [53.2408, 80.0925, 67.2032],
+            2e-3
+        ));
+        assert!(close3(
+            srgb_to_lab([0.0, 1.0, 0.0]),
+            [87.7347, -86.1827, 83.1793],
+            2e-3
+        ));
+        assert!(close3(
+            srgb_to_lab([0.0, 0.0, 1.0]),
+            [32.2970, 79.1875, -107.8602],
+            2e-3
+        ));
         // Neutral greys have a* = b* = 0 and L* from Y alone.
         let g = srgb_to_lab([0.5, 0.5, 0.5]);
         assert!(close3(g, [53.3890, 0.0, 0.0], 2e-3), "{g:?}");
@@ -183,8 +217,17 @@ mod tests {
 
     #[test]
     fn cielab_round_trips() {
-        for &rgb in &[[0.2f32, 0.7, 0.1], [0.9, 0.05, 0.5], [0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.01, 0.002, 0.03]] {
-            assert!(close3(lab_to_linear(linear_to_lab(rgb)), rgb, 1e-5), "{rgb:?}");
+        for &rgb in &[
+            [0.2f32, 0.7, 0.1],
+            [0.9, 0.05, 0.5],
+            [0.0, 0.0, 0.0],
+            [1.0, 1.0, 1.0],
+            [0.01, 0.002, 0.03],
+        ] {
+            assert!(
+                close3(lab_to_linear(linear_to_lab(rgb)), rgb, 1e-5),
+                "{rgb:?}"
+            );
             assert!(close3(lab_to_srgb(srgb_to_lab(rgb)), rgb, 1e-5), "{rgb:?}");
         }
         assert!((delta_e76([50.0, 10.0, 0.0], [50.0, 13.0, 4.0]) - 5.0).abs() < 1e-6);

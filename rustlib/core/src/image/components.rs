@@ -95,7 +95,13 @@ pub fn label_components(mask: &Mask, connectivity: Connectivity) -> Components {
         labels[i] = label_of_root[r];
         sizes[labels[i] as usize - 1] += 1;
     }
-    Components { width: w, height: h, labels, count: sizes.len(), sizes }
+    Components {
+        width: w,
+        height: h,
+        labels,
+        count: sizes.len(),
+        sizes,
+    }
 }
 
 /// Flood-fill twin of [`label_components`] for tests.
@@ -105,7 +111,16 @@ pub fn label_components_reference(mask: &Mask, connectivity: Connectivity) -> Co
     let mut sizes = Vec::new();
     let steps: &[(i64, i64)] = match connectivity {
         Connectivity::Four => &[(1, 0), (-1, 0), (0, 1), (0, -1)],
-        Connectivity::Eight => &[(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (1, -1), (-1, 1), (-1, -1)],
+        Connectivity::Eight => &[
+            (1, 0),
+            (-1, 0),
+            (0, 1),
+            (0, -1),
+            (1, 1),
+            (1, -1),
+            (-1, 1),
+            (-1, -1),
+        ],
     };
     for start in 0..mask.data.len() {
         if mask.data[start] == 0 || labels[start] != 0 {
@@ -130,7 +145,13 @@ pub fn label_components_reference(mask: &Mask, connectivity: Connectivity) -> Co
             }
         }
     }
-    Components { width: mask.width, height: mask.height, labels, count: sizes.len(), sizes }
+    Components {
+        width: mask.width,
+        height: mask.height,
+        labels,
+        count: sizes.len(),
+        sizes,
+    }
 }
 
 #[cfg(test)]
@@ -143,9 +164,18 @@ mod tests {
     fn matches_flood_fill_on_random_masks() {
         let mut rng = ChaCha8Rng::seed_from_u64(12);
         for &p in &[0.2, 0.45, 0.6, 0.9] {
-            let m = Mask::new(31, 19, (0..31 * 19).map(|_| rng.random_bool(p) as u8).collect()).unwrap();
+            let m = Mask::new(
+                31,
+                19,
+                (0..31 * 19).map(|_| rng.random_bool(p) as u8).collect(),
+            )
+            .unwrap();
             for c in [Connectivity::Four, Connectivity::Eight] {
-                assert_eq!(label_components(&m, c), label_components_reference(&m, c), "{p} {c:?}");
+                assert_eq!(
+                    label_components(&m, c),
+                    label_components_reference(&m, c),
+                    "{p} {c:?}"
+                );
             }
         }
     }

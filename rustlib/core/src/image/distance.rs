@@ -83,38 +83,63 @@ pub fn distance_transform(mask: &Mask) -> DistanceMap {
     // Column pass, stored column-major: col_d[x * h + y], col_arg = nearest y.
     let mut col_d = vec![0f64; w * h];
     let mut col_arg = vec![0u32; w * h];
-    col_d.par_chunks_mut(h).zip(col_arg.par_chunks_mut(h)).enumerate().for_each_init(
-        || (vec![0f64; h], Vec::new(), Vec::new()),
-        |(f, v, z), (x, (d, a))| {
-            for (y, fy) in f.iter_mut().enumerate() {
-                *fy = if mask.data[x + w * y] != 0 { 0.0 } else { f64::INFINITY };
-            }
-            envelope(f, d, a, v, z);
-        },
-    );
+    col_d
+        .par_chunks_mut(h)
+        .zip(col_arg.par_chunks_mut(h))
+        .enumerate()
+        .for_each_init(
+            || (vec![0f64; h], Vec::new(), Vec::new()),
+            |(f, v, z), (x, (d, a))| {
+                for (y, fy) in f.iter_mut().enumerate() {
+                    *fy = if mask.data[x + w * y] != 0 {
+                        0.0
+                    } else {
+                        f64::INFINITY
+                    };
+                }
+                envelope(f, d, a, v, z);
+            },
+        );
     let mut distance = vec![0f32; w * h];
     let mut nearest = vec![0u32; w * h];
-    distance.par_chunks_mut(w).zip(nearest.par_chunks_mut(w)).enumerate().for_each_init(
-        || (vec![0f64; w], vec![0f64; w], vec![0u32; w], Vec::new(), Vec::new()),
-        |(f, d, a, v, z), (y, (dist_row, near_row))| {
-            for (x, fx) in f.iter_mut().enumerate() {
-                *fx = col_d[x * h + y];
-            }
-            envelope(f, d, a, v, z);
-            for x in 0..w {
-                if d[x].is_finite() {
-                    let xs = a[x] as usize;
-                    let ys = col_arg[xs * h + y] as usize;
-                    dist_row[x] = d[x].sqrt() as f32;
-                    near_row[x] = (xs + w * ys) as u32;
-                } else {
-                    dist_row[x] = f32::INFINITY;
-                    near_row[x] = u32::MAX;
+    distance
+        .par_chunks_mut(w)
+        .zip(nearest.par_chunks_mut(w))
+        .enumerate()
+        .for_each_init(
+            || {
+                (
+                    vec![0f64; w],
+                    vec![0f64; w],
+                    vec![0u32; w],
+                    Vec::new(),
+                    Vec::new(),
+                )
+            },
+            |(f, d, a, v, z), (y, (dist_row, near_row))| {
+                for (x, fx) in f.iter_mut().enumerate() {
+                    *fx = col_d[x * h + y];
                 }
-            }
-        },
-    );
-    DistanceMap { width: w, height: h, distance, nearest }
+                envelope(f, d, a, v, z);
+                for x in 0..w {
+                    if d[x].is_finite() {
+                        let xs = a[x] as usize;
+                        let ys = col_arg[xs * h + y] as usize;
+                        dist_row[x] = d[x].sqrt() as f32;
+                        near_row[x] = (xs + w * ys) as u32;
+                    } else {
+                        dist_row[x] = f32::INFINITY;
+                        near_row[x] = u32::MAX;
+                    }
+                }
+            },
+        );
+    DistanceMap {
+        width: w,
+        height: h,
+        distance,
+        nearest,
+    }
 }
 
 /// Brute-force twin of [`distance_transform`]: every pixel against every
@@ -139,7 +164,12 @@ pub fn distance_transform_reference(mask: &Mask) -> DistanceMap {
             distance[i] = (best as f64).sqrt() as f32;
         }
     }
-    DistanceMap { width: w, height: h, distance, nearest }
+    DistanceMap {
+        width: w,
+        height: h,
+        distance,
+        nearest,
+    }
 }
 
 #[cfg(test)]
@@ -151,8 +181,15 @@ mod tests {
     #[test]
     fn matches_brute_force_on_random_masks() {
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        for &(w, h, p) in &[(17usize, 13usize, 0.05), (9, 21, 0.3), (30, 1, 0.1), (1, 12, 0.2), (25, 25, 0.002)] {
-            let m = Mask::new(w, h, (0..w * h).map(|_| rng.random_bool(p) as u8).collect()).unwrap();
+        for &(w, h, p) in &[
+            (17usize, 13usize, 0.05),
+            (9, 21, 0.3),
+            (30, 1, 0.1),
+            (1, 12, 0.2),
+            (25, 25, 0.002),
+        ] {
+            let m =
+                Mask::new(w, h, (0..w * h).map(|_| rng.random_bool(p) as u8).collect()).unwrap();
             let fast = distance_transform(&m);
             let slow = distance_transform_reference(&m);
             assert_eq!(fast.distance, slow.distance, "{w}x{h}");
@@ -163,7 +200,9 @@ mod tests {
                 }
                 let s = fast.nearest[i] as usize;
                 assert_eq!(m.data[s], 1);
-                let d = (((i % w) as f64 - (s % w) as f64).powi(2) + ((i / w) as f64 - (s / w) as f64).powi(2)).sqrt();
+                let d = (((i % w) as f64 - (s % w) as f64).powi(2)
+                    + ((i / w) as f64 - (s / w) as f64).powi(2))
+                .sqrt();
                 assert_eq!(d as f32, fast.distance[i]);
             }
         }
@@ -177,7 +216,7 @@ mod tests {
         assert!(e.nearest.iter().all(|&n| n == u32::MAX));
         m.data[1 + 5 * 2] = 1;
         let d = distance_transform(&m);
-        assert_eq!(d.distance[4 + 5 * 0], (13f32).sqrt());
+        assert_eq!(d.distance[4], (13f32).sqrt());
         assert_eq!(d.distance[1 + 5 * 2], 0.0);
         assert!(d.nearest.iter().all(|&n| n == 11));
     }
@@ -185,8 +224,19 @@ mod tests {
     #[test]
     fn deterministic_across_thread_counts() {
         let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let m = Mask::new(64, 48, (0..64 * 48).map(|_| rng.random_bool(0.01) as u8).collect()).unwrap();
-        let run = |t| rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap().install(|| distance_transform(&m));
+        let m = Mask::new(
+            64,
+            48,
+            (0..64 * 48).map(|_| rng.random_bool(0.01) as u8).collect(),
+        )
+        .unwrap();
+        let run = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| distance_transform(&m))
+        };
         assert_eq!(run(1), run(2));
     }
 }

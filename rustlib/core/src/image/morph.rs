@@ -36,7 +36,9 @@ impl Footprint {
                 if r > 1 << 15 {
                     return Err(Error::input(format!("disk radius {radius} is too large")));
                 }
-                Ok((-r..=r).map(|dy| (dy, ((r * r - dy * dy) as f64).sqrt().floor() as i64)).collect())
+                Ok((-r..=r)
+                    .map(|dy| (dy, ((r * r - dy * dy) as f64).sqrt().floor() as i64))
+                    .collect())
             }
             Footprint::Square { width } => {
                 if width % 2 == 0 || width > 1 << 16 {
@@ -52,7 +54,11 @@ impl Footprint {
 
     /// Every offset (dx, dy) of the footprint (for the reference twins).
     pub fn offsets(&self) -> Result<Vec<(i64, i64)>> {
-        Ok(self.spans()?.into_iter().flat_map(|(dy, h)| (-h..=h).map(move |dx| (dx, dy))).collect())
+        Ok(self
+            .spans()?
+            .into_iter()
+            .flat_map(|(dy, h)| (-h..=h).map(move |dx| (dx, dy)))
+            .collect())
     }
 }
 
@@ -67,11 +73,14 @@ fn apply(mask: &Mask, footprint: Footprint, op: Op) -> Result<Mask> {
     let (w, h) = (mask.width, mask.height);
     // prefix[y * (w + 1) + x] = number of set pixels in row y before column x.
     let mut prefix = vec![0u32; (w + 1) * h];
-    prefix.par_chunks_mut(w + 1).zip(mask.data.par_chunks(w)).for_each(|(p, row)| {
-        for x in 0..w {
-            p[x + 1] = p[x] + row[x] as u32;
-        }
-    });
+    prefix
+        .par_chunks_mut(w + 1)
+        .zip(mask.data.par_chunks(w))
+        .for_each(|(p, row)| {
+            for x in 0..w {
+                p[x + 1] = p[x] + row[x] as u32;
+            }
+        });
     let mut out = vec![0u8; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row_out)| {
         // Dilation starts unset and ORs; erosion starts set and ANDs.
@@ -93,7 +102,11 @@ fn apply(mask: &Mask, footprint: Footprint, op: Op) -> Result<Mask> {
             }
         }
     });
-    Ok(Mask { width: w, height: h, data: out })
+    Ok(Mask {
+        width: w,
+        height: h,
+        data: out,
+    })
 }
 
 /// Dilation: a pixel is set when any footprint offset lands on a set pixel.
@@ -132,11 +145,19 @@ pub fn morph_reference(mask: &Mask, footprint: Footprint, dilation: bool) -> Res
                     mask.data[(xx + w * yy) as usize] == 1
                 }
             };
-            let v = if dilation { offsets.iter().any(hit) } else { offsets.iter().all(hit) };
+            let v = if dilation {
+                offsets.iter().any(hit)
+            } else {
+                offsets.iter().all(hit)
+            };
             out[(x + w * y) as usize] = v as u8;
         }
     }
-    Ok(Mask { width: mask.width, height: mask.height, data: out })
+    Ok(Mask {
+        width: mask.width,
+        height: mask.height,
+        data: out,
+    })
 }
 
 #[cfg(test)]
@@ -170,8 +191,16 @@ mod tests {
         ] {
             for p in [0.1, 0.5, 0.9] {
                 let m = random_mask(seed, 23, 17, p);
-                assert_eq!(dilate(&m, fp).unwrap(), morph_reference(&m, fp, true).unwrap(), "{fp:?} {p}");
-                assert_eq!(erode(&m, fp).unwrap(), morph_reference(&m, fp, false).unwrap(), "{fp:?} {p}");
+                assert_eq!(
+                    dilate(&m, fp).unwrap(),
+                    morph_reference(&m, fp, true).unwrap(),
+                    "{fp:?} {p}"
+                );
+                assert_eq!(
+                    erode(&m, fp).unwrap(),
+                    morph_reference(&m, fp, false).unwrap(),
+                    "{fp:?} {p}"
+                );
             }
         }
     }
@@ -184,15 +213,15 @@ mod tests {
                 m.data[x + 20 * y] = 1;
             }
         }
-        m.data[1 + 20 * 1] = 1; // a speck
+        m.data[21] = 1; // a speck at (1, 1)
         m.data[10 + 20 * 10] = 0; // a pinhole
         let fp = Footprint::Disk { radius: 1 };
         let o = open(&m, fp).unwrap();
-        assert_eq!(o.data[1 + 20 * 1], 0);
+        assert_eq!(o.data[21], 0);
         assert_eq!(o.data[5 + 20 * 5], 1);
         let c = close(&m, fp).unwrap();
         assert_eq!(c.data[10 + 20 * 10], 1);
-        assert_eq!(c.data[1 + 20 * 1], 1);
+        assert_eq!(c.data[21], 1);
         // Erosion keeps a full image full: outside counts as set.
         let full = Mask::new(5, 4, vec![1; 20]).unwrap();
         assert_eq!(erode(&full, Footprint::Square { width: 3 }).unwrap(), full);

@@ -24,10 +24,10 @@ pub struct Sample<T> {
 fn axis<T: Real>(coord: T, size: usize) -> (usize, usize, T, T) {
     let f = coord - T::of(0.5);
     let last = T::of((size - 1) as f64);
-    if !(f > T::zero()) {
+    if f.is_nan() || f <= T::zero() {
         return (0, 0, T::zero(), T::zero());
     }
-    if !(f < last) {
+    if f >= last {
         return (size - 1, size - 1, T::zero(), T::zero());
     }
     let i0 = f.floor();
@@ -46,7 +46,12 @@ pub fn locate<T: Real>(raster: &Raster<T>, x: T, y: T) -> Sample<T> {
     let one = T::one();
     Sample {
         taps: [x0 + w * y0, x1 + w * y0, x0 + w * y1, x1 + w * y1],
-        weight: [(one - tx) * (one - ty), tx * (one - ty), (one - tx) * ty, tx * ty],
+        weight: [
+            (one - tx) * (one - ty),
+            tx * (one - ty),
+            (one - tx) * ty,
+            tx * ty,
+        ],
         // sx, sy are 0 where the coordinate is clamped.
         d_weight_dx: [-(one - ty) * sx, (one - ty) * sx, -ty * sx, ty * sx],
         d_weight_dy: [-(one - tx) * sy, -tx * sy, (one - tx) * sy, tx * sy],
@@ -59,7 +64,9 @@ pub fn sample_bilinear<T: Real>(raster: &Raster<T>, x: T, y: T, out: &mut [T]) -
     let s = locate(raster, x, y);
     let c = raster.channels;
     for (ch, o) in out.iter_mut().enumerate().take(c) {
-        *o = (0..4).map(|k| s.weight[k] * raster.data[s.taps[k] * c + ch]).sum();
+        *o = (0..4)
+            .map(|k| s.weight[k] * raster.data[s.taps[k] * c + ch])
+            .sum();
     }
     s
 }
@@ -101,7 +108,13 @@ mod tests {
 
     fn random_raster(seed: u64, w: usize, h: usize, c: usize) -> Raster<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        Raster::new(w, h, c, (0..w * h * c).map(|_| rng.random::<f64>()).collect()).unwrap()
+        Raster::new(
+            w,
+            h,
+            c,
+            (0..w * h * c).map(|_| rng.random::<f64>()).collect(),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -138,9 +151,21 @@ mod tests {
             let mut gr = vec![0.0; r.data.len()];
             let (gx, gy) = sample_bilinear_backward(&r, &s, &weights, Some(&mut gr));
             let num = numeric_gradient(&mut |p| loss(&r, p[0], p[1]), &[x, y], 1e-6);
-            assert!(max_relative_error(&[gx, gy], &num) < 1e-6, "{x} {y}: {gx} {gy} vs {num:?}");
+            assert!(
+                max_relative_error(&[gx, gy], &num) < 1e-6,
+                "{x} {y}: {gx} {gy} vs {num:?}"
+            );
             let num_img = numeric_gradient(
-                &mut |d| loss(&Raster { data: d.to_vec(), ..r.clone() }, x, y),
+                &mut |d| {
+                    loss(
+                        &Raster {
+                            data: d.to_vec(),
+                            ..r.clone()
+                        },
+                        x,
+                        y,
+                    )
+                },
                 &r.data,
                 1e-6,
             );

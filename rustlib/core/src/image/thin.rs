@@ -22,11 +22,17 @@ use super::Mask;
 use crate::error::Result;
 
 /// Codes deleted only in the first sub-iteration.
-const FIRST_ONLY: [u8; 16] = [3, 6, 11, 12, 14, 131, 134, 143, 159, 161, 194, 198, 207, 227, 231, 243];
+const FIRST_ONLY: [u8; 16] = [
+    3, 6, 11, 12, 14, 131, 134, 143, 159, 161, 194, 198, 207, 227, 231, 243,
+];
 /// Codes deleted only in the second sub-iteration.
-const SECOND_ONLY: [u8; 15] = [24, 26, 56, 62, 63, 96, 104, 108, 126, 176, 192, 224, 248, 249, 252];
+const SECOND_ONLY: [u8; 15] = [
+    24, 26, 56, 62, 63, 96, 104, 108, 126, 176, 192, 224, 248, 249, 252,
+];
 /// Codes deleted in both sub-iterations.
-const BOTH: [u8; 20] = [7, 10, 15, 28, 30, 31, 40, 60, 112, 120, 124, 130, 135, 160, 193, 195, 199, 225, 240, 241];
+const BOTH: [u8; 20] = [
+    7, 10, 15, 28, 30, 31, 40, 60, 112, 120, 124, 130, 135, 160, 193, 195, 199, 225, 240, 241,
+];
 
 /// `DELETABLE[code]`: bit 0 = deletable in the first sub-iteration, bit 1 =
 /// in the second.
@@ -71,7 +77,7 @@ pub fn thin_zhang(mask: &Mask) -> Result<Mask> {
                 .map(|(r, row)| {
                     let y = r + 1;
                     let mut any = false;
-                    for x in 1..=w {
+                    for (x, out) in row.iter_mut().enumerate().take(w + 1).skip(1) {
                         let i = x + pw * y;
                         if src[i] == 0 {
                             continue;
@@ -85,7 +91,7 @@ pub fn thin_zhang(mask: &Mask) -> Result<Mask> {
                             | src[i + pw - 1] << 6
                             | src[i - 1] << 7;
                         if DELETABLE[code as usize] & pass_bit != 0 {
-                            row[x] = 0;
+                            *out = 0;
                             any = true;
                         }
                     }
@@ -112,7 +118,14 @@ mod tests {
 
     fn mask_from(rows: &[&str]) -> Mask {
         let w = rows[0].len();
-        Mask::new(w, rows.len(), rows.iter().flat_map(|r| r.bytes().map(|b| (b == b'#') as u8)).collect()).unwrap()
+        Mask::new(
+            w,
+            rows.len(),
+            rows.iter()
+                .flat_map(|r| r.bytes().map(|b| (b == b'#') as u8))
+                .collect(),
+        )
+        .unwrap()
     }
 
     #[test]
@@ -130,11 +143,25 @@ mod tests {
     fn skimage_docstring_ellipse() {
         // The example of skimage.morphology.skeletonize's docstring.
         let m = mask_from(&[
-            "...###...", "..#####..", "..#####..", "..#####..", "..#####..", "..#####..", "..#####..", "..#####..",
+            "...###...",
+            "..#####..",
+            "..#####..",
+            "..#####..",
+            "..#####..",
+            "..#####..",
+            "..#####..",
+            "..#####..",
             "...###...",
         ]);
         let expect = mask_from(&[
-            ".........", ".........", ".........", "....#....", "....#....", "....#....", "....#....", ".........",
+            ".........",
+            ".........",
+            ".........",
+            "....#....",
+            "....#....",
+            "....#....",
+            "....#....",
+            ".........",
             ".........",
         ]);
         assert_eq!(thin_zhang(&m).unwrap(), expect);
@@ -154,9 +181,17 @@ mod tests {
     #[test]
     fn deterministic_across_thread_counts() {
         let w = 80;
-        let data: Vec<u8> = (0..w * 60).map(|i| (((i % w) / 7 + (i / w) / 5) % 3 != 0) as u8).collect();
+        let data: Vec<u8> = (0..w * 60)
+            .map(|i| (((i % w) / 7 + (i / w) / 5) % 3 != 0) as u8)
+            .collect();
         let m = Mask::new(w, 60, data).unwrap();
-        let run = |t| rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap().install(|| thin_zhang(&m).unwrap());
+        let run = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| thin_zhang(&m).unwrap())
+        };
         assert_eq!(run(1), run(2));
     }
 }

@@ -11,12 +11,13 @@
 //! (j - 1) h_v)`, so the `n - 3` spline segments per axis tile exactly
 //! `[0, width] x [0, height]` and one control row or column lies beyond
 //! each border (the usual free-form-deformation layout, Rueckert et al.
-//! 1999). With `t = u / h_u`, segment `s = min(floor(t), n - 4)` and `f = t -
-//! s`, the four non-zero bases are `B_s = (1 - f)^3 / 6`, `B_{s+1} = (3f^3
-//! - 6f^2 + 4) / 6`, `B_{s+2} = (-3f^3 + 3f^2 + 3f + 1) / 6`, `B_{s+3} = f^3
-//! / 6`; they sum to 1, so equal control points give a constant shift.
-//! Control points are stored row-major, `control[i + n * j]`, with i along
-//! u (x) and j along v (y).
+//! 1999). With `t = u / h_u`, segment `s = min(floor(t), n - 4)` and
+//! `f = t - s`, the four non-zero bases are
+//! `B_s = (1 - f)^3 / 6`, `B_{s+1} = (3f^3 - 6f^2 + 4) / 6`,
+//! `B_{s+2} = (-3f^3 + 3f^2 + 3f + 1) / 6` and `B_{s+3} = f^3 / 6`;
+//! they sum to 1, so equal control points give a constant shift. Control
+//! points are stored row-major, `control[i + n * j]`, with `i` along `u`
+//! (x) and `j` along `v` (y).
 //!
 //! Everything is evaluated at pixel centres. `D` and `dD/d(u, v)` are
 //! linear in the control points, so their backwards are the transposed
@@ -92,18 +93,38 @@ impl<T: Real> BsplineGrid<T> {
     /// finite control points.
     pub fn new(n: usize, width: usize, height: usize, control: Vec<[T; 2]>) -> Result<Self> {
         if n < 4 {
-            return Err(Error::input(format!("a cubic B-spline grid needs n >= 4 control points per side, got {n}")));
+            return Err(Error::input(format!(
+                "a cubic B-spline grid needs n >= 4 control points per side, got {n}"
+            )));
         }
         if width == 0 || height == 0 {
-            return Err(Error::input(format!("B-spline grid image size must be at least 1x1, got {width}x{height}")));
+            return Err(Error::input(format!(
+                "B-spline grid image size must be at least 1x1, got {width}x{height}"
+            )));
         }
         if control.len() != n * n {
-            return Err(Error::input(format!("an {n}x{n} grid needs {} control points, got {}", n * n, control.len())));
+            return Err(Error::input(format!(
+                "an {n}x{n} grid needs {} control points, got {}",
+                n * n,
+                control.len()
+            )));
         }
-        if let Some(k) = control.iter().position(|c| !(c[0].is_finite() && c[1].is_finite())) {
-            return Err(Error::input(format!("control point ({}, {}) is not finite", k % n, k / n)));
+        if let Some(k) = control
+            .iter()
+            .position(|c| !(c[0].is_finite() && c[1].is_finite()))
+        {
+            return Err(Error::input(format!(
+                "control point ({}, {}) is not finite",
+                k % n,
+                k / n
+            )));
         }
-        Ok(Self { n, width, height, control })
+        Ok(Self {
+            n,
+            width,
+            height,
+            control,
+        })
     }
 
     /// The identity warp (all control points zero).
@@ -118,27 +139,37 @@ impl<T: Real> BsplineGrid<T> {
         let bu = axis_bases::<T>(self.width, n);
         let bv = axis_bases::<T>(self.height, n);
         let mut out = vec![[T::zero(); 2]; self.width * self.height];
-        out.par_chunks_mut(self.width).zip(bv.par_iter()).for_each(|(row, b)| {
-            let wv = if along_v == Kind::Value { b.value } else { b.slope };
-            // Blend the four control rows this image row sees.
-            let mut blended = vec![[T::zero(); 2]; n];
-            for (k, &w) in wv.iter().enumerate() {
-                let cr = &self.control[(b.first + k) * n..(b.first + k + 1) * n];
-                for (acc, c) in blended.iter_mut().zip(cr) {
-                    acc[0] += w * c[0];
-                    acc[1] += w * c[1];
+        out.par_chunks_mut(self.width)
+            .zip(bv.par_iter())
+            .for_each(|(row, b)| {
+                let wv = if along_v == Kind::Value {
+                    b.value
+                } else {
+                    b.slope
+                };
+                // Blend the four control rows this image row sees.
+                let mut blended = vec![[T::zero(); 2]; n];
+                for (k, &w) in wv.iter().enumerate() {
+                    let cr = &self.control[(b.first + k) * n..(b.first + k + 1) * n];
+                    for (acc, c) in blended.iter_mut().zip(cr) {
+                        acc[0] += w * c[0];
+                        acc[1] += w * c[1];
+                    }
                 }
-            }
-            for (o, a) in row.iter_mut().zip(&bu) {
-                let wu = if along_u == Kind::Value { a.value } else { a.slope };
-                let mut d = [T::zero(); 2];
-                for (k, &w) in wu.iter().enumerate() {
-                    d[0] += w * blended[a.first + k][0];
-                    d[1] += w * blended[a.first + k][1];
+                for (o, a) in row.iter_mut().zip(&bu) {
+                    let wu = if along_u == Kind::Value {
+                        a.value
+                    } else {
+                        a.slope
+                    };
+                    let mut d = [T::zero(); 2];
+                    for (k, &w) in wu.iter().enumerate() {
+                        d[0] += w * blended[a.first + k][0];
+                        d[1] += w * blended[a.first + k][1];
+                    }
+                    *o = d;
                 }
-                *o = d;
-            }
-        });
+            });
         out
     }
 
@@ -162,7 +193,11 @@ impl<T: Real> BsplineGrid<T> {
             .map(|g_row| {
                 let mut acc = vec![[T::zero(); 2]; n];
                 for (g, a) in g_row.iter().zip(&bu) {
-                    let wu = if along_u == Kind::Value { a.value } else { a.slope };
+                    let wu = if along_u == Kind::Value {
+                        a.value
+                    } else {
+                        a.slope
+                    };
                     for (k, &w) in wu.iter().enumerate() {
                         acc[a.first + k][0] += w * g[0];
                         acc[a.first + k][1] += w * g[1];
@@ -174,7 +209,11 @@ impl<T: Real> BsplineGrid<T> {
         // Rows are reduced in image order: the sum order is fixed.
         let mut out = vec![[T::zero(); 2]; n * n];
         for (acc, b) in rows.iter().zip(&bv) {
-            let wv = if along_v == Kind::Value { b.value } else { b.slope };
+            let wv = if along_v == Kind::Value {
+                b.value
+            } else {
+                b.slope
+            };
             for (k, &w) in wv.iter().enumerate() {
                 let row = &mut out[(b.first + k) * n..(b.first + k + 1) * n];
                 for (o, a) in row.iter_mut().zip(acc) {
@@ -214,7 +253,10 @@ impl<T: Real> BsplineGrid<T> {
         let gv: Vec<[T; 2]> = grad_jacobian.iter().map(|g| g[1]).collect();
         let a = self.eval_transpose(&gu, Kind::Slope, Kind::Value)?;
         let b = self.eval_transpose(&gv, Kind::Value, Kind::Slope)?;
-        Ok(a.into_iter().zip(b).map(|(x, y)| [x[0] + y[0], x[1] + y[1]]).collect())
+        Ok(a.into_iter()
+            .zip(b)
+            .map(|(x, y)| [x[0] + y[0], x[1] + y[1]])
+            .collect())
     }
 }
 
@@ -239,7 +281,10 @@ fn check_same_size<T>(image: &Raster<T>, grid: &BsplineGrid<T>) -> Result<()> {
 /// `p`, with `D` from `grid` (Eq. 6) and `I` sampled bilinearly, clamped at
 /// the border (see [`super::sample`]). Returns the warped raster and what
 /// the backward needs.
-pub fn warp_image<T: Real>(image: &Raster<T>, grid: &BsplineGrid<T>) -> Result<(Raster<T>, WarpSaved<T>)> {
+pub fn warp_image<T: Real>(
+    image: &Raster<T>,
+    grid: &BsplineGrid<T>,
+) -> Result<(Raster<T>, WarpSaved<T>)> {
     check_same_size(image, grid)?;
     let (w, c) = (image.width, image.channels);
     let disp = grid.displacement();
@@ -253,12 +298,24 @@ pub fn warp_image<T: Real>(image: &Raster<T>, grid: &BsplineGrid<T>) -> Result<(
         })
         .collect();
     let mut out = vec![T::zero(); image.data.len()];
-    out.par_chunks_mut(c).zip(samples.par_iter()).for_each(|(o, s)| {
-        for (ch, v) in o.iter_mut().enumerate() {
-            *v = (0..4).map(|k| s.weight[k] * image.data[s.taps[k] * c + ch]).sum();
-        }
-    });
-    Ok((Raster { width: w, height: image.height, channels: c, data: out }, WarpSaved { samples }))
+    out.par_chunks_mut(c)
+        .zip(samples.par_iter())
+        .for_each(|(o, s)| {
+            for (ch, v) in o.iter_mut().enumerate() {
+                *v = (0..4)
+                    .map(|k| s.weight[k] * image.data[s.taps[k] * c + ch])
+                    .sum();
+            }
+        });
+    Ok((
+        Raster {
+            width: w,
+            height: image.height,
+            channels: c,
+            data: out,
+        },
+        WarpSaved { samples },
+    ))
 }
 
 /// Backward of [`warp_image`]: from `grad_out = d loss / d out` returns
@@ -271,11 +328,18 @@ pub fn warp_image_backward<T: Real>(
     grad_out: &Raster<T>,
 ) -> Result<(Raster<T>, Vec<[T; 2]>)> {
     check_same_size(image, grid)?;
-    if grad_out.width != image.width || grad_out.height != image.height || grad_out.channels != image.channels {
-        return Err(Error::input("the output gradient must have the warped image's size and channels"));
+    if grad_out.width != image.width
+        || grad_out.height != image.height
+        || grad_out.channels != image.channels
+    {
+        return Err(Error::input(
+            "the output gradient must have the warped image's size and channels",
+        ));
     }
     if saved.samples.len() != image.width * image.height {
-        return Err(Error::input("saved warp state does not belong to this image"));
+        return Err(Error::input(
+            "saved warp state does not belong to this image",
+        ));
     }
     let c = image.channels;
     let grad_disp: Vec<[T; 2]> = saved
@@ -303,7 +367,15 @@ pub fn warp_image_backward<T: Real>(
             }
         }
     }
-    Ok((Raster { width: image.width, height: image.height, channels: c, data: grad_image }, grad_control))
+    Ok((
+        Raster {
+            width: image.width,
+            height: image.height,
+            channels: c,
+            data: grad_image,
+        },
+        grad_control,
+    ))
 }
 
 #[cfg(test)]
@@ -315,7 +387,14 @@ mod tests {
 
     fn random_grid(seed: u64, n: usize, w: usize, h: usize, scale: f64) -> BsplineGrid<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let c = (0..n * n).map(|_| [scale * (rng.random::<f64>() - 0.5), scale * (rng.random::<f64>() - 0.5)]).collect();
+        let c = (0..n * n)
+            .map(|_| {
+                [
+                    scale * (rng.random::<f64>() - 0.5),
+                    scale * (rng.random::<f64>() - 0.5),
+                ]
+            })
+            .collect();
         BsplineGrid::new(n, w, h, c).unwrap()
     }
 
@@ -381,19 +460,46 @@ mod tests {
     fn gradient_check_displacement_and_jacobian() {
         let g = random_grid(2, 5, 11, 8, 3.0);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let r: Vec<[f64; 2]> = (0..88).map(|_| [rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5]).collect();
-        let rj: Vec<[[f64; 2]; 2]> = (0..88).map(|_| [[rng.random::<f64>(), -rng.random::<f64>()], [rng.random::<f64>(), 0.3]]).collect();
+        let r: Vec<[f64; 2]> = (0..88)
+            .map(|_| [rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5])
+            .collect();
+        let rj: Vec<[[f64; 2]; 2]> = (0..88)
+            .map(|_| {
+                [
+                    [rng.random::<f64>(), -rng.random::<f64>()],
+                    [rng.random::<f64>(), 0.3],
+                ]
+            })
+            .collect();
         let x0 = flat(&g.control);
         let loss_d = |c: &[f64]| -> f64 {
-            let gg = BsplineGrid { control: unflat(c), ..g.clone() };
-            gg.displacement().iter().zip(&r).map(|(d, r)| d[0] * r[0] + d[1] * r[1]).sum()
+            let gg = BsplineGrid {
+                control: unflat(c),
+                ..g.clone()
+            };
+            gg.displacement()
+                .iter()
+                .zip(&r)
+                .map(|(d, r)| d[0] * r[0] + d[1] * r[1])
+                .sum()
         };
         let num = numeric_gradient(&mut |c| loss_d(c), &x0, 1e-6);
         let ana = flat(&g.displacement_backward(&r).unwrap());
         assert!(max_relative_error(&ana, &num) < 1e-7);
         let loss_j = |c: &[f64]| -> f64 {
-            let gg = BsplineGrid { control: unflat(c), ..g.clone() };
-            gg.jacobian().iter().zip(&rj).map(|(j, r)| (0..2).map(|a| j[a][0] * r[a][0] + j[a][1] * r[a][1]).sum::<f64>()).sum()
+            let gg = BsplineGrid {
+                control: unflat(c),
+                ..g.clone()
+            };
+            gg.jacobian()
+                .iter()
+                .zip(&rj)
+                .map(|(j, r)| {
+                    (0..2)
+                        .map(|a| j[a][0] * r[a][0] + j[a][1] * r[a][1])
+                        .sum::<f64>()
+                })
+                .sum()
         };
         let num = numeric_gradient(&mut |c| loss_j(c), &x0, 1e-6);
         let ana = flat(&g.jacobian_backward(&rj).unwrap());
@@ -413,18 +519,59 @@ mod tests {
     fn gradient_check_warp_control_points_and_image() {
         let (w, h, ch) = (9, 7, 2);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let img = Raster::new(w, h, ch, (0..w * h * ch).map(|_| rng.random::<f64>()).collect()).unwrap();
+        let img = Raster::new(
+            w,
+            h,
+            ch,
+            (0..w * h * ch).map(|_| rng.random::<f64>()).collect(),
+        )
+        .unwrap();
         let g = random_grid(6, 4, w, h, 2.5);
-        let r = Raster::new(w, h, ch, (0..w * h * ch).map(|_| rng.random::<f64>() - 0.5).collect()).unwrap();
+        let r = Raster::new(
+            w,
+            h,
+            ch,
+            (0..w * h * ch).map(|_| rng.random::<f64>() - 0.5).collect(),
+        )
+        .unwrap();
         let loss = |img: &Raster<f64>, g: &BsplineGrid<f64>| -> f64 {
             let (o, _) = warp_image(img, g).unwrap();
             o.data.iter().zip(&r.data).map(|(a, b)| a * b).sum()
         };
         let (_, saved) = warp_image(&img, &g).unwrap();
         let (gi, gc) = warp_image_backward(&img, &g, &saved, &r).unwrap();
-        let num_c = numeric_gradient(&mut |c| loss(&img, &BsplineGrid { control: unflat(c), ..g.clone() }), &flat(&g.control), 1e-6);
-        assert!(max_relative_error(&flat(&gc), &num_c) < 1e-5, "{:?}\n{:?}", flat(&gc), num_c);
-        let num_i = numeric_gradient(&mut |d| loss(&Raster { data: d.to_vec(), ..img.clone() }, &g), &img.data, 1e-6);
+        let num_c = numeric_gradient(
+            &mut |c| {
+                loss(
+                    &img,
+                    &BsplineGrid {
+                        control: unflat(c),
+                        ..g.clone()
+                    },
+                )
+            },
+            &flat(&g.control),
+            1e-6,
+        );
+        assert!(
+            max_relative_error(&flat(&gc), &num_c) < 1e-5,
+            "{:?}\n{:?}",
+            flat(&gc),
+            num_c
+        );
+        let num_i = numeric_gradient(
+            &mut |d| {
+                loss(
+                    &Raster {
+                        data: d.to_vec(),
+                        ..img.clone()
+                    },
+                    &g,
+                )
+            },
+            &img.data,
+            1e-6,
+        );
         assert!(max_relative_error(&gi.data, &num_i) < 1e-7);
     }
 
@@ -435,7 +582,11 @@ mod tests {
         let (o, _) = warp_image(&img, &BsplineGrid::zeros(5, 8, 6).unwrap()).unwrap();
         assert_eq!(o, img);
         // D = (+1, 0) everywhere: out(x) = I(x + 1), the content moves left.
-        let (o, _) = warp_image(&img, &BsplineGrid::new(4, 8, 6, vec![[1.0, 0.0]; 16]).unwrap()).unwrap();
+        let (o, _) = warp_image(
+            &img,
+            &BsplineGrid::new(4, 8, 6, vec![[1.0, 0.0]; 16]).unwrap(),
+        )
+        .unwrap();
         for y in 0..6 {
             for x in 0..7 {
                 assert!((o.data[x + 8 * y] - img.data[x + 1 + 8 * y]).abs() < 1e-12);
@@ -451,8 +602,19 @@ mod tests {
         // The image is textured everywhere so that every control point is
         // constrained.
         let (w, h) = (24, 24);
-        let blob = |x: f64, y: f64| 0.5 + 0.25 * (x / 2.5).sin() * (y / 3.1).cos() + (-((x - 11.0).powi(2) + (y - 13.0).powi(2)) / 30.0).exp();
-        let img = Raster::new(w, h, 1, (0..w * h).map(|i| blob((i % w) as f64 + 0.5, (i / w) as f64 + 0.5)).collect()).unwrap();
+        let blob = |x: f64, y: f64| {
+            0.5 + 0.25 * (x / 2.5).sin() * (y / 3.1).cos()
+                + (-((x - 11.0).powi(2) + (y - 13.0).powi(2)) / 30.0).exp()
+        };
+        let img = Raster::new(
+            w,
+            h,
+            1,
+            (0..w * h)
+                .map(|i| blob((i % w) as f64 + 0.5, (i / w) as f64 + 0.5))
+                .collect(),
+        )
+        .unwrap();
         let truth = BsplineGrid::new(5, w, h, vec![[0.6, -0.4]; 25]).unwrap();
         let target = warp_image(&img, &truth).unwrap().0.data;
         let mut g = BsplineGrid::<f64>::zeros(5, w, h).unwrap();
@@ -465,7 +627,10 @@ mod tests {
             if step == 0 {
                 first = last;
             }
-            let grad_out = Raster { data: resid.iter().map(|r| 2.0 * r).collect(), ..o.clone() };
+            let grad_out = Raster {
+                data: resid.iter().map(|r| 2.0 * r).collect(),
+                ..o.clone()
+            };
             let (_, gc) = warp_image_backward(&img, &g, &saved, &grad_out).unwrap();
             for (c, d) in g.control.iter_mut().zip(&gc) {
                 c[0] -= 0.8 * d[0];
@@ -474,23 +639,39 @@ mod tests {
         }
         let d = g.displacement();
         let centre = d[12 + w * 12];
-        assert!(last < 1e-3 * first, "loss {first} -> {last}, centre {centre:?}");
+        assert!(
+            last < 1e-3 * first,
+            "loss {first} -> {last}, centre {centre:?}"
+        );
         // Pixels whose samples clamp at the border barely constrain the
         // outermost control points, so only the interior is held to the truth.
-        assert!((centre[0] - 0.6).abs() < 0.01 && (centre[1] + 0.4).abs() < 0.01, "{centre:?}");
+        assert!(
+            (centre[0] - 0.6).abs() < 0.01 && (centre[1] + 0.4).abs() < 0.01,
+            "{centre:?}"
+        );
     }
 
     #[test]
     fn deterministic_across_thread_counts() {
         let g = random_grid(9, 7, 64, 48, 5.0);
         let mut rng = ChaCha8Rng::seed_from_u64(10);
-        let img = Raster::new(64, 48, 3, (0..64 * 48 * 3).map(|_| rng.random::<f64>()).collect()).unwrap();
+        let img = Raster::new(
+            64,
+            48,
+            3,
+            (0..64 * 48 * 3).map(|_| rng.random::<f64>()).collect(),
+        )
+        .unwrap();
         let run = |t| {
-            rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap().install(|| {
-                let (o, saved) = warp_image(&img, &g).unwrap();
-                let (gi, gc) = warp_image_backward(&img, &g, &saved, &o).unwrap();
-                (o.data, gi.data, gc, g.jacobian())
-            })
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let (o, saved) = warp_image(&img, &g).unwrap();
+                    let (gi, gc) = warp_image_backward(&img, &g, &saved, &o).unwrap();
+                    (o.data, gi.data, gc, g.jacobian())
+                })
         };
         assert_eq!(run(1), run(2));
     }

@@ -70,11 +70,23 @@ fn slice<'b>(data: &'b [u8], start: usize, len: usize, what: &str) -> Result<&'b
 }
 
 /// The bytes of a buffer view, checked against its buffer.
-fn view_bytes<'b>(view: &::gltf::buffer::View, buffers: &'b [Vec<u8>], what: &str) -> Result<&'b [u8]> {
+fn view_bytes<'b>(
+    view: &::gltf::buffer::View,
+    buffers: &'b [Vec<u8>],
+    what: &str,
+) -> Result<&'b [u8]> {
     let data = buffers.get(view.buffer().index()).ok_or_else(|| {
-        Error::format(format!("{what}: buffer {} is missing", view.buffer().index()))
+        Error::format(format!(
+            "{what}: buffer {} is missing",
+            view.buffer().index()
+        ))
     })?;
-    slice(data, view.offset(), view.length(), &format!("{what} (buffer view {})", view.index()))
+    slice(
+        data,
+        view.offset(),
+        view.length(),
+        &format!("{what} (buffer view {})", view.index()),
+    )
 }
 
 /// Decodes `count` elements of `ncomp` components each from `bytes` with the
@@ -120,7 +132,12 @@ fn decode_strided(
 /// only meets float matrices (inverse bind matrices), so it rejects the rest.
 fn check_layout(accessor: &Accessor, what: &str) -> Result<()> {
     let small = component_size(accessor.data_type()) < 4;
-    if small && matches!(accessor.dimensions(), Dimensions::Mat2 | Dimensions::Mat3 | Dimensions::Mat4) {
+    if small
+        && matches!(
+            accessor.dimensions(),
+            Dimensions::Mat2 | Dimensions::Mat3 | Dimensions::Mat4
+        )
+    {
         return Err(Error::format(format!(
             "{what}: matrices with {:?} components are not supported; store them as floats",
             accessor.data_type()
@@ -135,7 +152,11 @@ fn check_layout(accessor: &Accessor, what: &str) -> Result<()> {
 /// Contract: never reads out of bounds; returns [`Error::Format`] naming
 /// `what` for truncated data, bad strides, sparse indices out of range, or
 /// non-finite floats.
-pub(crate) fn read_f64(accessor: &Accessor, buffers: &[Vec<u8>], what: &str) -> Result<(Vec<f64>, usize)> {
+pub(crate) fn read_f64(
+    accessor: &Accessor,
+    buffers: &[Vec<u8>],
+    what: &str,
+) -> Result<(Vec<f64>, usize)> {
     let what = format!("{what} (accessor {})", accessor.index());
     check_layout(accessor, &what)?;
     let ncomp = component_count(accessor.dimensions());
@@ -146,13 +167,26 @@ pub(crate) fn read_f64(accessor: &Accessor, buffers: &[Vec<u8>], what: &str) -> 
         Some(view) => {
             let bytes = view_bytes(&view, buffers, &what)?;
             let stride = view.stride().unwrap_or(elem);
-            decode_strided(bytes, accessor.offset(), stride, count, ncomp, ty, accessor.normalized(), &what)?
+            decode_strided(
+                bytes,
+                accessor.offset(),
+                stride,
+                count,
+                ncomp,
+                ty,
+                accessor.normalized(),
+                &what,
+            )?
         }
         None => {
             let len = count
                 .checked_mul(ncomp)
                 .filter(|&n| n <= 1 << 28)
-                .ok_or_else(|| Error::format(format!("{what}: element count {count} is implausibly large")))?;
+                .ok_or_else(|| {
+                    Error::format(format!(
+                        "{what}: element count {count} is implausibly large"
+                    ))
+                })?;
             vec![0.0; len]
         }
     };
@@ -166,10 +200,28 @@ pub(crate) fn read_f64(accessor: &Accessor, buffers: &[Vec<u8>], what: &str) -> 
         };
         let ibytes = view_bytes(&indices.view(), buffers, &format!("{what} sparse indices"))?;
         let isize = component_size(index_ty);
-        let idx = decode_strided(ibytes, indices.offset(), isize, n, 1, index_ty, false, &what)?;
+        let idx = decode_strided(
+            ibytes,
+            indices.offset(),
+            isize,
+            n,
+            1,
+            index_ty,
+            false,
+            &what,
+        )?;
         let vals = sparse.values();
         let vbytes = view_bytes(&vals.view(), buffers, &format!("{what} sparse values"))?;
-        let sv = decode_strided(vbytes, vals.offset(), elem, n, ncomp, ty, accessor.normalized(), &what)?;
+        let sv = decode_strided(
+            vbytes,
+            vals.offset(),
+            elem,
+            n,
+            ncomp,
+            ty,
+            accessor.normalized(),
+            &what,
+        )?;
         for (k, &i) in idx.iter().enumerate() {
             let i = i as usize;
             if i >= count {
@@ -190,7 +242,12 @@ pub(crate) fn read_f64(accessor: &Accessor, buffers: &[Vec<u8>], what: &str) -> 
 }
 
 /// Like [`read_f64`] but as f32, and checks the element has `want` components.
-pub(crate) fn read_f32(accessor: &Accessor, buffers: &[Vec<u8>], want: &[usize], what: &str) -> Result<Vec<f32>> {
+pub(crate) fn read_f32(
+    accessor: &Accessor,
+    buffers: &[Vec<u8>],
+    want: &[usize],
+    what: &str,
+) -> Result<Vec<f32>> {
     let (values, ncomp) = read_f64(accessor, buffers, what)?;
     if !want.contains(&ncomp) {
         return Err(Error::format(format!(
@@ -202,8 +259,17 @@ pub(crate) fn read_f32(accessor: &Accessor, buffers: &[Vec<u8>], want: &[usize],
 }
 
 /// Reads an unsigned-integer accessor (indices, joints) with `want` components.
-pub(crate) fn read_u32(accessor: &Accessor, buffers: &[Vec<u8>], want: usize, what: &str) -> Result<Vec<u32>> {
-    if !matches!(accessor.data_type(), DataType::U8 | DataType::U16 | DataType::U32) || accessor.normalized() {
+pub(crate) fn read_u32(
+    accessor: &Accessor,
+    buffers: &[Vec<u8>],
+    want: usize,
+    what: &str,
+) -> Result<Vec<u32>> {
+    if !matches!(
+        accessor.data_type(),
+        DataType::U8 | DataType::U16 | DataType::U32
+    ) || accessor.normalized()
+    {
         return Err(Error::format(format!(
             "{what} (accessor {}) must hold unsigned integers, not {:?}",
             accessor.index(),

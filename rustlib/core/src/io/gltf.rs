@@ -52,7 +52,13 @@ use crate::error::{Error, Result};
 /// is truncated, out of range or non-finite.
 pub fn read_path(path: &Path) -> Result<Scene> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let base = path.parent().map(|p| if p.as_os_str().is_empty() { Path::new(".") } else { p });
+    let base = path.parent().map(|p| {
+        if p.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            p
+        }
+    });
     super::gltf_read::read(&bytes, base).map_err(|e| prefix(e, path))
 }
 
@@ -156,7 +162,10 @@ mod tests {
         let p = Vec3::new(0.3, -1.2, 2.5);
         assert_eq!(vec_to_gltf(vec_from_gltf(p)), p);
         assert_eq!(blender_from_gltf().transform_point3(p), vec_from_gltf(p));
-        assert!((blender_from_gltf().determinant() - 1.0).abs() < 1e-7, "a proper rotation");
+        assert!(
+            (blender_from_gltf().determinant() - 1.0).abs() < 1e-7,
+            "a proper rotation"
+        );
     }
 
     #[test]

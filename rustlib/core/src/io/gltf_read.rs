@@ -9,7 +9,9 @@ use glam::{Mat3, Mat4, Quat, Vec3};
 
 use super::accessor::{read_f32, read_u32};
 use super::gltf::{mat_from_gltf, quat_from_gltf, scale_axes_swap, vec_from_gltf};
-use super::scene::{Channel, Clip, MeshData, MorphTarget, PointSet, Scene, SkeletonData, SkinBinding, Trs};
+use super::scene::{
+    Channel, Clip, MeshData, MorphTarget, PointSet, Scene, SkeletonData, SkinBinding, Trs,
+};
 use crate::error::{Error, Result};
 
 fn gltf_error(e: ::gltf::Error) -> Error {
@@ -41,12 +43,17 @@ fn build_nodes(doc: &::gltf::Document) -> Result<Nodes> {
         let i = node.index();
         let m = Mat4::from_cols_array_2d(&node.transform().matrix());
         if !m.is_finite() {
-            return Err(Error::format(format!("node {i} has a NaN or infinite transform")));
+            return Err(Error::format(format!(
+                "node {i} has a NaN or infinite transform"
+            )));
         }
         local[i] = m;
         let (t, r, s) = node.transform().decomposed();
         local_trs[i] = (Vec3::from(t), Quat::from_array(r), Vec3::from(s));
-        names[i] = node.name().map(str::to_owned).unwrap_or_else(|| format!("node_{i}"));
+        names[i] = node
+            .name()
+            .map(str::to_owned)
+            .unwrap_or_else(|| format!("node_{i}"));
         for child in node.children() {
             let c = child.index();
             if parent[c].is_some() || c == i {
@@ -72,9 +79,16 @@ fn build_nodes(doc: &::gltf::Document) -> Result<Nodes> {
         }
     }
     if let Some(i) = done.iter().position(|d| !d) {
-        return Err(Error::format(format!("node {i} is part of a cycle in the node hierarchy")));
+        return Err(Error::format(format!(
+            "node {i} is part of a cycle in the node hierarchy"
+        )));
     }
-    Ok(Nodes { parent, world, local_trs, names })
+    Ok(Nodes {
+        parent,
+        world,
+        local_trs,
+        names,
+    })
 }
 
 /// Per-joint data of one Limber skeleton built from a glTF skin.
@@ -112,7 +126,11 @@ fn is_identity(m: &Mat4) -> bool {
     m.abs_diff_eq(Mat4::IDENTITY, 1e-6)
 }
 
-fn build_skeleton(skin: &::gltf::Skin, nodes: &Nodes, buffers: &[Vec<u8>]) -> Result<(SkelBuild, Vec<Mat4>)> {
+fn build_skeleton(
+    skin: &::gltf::Skin,
+    nodes: &Nodes,
+    buffers: &[Vec<u8>],
+) -> Result<(SkelBuild, Vec<Mat4>)> {
     let joints: Vec<usize> = skin.joints().map(|j| j.index()).collect();
     let what = format!("skin {}", skin.index());
     if joints.is_empty() {
@@ -120,7 +138,12 @@ fn build_skeleton(skin: &::gltf::Skin, nodes: &Nodes, buffers: &[Vec<u8>]) -> Re
     }
     let ibm_gltf: Vec<Mat4> = match skin.inverse_bind_matrices() {
         Some(acc) => {
-            let v = read_f32(&acc, buffers, &[16], &format!("{what} inverse bind matrices"))?;
+            let v = read_f32(
+                &acc,
+                buffers,
+                &[16],
+                &format!("{what} inverse bind matrices"),
+            )?;
             if v.len() < joints.len() * 16 {
                 return Err(Error::format(format!(
                     "{what}: {} inverse bind matrices for {} joints",
@@ -128,7 +151,10 @@ fn build_skeleton(skin: &::gltf::Skin, nodes: &Nodes, buffers: &[Vec<u8>]) -> Re
                     joints.len()
                 )));
             }
-            v.chunks_exact(16).take(joints.len()).map(Mat4::from_cols_slice).collect()
+            v.chunks_exact(16)
+                .take(joints.len())
+                .map(Mat4::from_cols_slice)
+                .collect()
         }
         None => vec![Mat4::IDENTITY; joints.len()],
     };
@@ -175,7 +201,10 @@ fn build_skeleton(skin: &::gltf::Skin, nodes: &Nodes, buffers: &[Vec<u8>]) -> Re
         new_from_old[old] = new;
     }
     let mut data = SkeletonData {
-        name: skin.name().map(str::to_owned).unwrap_or_else(|| format!("skin_{}", skin.index())),
+        name: skin
+            .name()
+            .map(str::to_owned)
+            .unwrap_or_else(|| format!("skin_{}", skin.index())),
         ..Default::default()
     };
     let mut offsets = Vec::with_capacity(order.len());
@@ -194,22 +223,40 @@ fn build_skeleton(skin: &::gltf::Skin, nodes: &Nodes, buffers: &[Vec<u8>]) -> Re
         };
         let rest_b = if is_identity(&offset) {
             offsets.push(None);
-            Trs { translation: vec_from_gltf(t), rotation: quat_from_gltf(r).normalize(), scale: scale_axes_swap(s) }
+            Trs {
+                translation: vec_from_gltf(t),
+                rotation: quat_from_gltf(r).normalize(),
+                scale: scale_axes_swap(s),
+            }
         } else {
             let (os, or, ot) = mat_from_gltf(offset).to_scale_rotation_translation();
             offsets.push(Some((ot, or.normalize(), os)));
             let (s2, r2, t2) = mat_from_gltf(offset * local).to_scale_rotation_translation();
-            Trs { translation: t2, rotation: r2.normalize(), scale: s2 }
+            Trs {
+                translation: t2,
+                rotation: r2.normalize(),
+                scale: s2,
+            }
         };
         data.joint_names.push(nodes.names[node].clone());
-        data.parents.push(joint_parent[old].map(|pk| new_from_old[pk]));
+        data.parents
+            .push(joint_parent[old].map(|pk| new_from_old[pk]));
         data.rest_local.push(rest_b);
         data.bind_from_world.push(mat_from_gltf(ibm_gltf[old]));
         ibm_new.push(ibm_gltf[old]);
         out_nodes.push(node);
     }
     unique_names(&mut data.joint_names);
-    Ok((SkelBuild { nodes: out_nodes, new_from_old, offsets, ibm_gltf: ibm_new, data }, ibm_gltf))
+    Ok((
+        SkelBuild {
+            nodes: out_nodes,
+            new_from_old,
+            offsets,
+            ibm_gltf: ibm_new,
+            data,
+        },
+        ibm_gltf,
+    ))
 }
 
 fn triangles_of(mode: Mode, idx: &[u32], what: &str) -> Result<Vec<[u32; 3]>> {
@@ -217,7 +264,10 @@ fn triangles_of(mode: Mode, idx: &[u32], what: &str) -> Result<Vec<[u32; 3]>> {
     match mode {
         Mode::Triangles => {
             if idx.len() % 3 != 0 {
-                return Err(Error::format(format!("{what}: {} indices is not a multiple of 3", idx.len())));
+                return Err(Error::format(format!(
+                    "{what}: {} indices is not a multiple of 3",
+                    idx.len()
+                )));
             }
             tris.extend(idx.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
         }
@@ -243,7 +293,6 @@ fn triangles_of(mode: Mode, idx: &[u32], what: &str) -> Result<Vec<[u32; 3]>> {
 
 /// What the node's mesh contributes before conversion.
 struct RawMesh {
-    node: usize,
     data: MeshData,
     /// Joints (old skin indices) per vertex when the primitive had JOINTS_0.
     skin_joints: Vec<[u32; 4]>,
@@ -258,7 +307,9 @@ fn colors_rgba(v: &[f32], ncomp: usize) -> Vec<[f32; 4]> {
     if ncomp == 3 {
         v.chunks_exact(3).map(|c| [c[0], c[1], c[2], 1.0]).collect()
     } else {
-        v.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect()
+        v.chunks_exact(4)
+            .map(|c| [c[0], c[1], c[2], c[3]])
+            .collect()
     }
 }
 
@@ -277,7 +328,10 @@ fn read_mesh(
         .or(node.name())
         .map(str::to_owned)
         .unwrap_or_else(|| format!("mesh_{}", mesh.index()));
-    let mut data = MeshData { name: mname.clone(), ..Default::default() };
+    let mut data = MeshData {
+        name: mname.clone(),
+        ..Default::default()
+    };
     let mut normals: Vec<Vec3> = Vec::new();
     let mut uvs: Vec<[f32; 2]> = Vec::new();
     let mut colors: Vec<[f32; 4]> = Vec::new();
@@ -293,7 +347,12 @@ fn read_mesh(
         let pos_acc = prim
             .get(&::gltf::Semantic::Positions)
             .ok_or_else(|| Error::format(format!("{what} has no POSITION attribute")))?;
-        let positions = to_vec3s(&read_f32(&pos_acc, buffers, &[3], &format!("{what} POSITION"))?);
+        let positions = to_vec3s(&read_f32(
+            &pos_acc,
+            buffers,
+            &[3],
+            &format!("{what} POSITION"),
+        )?);
         let n = positions.len();
         let color_of = |what2: &str| -> Result<Option<Vec<[f32; 4]>>> {
             match prim.get(&::gltf::Semantic::Colors(0)) {
@@ -305,7 +364,10 @@ fn read_mesh(
                         .map(|c| c.map(|x| x.clamp(0.0, 1.0)))
                         .collect();
                     if c.len() != n {
-                        return Err(Error::format(format!("{what2} has {} entries for {n} vertices", c.len())));
+                        return Err(Error::format(format!(
+                            "{what2} has {} entries for {n} vertices",
+                            c.len()
+                        )));
                     }
                     Ok(Some(c))
                 }
@@ -328,14 +390,18 @@ fn read_mesh(
             None => (0..n as u32).collect(),
         };
         if let Some(bad) = idx.iter().find(|&&i| i as usize >= n) {
-            return Err(Error::format(format!("{what}: index {bad} is past its {n} vertices")));
+            return Err(Error::format(format!(
+                "{what}: index {bad} is past its {n} vertices"
+            )));
         }
         for t in triangles_of(prim.mode(), &idx, &what)? {
             data.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
         }
         let check = |got: usize, attr: &str| -> Result<()> {
             if got != n {
-                return Err(Error::format(format!("{what}: {attr} has {got} entries for {n} vertices")));
+                return Err(Error::format(format!(
+                    "{what}: {attr} has {got} entries for {n} vertices"
+                )));
             }
             Ok(())
         };
@@ -365,7 +431,10 @@ fn read_mesh(
             }
             None => colors.resize(data.positions.len() + n, [1.0; 4]),
         }
-        match (prim.get(&::gltf::Semantic::Joints(0)), prim.get(&::gltf::Semantic::Weights(0))) {
+        match (
+            prim.get(&::gltf::Semantic::Joints(0)),
+            prim.get(&::gltf::Semantic::Weights(0)),
+        ) {
             (Some(ja), Some(wa)) => {
                 let j = read_u32(&ja, buffers, 4, &format!("{what} JOINTS_0"))?;
                 let w = read_f32(&wa, buffers, &[4], &format!("{what} WEIGHTS_0"))?;
@@ -400,7 +469,12 @@ fn read_mesh(
             let start = data.positions.len();
             deltas[k].resize(start, Vec3::ZERO);
             if let Some(acc) = target.positions() {
-                let v = to_vec3s(&read_f32(&acc, buffers, &[3], &format!("{what} morph target {k} POSITION"))?);
+                let v = to_vec3s(&read_f32(
+                    &acc,
+                    buffers,
+                    &[3],
+                    &format!("{what} morph target {k} POSITION"),
+                )?);
                 check(v.len(), "a morph target's POSITION")?;
                 deltas[k].extend(v);
             } else {
@@ -432,7 +506,10 @@ fn read_mesh(
     for (k, mut d) in deltas.into_iter().enumerate() {
         d.resize(nv, Vec3::ZERO);
         data.morph_targets.push(MorphTarget {
-            name: names.get(k).cloned().unwrap_or_else(|| format!("target_{k}")),
+            name: names
+                .get(k)
+                .cloned()
+                .unwrap_or_else(|| format!("target_{k}")),
             position_deltas: d,
         });
     }
@@ -444,10 +521,23 @@ fn read_mesh(
         .unwrap_or_default();
     data.morph_weights.resize(nt, 0.0);
     if data.morph_weights.iter().any(|w| !w.is_finite()) {
-        return Err(Error::format(format!("mesh '{mname}': default morph weights are not finite")));
+        return Err(Error::format(format!(
+            "mesh '{mname}': default morph weights are not finite"
+        )));
     }
-    let (skin_joints, skin_weights) = if any_skin { (joints, weights) } else { (Vec::new(), Vec::new()) };
-    Ok((Some(RawMesh { node: node.index(), data, skin_joints, skin_weights }), points))
+    let (skin_joints, skin_weights) = if any_skin {
+        (joints, weights)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    Ok((
+        Some(RawMesh {
+            data,
+            skin_joints,
+            skin_weights,
+        }),
+        points,
+    ))
 }
 
 /// Applies `m` (glTF space) to a raw mesh's geometry, then converts it to
@@ -462,7 +552,11 @@ fn convert_geometry(data: &mut MeshData, m: Mat4) {
         for nrm in ns.iter_mut() {
             let v = normal_matrix * *nrm;
             let len = v.length();
-            *nrm = vec_from_gltf(if len > 0.0 && len.is_finite() { v / len } else { *nrm });
+            *nrm = vec_from_gltf(if len > 0.0 && len.is_finite() {
+                v / len
+            } else {
+                *nrm
+            });
         }
     }
     for t in &mut data.morph_targets {
@@ -476,7 +570,11 @@ fn convert_geometry(data: &mut MeshData, m: Mat4) {
 /// old skin joint indices to Limber's order.
 fn skin_binding(raw: &RawMesh, skel: usize, build: &SkelBuild) -> Result<SkinBinding> {
     let count = build.new_from_old.len();
-    let mut binding = SkinBinding { skeleton: skel, joints: Vec::new(), weights: Vec::new() };
+    let mut binding = SkinBinding {
+        skeleton: skel,
+        joints: Vec::new(),
+        weights: Vec::new(),
+    };
     for (v, (js, ws)) in raw.skin_joints.iter().zip(&raw.skin_weights).enumerate() {
         let sum: f64 = ws.iter().map(|&w| w.max(0.0) as f64).sum();
         let mut jo = [0u16; 4];
@@ -502,11 +600,22 @@ fn skin_binding(raw: &RawMesh, skel: usize, build: &SkelBuild) -> Result<SkinBin
 }
 
 /// Samples a keyed track of `dim`-component values at `t`.
-fn sample(times: &[f32], values: &[f32], dim: usize, interp: Interpolation, rotation: bool, t: f32) -> Vec<f32> {
+fn sample(
+    times: &[f32],
+    values: &[f32],
+    dim: usize,
+    interp: Interpolation,
+    rotation: bool,
+    t: f32,
+) -> Vec<f32> {
     let n = times.len();
     // For CUBICSPLINE, key k's value sits at [3k+1] (in-tangent, value, out-tangent).
     let val = |k: usize| -> &[f32] {
-        let e = if interp == Interpolation::CubicSpline { 3 * k + 1 } else { k };
+        let e = if interp == Interpolation::CubicSpline {
+            3 * k + 1
+        } else {
+            k
+        };
         &values[e * dim..(e + 1) * dim]
     };
     if t <= times[0] || n == 1 {
@@ -527,7 +636,11 @@ fn sample(times: &[f32], values: &[f32], dim: usize, interp: Interpolation, rota
                 let b = Quat::from_slice(val(k + 1)).normalize();
                 a.slerp(b, s).normalize().to_array().to_vec()
             } else {
-                val(k).iter().zip(val(k + 1)).map(|(a, b)| a + (b - a) * s).collect()
+                val(k)
+                    .iter()
+                    .zip(val(k + 1))
+                    .map(|(a, b)| a + (b - a) * s)
+                    .collect()
             }
         }
         Interpolation::CubicSpline => {
@@ -540,7 +653,12 @@ fn sample(times: &[f32], values: &[f32], dim: usize, interp: Interpolation, rota
             let out_tan = &values[(3 * k + 2) * dim..(3 * k + 3) * dim];
             let in_tan = &values[(3 * (k + 1)) * dim..(3 * (k + 1) + 1) * dim];
             let mut r: Vec<f32> = (0..dim)
-                .map(|c| h00 * val(k)[c] + h10 * td * out_tan[c] + h01 * val(k + 1)[c] + h11 * td * in_tan[c])
+                .map(|c| {
+                    h00 * val(k)[c]
+                        + h10 * td * out_tan[c]
+                        + h01 * val(k + 1)[c]
+                        + h11 * td * in_tan[c]
+                })
                 .collect();
             if rotation {
                 let q = Quat::from_slice(&r).normalize();
@@ -560,11 +678,21 @@ struct Track {
     interp: Interpolation,
 }
 
-fn read_track(ch: &::gltf::animation::Channel, buffers: &[Vec<u8>], what: &str, morph_counts: &HashMap<usize, usize>) -> Result<Option<Track>> {
+fn read_track(
+    ch: &::gltf::animation::Channel,
+    buffers: &[Vec<u8>],
+    what: &str,
+    morph_counts: &HashMap<usize, usize>,
+) -> Result<Option<Track>> {
     let node = ch.target().node().index();
     let property = ch.target().property();
     let sampler = ch.sampler();
-    let times = read_f32(&sampler.input(), buffers, &[1], &format!("{what} key times"))?;
+    let times = read_f32(
+        &sampler.input(),
+        buffers,
+        &[1],
+        &format!("{what} key times"),
+    )?;
     if times.is_empty() {
         return Err(Error::format(format!("{what} has no key times")));
     }
@@ -579,9 +707,18 @@ fn read_track(ch: &::gltf::animation::Channel, buffers: &[Vec<u8>], what: &str, 
             _ => return Ok(None),
         },
     };
-    let values = read_f32(&sampler.output(), buffers, &[1, 3, 4], &format!("{what} values"))?;
+    let values = read_f32(
+        &sampler.output(),
+        buffers,
+        &[1, 3, 4],
+        &format!("{what} values"),
+    )?;
     let interp = sampler.interpolation();
-    let per_key = if interp == Interpolation::CubicSpline { 3 } else { 1 };
+    let per_key = if interp == Interpolation::CubicSpline {
+        3
+    } else {
+        1
+    };
     if values.len() < times.len() * per_key * dim {
         return Err(Error::format(format!(
             "{what}: {} values for {} keys of {dim} components ({interp:?})",
@@ -589,16 +726,77 @@ fn read_track(ch: &::gltf::animation::Channel, buffers: &[Vec<u8>], what: &str, 
             times.len()
         )));
     }
-    Ok(Some(Track { node, property, times, values, dim, interp }))
+    Ok(Some(Track {
+        node,
+        property,
+        times,
+        values,
+        dim,
+        interp,
+    }))
 }
 
+/// Counts panics of the third-party parser turned into errors; the fuzz test
+/// checks it stays zero, so every known failure mode is handled explicitly.
+#[cfg(test)]
+pub(crate) static PANICS_CAUGHT: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(0);
+
 /// Parses a glTF or GLB document and converts it to a Blender-space scene.
+///
+/// Backstop: the `gltf` crate unwraps some of its own parse results, so a
+/// hostile file the checks here do not anticipate could still panic inside
+/// it. Such a panic is caught and returned as an [`Error::Format`] rather
+/// than crossing into the CLI or Python.
 pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
-    if bytes.is_empty() {
-        return Err(Error::format("empty file: expected glTF 2.0 (.glb or .gltf)"));
+    match std::panic::catch_unwind(|| read_unguarded(bytes, base)) {
+        Ok(result) => result,
+        Err(_) => {
+            #[cfg(test)]
+            PANICS_CAUGHT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            Err(Error::format(
+                "malformed glTF: the parser rejected inconsistent data in the file",
+            ))
+        }
     }
-    let gltf = ::gltf::Gltf::from_slice(bytes).map_err(gltf_error)?;
-    let ::gltf::Gltf { document: doc, blob } = gltf;
+}
+
+fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
+    if bytes.is_empty() {
+        return Err(Error::format(
+            "empty file: expected glTF 2.0 (.glb or .gltf)",
+        ));
+    }
+    let gltf = ::gltf::Gltf::from_slice_without_validation(bytes).map_err(gltf_error)?;
+    let ::gltf::Gltf { document, blob } = gltf;
+    let root = document.into_json();
+    // gltf-json's validator indexes `accessors` with a primitive's POSITION
+    // index unchecked (a panic on corrupt files), so check that first.
+    for (mi, mesh) in root.meshes.iter().enumerate() {
+        for (pi, prim) in mesh.primitives.iter().enumerate() {
+            for (semantic, index) in &prim.attributes {
+                if index.value() >= root.accessors.len() {
+                    return Err(Error::format(format!(
+                        "not a valid glTF 2.0 file: mesh {mi} primitive {pi} attribute {semantic:?} references accessor {} but there are {}",
+                        index.value(),
+                        root.accessors.len()
+                    )));
+                }
+            }
+        }
+    }
+    // Its validator also lets an unknown animation path through, on which
+    // `Target::property` would panic.
+    for (ai, anim) in root.animations.iter().enumerate() {
+        for (ci, ch) in anim.channels.iter().enumerate() {
+            if matches!(ch.target.path, ::gltf::json::validation::Checked::Invalid) {
+                return Err(Error::format(format!(
+                    "not a valid glTF 2.0 file: animation {ai} channel {ci} targets an unknown property path"
+                )));
+            }
+        }
+    }
+    let doc = ::gltf::Document::from_json(root).map_err(gltf_error)?;
     let buffers: Vec<Vec<u8>> = ::gltf::import_buffers(&doc, base, blob)
         .map_err(gltf_error)?
         .into_iter()
@@ -612,7 +810,10 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
     let mut skel_of_skin: Vec<usize> = Vec::new();
     for skin in doc.skins() {
         let (build, ibm) = build_skeleton(&skin, &nodes, &buffers)?;
-        let key = (skin.joints().map(|j| j.index()).collect::<Vec<_>>(), ibm.iter().map(|m| m.to_cols_array()).collect());
+        let key = (
+            skin.joints().map(|j| j.index()).collect::<Vec<_>>(),
+            ibm.iter().map(|m| m.to_cols_array()).collect(),
+        );
         match skel_keys.iter().position(|k| *k == key) {
             Some(s) => skel_of_skin.push(s),
             None => {
@@ -672,7 +873,9 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
                 // Rigid part under joint j: p' = ibm^-1 * world_joint^-1 * world_mesh * p
                 // makes world_joint * ibm * p' reproduce the node hierarchy.
                 let ibm = skel_builds[s].ibm_gltf[j];
-                let m = ibm.inverse() * nodes.world[skel_builds[s].nodes[j]].inverse() * nodes.world[ni];
+                let m = ibm.inverse()
+                    * nodes.world[skel_builds[s].nodes[j]].inverse()
+                    * nodes.world[ni];
                 convert_geometry(&mut raw.data, m);
                 let nv = raw.data.positions.len();
                 raw.data.skin = Some(SkinBinding {
@@ -703,22 +906,32 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         }
         scene.point_sets.push(PointSet {
             name: nodes.names[node].clone(),
-            positions: positions.into_iter().map(|q| vec_from_gltf(world.transform_point3(q))).collect(),
+            positions: positions
+                .into_iter()
+                .map(|q| vec_from_gltf(world.transform_point3(q)))
+                .collect(),
             colors,
             parent_mesh,
         });
     }
 
     // Animations -> clips.
-    let morph_counts: HashMap<usize, usize> =
-        mesh_of_node.iter().map(|(&n, &m)| (n, scene.meshes[m].morph_targets.len())).collect();
+    let morph_counts: HashMap<usize, usize> = mesh_of_node
+        .iter()
+        .map(|(&n, &m)| (n, scene.meshes[m].morph_targets.len()))
+        .collect();
     let mut groups: Vec<(String, Vec<Track>)> = Vec::new();
     let mut last_unnamed = false;
     for anim in doc.animations() {
         let what = format!("animation {}", anim.index());
         let mut tracks = Vec::new();
         for ch in anim.channels() {
-            if let Some(t) = read_track(&ch, &buffers, &format!("{what} channel {}", ch.index()), &morph_counts)? {
+            if let Some(t) = read_track(
+                &ch,
+                &buffers,
+                &format!("{what} channel {}", ch.index()),
+                &morph_counts,
+            )? {
                 tracks.push(t);
             }
         }
@@ -726,7 +939,10 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         let merge = !named
             && last_unnamed
             && groups.last().is_some_and(|(_, g)| {
-                tracks.iter().all(|t| !g.iter().any(|u| u.node == t.node && u.property == t.property))
+                tracks.iter().all(|t| {
+                    !g.iter()
+                        .any(|u| u.node == t.node && u.property == t.property)
+                })
             });
         match groups.last_mut() {
             Some((_, g)) if merge => g.extend(tracks),
@@ -739,25 +955,46 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
     for (name, tracks) in groups {
         let name = if name.is_empty() {
             unnamed_seen += 1;
-            if unnamed_total == 1 { "Animation".to_owned() } else { format!("Animation_{unnamed_seen}") }
+            if unnamed_total == 1 {
+                "Animation".to_owned()
+            } else {
+                format!("Animation_{unnamed_seen}")
+            }
         } else {
             name
         };
-        let mut times: Vec<f32> = tracks.iter().flat_map(|t| t.times.iter().copied()).collect();
+        let mut times: Vec<f32> = tracks
+            .iter()
+            .flat_map(|t| t.times.iter().copied())
+            .collect();
         times.sort_by(f32::total_cmp);
         times.dedup_by(|a, b| (*a - *b).abs() <= 1e-6);
-        let mut clip = Clip { name, times, channels: Vec::new() };
+        let mut clip = Clip {
+            name,
+            times,
+            channels: Vec::new(),
+        };
         for t in &tracks {
             let rotation = t.property == Property::Rotation;
-            let samples: Vec<Vec<f32>> =
-                clip.times.iter().map(|&x| sample(&t.times, &t.values, t.dim, t.interp, rotation, x)).collect();
+            let samples: Vec<Vec<f32>> = clip
+                .times
+                .iter()
+                .map(|&x| sample(&t.times, &t.values, t.dim, t.interp, rotation, x))
+                .collect();
             if t.property == Property::MorphTargetWeights {
                 if let Some(&m) = mesh_of_node.get(&t.node) {
-                    clip.channels.push(Channel::MorphWeights { mesh: m, values: samples });
+                    clip.channels.push(Channel::MorphWeights {
+                        mesh: m,
+                        values: samples,
+                    });
                 }
                 continue;
             }
-            for &(s, j) in joint_of_node.get(&t.node).map(|v| v.as_slice()).unwrap_or(&[]) {
+            for &(s, j) in joint_of_node
+                .get(&t.node)
+                .map(|v| v.as_slice())
+                .unwrap_or(&[])
+            {
                 let off = skel_builds[s].offsets[j];
                 let ch = match t.property {
                     Property::Translation => Channel::Translation {
@@ -816,4 +1053,16 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         .validate()
         .map_err(|e| Error::format(format!("the file's content is inconsistent: {e}")))?;
     Ok(scene)
+}
+
+/// Test access to the track sampler (non-rotation tracks).
+#[cfg(test)]
+pub(crate) fn sample_for_test(
+    times: &[f32],
+    values: &[f32],
+    dim: usize,
+    interp: Interpolation,
+    t: f32,
+) -> Vec<f32> {
+    sample(times, values, dim, interp, false, t)
 }

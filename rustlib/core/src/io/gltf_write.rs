@@ -41,7 +41,14 @@ impl Builder {
 
     /// A float accessor of `ty` ("SCALAR", "VEC3", ...) over `data`
     /// (`ncomp` floats per element), with exact min/max when asked.
-    fn floats(&mut self, data: &[f32], ty: &str, ncomp: usize, target: Option<u32>, min_max: bool) -> usize {
+    fn floats(
+        &mut self,
+        data: &[f32],
+        ty: &str,
+        ncomp: usize,
+        target: Option<u32>,
+        min_max: bool,
+    ) -> usize {
         let bytes: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
         let view = self.view(&bytes, target);
         let mut acc = json!({
@@ -64,7 +71,11 @@ impl Builder {
     }
 
     fn indices(&mut self, tris: &[[u32; 3]]) -> usize {
-        let bytes: Vec<u8> = tris.iter().flatten().flat_map(|x| x.to_le_bytes()).collect();
+        let bytes: Vec<u8> = tris
+            .iter()
+            .flatten()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
         let view = self.view(&bytes, Some(ELEMENT_ARRAY_BUFFER));
         self.accessors.push(json!({
             "bufferView": view, "componentType": UNSIGNED_INT, "count": tris.len() * 3, "type": "SCALAR"
@@ -74,9 +85,19 @@ impl Builder {
 
     fn joints(&mut self, joints: &[[u16; 4]], joint_count: usize) -> usize {
         let (bytes, ty): (Vec<u8>, u32) = if joint_count <= 256 {
-            (joints.iter().flatten().map(|&j| j as u8).collect(), UNSIGNED_BYTE)
+            (
+                joints.iter().flatten().map(|&j| j as u8).collect(),
+                UNSIGNED_BYTE,
+            )
         } else {
-            (joints.iter().flatten().flat_map(|j| j.to_le_bytes()).collect(), UNSIGNED_SHORT)
+            (
+                joints
+                    .iter()
+                    .flatten()
+                    .flat_map(|j| j.to_le_bytes())
+                    .collect(),
+                UNSIGNED_SHORT,
+            )
         };
         let view = self.view(&bytes, Some(ARRAY_BUFFER));
         self.accessors.push(json!({
@@ -110,7 +131,9 @@ fn clean_influences(js: [u16; 4], ws: [f32; 4]) -> ([u16; 4], [f32; 4]) {
         jo[k] = *j;
         wo[k] = (*w / sum) as f32;
     }
-    let big = (0..merged.len()).max_by(|&a, &b| wo[a].total_cmp(&wo[b])).unwrap_or(0);
+    let big = (0..merged.len())
+        .max_by(|&a, &b| wo[a].total_cmp(&wo[b]))
+        .unwrap_or(0);
     let rest: f32 = (0..4).filter(|&k| k != big).map(|k| wo[k]).sum();
     wo[big] = 1.0 - rest;
     (jo, wo)
@@ -121,7 +144,10 @@ fn clean_influences(js: [u16; 4], ws: [f32; 4]) -> ([u16; 4], [f32; 4]) {
 fn trs_fields(m: Mat4) -> Option<Map<String, Value>> {
     let (s, r, t) = m.to_scale_rotation_translation();
     let back = Mat4::from_scale_rotation_translation(s, r, t);
-    if !back.abs_diff_eq(m, 1e-5 * (1.0 + m.abs().to_cols_array().iter().fold(0f32, |a, &b| a.max(b)))) {
+    if !back.abs_diff_eq(
+        m,
+        1e-5 * (1.0 + m.abs().to_cols_array().iter().fold(0f32, |a, &b| a.max(b))),
+    ) {
         return None;
     }
     let mut f = Map::new();
@@ -159,7 +185,10 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
                 "rotation": quat_to_gltf(t.rotation).normalize().to_array(),
                 "scale": scale_axes_swap(t.scale).to_array(),
             });
-            let children: Vec<usize> = (0..n).filter(|&c| s.parents[c] == Some(j)).map(|c| first + c).collect();
+            let children: Vec<usize> = (0..n)
+                .filter(|&c| s.parents[c] == Some(j))
+                .map(|c| first + c)
+                .collect();
             if !children.is_empty() {
                 node["children"] = json!(children);
             }
@@ -167,7 +196,10 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
         }
         // The validator requires a skin's joints to share one root node.
         let skeleton_root = if root_count > 1 {
-            let joint_roots: Vec<usize> = (0..n).filter(|&j| s.parents[j].is_none()).map(|j| first + j).collect();
+            let joint_roots: Vec<usize> = (0..n)
+                .filter(|&j| s.parents[j].is_none())
+                .map(|j| first + j)
+                .collect();
             nodes.push(json!({"name": s.name, "children": joint_roots}));
             nodes.len() - 1
         } else {
@@ -175,7 +207,20 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
             first + r
         };
         roots.push(skeleton_root);
-        let ibm: Vec<f32> = s.bind_from_world.iter().flat_map(|m| mat_to_gltf(*m).to_cols_array()).collect();
+        // glTF requires inverse bind matrices to be exactly affine; inverting
+        // in f32 leaves ~1e-7 residue in the last row, so snap it.
+        let ibm: Vec<f32> = s
+            .bind_from_world
+            .iter()
+            .flat_map(|m| {
+                let mut a = mat_to_gltf(*m).to_cols_array();
+                a[3] = 0.0;
+                a[7] = 0.0;
+                a[11] = 0.0;
+                a[15] = 1.0;
+                a
+            })
+            .collect();
         let ibm_acc = b.floats(&ibm, "MAT4", 16, None, false);
         skins.push(json!({
             "name": s.name, "joints": ids.clone(), "inverseBindMatrices": ibm_acc, "skeleton": skeleton_root
@@ -189,16 +234,27 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
     let mut mesh_node_world: Vec<Mat4> = Vec::new();
     for m in &scene.meshes {
         let skinned = m.skin.is_some();
-        let fields = if skinned { None } else { trs_fields(m.world_from_mesh) };
+        let fields = if skinned {
+            None
+        } else {
+            trs_fields(mat_to_gltf(m.world_from_mesh))
+        };
         let (bake, node_world) = match &fields {
             Some(_) => (Mat4::IDENTITY, m.world_from_mesh),
             None => (m.world_from_mesh, Mat4::IDENTITY),
         };
         let linear = Mat3::from_mat4(bake);
         let normal_matrix = linear.inverse().transpose();
-        let positions = vec3s(m.positions.iter().map(|p| vec_to_gltf(bake.transform_point3(*p))));
+        let positions = vec3s(
+            m.positions
+                .iter()
+                .map(|p| vec_to_gltf(bake.transform_point3(*p))),
+        );
         let mut attributes = Map::new();
-        attributes.insert("POSITION".into(), json!(b.floats(&positions, "VEC3", 3, Some(ARRAY_BUFFER), true)));
+        attributes.insert(
+            "POSITION".into(),
+            json!(b.floats(&positions, "VEC3", 3, Some(ARRAY_BUFFER), true)),
+        );
         if let Some(ns) = &m.normals {
             let mut out = Vec::with_capacity(ns.len() * 3);
             for (i, nrm) in ns.iter().enumerate() {
@@ -211,25 +267,42 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
                 }
                 out.extend(v.to_array());
             }
-            attributes.insert("NORMAL".into(), json!(b.floats(&out, "VEC3", 3, Some(ARRAY_BUFFER), false)));
+            attributes.insert(
+                "NORMAL".into(),
+                json!(b.floats(&out, "VEC3", 3, Some(ARRAY_BUFFER), false)),
+            );
         }
         if let Some(uvs) = &m.uvs {
             let flat: Vec<f32> = uvs.iter().flatten().copied().collect();
-            attributes.insert("TEXCOORD_0".into(), json!(b.floats(&flat, "VEC2", 2, Some(ARRAY_BUFFER), false)));
+            attributes.insert(
+                "TEXCOORD_0".into(),
+                json!(b.floats(&flat, "VEC2", 2, Some(ARRAY_BUFFER), false)),
+            );
         }
         if let Some(colors) = &m.colors {
             let flat: Vec<f32> = colors.iter().flatten().copied().collect();
-            attributes.insert("COLOR_0".into(), json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)));
+            attributes.insert(
+                "COLOR_0".into(),
+                json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)),
+            );
         }
         if let Some(skin) = &m.skin {
-            let (js, ws): (Vec<[u16; 4]>, Vec<[f32; 4]>) =
-                skin.joints.iter().zip(&skin.weights).map(|(j, w)| clean_influences(*j, *w)).unzip();
+            let (js, ws): (Vec<[u16; 4]>, Vec<[f32; 4]>) = skin
+                .joints
+                .iter()
+                .zip(&skin.weights)
+                .map(|(j, w)| clean_influences(*j, *w))
+                .unzip();
             let count = scene.skeletons[skin.skeleton].joint_names.len();
             attributes.insert("JOINTS_0".into(), json!(b.joints(&js, count)));
             let flat: Vec<f32> = ws.iter().flatten().copied().collect();
-            attributes.insert("WEIGHTS_0".into(), json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)));
+            attributes.insert(
+                "WEIGHTS_0".into(),
+                json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)),
+            );
         }
-        let mut prim = json!({"attributes": attributes, "indices": b.indices(&m.triangles), "mode": 4});
+        let mut prim =
+            json!({"attributes": attributes, "indices": b.indices(&m.triangles), "mode": 4});
         if !m.morph_targets.is_empty() {
             let targets: Vec<Value> = m
                 .morph_targets
@@ -271,12 +344,22 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
             None => (None, Mat4::IDENTITY),
         };
         let local_from_world = world.inverse();
-        let positions = vec3s(p.positions.iter().map(|q| vec_to_gltf(local_from_world.transform_point3(*q))));
+        let positions = vec3s(
+            p.positions
+                .iter()
+                .map(|q| vec_to_gltf(local_from_world.transform_point3(*q))),
+        );
         let mut attributes = Map::new();
-        attributes.insert("POSITION".into(), json!(b.floats(&positions, "VEC3", 3, Some(ARRAY_BUFFER), true)));
+        attributes.insert(
+            "POSITION".into(),
+            json!(b.floats(&positions, "VEC3", 3, Some(ARRAY_BUFFER), true)),
+        );
         if let Some(colors) = &p.colors {
             let flat: Vec<f32> = colors.iter().flatten().copied().collect();
-            attributes.insert("COLOR_0".into(), json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)));
+            attributes.insert(
+                "COLOR_0".into(),
+                json!(b.floats(&flat, "VEC4", 4, Some(ARRAY_BUFFER), false)),
+            );
         }
         meshes.push(json!({"name": p.name, "primitives": [{"attributes": attributes, "mode": 0}]}));
         nodes.push(json!({"name": p.name, "mesh": meshes.len() - 1}));
@@ -301,25 +384,58 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
         let mut channels = Vec::new();
         for ch in &c.channels {
             let (node, path, output) = match ch {
-                Channel::Translation { skeleton, joint, values } => {
+                Channel::Translation {
+                    skeleton,
+                    joint,
+                    values,
+                } => {
                     let d = vec3s(values.iter().map(|v| vec_to_gltf(*v)));
-                    (joint_nodes[*skeleton][*joint], "translation", b.floats(&d, "VEC3", 3, None, false))
+                    (
+                        joint_nodes[*skeleton][*joint],
+                        "translation",
+                        b.floats(&d, "VEC3", 3, None, false),
+                    )
                 }
-                Channel::Rotation { skeleton, joint, values } => {
-                    let d: Vec<f32> = values.iter().flat_map(|q| quat_to_gltf(q.normalize()).to_array()).collect();
-                    (joint_nodes[*skeleton][*joint], "rotation", b.floats(&d, "VEC4", 4, None, false))
+                Channel::Rotation {
+                    skeleton,
+                    joint,
+                    values,
+                } => {
+                    let d: Vec<f32> = values
+                        .iter()
+                        .flat_map(|q| quat_to_gltf(q.normalize()).to_array())
+                        .collect();
+                    (
+                        joint_nodes[*skeleton][*joint],
+                        "rotation",
+                        b.floats(&d, "VEC4", 4, None, false),
+                    )
                 }
-                Channel::Scale { skeleton, joint, values } => {
+                Channel::Scale {
+                    skeleton,
+                    joint,
+                    values,
+                } => {
                     let d = vec3s(values.iter().map(|v| scale_axes_swap(*v)));
-                    (joint_nodes[*skeleton][*joint], "scale", b.floats(&d, "VEC3", 3, None, false))
+                    (
+                        joint_nodes[*skeleton][*joint],
+                        "scale",
+                        b.floats(&d, "VEC3", 3, None, false),
+                    )
                 }
                 Channel::MorphWeights { mesh, values } => {
                     let d: Vec<f32> = values.iter().flatten().copied().collect();
-                    (mesh_nodes[*mesh], "weights", b.floats(&d, "SCALAR", 1, None, false))
+                    (
+                        mesh_nodes[*mesh],
+                        "weights",
+                        b.floats(&d, "SCALAR", 1, None, false),
+                    )
                 }
             };
             samplers.push(json!({"input": input, "output": output, "interpolation": "LINEAR"}));
-            channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}));
+            channels.push(
+                json!({"sampler": samplers.len() - 1, "target": {"node": node, "path": path}}),
+            );
         }
         if channels.is_empty() {
             continue;
@@ -360,13 +476,17 @@ fn build(scene: &Scene) -> Result<(Value, Vec<u8>)> {
 /// padded with zeros (glTF 2.0 section 4.4).
 pub(crate) fn to_glb(scene: &Scene) -> Result<Vec<u8>> {
     let (json, bin) = build(scene)?;
-    let mut text = serde_json::to_vec(&json).map_err(|e| Error::input(format!("cannot encode glTF JSON: {e}")))?;
+    let mut text = serde_json::to_vec(&json)
+        .map_err(|e| Error::input(format!("cannot encode glTF JSON: {e}")))?;
     while text.len() % 4 != 0 {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };
-    let total32 = u32::try_from(total)
-        .map_err(|_| Error::input(format!("the scene needs {total} bytes, over GLB's 4 GiB limit; split it")))?;
+    let total32 = u32::try_from(total).map_err(|_| {
+        Error::input(format!(
+            "the scene needs {total} bytes, over GLB's 4 GiB limit; split it"
+        ))
+    })?;
     let mut out = Vec::with_capacity(total);
     out.extend_from_slice(b"glTF");
     out.extend_from_slice(&2u32.to_le_bytes());
@@ -387,7 +507,11 @@ fn base64(data: &[u8]) -> String {
     const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
     for chunk in data.chunks(3) {
-        let b = [chunk[0], *chunk.get(1).unwrap_or(&0), *chunk.get(2).unwrap_or(&0)];
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
         let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
         for k in 0..4 {
             if k <= chunk.len() {
@@ -409,7 +533,8 @@ pub(crate) fn to_gltf_json(scene: &Scene) -> Result<Vec<u8>> {
             "uri": format!("data:application/octet-stream;base64,{}", base64(&bin)),
         }]);
     }
-    serde_json::to_vec_pretty(&json).map_err(|e| Error::input(format!("cannot encode glTF JSON: {e}")))
+    serde_json::to_vec_pretty(&json)
+        .map_err(|e| Error::input(format!("cannot encode glTF JSON: {e}")))
 }
 
 #[cfg(test)]

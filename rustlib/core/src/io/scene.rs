@@ -79,7 +79,11 @@ pub struct Trs {
 
 impl Default for Trs {
     fn default() -> Self {
-        Self { translation: Vec3::ZERO, rotation: Quat::IDENTITY, scale: Vec3::ONE }
+        Self {
+            translation: Vec3::ZERO,
+            rotation: Quat::IDENTITY,
+            scale: Vec3::ONE,
+        }
     }
 }
 
@@ -102,9 +106,21 @@ pub struct Clip {
 /// What one channel animates, and its values at each of the clip's times.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Channel {
-    Translation { skeleton: usize, joint: usize, values: Vec<Vec3> },
-    Rotation { skeleton: usize, joint: usize, values: Vec<Quat> },
-    Scale { skeleton: usize, joint: usize, values: Vec<Vec3> },
+    Translation {
+        skeleton: usize,
+        joint: usize,
+        values: Vec<Vec3>,
+    },
+    Rotation {
+        skeleton: usize,
+        joint: usize,
+        values: Vec<Quat>,
+    },
+    Scale {
+        skeleton: usize,
+        joint: usize,
+        values: Vec<Vec3>,
+    },
     /// Morph weights of a mesh: `values[k]` has one weight per target.
     MorphWeights { mesh: usize, values: Vec<Vec<f32>> },
 }
@@ -128,13 +144,18 @@ fn finite3(v: &Vec3) -> bool {
 
 fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
     if got != want {
-        return Err(Error::input(format!("{what} has {got} entries but the mesh has {want} vertices; give one per vertex")));
+        return Err(Error::input(format!(
+            "{what} has {got} entries but the mesh has {want} vertices; give one per vertex"
+        )));
     }
     Ok(())
 }
 
 fn check_colors(what: &str, colors: &[[f32; 4]]) -> Result<()> {
-    if let Some(i) = colors.iter().position(|c| c.iter().any(|x| !(0.0..=1.0).contains(x))) {
+    if let Some(i) = colors
+        .iter()
+        .position(|c| c.iter().any(|x| !(0.0..=1.0).contains(x)))
+    {
         return Err(Error::input(format!(
             "{what}: colour {i} is {:?}; linear RGBA components must lie in [0, 1] (and not be NaN)",
             colors[i]
@@ -184,14 +205,29 @@ impl Scene {
                 }
             }
             for (j, t) in s.rest_local.iter().enumerate() {
-                if !t.translation.is_finite() || !t.rotation.is_finite() || !t.scale.is_finite() || t.rotation.length() < 1e-6 {
+                if !t.translation.is_finite()
+                    || !t.rotation.is_finite()
+                    || !t.scale.is_finite()
+                    || t.rotation.length() < 1e-6
+                {
                     return Err(Error::input(format!(
                         "{what}: rest transform of joint {j} is not finite or has a zero rotation"
                     )));
                 }
             }
             if let Some(j) = s.bind_from_world.iter().position(|m| !m.is_finite()) {
-                return Err(Error::input(format!("{what}: inverse bind matrix {j} is not finite")));
+                return Err(Error::input(format!(
+                    "{what}: inverse bind matrix {j} is not finite"
+                )));
+            }
+            if let Some(j) = s.bind_from_world.iter().position(|m| {
+                let r = m.row(3);
+                r.x.abs() > 1e-4 || r.y.abs() > 1e-4 || r.z.abs() > 1e-4 || (r.w - 1.0).abs() > 1e-4
+            }) {
+                return Err(Error::input(format!(
+                    "{what}: inverse bind matrix {j} is not affine (last row {}); give a rigid or affine bind_from_world",
+                    s.bind_from_world[j].row(3)
+                )));
             }
         }
         for (mi, m) in self.meshes.iter().enumerate() {
@@ -201,29 +237,47 @@ impl Scene {
                 return Err(Error::input(format!("{what} has no vertices")));
             }
             if m.triangles.is_empty() {
-                return Err(Error::input(format!("{what} has no triangles; store loose points as a PointSet")));
+                return Err(Error::input(format!(
+                    "{what} has no triangles; store loose points as a PointSet"
+                )));
             }
             if let Some(i) = m.positions.iter().position(|p| !finite3(p)) {
-                return Err(Error::input(format!("{what}: position {i} is NaN or infinite")));
+                return Err(Error::input(format!(
+                    "{what}: position {i} is NaN or infinite"
+                )));
             }
-            if let Some(t) = m.triangles.iter().position(|t| t.iter().any(|&v| v as usize >= n)) {
+            if let Some(t) = m
+                .triangles
+                .iter()
+                .position(|t| t.iter().any(|&v| v as usize >= n))
+            {
                 return Err(Error::input(format!(
                     "{what}: triangle {t} {:?} indexes past the {n} vertices",
                     m.triangles[t]
                 )));
             }
             if !m.world_from_mesh.is_finite() {
-                return Err(Error::input(format!("{what}: world_from_mesh is not finite")));
+                return Err(Error::input(format!(
+                    "{what}: world_from_mesh is not finite"
+                )));
             }
             if let Some(normals) = &m.normals {
                 check_len(&format!("{what} normals"), normals.len(), n)?;
-                if let Some(i) = normals.iter().position(|v| !finite3(v) || v.length_squared() < 1e-20) {
-                    return Err(Error::input(format!("{what}: normal {i} is zero, NaN or infinite")));
+                if let Some(i) = normals
+                    .iter()
+                    .position(|v| !finite3(v) || v.length_squared() < 1e-20)
+                {
+                    return Err(Error::input(format!(
+                        "{what}: normal {i} is zero, NaN or infinite"
+                    )));
                 }
             }
             if let Some(uvs) = &m.uvs {
                 check_len(&format!("{what} uvs"), uvs.len(), n)?;
-                if let Some(i) = uvs.iter().position(|v| !v[0].is_finite() || !v[1].is_finite()) {
+                if let Some(i) = uvs
+                    .iter()
+                    .position(|v| !v[0].is_finite() || !v[1].is_finite())
+                {
                     return Err(Error::input(format!("{what}: uv {i} is NaN or infinite")));
                 }
             }
@@ -232,9 +286,15 @@ impl Scene {
                 check_colors(&what, colors)?;
             }
             for (ti, t) in m.morph_targets.iter().enumerate() {
-                check_len(&format!("{what} morph target {ti} ('{}')", t.name), t.position_deltas.len(), n)?;
+                check_len(
+                    &format!("{what} morph target {ti} ('{}')", t.name),
+                    t.position_deltas.len(),
+                    n,
+                )?;
                 if let Some(i) = t.position_deltas.iter().position(|v| !finite3(v)) {
-                    return Err(Error::input(format!("{what}: morph target {ti} delta {i} is NaN or infinite")));
+                    return Err(Error::input(format!(
+                        "{what}: morph target {ti} delta {i} is NaN or infinite"
+                    )));
                 }
             }
             if !m.morph_weights.is_empty() && m.morph_weights.len() != m.morph_targets.len() {
@@ -245,7 +305,9 @@ impl Scene {
                 )));
             }
             if m.morph_weights.iter().any(|w| !w.is_finite()) {
-                return Err(Error::input(format!("{what}: a morph weight is NaN or infinite")));
+                return Err(Error::input(format!(
+                    "{what}: a morph weight is NaN or infinite"
+                )));
             }
             if let Some(skin) = &m.skin {
                 let skel = self.skeletons.get(skin.skeleton).ok_or_else(|| {
@@ -285,30 +347,59 @@ impl Scene {
                 return Err(Error::input(format!("{what} has no key times")));
             }
             if c.times.iter().any(|t| !t.is_finite() || *t < 0.0) {
-                return Err(Error::input(format!("{what}: key times must be finite and >= 0 seconds (glTF requires it)")));
+                return Err(Error::input(format!(
+                    "{what}: key times must be finite and >= 0 seconds (glTF requires it)"
+                )));
             }
             if c.times.windows(2).any(|w| w[1] <= w[0]) {
-                return Err(Error::input(format!("{what}: key times must be strictly increasing")));
+                return Err(Error::input(format!(
+                    "{what}: key times must be strictly increasing"
+                )));
             }
             let k = c.times.len();
             let mut targets: Vec<(u8, usize, usize)> = Vec::with_capacity(c.channels.len());
             for (hi, ch) in c.channels.iter().enumerate() {
                 let chwhat = format!("{what} channel {hi}");
                 let (kind, a, b, len, finite) = match ch {
-                    Channel::Translation { skeleton, joint, values } => {
-                        (0u8, *skeleton, *joint, values.len(), values.iter().all(finite3))
-                    }
-                    Channel::Rotation { skeleton, joint, values } => (
+                    Channel::Translation {
+                        skeleton,
+                        joint,
+                        values,
+                    } => (
+                        0u8,
+                        *skeleton,
+                        *joint,
+                        values.len(),
+                        values.iter().all(finite3),
+                    ),
+                    Channel::Rotation {
+                        skeleton,
+                        joint,
+                        values,
+                    } => (
                         1,
                         *skeleton,
                         *joint,
                         values.len(),
                         values.iter().all(|q| q.is_finite() && q.length() > 1e-6),
                     ),
-                    Channel::Scale { skeleton, joint, values } => (2, *skeleton, *joint, values.len(), values.iter().all(finite3)),
+                    Channel::Scale {
+                        skeleton,
+                        joint,
+                        values,
+                    } => (
+                        2,
+                        *skeleton,
+                        *joint,
+                        values.len(),
+                        values.iter().all(finite3),
+                    ),
                     Channel::MorphWeights { mesh, values } => {
                         let mesh_data = self.meshes.get(*mesh).ok_or_else(|| {
-                            Error::input(format!("{chwhat} animates mesh {mesh} but the scene has {} meshes", self.meshes.len()))
+                            Error::input(format!(
+                                "{chwhat} animates mesh {mesh} but the scene has {} meshes",
+                                self.meshes.len()
+                            ))
                         })?;
                         let nt = mesh_data.morph_targets.len();
                         if nt == 0 {
@@ -320,12 +411,21 @@ impl Scene {
                                 values[bad].len()
                             )));
                         }
-                        (3, *mesh, 0, values.len(), values.iter().flatten().all(|w| w.is_finite()))
+                        (
+                            3,
+                            *mesh,
+                            0,
+                            values.len(),
+                            values.iter().flatten().all(|w| w.is_finite()),
+                        )
                     }
                 };
                 if kind < 3 {
                     let skel = self.skeletons.get(a).ok_or_else(|| {
-                        Error::input(format!("{chwhat} animates skeleton {a} but the scene has {}", self.skeletons.len()))
+                        Error::input(format!(
+                            "{chwhat} animates skeleton {a} but the scene has {}",
+                            self.skeletons.len()
+                        ))
                     })?;
                     if b >= skel.joint_names.len() {
                         return Err(Error::input(format!(
@@ -335,13 +435,19 @@ impl Scene {
                     }
                 }
                 if len != k {
-                    return Err(Error::input(format!("{chwhat} has {len} values for {k} key times; give one per key time")));
+                    return Err(Error::input(format!(
+                        "{chwhat} has {len} values for {k} key times; give one per key time"
+                    )));
                 }
                 if !finite {
-                    return Err(Error::input(format!("{chwhat} holds NaN, infinite or zero-length (rotation) values")));
+                    return Err(Error::input(format!(
+                        "{chwhat} holds NaN, infinite or zero-length (rotation) values"
+                    )));
                 }
                 if targets.contains(&(kind, a, b)) {
-                    return Err(Error::input(format!("{chwhat} animates the same property as an earlier channel; merge them")));
+                    return Err(Error::input(format!(
+                        "{chwhat} animates the same property as an earlier channel; merge them"
+                    )));
                 }
                 targets.push((kind, a, b));
             }
@@ -352,7 +458,9 @@ impl Scene {
                 return Err(Error::input(format!("{what} has no points")));
             }
             if let Some(i) = p.positions.iter().position(|v| !finite3(v)) {
-                return Err(Error::input(format!("{what}: position {i} is NaN or infinite")));
+                return Err(Error::input(format!(
+                    "{what}: position {i} is NaN or infinite"
+                )));
             }
             if let Some(colors) = &p.colors {
                 if colors.len() != p.positions.len() {
@@ -366,7 +474,10 @@ impl Scene {
             }
             if let Some(m) = p.parent_mesh {
                 if m >= self.meshes.len() {
-                    return Err(Error::input(format!("{what}: parent mesh {m} does not exist ({} meshes)", self.meshes.len())));
+                    return Err(Error::input(format!(
+                        "{what}: parent mesh {m} does not exist ({} meshes)",
+                        self.meshes.len()
+                    )));
                 }
             }
         }

@@ -60,9 +60,17 @@ impl Bvh {
     pub fn build(mesh: &TriMesh) -> Self {
         let n = mesh.triangles.len();
         let corners_of: Vec<[Vec3; 3]> = (0..n).map(|t| mesh.corners(t)).collect();
-        let centroid: Vec<Vec3> = corners_of.iter().map(|c| (c[0] + c[1] + c[2]) / 3.0).collect();
+        let centroid: Vec<Vec3> = corners_of
+            .iter()
+            .map(|c| (c[0] + c[1] + c[2]) / 3.0)
+            .collect();
         let mut order: Vec<u32> = (0..n as u32).collect();
-        let mut nodes = vec![Node { lo: Vec3::ZERO, hi: Vec3::ZERO, start: 0, count: 0 }];
+        let mut nodes = vec![Node {
+            lo: Vec3::ZERO,
+            hi: Vec3::ZERO,
+            start: 0,
+            count: 0,
+        }];
         // (node index, range start, range end, depth)
         let mut work = vec![(0usize, 0usize, n, 0usize)];
         while let Some((ni, s, e, depth)) = work.pop() {
@@ -78,8 +86,18 @@ impl Bvh {
             match split {
                 Some(m) => {
                     let left = nodes.len();
-                    nodes.push(Node { lo: Vec3::ZERO, hi: Vec3::ZERO, start: 0, count: 0 });
-                    nodes.push(Node { lo: Vec3::ZERO, hi: Vec3::ZERO, start: 0, count: 0 });
+                    nodes.push(Node {
+                        lo: Vec3::ZERO,
+                        hi: Vec3::ZERO,
+                        start: 0,
+                        count: 0,
+                    });
+                    nodes.push(Node {
+                        lo: Vec3::ZERO,
+                        hi: Vec3::ZERO,
+                        start: 0,
+                        count: 0,
+                    });
                     nodes[ni].start = left as u32;
                     nodes[ni].count = 0;
                     work.push((left + 1, s + m, e, depth + 1));
@@ -92,7 +110,11 @@ impl Bvh {
             }
         }
         let corners = order.iter().map(|&t| corners_of[t as usize]).collect();
-        Self { nodes, order, corners }
+        Self {
+            nodes,
+            order,
+            corners,
+        }
     }
 
     /// Number of triangles indexed.
@@ -130,7 +152,11 @@ impl Bvh {
                 let dr = box_distance_sq(p, self.nodes[r].lo, self.nodes[r].hi);
                 // Push the farther child first so the nearer one is visited
                 // first and tightens the bound early.
-                let (near, far, dn, df) = if dl <= dr { (l, r, dl, dr) } else { (r, l, dr, dl) };
+                let (near, far, dn, df) = if dl <= dr {
+                    (l, r, dl, dr)
+                } else {
+                    (r, l, dr, dl)
+                };
                 if df < best_d2 {
                     stack[top] = far as u32;
                     top += 1;
@@ -141,7 +167,12 @@ impl Bvh {
                 }
             }
         }
-        ClosestHit { triangle: self.order[best.0], barycentric: best.1, point: best.2, distance: best_d2.sqrt() }
+        ClosestHit {
+            triangle: self.order[best.0],
+            barycentric: best.1,
+            point: best.2,
+            distance: best_d2.sqrt(),
+        }
     }
 
     /// [`Self::closest_point`] for every point, in parallel (rayon, fixed
@@ -149,31 +180,51 @@ impl Bvh {
     /// identical on any thread count). Errors on a non-finite point.
     pub fn closest_points(&self, points: &[Vec3]) -> Result<Vec<ClosestHit>> {
         if let Some(i) = points.iter().position(|p| !p.is_finite()) {
-            return Err(Error::input(format!("query point {i} is not finite: {:?}", points[i])));
+            return Err(Error::input(format!(
+                "query point {i} is not finite: {:?}",
+                points[i]
+            )));
         }
         let mut out = vec![
-            ClosestHit { triangle: 0, barycentric: [0.0; 3], point: Vec3::ZERO, distance: 0.0 };
+            ClosestHit {
+                triangle: 0,
+                barycentric: [0.0; 3],
+                point: Vec3::ZERO,
+                distance: 0.0
+            };
             points.len()
         ];
-        out.par_chunks_mut(512).zip(points.par_chunks(512)).for_each(|(o, p)| {
-            for (o, &p) in o.iter_mut().zip(p) {
-                *o = self.closest_point(p);
-            }
-        });
+        out.par_chunks_mut(512)
+            .zip(points.par_chunks(512))
+            .for_each(|(o, p)| {
+                for (o, &p) in o.iter_mut().zip(p) {
+                    *o = self.closest_point(p);
+                }
+            });
         Ok(out)
     }
 }
 
 /// Slow twin of [`Bvh::closest_point`]: tests every triangle in order.
 pub fn closest_point_brute_force(mesh: &TriMesh, p: Vec3) -> ClosestHit {
-    let mut best = ClosestHit { triangle: 0, barycentric: [1.0, 0.0, 0.0], point: mesh.positions[0], distance: f32::INFINITY };
+    let mut best = ClosestHit {
+        triangle: 0,
+        barycentric: [1.0, 0.0, 0.0],
+        point: mesh.positions[0],
+        distance: f32::INFINITY,
+    };
     let mut best_d2 = f32::INFINITY;
     for t in 0..mesh.triangles.len() {
         let (q, bary) = closest_on_triangle(p, &mesh.corners(t));
         let d2 = (p - q).length_squared();
         if d2 < best_d2 {
             best_d2 = d2;
-            best = ClosestHit { triangle: t as u32, barycentric: bary, point: q, distance: 0.0 };
+            best = ClosestHit {
+                triangle: t as u32,
+                barycentric: bary,
+                point: q,
+                distance: 0.0,
+            };
         }
     }
     best.distance = best_d2.sqrt();
@@ -200,7 +251,12 @@ fn half_area(lo: Vec3, hi: Vec3) -> f32 {
 /// Chooses a split of `tris` by binned SAH over centroid bounds and
 /// partitions `tris` in place; returns the size of the left part, or None to
 /// make a leaf (only allowed when `may_leaf`, i.e. small enough).
-fn sah_split(tris: &mut [u32], corners: &[[Vec3; 3]], centroid: &[Vec3], may_leaf: bool) -> Option<usize> {
+fn sah_split(
+    tris: &mut [u32],
+    corners: &[[Vec3; 3]],
+    centroid: &[Vec3],
+    may_leaf: bool,
+) -> Option<usize> {
     let n = tris.len();
     let (mut clo, mut chi) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY));
     for &t in tris.iter() {
@@ -214,7 +270,8 @@ fn sah_split(tris: &mut [u32], corners: &[[Vec3; 3]], centroid: &[Vec3], may_lea
             continue;
         }
         let scale = BINS as f32 / extent[axis];
-        let bin_of = |t: u32| (((centroid[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
+        let bin_of =
+            |t: u32| (((centroid[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
         let mut count = [0usize; BINS];
         let mut blo = [Vec3::splat(f32::INFINITY); BINS];
         let mut bhi = [Vec3::splat(f32::NEG_INFINITY); BINS];
@@ -228,7 +285,11 @@ fn sah_split(tris: &mut [u32], corners: &[[Vec3; 3]], centroid: &[Vec3], may_lea
         }
         // Sweep: cost of splitting after bin i = A_left N_left + A_right N_right.
         let mut right_area = [0f32; BINS];
-        let (mut lo, mut hi, mut c) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY), 0usize);
+        let (mut lo, mut hi, mut c) = (
+            Vec3::splat(f32::INFINITY),
+            Vec3::splat(f32::NEG_INFINITY),
+            0usize,
+        );
         let mut right_count = [0usize; BINS];
         for i in (1..BINS).rev() {
             lo = lo.min(blo[i]);
@@ -237,7 +298,11 @@ fn sah_split(tris: &mut [u32], corners: &[[Vec3; 3]], centroid: &[Vec3], may_lea
             right_area[i] = half_area(lo, hi);
             right_count[i] = c;
         }
-        let (mut lo, mut hi, mut c) = (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY), 0usize);
+        let (mut lo, mut hi, mut c) = (
+            Vec3::splat(f32::INFINITY),
+            Vec3::splat(f32::NEG_INFINITY),
+            0usize,
+        );
         for i in 0..BINS - 1 {
             lo = lo.min(blo[i]);
             hi = hi.max(bhi[i]);
@@ -349,7 +414,11 @@ fn closest_on_edges(p: Vec3, tri: &[Vec3; 3]) -> (Vec3, [f32; 3]) {
         let (a, b) = (tri[i], tri[(i + 1) % 3]);
         let ab = b - a;
         let len2 = ab.length_squared();
-        let s = if len2 > 0.0 { ((p - a).dot(ab) / len2).clamp(0.0, 1.0) } else { 0.0 };
+        let s = if len2 > 0.0 {
+            ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let q = a + s * ab;
         let d2 = (p - q).length_squared();
         if d2 < best_d2 {
@@ -375,9 +444,20 @@ mod tests {
         let mut positions = Vec::new();
         let mut triangles = Vec::new();
         for t in 0..n {
-            let c = Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
+            let c = Vec3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            );
             for _ in 0..3 {
-                positions.push(c + 0.2 * Vec3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)));
+                positions.push(
+                    c + 0.2
+                        * Vec3::new(
+                            rng.random_range(-1.0..1.0),
+                            rng.random_range(-1.0..1.0),
+                            rng.random_range(-1.0..1.0),
+                        ),
+                );
             }
             let b = 3 * t as u32;
             triangles.push([b, b + 1, b + 2]);
@@ -391,18 +471,32 @@ mod tests {
         let (q, b) = closest_on_triangle(Vec3::new(0.25, 0.25, 3.0), &tri);
         assert!((q - Vec3::new(0.25, 0.25, 0.0)).length() < 1e-6);
         assert!((b[0] - 0.5).abs() < 1e-6 && (b[1] - 0.25).abs() < 1e-6);
-        assert_eq!(closest_on_triangle(Vec3::new(-1.0, -1.0, 0.0), &tri).1, [1.0, 0.0, 0.0]);
+        assert_eq!(
+            closest_on_triangle(Vec3::new(-1.0, -1.0, 0.0), &tri).1,
+            [1.0, 0.0, 0.0]
+        );
         let (q, _) = closest_on_triangle(Vec3::new(2.0, 2.0, 0.0), &tri);
         assert!((q - Vec3::new(0.5, 0.5, 0.0)).length() < 1e-6);
         // Degenerate triangles (a point, a segment) give finite answers.
         let (q, b) = closest_on_triangle(Vec3::ONE, &[Vec3::ZERO; 3]);
         assert_eq!(q, Vec3::ZERO);
         assert!((b.iter().sum::<f32>() - 1.0).abs() < 1e-6);
-        let (q, _) = closest_on_triangle(Vec3::new(0.5, 1.0, 0.0), &[Vec3::ZERO, Vec3::X, Vec3::X * 2.0]);
+        let (q, _) = closest_on_triangle(
+            Vec3::new(0.5, 1.0, 0.0),
+            &[Vec3::ZERO, Vec3::X, Vec3::X * 2.0],
+        );
         assert!((q - Vec3::new(0.5, 0.0, 0.0)).length() < 1e-6);
         // Barycentrics reproduce the point.
-        let t2 = [Vec3::new(0.1, 0.2, 0.3), Vec3::new(1.0, -0.5, 0.2), Vec3::new(0.3, 0.9, -0.4)];
-        for p in [Vec3::new(0.4, 0.1, 1.0), Vec3::new(-2.0, 0.0, 0.0), Vec3::new(0.7, 0.7, 0.0)] {
+        let t2 = [
+            Vec3::new(0.1, 0.2, 0.3),
+            Vec3::new(1.0, -0.5, 0.2),
+            Vec3::new(0.3, 0.9, -0.4),
+        ];
+        for p in [
+            Vec3::new(0.4, 0.1, 1.0),
+            Vec3::new(-2.0, 0.0, 0.0),
+            Vec3::new(0.7, 0.7, 0.0),
+        ] {
             let (q, b) = closest_on_triangle(p, &t2);
             let r = b[0] * t2[0] + b[1] * t2[1] + b[2] * t2[2];
             assert!((q - r).length() < 1e-5);
@@ -413,7 +507,10 @@ mod tests {
     fn bvh_matches_brute_force_on_random_soups_and_shells() {
         let meshes = [
             random_soup(500, 1),
-            concat(&[uv_sphere(Vec3::ZERO, 1.0, 24, 12), cube(Vec3::new(1.5, 0.0, 0.0), 0.5, false)]),
+            concat(&[
+                uv_sphere(Vec3::ZERO, 1.0, 24, 12),
+                cube(Vec3::new(1.5, 0.0, 0.0), 0.5, false),
+            ]),
             random_soup(3, 2),
         ];
         let mut rng = ChaCha8Rng::seed_from_u64(9);
@@ -421,12 +518,21 @@ mod tests {
             let bvh = Bvh::build(m);
             assert_eq!(bvh.triangle_count(), m.triangles.len());
             let queries: Vec<Vec3> = (0..400)
-                .map(|_| Vec3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)))
+                .map(|_| {
+                    Vec3::new(
+                        rng.random_range(-2.0..2.0),
+                        rng.random_range(-2.0..2.0),
+                        rng.random_range(-2.0..2.0),
+                    )
+                })
                 .collect();
             let fast = bvh.closest_points(&queries).unwrap();
             for (q, f) in queries.iter().zip(&fast) {
                 let slow = closest_point_brute_force(m, *q);
-                assert!((f.distance - slow.distance).abs() <= 1e-6 * (1.0 + slow.distance), "{f:?} vs {slow:?}");
+                assert!(
+                    (f.distance - slow.distance).abs() <= 1e-6 * (1.0 + slow.distance),
+                    "{f:?} vs {slow:?}"
+                );
                 // Point, barycentrics and triangle agree with each other.
                 let c = m.corners(f.triangle as usize);
                 let r = f.barycentric[0] * c[0] + f.barycentric[1] * c[1] + f.barycentric[2] * c[2];
@@ -445,9 +551,15 @@ mod tests {
         let m = random_soup(2000, 4);
         let bvh = Bvh::build(&m);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let q: Vec<Vec3> = (0..5000).map(|_| Vec3::new(rng.random(), rng.random(), rng.random())).collect();
+        let q: Vec<Vec3> = (0..5000)
+            .map(|_| Vec3::new(rng.random(), rng.random(), rng.random()))
+            .collect();
         let run = |threads| {
-            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| bvh.closest_points(&q).unwrap())
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| bvh.closest_points(&q).unwrap())
         };
         assert_eq!(run(1), run(2));
     }

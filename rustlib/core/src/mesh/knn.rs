@@ -57,7 +57,11 @@ impl Neighbours {
     }
     /// Number of queries.
     pub fn query_count(&self) -> usize {
-        if self.k == 0 { 0 } else { self.indices.len() / self.k }
+        if self.k == 0 {
+            0
+        } else {
+            self.indices.len() / self.k
+        }
     }
 }
 
@@ -72,7 +76,10 @@ fn inner_nodes(n: usize) -> usize {
 
 fn check_points(points: &[Vec3], what: &str) -> Result<()> {
     if let Some(i) = points.iter().position(|p| !p.is_finite()) {
-        return Err(Error::input(format!("{what} {i} is not finite: {:?}", points[i])));
+        return Err(Error::input(format!(
+            "{what} {i} is not finite: {:?}",
+            points[i]
+        )));
     }
     Ok(())
 }
@@ -83,14 +90,27 @@ impl KdTree {
     /// count (each subtree owns its own slices).
     pub fn build(points: &[Vec3]) -> Result<Self> {
         if points.is_empty() {
-            return Err(Error::input("cannot build a kd-tree over an empty point set"));
+            return Err(Error::input(
+                "cannot build a kd-tree over an empty point set",
+            ));
         }
         if points.len() > u32::MAX as usize {
             return Err(Error::input("kd-tree supports at most 2^32 - 1 points"));
         }
         check_points(points, "point")?;
-        let mut items: Vec<(Vec3, u32)> = points.iter().enumerate().map(|(i, &p)| (p, i as u32)).collect();
-        let mut nodes = vec![KdNode { split: 0.0, axis: 0, left_inner: 0 }; inner_nodes(points.len())];
+        let mut items: Vec<(Vec3, u32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| (p, i as u32))
+            .collect();
+        let mut nodes = vec![
+            KdNode {
+                split: 0.0,
+                axis: 0,
+                left_inner: 0
+            };
+            inner_nodes(points.len())
+        ];
         build_rec(&mut items, &mut nodes);
         let (points, ids) = items.into_iter().unzip();
         Ok(Self { points, ids, nodes })
@@ -119,7 +139,10 @@ impl KdTree {
         for i in out_index[..k].iter_mut() {
             *i = u32::MAX;
         }
-        let mut heap = KBest { idx: &mut out_index[..k], d2: &mut out_d2[..k] };
+        let mut heap = KBest {
+            idx: &mut out_index[..k],
+            d2: &mut out_d2[..k],
+        };
         self.search(0, 0, self.points.len(), q, &mut heap);
     }
 
@@ -132,12 +155,20 @@ impl KdTree {
             }
             return;
         }
-        let KdNode { split, axis, left_inner } = self.nodes[node];
+        let KdNode {
+            split,
+            axis,
+            left_inner,
+        } = self.nodes[node];
         let mid = lo + n / 2;
         let left = node + 1;
         let right = node + 1 + left_inner as usize;
         let diff = q[axis as usize] - split;
-        let (near, far) = if diff < 0.0 { ((left, lo, mid), (right, mid, hi)) } else { ((right, mid, hi), (left, lo, mid)) };
+        let (near, far) = if diff < 0.0 {
+            ((left, lo, mid), (right, mid, hi))
+        } else {
+            ((right, mid, hi), (left, lo, mid))
+        };
         self.search(near.0, near.1, near.2, q, best);
         // `<=`: a point on the far side at exactly the worst distance may
         // still win the tie on index.
@@ -171,7 +202,11 @@ impl KdTree {
                     self.knn_into(q, &mut idx[j * k..(j + 1) * k], &mut d2[j * k..(j + 1) * k]);
                 }
             });
-        Ok(Neighbours { k, indices, distances_sq })
+        Ok(Neighbours {
+            k,
+            indices,
+            distances_sq,
+        })
     }
 
     /// `k` nearest *other* points of every point of the tree's own set (the
@@ -180,7 +215,10 @@ impl KdTree {
     /// Errors unless `1 <= k < len`.
     pub fn self_neighbourhoods(&self, k: usize) -> Result<Neighbours> {
         check_k(k + 1, self.points.len()).map_err(|_| {
-            Error::input(format!("need 1 <= k < point count for neighbourhoods, got k = {k} with {} points", self.points.len()))
+            Error::input(format!(
+                "need 1 <= k < point count for neighbourhoods, got k = {k} with {} points",
+                self.points.len()
+            ))
         })?;
         if k == 0 {
             return Err(Error::input("neighbourhood size k must be at least 1"));
@@ -204,13 +242,19 @@ impl KdTree {
                 }
             }
         }
-        Ok(Neighbours { k, indices, distances_sq })
+        Ok(Neighbours {
+            k,
+            indices,
+            distances_sq,
+        })
     }
 }
 
 fn check_k(k: usize, n: usize) -> Result<()> {
     if k == 0 || k > n {
-        return Err(Error::input(format!("k must be between 1 and the point count {n}, got {k}")));
+        return Err(Error::input(format!(
+            "k must be between 1 and the point count {n}, got {k}"
+        )));
     }
     Ok(())
 }
@@ -226,16 +270,31 @@ fn build_rec(items: &mut [(Vec3, u32)], nodes: &mut [KdNode]) {
         hi = hi.max(*p);
     }
     let ext = hi - lo;
-    let axis = if ext.x >= ext.y && ext.x >= ext.z { 0 } else if ext.y >= ext.z { 1 } else { 2 };
+    let axis = if ext.x >= ext.y && ext.x >= ext.z {
+        0
+    } else if ext.y >= ext.z {
+        1
+    } else {
+        2
+    };
     let mid = n / 2;
-    items.select_nth_unstable_by(mid, |a, b| a.0[axis].total_cmp(&b.0[axis]).then(a.1.cmp(&b.1)));
+    items.select_nth_unstable_by(mid, |a, b| {
+        a.0[axis].total_cmp(&b.0[axis]).then(a.1.cmp(&b.1))
+    });
     let left_inner = inner_nodes(mid);
-    nodes[0] = KdNode { split: items[mid].0[axis], axis: axis as u8, left_inner: left_inner as u32 };
+    nodes[0] = KdNode {
+        split: items[mid].0[axis],
+        axis: axis as u8,
+        left_inner: left_inner as u32,
+    };
     let (left_items, right_items) = items.split_at_mut(mid);
     let (_, rest) = nodes.split_at_mut(1);
     let (left_nodes, right_nodes) = rest.split_at_mut(left_inner);
     if n > PARALLEL_BUILD {
-        rayon::join(|| build_rec(left_items, left_nodes), || build_rec(right_items, right_nodes));
+        rayon::join(
+            || build_rec(left_items, left_nodes),
+            || build_rec(right_items, right_nodes),
+        );
     } else {
         build_rec(left_items, left_nodes);
         build_rec(right_items, right_nodes);
@@ -284,14 +343,23 @@ pub fn knn_brute_force(points: &[Vec3], queries: &[Vec3], k: usize) -> Result<Ne
     let mut all: Vec<(f32, u32)> = Vec::with_capacity(points.len());
     for &q in queries {
         all.clear();
-        all.extend(points.iter().enumerate().map(|(i, p)| ((*p - q).length_squared(), i as u32)));
+        all.extend(
+            points
+                .iter()
+                .enumerate()
+                .map(|(i, p)| ((*p - q).length_squared(), i as u32)),
+        );
         all.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         for &(d, i) in &all[..k] {
             indices.push(i);
             distances_sq.push(d);
         }
     }
-    Ok(Neighbours { k, indices, distances_sq })
+    Ok(Neighbours {
+        k,
+        indices,
+        distances_sq,
+    })
 }
 
 #[cfg(test)]
@@ -302,7 +370,15 @@ mod tests {
 
     fn cloud(n: usize, seed: u64) -> Vec<Vec3> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        (0..n).map(|_| Vec3::new(rng.random(), rng.random::<f32>() * 0.5, rng.random::<f32>() * 2.0)).collect()
+        (0..n)
+            .map(|_| {
+                Vec3::new(
+                    rng.random(),
+                    rng.random::<f32>() * 0.5,
+                    rng.random::<f32>() * 2.0,
+                )
+            })
+            .collect()
     }
 
     #[test]
@@ -331,8 +407,16 @@ mod tests {
         }
         pts.push(Vec3::new(4.0, 4.0, 4.0)); // a duplicate
         let tree = KdTree::build(&pts).unwrap();
-        let qs: Vec<Vec3> = pts.iter().step_by(7).copied().chain([Vec3::splat(4.5)]).collect();
-        assert_eq!(tree.knn(&qs, 7).unwrap(), knn_brute_force(&pts, &qs, 7).unwrap());
+        let qs: Vec<Vec3> = pts
+            .iter()
+            .step_by(7)
+            .copied()
+            .chain([Vec3::splat(4.5)])
+            .collect();
+        assert_eq!(
+            tree.knn(&qs, 7).unwrap(),
+            knn_brute_force(&pts, &qs, 7).unwrap()
+        );
         // Self-neighbourhoods exclude the point itself but keep its duplicate.
         let nb = tree.self_neighbourhoods(6).unwrap();
         let i = 4 * 100 + 4 * 10 + 4;

@@ -34,7 +34,10 @@ pub fn cube(center: Vec3, half: f32, inside_out: bool) -> TriMesh {
             t.swap(1, 2);
         }
     }
-    TriMesh { positions, triangles }
+    TriMesh {
+        positions,
+        triangles,
+    }
 }
 
 /// Axis-aligned cube of half-size `half` at the origin with its bottom
@@ -55,7 +58,15 @@ pub fn uv_sphere(center: Vec3, radius: f32, segments: usize, rings: usize) -> Tr
         let theta = std::f32::consts::PI * r as f32 / rings as f32;
         for s in 0..seg {
             let phi = 2.0 * std::f32::consts::PI * s as f32 / seg as f32;
-            positions.push(center + radius * Vec3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos()));
+            positions.push(
+                center
+                    + radius
+                        * Vec3::new(
+                            theta.sin() * phi.cos(),
+                            theta.sin() * phi.sin(),
+                            theta.cos(),
+                        ),
+            );
         }
     }
     positions.push(center - Vec3::new(0.0, 0.0, radius));
@@ -67,7 +78,12 @@ pub fn uv_sphere(center: Vec3, radius: f32, segments: usize, rings: usize) -> Tr
     }
     for r in 1..rings - 1 {
         for s in 0..seg {
-            let (a, b, c, d) = (ring(r, s), ring(r + 1, s), ring(r + 1, s + 1), ring(r, s + 1));
+            let (a, b, c, d) = (
+                ring(r, s),
+                ring(r + 1, s),
+                ring(r + 1, s + 1),
+                ring(r, s + 1),
+            );
             triangles.push([a, b, c]);
             triangles.push([a, c, d]);
         }
@@ -75,7 +91,10 @@ pub fn uv_sphere(center: Vec3, radius: f32, segments: usize, rings: usize) -> Tr
     for s in 0..seg {
         triangles.push([south, ring(rings - 1, s + 1), ring(rings - 1, s)]);
     }
-    TriMesh { positions, triangles }
+    TriMesh {
+        positions,
+        triangles,
+    }
 }
 
 /// Concatenates meshes into one (vertices appended, indices offset): a
@@ -88,7 +107,10 @@ pub fn concat(meshes: &[TriMesh]) -> TriMesh {
         positions.extend_from_slice(&m.positions);
         triangles.extend(m.triangles.iter().map(|t| t.map(|v| v + off)));
     }
-    TriMesh { positions, triangles }
+    TriMesh {
+        positions,
+        triangles,
+    }
 }
 
 #[cfg(test)]
@@ -117,7 +139,10 @@ mod tests {
         let s = uv_sphere(Vec3::ZERO, 1.0, 64, 32);
         assert_eq!(s.triangles.len(), 2 * 64 * 31);
         let v = signed_volume(&s);
-        assert!(v > 0.0 && (v - 4.0 / 3.0 * std::f64::consts::PI).abs() < 0.02, "{v}");
+        assert!(
+            v > 0.0 && (v - 4.0 / 3.0 * std::f64::consts::PI).abs() < 0.02,
+            "{v}"
+        );
         assert!(TriMesh::new(s.positions.clone(), s.triangles.clone()).is_ok());
     }
 }

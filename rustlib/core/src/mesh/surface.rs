@@ -19,12 +19,16 @@ fn doubled_vector_area(mesh: &TriMesh, t: usize) -> Vec3 {
 /// Unit normal of every triangle (counter-clockwise winding faces the
 /// viewer); zero for degenerate (zero-area) triangles.
 pub fn face_normals(mesh: &TriMesh) -> Vec<Vec3> {
-    (0..mesh.triangles.len()).map(|t| doubled_vector_area(mesh, t).normalize_or_zero()).collect()
+    (0..mesh.triangles.len())
+        .map(|t| doubled_vector_area(mesh, t).normalize_or_zero())
+        .collect()
 }
 
 /// Area of every triangle, `|(b - a) x (c - a)| / 2`.
 pub fn triangle_areas(mesh: &TriMesh) -> Vec<f32> {
-    (0..mesh.triangles.len()).map(|t| 0.5 * doubled_vector_area(mesh, t).length()).collect()
+    (0..mesh.triangles.len())
+        .map(|t| 0.5 * doubled_vector_area(mesh, t).length())
+        .collect()
 }
 
 /// Area-weighted unit vertex normals: the normalised sum of the vector areas
@@ -39,7 +43,9 @@ pub fn vertex_normals(mesh: &TriMesh) -> Vec<Vec3> {
             sum[v as usize] += n;
         }
     }
-    sum.into_iter().map(|n| n.normalize_or_zero().as_vec3()).collect()
+    sum.into_iter()
+        .map(|n| n.normalize_or_zero().as_vec3())
+        .collect()
 }
 
 /// Fixed points on a mesh surface: for anchor `n`, a triangle and its
@@ -100,7 +106,12 @@ impl SurfaceAnchors {
             barycentric.push([1.0 - su, su * (1.0 - v), su * v]);
             vertices.push(mesh.triangles[t]);
         }
-        Ok(Self { triangle, barycentric, vertices, vertex_count: mesh.positions.len() })
+        Ok(Self {
+            triangle,
+            barycentric,
+            vertices,
+            vertex_count: mesh.positions.len(),
+        })
     }
 
     /// Number of anchors.
@@ -136,7 +147,11 @@ impl SurfaceAnchors {
             .map(|(vs, b)| {
                 let mut p = Vec3::ZERO;
                 for j in 0..3 {
-                    p += b[j] * mesh_positions.get(vs[j] as usize).copied().unwrap_or(Vec3::NAN);
+                    p += b[j]
+                        * mesh_positions
+                            .get(vs[j] as usize)
+                            .copied()
+                            .unwrap_or(Vec3::NAN);
                 }
                 p
             })
@@ -173,7 +188,10 @@ impl SurfaceAnchors {
             .map(|(vs, b)| {
                 let mut p = [T::zero(); 3];
                 for j in 0..3 {
-                    let v = mesh_positions.get(vs[j] as usize).copied().unwrap_or([T::nan(); 3]);
+                    let v = mesh_positions
+                        .get(vs[j] as usize)
+                        .copied()
+                        .unwrap_or([T::nan(); 3]);
                     for k in 0..3 {
                         p[k] += T::of(b[j] as f64) * v[k];
                     }
@@ -185,7 +203,11 @@ impl SurfaceAnchors {
 
     /// [`Self::backward`] for any [`Real`] scalar, accumulating into
     /// `d_vertex` (length must be the vertex count).
-    pub fn backward_real<T: Real>(&self, d_anchor: &[[T; 3]], d_vertex: &mut [[T; 3]]) -> Result<()> {
+    pub fn backward_real<T: Real>(
+        &self,
+        d_anchor: &[[T; 3]],
+        d_vertex: &mut [[T; 3]],
+    ) -> Result<()> {
         self.check_vertex_count(d_vertex.len())?;
         if d_anchor.len() != self.len() {
             return Err(Error::input(format!(
@@ -246,7 +268,14 @@ mod tests {
     fn anchors_are_area_proportional_uniform_and_deterministic() {
         // Two triangles, the second (area 3) with 6x the area of the first.
         let m = TriMesh::new(
-            vec![Vec3::ZERO, Vec3::X, Vec3::Y, Vec3::new(10.0, 0.0, 0.0), Vec3::new(13.0, 0.0, 0.0), Vec3::new(10.0, 2.0, 0.0)],
+            vec![
+                Vec3::ZERO,
+                Vec3::X,
+                Vec3::Y,
+                Vec3::new(10.0, 0.0, 0.0),
+                Vec3::new(13.0, 0.0, 0.0),
+                Vec3::new(10.0, 2.0, 0.0),
+            ],
             vec![[0, 1, 2], [3, 4, 5]],
         )
         .unwrap();
@@ -263,10 +292,18 @@ mod tests {
         // Uniform over the unit right triangle: E[x] = E[y] = 1/3 and
         // a quarter of the samples fall in the corner sub-triangle x+y < 1/2.
         let pts = a.positions(&m.positions);
-        let first: Vec<Vec3> = pts.iter().zip(&a.triangle).filter(|(_, &t)| t == 0).map(|(p, _)| *p).collect();
+        let first: Vec<Vec3> = pts
+            .iter()
+            .zip(&a.triangle)
+            .filter(|(_, &t)| t == 0)
+            .map(|(p, _)| *p)
+            .collect();
         let k = first.len() as f32;
         let mean = first.iter().fold(Vec3::ZERO, |s, p| s + *p) / k;
-        assert!((mean.x - 1.0 / 3.0).abs() < 0.01 && (mean.y - 1.0 / 3.0).abs() < 0.01, "{mean}");
+        assert!(
+            (mean.x - 1.0 / 3.0).abs() < 0.01 && (mean.y - 1.0 / 3.0).abs() < 0.01,
+            "{mean}"
+        );
         let corner = first.iter().filter(|p| p.x + p.y < 0.5).count() as f32 / k;
         assert!((corner - 0.25).abs() < 0.015, "{corner}");
         assert!(SurfaceAnchors::sample(&m, 0, 1).is_err());
@@ -276,12 +313,23 @@ mod tests {
     fn anchor_backward_matches_central_differences() {
         let m = uv_sphere(Vec3::ZERO, 1.0, 6, 4);
         let a = SurfaceAnchors::sample(&m, 25, 3).unwrap();
-        let x0: Vec<f64> = m.positions.iter().flat_map(|p| [p.x as f64, p.y as f64, p.z as f64]).collect();
+        let x0: Vec<f64> = m
+            .positions
+            .iter()
+            .flat_map(|p| [p.x as f64, p.y as f64, p.z as f64])
+            .collect();
         // Loss = sum_n w_n . p_n with fixed random-ish weights.
-        let w: Vec<[f64; 3]> = (0..a.len()).map(|i| [(i as f64).sin(), (i as f64 * 0.7).cos(), 0.3]).collect();
-        let as_points = |x: &[f64]| -> Vec<[f64; 3]> { x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect() };
+        let w: Vec<[f64; 3]> = (0..a.len())
+            .map(|i| [(i as f64).sin(), (i as f64 * 0.7).cos(), 0.3])
+            .collect();
+        let as_points =
+            |x: &[f64]| -> Vec<[f64; 3]> { x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect() };
         let mut loss = |x: &[f64]| -> f64 {
-            a.positions_real(&as_points(x)).iter().zip(&w).map(|(p, w)| p[0] * w[0] + p[1] * w[1] + p[2] * w[2]).sum()
+            a.positions_real(&as_points(x))
+                .iter()
+                .zip(&w)
+                .map(|(p, w)| p[0] * w[0] + p[1] * w[1] + p[2] * w[2])
+                .sum()
         };
         let numeric = numeric_gradient(&mut loss, &x0, 1e-6);
         let mut grad = vec![[0f64; 3]; m.positions.len()];
@@ -289,7 +337,10 @@ mod tests {
         let analytic: Vec<f64> = grad.iter().flatten().copied().collect();
         assert!(max_relative_error(&analytic, &numeric) < 1e-7);
         // f32 path agrees with the generic one.
-        let w32: Vec<Vec3> = w.iter().map(|w| Vec3::new(w[0] as f32, w[1] as f32, w[2] as f32)).collect();
+        let w32: Vec<Vec3> = w
+            .iter()
+            .map(|w| Vec3::new(w[0] as f32, w[1] as f32, w[2] as f32))
+            .collect();
         let g32 = a.backward(&w32, m.positions.len()).unwrap();
         for (g, h) in g32.iter().zip(&grad) {
             assert!((g.x as f64 - h[0]).abs() < 1e-4 && (g.z as f64 - h[2]).abs() < 1e-4);

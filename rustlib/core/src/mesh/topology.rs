@@ -70,23 +70,37 @@ impl Topology {
             edge_face_offsets.push(edge_face_list.len() as u32);
         }
         let (ring_offsets, ring_list) = one_rings(mesh.positions.len(), &edges);
-        Self { edges, face_edges, edge_face_offsets, edge_face_list, ring_offsets, ring_list }
+        Self {
+            edges,
+            face_edges,
+            edge_face_offsets,
+            edge_face_list,
+            ring_offsets,
+            ring_list,
+        }
     }
 
     /// Triangles that contain edge `e` (sorted ascending). One face: boundary;
     /// two: manifold interior; more: non-manifold.
     pub fn faces_of_edge(&self, e: usize) -> &[u32] {
-        &self.edge_face_list[self.edge_face_offsets[e] as usize..self.edge_face_offsets[e + 1] as usize]
+        &self.edge_face_list
+            [self.edge_face_offsets[e] as usize..self.edge_face_offsets[e + 1] as usize]
     }
 
     /// Indices of edges with exactly one adjacent face (holes, open borders).
     pub fn boundary_edges(&self) -> Vec<u32> {
-        (0..self.edges.len()).filter(|&e| self.faces_of_edge(e).len() == 1).map(|e| e as u32).collect()
+        (0..self.edges.len())
+            .filter(|&e| self.faces_of_edge(e).len() == 1)
+            .map(|e| e as u32)
+            .collect()
     }
 
     /// Indices of edges shared by more than two faces.
     pub fn non_manifold_edges(&self) -> Vec<u32> {
-        (0..self.edges.len()).filter(|&e| self.faces_of_edge(e).len() > 2).map(|e| e as u32).collect()
+        (0..self.edges.len())
+            .filter(|&e| self.faces_of_edge(e).len() > 2)
+            .map(|e| e as u32)
+            .collect()
     }
 
     /// Pairs of faces `[f, g]` (`f < g`) sharing a manifold interior edge
@@ -203,8 +217,16 @@ pub fn connected_components(mesh: &TriMesh) -> Components {
         }
         vertex_label[v] = label_of_root[r];
     }
-    let face_label = mesh.triangles.iter().map(|t| vertex_label[t[0] as usize]).collect();
-    Components { count, vertex_label, face_label }
+    let face_label = mesh
+        .triangles
+        .iter()
+        .map(|t| vertex_label[t[0] as usize])
+        .collect();
+    Components {
+        count,
+        vertex_label,
+        face_label,
+    }
 }
 
 /// Result of [`weld_by_position`]: original vertex `i` becomes welded
@@ -241,7 +263,10 @@ pub fn weld_by_position(positions: &[Vec3], tolerance: f32) -> Result<WeldMap> {
         )));
     }
     if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
-        return Err(Error::input(format!("vertex {i} has a non-finite position {:?}", positions[i])));
+        return Err(Error::input(format!(
+            "vertex {i} has a non-finite position {:?}",
+            positions[i]
+        )));
     }
     // Zero tolerance welds exact duplicates only: any cell size finds them, as
     // equal points share a cell. Keys saturate for huge coordinates.
@@ -260,7 +285,11 @@ pub fn weld_by_position(positions: &[Vec3], tolerance: f32) -> Result<WeldMap> {
         for dz in -1..=1 {
             for dy in -1..=1 {
                 for dx in -1..=1 {
-                    if let Some(list) = grid.get(&(kx.saturating_add(dx), ky.saturating_add(dy), kz.saturating_add(dz))) {
+                    if let Some(list) = grid.get(&(
+                        kx.saturating_add(dx),
+                        ky.saturating_add(dy),
+                        kz.saturating_add(dz),
+                    )) {
                         for &w in list {
                             let q = positions[representative[w as usize] as usize];
                             let d2 = (p - q).length_squared();
@@ -286,7 +315,10 @@ pub fn weld_by_position(positions: &[Vec3], tolerance: f32) -> Result<WeldMap> {
             }
         }
     }
-    Ok(WeldMap { remap, representative })
+    Ok(WeldMap {
+        remap,
+        representative,
+    })
 }
 
 /// Applies a [`WeldMap`]: positions of representatives, triangles remapped,
@@ -300,7 +332,11 @@ pub fn apply_weld(mesh: &TriMesh, map: &WeldMap) -> Result<(TriMesh, Vec<u32>)> 
             mesh.positions.len()
         )));
     }
-    let positions: Vec<Vec3> = map.representative.iter().map(|&r| mesh.positions[r as usize]).collect();
+    let positions: Vec<Vec3> = map
+        .representative
+        .iter()
+        .map(|&r| mesh.positions[r as usize])
+        .collect();
     let mut triangles = Vec::with_capacity(mesh.triangles.len());
     let mut source = Vec::with_capacity(mesh.triangles.len());
     for (t, tri) in mesh.triangles.iter().enumerate() {
@@ -327,7 +363,11 @@ mod tests {
     fn closed_cube_has_euler_characteristic_two_and_no_boundary() {
         let m = cube(Vec3::ZERO, 1.0, false);
         let topo = Topology::build(&m);
-        let (v, e, f) = (m.positions.len() as i64, topo.edges.len() as i64, m.triangles.len() as i64);
+        let (v, e, f) = (
+            m.positions.len() as i64,
+            topo.edges.len() as i64,
+            m.triangles.len() as i64,
+        );
         assert_eq!(v - e + f, 2);
         assert!(topo.boundary_edges().is_empty());
         assert!(topo.non_manifold_edges().is_empty());
@@ -337,7 +377,11 @@ mod tests {
         assert_eq!(topo.interior_face_pairs().len(), 18);
         let (off, adj) = topo.face_adjacency();
         for t in 0..m.triangles.len() {
-            assert_eq!(off[t + 1] - off[t], 3, "each cube triangle has 3 neighbours");
+            assert_eq!(
+                off[t + 1] - off[t],
+                3,
+                "each cube triangle has 3 neighbours"
+            );
             // Adjacency is symmetric.
             for &g in &adj[off[t] as usize..off[t + 1] as usize] {
                 let gs = &adj[off[g as usize] as usize..off[g as usize + 1] as usize];
@@ -367,7 +411,9 @@ mod tests {
         // A fin: a third triangle on an existing edge makes it non-manifold.
         let mut tris = m.triangles.clone();
         let mut pos = m.positions.clone();
-        let interior = (0..topo.edges.len()).find(|&e| topo.faces_of_edge(e).len() == 2).unwrap();
+        let interior = (0..topo.edges.len())
+            .find(|&e| topo.faces_of_edge(e).len() == 2)
+            .unwrap();
         let e = topo.edges[interior];
         pos.push(Vec3::new(5.0, 5.0, 5.0));
         tris.push([e[0], e[1], (pos.len() - 1) as u32]);
@@ -376,7 +422,14 @@ mod tests {
         let nm = t2.non_manifold_edges();
         assert_eq!(nm.len(), 1);
         assert_eq!(t2.edges[nm[0] as usize], e);
-        assert_eq!(t2.faces_of_edge(nm[0] as usize), &[topo.faces_of_edge(interior)[0], topo.faces_of_edge(interior)[1], 10]);
+        assert_eq!(
+            t2.faces_of_edge(nm[0] as usize),
+            &[
+                topo.faces_of_edge(interior)[0],
+                topo.faces_of_edge(interior)[1],
+                10
+            ]
+        );
     }
 
     #[test]
@@ -424,13 +477,23 @@ mod tests {
         assert_eq!(connected_components(&welded).count, 1);
         assert!(Topology::build(&welded).boundary_edges().is_empty());
         // Copies of one corner are bit-identical here: tolerance 0 welds them.
-        assert_eq!(weld_by_position(&soup.positions, 0.0).unwrap().welded_count(), 8);
+        assert_eq!(
+            weld_by_position(&soup.positions, 0.0)
+                .unwrap()
+                .welded_count(),
+            8
+        );
         // Non-transitive: 0.9 tol steps join the first representative only.
         let chain = [Vec3::ZERO, Vec3::X * 0.9, Vec3::X * 1.8, Vec3::X * 0.1];
         let m = weld_by_position(&chain, 1.0).unwrap();
         assert_eq!(m.remap, vec![0, 0, 1, 0]);
         assert_eq!(m.representative, vec![0, 2]);
-        assert!(weld_by_position(&[Vec3::splat(1e30), Vec3::splat(1e30)], 1e-30).unwrap().welded_count() == 1);
+        assert!(
+            weld_by_position(&[Vec3::splat(1e30), Vec3::splat(1e30)], 1e-30)
+                .unwrap()
+                .welded_count()
+                == 1
+        );
         assert!(weld_by_position(&soup.positions, -1.0).is_err());
     }
 }

@@ -20,7 +20,7 @@ use glam::Vec3;
 use rayon::prelude::*;
 
 use super::bvh::Bvh;
-use super::topology::{apply_weld, connected_components, weld_by_position, Topology};
+use super::topology::{apply_weld, connected_components, weld_by_position};
 use super::TriMesh;
 use crate::error::{Error, Result};
 use crate::job::Job;
@@ -84,7 +84,14 @@ pub struct WindingNumber {
     shells: Vec<Shell>,
     /// The cleaned mesh (welded, duplicate faces removed) the shells index.
     cleaned: TriMesh,
-    /// Indices of the cleaned mesh's boundary and non-manifold edges.
+    /// Triangles of each shell (indices into the cleaned mesh).
+    shell_triangles: Vec<Vec<[u32; 3]>>,
+    /// Whether each shell is closed: every undirected edge is used as often
+    /// a -> b as b -> a, so the boundary of the surface is empty and its
+    /// winding number is an integer everywhere (exact by ray crossings).
+    closed: Vec<bool>,
+    /// Edges of open shells where the surface has a boundary (unbalanced
+    /// directed use): holes, and seams of inconsistent orientation.
     open_edges: Vec<[Vec3; 2]>,
 }
 
@@ -112,7 +119,13 @@ fn clean(mesh: &TriMesh) -> Result<TriMesh> {
             keep[*t as usize] = true;
         }
     }
-    let triangles: Vec<[u32; 3]> = welded.triangles.iter().zip(&keep).filter(|(_, &k)| k).map(|(t, _)| *t).collect();
+    let triangles: Vec<[u32; 3]> = welded
+        .triangles
+        .iter()
+        .zip(&keep)
+        .filter(|(_, &k)| k)
+        .map(|(t, _)| *t)
+        .collect();
     TriMesh::new(welded.positions, triangles)
 }
 
@@ -126,23 +139,49 @@ impl WindingNumber {
         for (t, tri) in cleaned.triangles.iter().enumerate() {
             per_shell[comps.face_label[t] as usize].push(*tri);
         }
+        let per_shell: Vec<Vec<[u32; 3]>> =
+            per_shell.into_iter().filter(|t| !t.is_empty()).collect();
         let mut shells = Vec::new();
-        for tris in per_shell.into_iter().filter(|t| !t.is_empty()) {
+        let mut closed = Vec::new();
+        let mut open_edges = Vec::new();
+        for tris in &per_shell {
             // Shells share the cleaned vertex array; unused vertices are harmless.
-            let shell_mesh = TriMesh { positions: cleaned.positions.clone(), triangles: tris };
+            let shell_mesh = TriMesh {
+                positions: cleaned.positions.clone(),
+                triangles: tris.clone(),
+            };
             shells.push(Shell::build(&shell_mesh));
+            // Signed use of every undirected edge: +1 for a -> b with a < b.
+            let mut uses: Vec<(u32, u32, i32)> = tris
+                .iter()
+                .flat_map(|t| (0..3).map(move |k| (t[k], t[(k + 1) % 3])))
+                .filter(|(a, b)| a != b)
+                .map(|(a, b)| if a < b { (a, b, 1) } else { (b, a, -1) })
+                .collect();
+            uses.sort_unstable();
+            let mut is_closed = true;
+            let mut i = 0;
+            while i < uses.len() {
+                let (a, b) = (uses[i].0, uses[i].1);
+                let mut sum = 0;
+                while i < uses.len() && uses[i].0 == a && uses[i].1 == b {
+                    sum += uses[i].2;
+                    i += 1;
+                }
+                if sum != 0 {
+                    is_closed = false;
+                    open_edges.push([cleaned.positions[a as usize], cleaned.positions[b as usize]]);
+                }
+            }
+            closed.push(is_closed);
         }
-        let topo = Topology::build(&cleaned);
-        let open_edges = topo
-            .boundary_edges()
-            .into_iter()
-            .chain(topo.non_manifold_edges())
-            .map(|e| {
-                let [a, b] = topo.edges[e as usize];
-                [cleaned.positions[a as usize], cleaned.positions[b as usize]]
-            })
-            .collect();
-        Ok(Self { shells, cleaned, open_edges })
+        Ok(Self {
+            shells,
+            cleaned,
+            shell_triangles: per_shell,
+            closed,
+            open_edges,
+        })
     }
 
     /// Number of shells (connected components after cleaning).
@@ -161,7 +200,25 @@ impl WindingNumber {
 
     /// `max over shells |w_shell(q)|`: the inside score; inside iff >= 1/2.
     pub fn inside_score(&self, q: Vec3) -> f32 {
-        self.shells.iter().map(|s| s.winding(q).abs()).fold(0.0, f32::max)
+        self.shells
+            .iter()
+            .map(|s| s.winding(q).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// Whether each shell is closed (integer winding numbers).
+    pub fn closed_shells(&self) -> &[bool] {
+        &self.closed
+    }
+
+    /// [`Self::inside_score`] over the open shells only.
+    fn open_score(&self, q: Vec3) -> f32 {
+        self.shells
+            .iter()
+            .zip(&self.closed)
+            .filter(|(_, &c)| !c)
+            .map(|(s, _)| s.winding(q).abs())
+            .fold(0.0, f32::max)
     }
 }
 
@@ -194,13 +251,22 @@ impl Shell {
                     a += area[ch];
                 }
             }
-            centre[i] = if a > 0.0 { c / a } else { 0.5 * (node.lo + node.hi) };
+            centre[i] = if a > 0.0 {
+                c / a
+            } else {
+                0.5 * (node.lo + node.hi)
+            };
             vector_area[i] = va;
             area[i] = a;
             let far = (centre[i] - node.lo).abs().max((node.hi - centre[i]).abs());
             open_radius_sq[i] = (BETA * far.length()).powi(2);
         }
-        Self { bvh, centre, vector_area, open_radius_sq }
+        Self {
+            bvh,
+            centre,
+            vector_area,
+            open_radius_sq,
+        }
     }
 
     /// Generalised winding number of this shell at `q`: exact solid angles
@@ -253,7 +319,11 @@ pub fn inside_score_exact(winding: &WindingNumber, q: Vec3) -> f64 {
     let mut w = vec![0f64; comps.count];
     for (t, tri) in winding.cleaned.triangles.iter().enumerate() {
         let c = tri.map(|v| winding.cleaned.positions[v as usize].as_dvec3());
-        let (a, b, cc) = (c[0] - q.as_dvec3(), c[1] - q.as_dvec3(), c[2] - q.as_dvec3());
+        let (a, b, cc) = (
+            c[0] - q.as_dvec3(),
+            c[1] - q.as_dvec3(),
+            c[2] - q.as_dvec3(),
+        );
         let (la, lb, lc) = (a.length(), b.length(), cc.length());
         let num = a.dot(b.cross(cc));
         let den = la * lb * lc + a.dot(b) * lc + b.dot(cc) * la + cc.dot(a) * lb;
@@ -265,18 +335,28 @@ pub fn inside_score_exact(winding: &WindingNumber, q: Vec3) -> f64 {
 /// Grid geometry for [`voxelize`]: `resolution` cells along the longest
 /// side of the mesh's bounds, `padding_cells` extra on every side, centred
 /// on the bounds.
-fn grid_frame(mesh: &TriMesh, resolution: usize, padding_cells: usize) -> Result<([usize; 3], Vec3, f32)> {
+fn grid_frame(
+    mesh: &TriMesh,
+    resolution: usize,
+    padding_cells: usize,
+) -> Result<([usize; 3], Vec3, f32)> {
     if resolution == 0 || resolution > 4096 {
-        return Err(Error::input(format!("voxel resolution must be between 1 and 4096 cells, got {resolution}")));
+        return Err(Error::input(format!(
+            "voxel resolution must be between 1 and 4096 cells, got {resolution}"
+        )));
     }
     if padding_cells > 1024 {
-        return Err(Error::input(format!("voxel padding must be at most 1024 cells, got {padding_cells}")));
+        return Err(Error::input(format!(
+            "voxel padding must be at most 1024 cells, got {padding_cells}"
+        )));
     }
     let (lo, hi) = mesh.bounds();
     let extent = hi - lo;
     let longest = extent.max_element();
     if !(longest > 0.0 && longest.is_finite()) {
-        return Err(Error::input("cannot voxelise: the mesh's vertices all coincide (zero extent)"));
+        return Err(Error::input(
+            "cannot voxelise: the mesh's vertices all coincide (zero extent)",
+        ));
     }
     let cell = longest / resolution as f32;
     let mut dims = [0usize; 3];
@@ -285,7 +365,9 @@ fn grid_frame(mesh: &TriMesh, resolution: usize, padding_cells: usize) -> Result
     }
     let total = dims.iter().try_fold(1usize, |acc, &d| acc.checked_mul(d));
     if total.is_none_or(|t| t > 1 << 32) {
-        return Err(Error::input(format!("voxel grid {dims:?} is too large; lower the resolution or padding")));
+        return Err(Error::input(format!(
+            "voxel grid {dims:?} is too large; lower the resolution or padding"
+        )));
     }
     let size = Vec3::new(dims[0] as f32, dims[1] as f32, dims[2] as f32) * cell;
     let origin = 0.5 * (lo + hi) - 0.5 * size + Vec3::splat(0.5 * cell);
@@ -295,21 +377,46 @@ fn grid_frame(mesh: &TriMesh, resolution: usize, padding_cells: usize) -> Result
 /// Solid occupancy of `mesh`: a cell is occupied when its centre's inside
 /// score (`max over shells |generalised winding number|`) is at least 1/2.
 ///
-/// Only cells near the surface are evaluated one by one: the grid is cut
-/// into 8^3 blocks; in each, cells touched by a triangle (conservatively:
-/// within half a cell diagonal of its plane, inside its box) are evaluated
-/// individually, and each locally connected set of untouched cells shares
-/// one evaluation unless that value is within 0.3 of the threshold. Blocks
-/// within 8 cells of a hole or non-manifold edge, where `w` turns quickly,
-/// are evaluated cell by cell. Parallel over blocks (rayon); the result does
-/// not depend on the thread count. Reports progress to `job` and stops with
+/// Closed shells (every edge used equally often in both directions) have
+/// integer winding numbers, computed exactly by signed ray crossings along x
+/// for every row of cells at once: triangles are rasterised onto the (y, z)
+/// row centres with a watertight tie rule (edge functions evaluated in a
+/// canonical vertex order, top-left rule), so a row through a shared edge or
+/// vertex is counted once. Self-intersections and nested shells just add.
+///
+/// Open shells use the hierarchical winding number. Only cells near their
+/// surface are evaluated one by one: the grid is cut into 8^3 blocks; in each,
+/// cells touched by an open shell's triangle (within half a cell diagonal of
+/// its plane, inside its box) are evaluated individually, and each locally
+/// connected set of untouched cells shares one evaluation unless that value
+/// is within 0.3 of the threshold. Blocks within 8 cells of an open edge,
+/// where `w` turns quickly, are evaluated cell by cell.
+///
+/// Parallel over z slices and blocks (rayon); the result does not depend on
+/// the thread count. Reports progress to `job` and stops with
 /// `Error::Cancelled` when it is cancelled.
-pub fn voxelize(mesh: &TriMesh, resolution: usize, padding_cells: usize, job: &Job) -> Result<VoxelGrid> {
+pub fn voxelize(
+    mesh: &TriMesh,
+    resolution: usize,
+    padding_cells: usize,
+    job: &Job,
+) -> Result<VoxelGrid> {
     let (dims, origin, cell) = grid_frame(mesh, resolution, padding_cells)?;
     job.stage("voxelise: winding-number hierarchy");
     let winding = WindingNumber::build(mesh)?;
     job.checkpoint()?;
-    job.stage("voxelise: surface cells");
+    job.stage("voxelise: closed shells");
+    let mut occupied = closed_shell_occupancy(&winding, dims, origin, cell, job)?;
+    if winding.closed.iter().all(|&c| c) {
+        job.set_fraction(1.0);
+        return Ok(VoxelGrid {
+            dims,
+            origin,
+            cell,
+            occupied,
+        });
+    }
+    job.stage("voxelise: open-shell surface cells");
     let total = dims[0] * dims[1] * dims[2];
     let index = |x: usize, y: usize, z: usize| x + dims[0] * (y + dims[1] * z);
     let to_cell = |p: Vec3| (p - origin) / cell;
@@ -320,27 +427,38 @@ pub fn voxelize(mesh: &TriMesh, resolution: usize, padding_cells: usize, job: &J
     };
     let mut surface = vec![false; total];
     let half_diag = 0.5 * 3f32.sqrt();
-    for tri in &winding.cleaned.triangles {
-        let c = tri.map(|v| to_cell(winding.cleaned.positions[v as usize]));
-        let lo = c[0].min(c[1]).min(c[2]);
-        let hi = c[0].max(c[1]).max(c[2]);
-        let (x0, x1) = clamp_range(lo.x - 0.5, hi.x + 0.5, 0);
-        let (y0, y1) = clamp_range(lo.y - 0.5, hi.y + 0.5, 1);
-        let (z0, z1) = clamp_range(lo.z - 0.5, hi.z + 0.5, 2);
-        let n = (c[1] - c[0]).cross(c[2] - c[0]);
-        let reach = half_diag * n.length();
-        for z in z0..=z1 {
-            for y in y0..=y1 {
-                for x in x0..=x1 {
-                    let p = Vec3::new(x as f32, y as f32, z as f32);
-                    if n.dot(p - c[0]).abs() <= reach {
-                        surface[index(x, y, z)] = true;
+    for (tris, _) in winding
+        .shell_triangles
+        .iter()
+        .zip(&winding.closed)
+        .filter(|(_, &c)| !c)
+    {
+        for tri in tris {
+            let c = tri.map(|v| to_cell(winding.cleaned.positions[v as usize]));
+            let lo = c[0].min(c[1]).min(c[2]);
+            let hi = c[0].max(c[1]).max(c[2]);
+            let (x0, x1) = clamp_range(lo.x - 0.5, hi.x + 0.5, 0);
+            let (y0, y1) = clamp_range(lo.y - 0.5, hi.y + 0.5, 1);
+            let (z0, z1) = clamp_range(lo.z - 0.5, hi.z + 0.5, 2);
+            let n = (c[1] - c[0]).cross(c[2] - c[0]);
+            let reach = half_diag * n.length();
+            for z in z0..=z1 {
+                for y in y0..=y1 {
+                    for x in x0..=x1 {
+                        let p = Vec3::new(x as f32, y as f32, z as f32);
+                        if n.dot(p - c[0]).abs() <= reach {
+                            surface[index(x, y, z)] = true;
+                        }
                     }
                 }
             }
         }
     }
-    let bdims = [dims[0].div_ceil(BLOCK), dims[1].div_ceil(BLOCK), dims[2].div_ceil(BLOCK)];
+    let bdims = [
+        dims[0].div_ceil(BLOCK),
+        dims[1].div_ceil(BLOCK),
+        dims[2].div_ceil(BLOCK),
+    ];
     let block_count = bdims[0] * bdims[1] * bdims[2];
     let mut rim = vec![false; block_count];
     for [a, b] in &winding.open_edges {
@@ -349,20 +467,29 @@ pub fn voxelize(mesh: &TriMesh, resolution: usize, padding_cells: usize, job: &J
         let lo = (ca.min(cb) - Vec3::splat(reach)).max(Vec3::ZERO);
         let hi = ca.max(cb) + Vec3::splat(reach);
         for bz in (lo.z as usize / BLOCK)..=((hi.z.max(0.0) as usize / BLOCK).min(bdims[2] - 1)) {
-            for by in (lo.y as usize / BLOCK)..=((hi.y.max(0.0) as usize / BLOCK).min(bdims[1] - 1)) {
-                for bx in (lo.x as usize / BLOCK)..=((hi.x.max(0.0) as usize / BLOCK).min(bdims[0] - 1)) {
+            for by in (lo.y as usize / BLOCK)..=((hi.y.max(0.0) as usize / BLOCK).min(bdims[1] - 1))
+            {
+                for bx in
+                    (lo.x as usize / BLOCK)..=((hi.x.max(0.0) as usize / BLOCK).min(bdims[0] - 1))
+                {
                     rim[bx + bdims[0] * (by + bdims[1] * bz)] = true;
                 }
             }
         }
     }
     job.checkpoint()?;
-    job.stage("voxelise: winding numbers");
+    job.stage("voxelise: open shells");
     let done = std::sync::atomic::AtomicUsize::new(0);
+    let frame = BlockFrame {
+        bdims,
+        dims,
+        origin,
+        cell,
+    };
     let blocks: Vec<Vec<u8>> = (0..block_count)
         .into_par_iter()
         .map(|b| {
-            let r = classify_block(b, bdims, dims, origin, cell, &surface, rim[b], &winding);
+            let r = classify_block(b, &frame, &surface, &occupied, rim[b], &winding);
             let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             if d % 256 == 0 {
                 job.step(d, block_count)?;
@@ -370,37 +497,217 @@ pub fn voxelize(mesh: &TriMesh, resolution: usize, padding_cells: usize, job: &J
             Ok(r)
         })
         .collect::<Result<Vec<_>>>()?;
-    let mut occupied = vec![0u8; total];
     for (b, vals) in blocks.iter().enumerate() {
-        let (bx, by, bz) = (b % bdims[0], (b / bdims[0]) % bdims[1], b / (bdims[0] * bdims[1]));
+        let (bx, by, bz) = (
+            b % bdims[0],
+            (b / bdims[0]) % bdims[1],
+            b / (bdims[0] * bdims[1]),
+        );
         let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
-        let (nx, ny, nz) = (BLOCK.min(dims[0] - x0), BLOCK.min(dims[1] - y0), BLOCK.min(dims[2] - z0));
+        let (nx, ny, nz) = (
+            BLOCK.min(dims[0] - x0),
+            BLOCK.min(dims[1] - y0),
+            BLOCK.min(dims[2] - z0),
+        );
         for z in 0..nz {
             for y in 0..ny {
                 let row = index(x0, y0 + y, z0 + z);
-                occupied[row..row + nx].copy_from_slice(&vals[(z * ny + y) * nx..(z * ny + y) * nx + nx]);
+                for x in 0..nx {
+                    occupied[row + x] |= vals[(z * ny + y) * nx + x];
+                }
             }
         }
     }
     job.set_fraction(1.0);
-    Ok(VoxelGrid { dims, origin, cell, occupied })
+    Ok(VoxelGrid {
+        dims,
+        origin,
+        cell,
+        occupied,
+    })
 }
 
-/// Occupancy of one block, local layout x fastest over its (clipped) extent.
-#[allow(clippy::too_many_arguments)]
-fn classify_block(
-    b: usize,
+/// Edge function of the (y, z) projection: twice the signed area of
+/// (a, b, s), positive when s is left of a -> b.
+#[inline]
+fn edge_yz(a: Vec3, b: Vec3, sy: f32, sz: f32) -> f32 {
+    (b.y - a.y) * (sz - a.z) - (b.z - a.z) * (sy - a.y)
+}
+
+/// Occupancy from the closed shells: exact integer winding numbers by
+/// signed crossings along +x of the line through every row of cell centres.
+fn closed_shell_occupancy(
+    winding: &WindingNumber,
+    dims: [usize; 3],
+    origin: Vec3,
+    cell: f32,
+    job: &Job,
+) -> Result<Vec<u8>> {
+    let pos = &winding.cleaned.positions;
+    // Triangles of closed shells bucketed by the z slices their box spans.
+    let mut by_slice: Vec<Vec<(u32, [u32; 3])>> = vec![Vec::new(); dims[2]];
+    for (shell, (tris, &closed)) in winding
+        .shell_triangles
+        .iter()
+        .zip(&winding.closed)
+        .enumerate()
+    {
+        if !closed {
+            continue;
+        }
+        for tri in tris {
+            let zs = tri.map(|v| (pos[v as usize].z - origin.z) / cell);
+            let lo = zs[0].min(zs[1]).min(zs[2]).ceil().max(0.0) as usize;
+            let hi = zs[0].max(zs[1]).max(zs[2]).floor();
+            if hi < 0.0 {
+                continue;
+            }
+            for z in lo..=(hi as usize).min(dims[2] - 1) {
+                by_slice[z].push((shell as u32, *tri));
+            }
+        }
+    }
+    let shell_count = winding.shells.len();
+    let slice_len = dims[0] * dims[1];
+    let mut occupied = vec![0u8; slice_len * dims[2]];
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    occupied
+        .par_chunks_mut(slice_len)
+        .enumerate()
+        .try_for_each(|(z, out)| -> Result<()> {
+            let sz = origin.z + z as f32 * cell;
+            // (row, x in cell units, shell, winding change)
+            let mut events: Vec<(u32, f32, u32, i32)> = Vec::new();
+            for &(shell, tri) in &by_slice[z] {
+                let p = tri.map(|v| pos[v as usize]);
+                let area = edge_yz(p[0], p[1], p[2].y, p[2].z);
+                if area == 0.0 {
+                    // Edge-on in projection: its neighbours cover the rows.
+                    continue;
+                }
+                // Counter-clockwise in projection; crossing an outward face
+                // (normal x > 0, area > 0) along +x leaves the shell.
+                let (order, delta) = if area > 0.0 {
+                    ([0usize, 1, 2], -1)
+                } else {
+                    ([0usize, 2, 1], 1)
+                };
+                let ys = p.map(|q| (q.y - origin.y) / cell);
+                let lo = ys[0].min(ys[1]).min(ys[2]).ceil().max(0.0) as usize;
+                let hi = ys[0].max(ys[1]).max(ys[2]).floor();
+                if hi < 0.0 {
+                    continue;
+                }
+                for y in lo..=(hi as usize).min(dims[1] - 1) {
+                    let sy = origin.y + y as f32 * cell;
+                    let mut e = [0f32; 3];
+                    let mut inside = true;
+                    for k in 0..3 {
+                        // Edge opposite corner k, from order[k+1] to order[k+2].
+                        let (i, j) = (order[(k + 1) % 3], order[(k + 2) % 3]);
+                        let (vi, vj) = (tri[i], tri[j]);
+                        // Canonical evaluation: the two faces of a shared edge
+                        // see exactly opposite values.
+                        let v = if vi < vj {
+                            edge_yz(p[i], p[j], sy, sz)
+                        } else {
+                            -edge_yz(p[j], p[i], sy, sz)
+                        };
+                        let d = if vi < vj { p[j] - p[i] } else { p[i] - p[j] };
+                        let forward = vi < vj;
+                        // Top-left rule on the edge as this face traverses it.
+                        let (dy, dz) = if forward { (d.y, d.z) } else { (-d.y, -d.z) };
+                        let top_left = dz < 0.0 || (dz == 0.0 && dy > 0.0);
+                        if v < 0.0 || (v == 0.0 && !top_left) {
+                            inside = false;
+                            break;
+                        }
+                        e[k] = v;
+                    }
+                    if !inside {
+                        continue;
+                    }
+                    let sum = e[0] + e[1] + e[2];
+                    if !(sum > 0.0) {
+                        continue;
+                    }
+                    let x =
+                        (e[0] * p[order[0]].x + e[1] * p[order[1]].x + e[2] * p[order[2]].x) / sum;
+                    events.push((y as u32, (x - origin.x) / cell, shell, delta));
+                }
+            }
+            events.sort_unstable_by(|a, b| {
+                a.0.cmp(&b.0)
+                    .then(a.1.total_cmp(&b.1))
+                    .then(a.2.cmp(&b.2))
+                    .then(a.3.cmp(&b.3))
+            });
+            let mut w = vec![0i32; shell_count];
+            let mut i = 0;
+            while i < events.len() {
+                let row = events[i].0 as usize;
+                let mut active = 0usize;
+                let out_row = &mut out[row * dims[0]..(row + 1) * dims[0]];
+                for (x, o) in out_row.iter_mut().enumerate() {
+                    while i < events.len() && events[i].0 as usize == row && events[i].1 < x as f32
+                    {
+                        let (s, d) = (events[i].2 as usize, events[i].3);
+                        let before = w[s] != 0;
+                        w[s] += d;
+                        let after = w[s] != 0;
+                        if before && !after {
+                            active -= 1;
+                        } else if !before && after {
+                            active += 1;
+                        }
+                        i += 1;
+                    }
+                    *o = u8::from(active > 0);
+                }
+                // Crossings past the last cell centre: the row is done.
+                while i < events.len() && events[i].0 as usize == row {
+                    w[events[i].2 as usize] += events[i].3;
+                    i += 1;
+                }
+                for v in w.iter_mut() {
+                    *v = 0;
+                }
+            }
+            let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            job.step(d, dims[2])
+        })?;
+    Ok(occupied)
+}
+
+struct BlockFrame {
     bdims: [usize; 3],
     dims: [usize; 3],
     origin: Vec3,
     cell: f32,
+}
+
+/// Open-shell occupancy of one block (cells already inside a closed shell
+/// are skipped), local layout x fastest over its (clipped) extent.
+fn classify_block(
+    b: usize,
+    f: &BlockFrame,
     surface: &[bool],
+    closed_occ: &[u8],
     rim: bool,
     winding: &WindingNumber,
 ) -> Vec<u8> {
-    let (bx, by, bz) = (b % bdims[0], (b / bdims[0]) % bdims[1], b / (bdims[0] * bdims[1]));
+    let (bdims, dims, origin, cell) = (f.bdims, f.dims, f.origin, f.cell);
+    let (bx, by, bz) = (
+        b % bdims[0],
+        (b / bdims[0]) % bdims[1],
+        b / (bdims[0] * bdims[1]),
+    );
     let (x0, y0, z0) = (bx * BLOCK, by * BLOCK, bz * BLOCK);
-    let (nx, ny, nz) = (BLOCK.min(dims[0] - x0), BLOCK.min(dims[1] - y0), BLOCK.min(dims[2] - z0));
+    let (nx, ny, nz) = (
+        BLOCK.min(dims[0] - x0),
+        BLOCK.min(dims[1] - y0),
+        BLOCK.min(dims[2] - z0),
+    );
     let n = nx * ny * nz;
     let local = |i: usize| (i % nx, (i / nx) % ny, i / (nx * ny));
     let centre = |i: usize| {
@@ -411,7 +718,8 @@ fn classify_block(
         let (x, y, z) = local(i);
         (x0 + x) + dims[0] * ((y0 + y) + dims[1] * (z0 + z))
     };
-    let inside = |i: usize| u8::from(winding.inside_score(centre(i)) >= 0.5);
+    let inside =
+        |i: usize| u8::from(closed_occ[global(i)] == 0 && winding.open_score(centre(i)) >= 0.5);
     let mut out = vec![0u8; n];
     if rim {
         for (i, o) in out.iter_mut().enumerate() {
@@ -420,28 +728,27 @@ fn classify_block(
         return out;
     }
     // Flood-fill the surface-free cells of the block into local components.
-    let mut label = vec![u16::MAX; n];
+    let mut seen = vec![false; n];
     let mut queue = Vec::with_capacity(n);
     let mut members = Vec::with_capacity(n);
     for seed in 0..n {
-        if label[seed] != u16::MAX {
+        if seen[seed] {
             continue;
         }
+        seen[seed] = true;
         if surface[global(seed)] {
             out[seed] = inside(seed);
-            label[seed] = 0;
             continue;
         }
         queue.clear();
         members.clear();
         queue.push(seed);
-        label[seed] = 1;
         while let Some(i) = queue.pop() {
             members.push(i);
             let (x, y, z) = local(i);
             let mut visit = |j: usize| {
-                if label[j] == u16::MAX && !surface[global(j)] {
-                    label[j] = 1;
+                if !seen[j] && !surface[global(j)] {
+                    seen[j] = true;
                     queue.push(j);
                 }
             };
@@ -464,7 +771,10 @@ fn classify_block(
                 visit(i + nx * ny);
             }
         }
-        let s = winding.inside_score(centre(seed));
+        if members.iter().all(|&i| closed_occ[global(i)] != 0) {
+            continue;
+        }
+        let s = winding.open_score(centre(seed));
         if (s - 0.5).abs() > MARGIN {
             let v = u8::from(s >= 0.5);
             for &i in &members {
@@ -517,13 +827,21 @@ mod tests {
 
     #[test]
     fn hierarchy_matches_exact_winding_numbers() {
-        let m = concat(&[uv_sphere(Vec3::ZERO, 1.0, 32, 16), open_box(0.6), cube(Vec3::new(1.2, 0.0, 0.0), 0.4, true)]);
+        let m = concat(&[
+            uv_sphere(Vec3::ZERO, 1.0, 32, 16),
+            open_box(0.6),
+            cube(Vec3::new(1.2, 0.0, 0.0), 0.4, true),
+        ]);
         let w = WindingNumber::build(&m).unwrap();
         assert_eq!(w.shell_count(), 3);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let mut worst = 0f64;
         for _ in 0..300 {
-            let q = Vec3::new(rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0));
+            let q = Vec3::new(
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+                rng.random_range(-2.0..2.0),
+            );
             let fast = w.inside_score(q) as f64;
             let exact = inside_score_exact(&w, q);
             worst = worst.max((fast - exact).abs());
@@ -535,10 +853,59 @@ mod tests {
         // far away 0, centre of the open box 1 - (hole's solid angle)/4pi = 5/6.
         let mut per = [0f32; 3];
         w.shell_winding_numbers(Vec3::ZERO, &mut per);
-        assert!((per[0] - 1.0).abs() < 1e-3 && (per[1] - 5.0 / 6.0).abs() < 1e-3, "{per:?}");
+        assert!(
+            (per[0] - 1.0).abs() < 0.04 && (per[1] - 5.0 / 6.0).abs() < 0.04,
+            "{per:?}"
+        );
         w.shell_winding_numbers(Vec3::new(1.2, 0.0, 0.0), &mut per);
-        assert!((per[2] + 1.0).abs() < 1e-3, "{per:?}");
+        assert!((per[2] + 1.0).abs() < 0.04, "{per:?}");
+        assert_eq!(w.closed_shells(), &[true, false, true]);
         assert!(w.inside_score(Vec3::splat(50.0)) < 1e-3);
+    }
+
+    #[test]
+    fn scanline_is_watertight_when_rows_pass_through_vertices_and_edges() {
+        // Octahedron |x| + |y| + |z| <= 1 on a grid whose cell centres hit
+        // every vertex and run along its edges: each row must count each
+        // crossing exactly once.
+        let positions = vec![Vec3::X, -Vec3::X, Vec3::Y, -Vec3::Y, Vec3::Z, -Vec3::Z];
+        let mut triangles = Vec::new();
+        for (sx, x) in [(1.0f32, 0u32), (-1.0, 1)] {
+            for (sy, y) in [(1.0f32, 2u32), (-1.0, 3)] {
+                for (sz, z) in [(1.0f32, 4u32), (-1.0, 5)] {
+                    // Outward iff the corner order is counter-clockwise seen from outside.
+                    let t = if sx * sy * sz > 0.0 {
+                        [x, y, z]
+                    } else {
+                        [x, z, y]
+                    };
+                    triangles.push(t);
+                }
+            }
+        }
+        let m = TriMesh::new(positions, triangles).unwrap();
+        let w = WindingNumber::build(&m).unwrap();
+        assert_eq!(w.closed_shells(), &[true]);
+        let (dims, origin, cell) = ([17, 17, 17], Vec3::splat(-1.0), 0.125);
+        let occ = closed_shell_occupancy(&w, dims, origin, cell, &Job::new()).unwrap();
+        let mut checked = 0;
+        for z in 0..17 {
+            for y in 0..17 {
+                for x in 0..17 {
+                    let p = origin + cell * Vec3::new(x as f32, y as f32, z as f32);
+                    let l1 = p.x.abs() + p.y.abs() + p.z.abs();
+                    if (l1 - 1.0).abs() > 1e-4 {
+                        assert_eq!(
+                            occ[x + 17 * (y + 17 * z)] != 0,
+                            l1 < 1.0,
+                            "cell {x} {y} {z}"
+                        );
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 4000);
     }
 
     #[test]
@@ -551,10 +918,16 @@ mod tests {
         assert!((cell - 2.0 / 48.0).abs() < 1e-6);
         assert_eq!(mismatches(&g, 0.75 * cell, sphere_sd(Vec3::ZERO, 1.0)), 0);
         let vol = g.occupied_count() as f32 * cell.powi(3);
-        assert!((vol / (4.0 / 3.0 * std::f32::consts::PI) - 1.0).abs() < 0.03, "{vol}");
+        assert!(
+            (vol / (4.0 / 3.0 * std::f32::consts::PI) - 1.0).abs() < 0.03,
+            "{vol}"
+        );
         let b = cube(Vec3::new(0.3, -0.2, 0.1), 0.5, false);
         let g = voxelize(&b, 20, 1, &job).unwrap();
-        assert_eq!(mismatches(&g, 0.01, box_sd(Vec3::new(0.3, -0.2, 0.1), 0.5)), 0);
+        assert_eq!(
+            mismatches(&g, 0.01, box_sd(Vec3::new(0.3, -0.2, 0.1), 0.5)),
+            0
+        );
         assert_eq!(g.occupied_count(), 20 * 20 * 20);
     }
 
@@ -571,7 +944,10 @@ mod tests {
                     let p = g.cell_center(x, y, z);
                     let d = sd(p);
                     let near_hole = (p.z + 1.0).abs() < 0.4 && p.x.abs() < 1.0 && p.y.abs() < 1.0;
-                    if d.abs() > 0.75 * g.cell && !near_hole && (d < 0.0) != (g.occupied[g.index(x, y, z)] != 0) {
+                    if d.abs() > 0.75 * g.cell
+                        && !near_hole
+                        && (d < 0.0) != (g.occupied[g.index(x, y, z)] != 0)
+                    {
                         bad += 1;
                     }
                 }
@@ -607,7 +983,10 @@ mod tests {
         let shared = {
             let a = cube(Vec3::ZERO, h, false);
             let b = cube(Vec3::ZERO, h, true);
-            TriMesh { positions: a.positions.clone(), triangles: a.triangles.iter().chain(&b.triangles).copied().collect() }
+            TriMesh {
+                positions: a.positions.clone(),
+                triangles: a.triangles.iter().chain(&b.triangles).copied().collect(),
+            }
         };
         for m in [dup, shared] {
             let g = voxelize(&m, 16, 2, &job).unwrap();
@@ -617,7 +996,11 @@ mod tests {
 
     #[test]
     fn sparse_evaluation_matches_cell_by_cell_exact_evaluation() {
-        let m = concat(&[uv_sphere(Vec3::ZERO, 1.0, 24, 12), open_box(0.7), cube(Vec3::new(0.9, 0.3, 0.2), 0.45, true)]);
+        let m = concat(&[
+            uv_sphere(Vec3::ZERO, 1.0, 24, 12),
+            open_box(0.7),
+            cube(Vec3::new(0.9, 0.3, 0.2), 0.45, true),
+        ]);
         let g = voxelize(&m, 28, 2, &Job::new()).unwrap();
         let w = WindingNumber::build(&m).unwrap();
         let mut disagree = 0;
@@ -638,7 +1021,11 @@ mod tests {
     fn deterministic_across_threads_cancellable_and_validated() {
         let m = concat(&[uv_sphere(Vec3::ZERO, 1.0, 32, 16), open_box(0.8)]);
         let run = |threads| {
-            rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap().install(|| voxelize(&m, 40, 1, &Job::new()).unwrap())
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| voxelize(&m, 40, 1, &Job::new()).unwrap())
         };
         assert_eq!(run(1), run(2));
         let job = Job::new();

@@ -4,6 +4,7 @@
 pub mod bones;
 pub mod config;
 pub mod metrics;
+pub mod resample;
 pub mod rigid_fit;
 
 pub use config::Config;

@@ -27,9 +27,7 @@
 
 use std::time::Instant;
 
-use glam::{DVec3, Mat3, Mat4, Quat, Vec3};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
+use glam::{Mat3, Mat4, Quat, Vec3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -38,7 +36,7 @@ use crate::io::scene::{
     Channel, Clip, MeshData, MorphTarget, PointSet, Scene, SkeletonData, SkinBinding, Trs,
 };
 use crate::job::Job;
-use crate::mesh::TriMesh;
+use crate::mesh::{SurfaceAnchors, TriMesh};
 use crate::skel::Skeleton;
 
 /// Fixed chunk size of the parallel loops: results never depend on how rayon
@@ -305,7 +303,8 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     job.checkpoint()?;
 
     job.stage("normals");
-    let normals = vertex_normals(&mesh, job)?;
+    let normals = unit_vertex_normals(&mesh);
+    job.checkpoint()?;
     let normal_grey: Vec<[f32; 4]> = normals.iter().map(|&n| normal_grey(n)).collect();
     timer.lap("normals");
 
@@ -373,6 +372,9 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     timer.lap("surface points");
 
     report.timings = timer.timings;
+    // A cancel that arrived during the last stage still wins: the caller
+    // asked for no result.
+    job.checkpoint()?;
     job.set_fraction(1.0);
     let output = Output {
         positions: mesh.positions.iter().map(|p| p.to_array()).collect(),
@@ -427,6 +429,7 @@ fn validate_armature(a: &ArmatureInput, vertex_count: usize) -> Result<Skeleton>
     if !a.object_from_armature.is_finite() {
         return Err(Error::input("object_from_armature has a non-finite entry"));
     }
+    armature_rotation(a.object_from_armature)?;
     for (i, m) in a.armature_from_bone_rest.iter().enumerate() {
         let y = m.y_axis.truncate();
         if y.length_squared() < 1e-12 {
@@ -558,38 +561,17 @@ fn validate_vertex_animation(a: &VertexAnimation, vertex_count: usize, c: &Confi
     Ok(())
 }
 
-/// Area-weighted unit vertex normals: each vertex sums the unnormalised
-/// cross products of its triangles (twice their area times the unit normal),
-/// accumulated in f64 in triangle order, so the result is thread-independent.
-/// A vertex with no (non-degenerate) triangle gets +Z.
-pub fn vertex_normals(mesh: &TriMesh, job: &Job) -> Result<Vec<Vec3>> {
-    let face: Vec<DVec3> = mesh
-        .triangles
-        .par_chunks(CHUNK)
-        .flat_map_iter(|chunk| {
-            chunk.iter().map(|t| {
-                let [a, b, c] = t.map(|i| mesh.positions[i as usize].as_dvec3());
-                (b - a).cross(c - a)
-            })
-        })
-        .collect();
-    job.checkpoint()?;
-    let mut acc = vec![DVec3::ZERO; mesh.vertex_count()];
-    for (t, n) in mesh.triangles.iter().zip(&face) {
-        for &v in t {
-            acc[v as usize] += *n;
-        }
-    }
-    Ok(acc
+/// Area-weighted unit vertex normals ([`mesh::vertex_normals`]: each vertex
+/// sums its triangles' doubled vector areas in f64, serially in triangle
+/// order, so the result is thread-independent). A vertex with no
+/// non-degenerate triangle gets +Z, so its Eq. S1 colour stays defined.
+///
+/// [`mesh::vertex_normals`]: crate::mesh::vertex_normals
+pub fn unit_vertex_normals(mesh: &TriMesh) -> Vec<Vec3> {
+    crate::mesh::vertex_normals(mesh)
         .into_iter()
-        .map(|n| {
-            if n.length_squared() > 0.0 {
-                n.normalize().as_vec3()
-            } else {
-                Vec3::Z
-            }
-        })
-        .collect())
+        .map(|n| if n.length_squared() > 0.0 { n } else { Vec3::Z })
+        .collect()
 }
 
 /// RfM's normal-derived grey (paper 001, Eq. S1): `s = (nx + ny + nz) / 3`,
@@ -647,8 +629,49 @@ fn orthonormal_frame(m: Mat3) -> Mat3 {
     Mat3::from_cols(x, y, z)
 }
 
+/// The rotation `Q` of `object_from_armature = T * s Q` (uniform scale `s`),
+/// or an input error when the transform shears or scales unevenly: bones
+/// cannot be re-expressed rigidly in the mesh object's space then.
+fn armature_rotation(object_from_armature: Mat4) -> Result<Mat3> {
+    let lin = Mat3::from_mat4(object_from_armature);
+    let det = lin.determinant();
+    let s = det.abs().cbrt();
+    if !(det > 0.0 && s.is_finite() && s > 1e-8) {
+        return Err(Error::input(format!(
+            "object_from_armature has determinant {det}; the armature's transform relative to \
+             the mesh must be a rotation with positive uniform scale (apply scale to both)"
+        )));
+    }
+    let q = lin * (1.0 / s);
+    let err = (q.transpose() * q - Mat3::IDENTITY)
+        .to_cols_array()
+        .iter()
+        .fold(0f32, |m, x| m.max(x.abs()));
+    if err > 1e-3 {
+        return Err(Error::input(
+            "object_from_armature shears or scales unevenly; apply rotation and scale (Ctrl+A) \
+             to the armature and the mesh so bones can be rebuilt rigidly",
+        ));
+    }
+    Ok(orthonormal_frame(q))
+}
+
+/// Object-space frame of a bone: rotation `Q * R` (Q from
+/// [`armature_rotation`]), head at `object_from_armature * head`.
+fn object_frame(m: Mat4, q: Mat3, armature_from_bone: Mat4) -> Mat4 {
+    let lin = q * Mat3::from_mat4(armature_from_bone);
+    Mat4::from_cols(
+        lin.x_axis.extend(0.0),
+        lin.y_axis.extend(0.0),
+        lin.z_axis.extend(0.0),
+        m.transform_point3(armature_from_bone.w_axis.truncate())
+            .extend(1.0),
+    )
+}
+
 fn armature_output(a: &ArmatureInput, skel: &Skeleton) -> Result<ArmatureOutput> {
     let m = a.object_from_armature;
+    let q = armature_rotation(m)?;
     let mut out = ArmatureOutput {
         name: "Armature".to_string(),
         ..Default::default()
@@ -665,7 +688,7 @@ fn armature_output(a: &ArmatureInput, skel: &Skeleton) -> Result<ArmatureOutput>
                 skel.names[i]
             )));
         }
-        let frame = orthonormal_frame(Mat3::from_mat4(m) * Mat3::from_mat4(*rest));
+        let frame = orthonormal_frame(q * Mat3::from_mat4(*rest));
         out.heads.push(head.to_array());
         out.tails.push(tail.to_array());
         out.rolls.push(roll_from_matrix(frame));
@@ -768,10 +791,14 @@ fn top_k_skin(
     })
 }
 
-/// Pose-bone local channels from posed frames. Blender composes
-/// `pose.matrix = parent.pose.matrix @ (parent.rest^-1 @ rest) @ basis`
-/// (root: `rest @ basis`), so `basis = (parent.rest^-1 @ rest)^-1 @
-/// parent.pose^-1 @ pose`, decomposed into location, rotation and scale.
+/// Pose-bone local channels from posed frames, for the rebuilt armature
+/// whose bones live in the mesh object's space with unit axes. Blender
+/// composes `pose.matrix = parent.pose.matrix @ (parent.rest^-1 @ rest) @
+/// basis` (root: `rest @ basis`), so `basis = (parent.rest^-1 @ rest)^-1 @
+/// parent.pose^-1 @ pose`, decomposed into location, rotation and scale;
+/// rest and pose frames are first taken to object space by
+/// [`object_frame`], so a uniformly scaled armature still deforms the mesh
+/// exactly as before.
 fn action_output(
     pose: &PoseInput,
     a: &ArmatureInput,
@@ -787,7 +814,8 @@ fn action_output(
         frames,
         ..Default::default()
     };
-    let rest = &skel.armature_from_bone_rest;
+    let q = armature_rotation(a.object_from_armature)?;
+    let rest = object_from_bone_rest;
     let rest_rel: Vec<Mat4> = (0..b)
         .map(|i| match skel.parents[i] {
             Some(p) => rest[p].inverse() * rest[i],
@@ -795,8 +823,13 @@ fn action_output(
         })
         .collect();
     let rest_rel_inv: Vec<Mat4> = rest_rel.iter().map(|m| m.inverse()).collect();
+    let posed_all: Vec<Mat4> = pose
+        .armature_from_bone_posed
+        .iter()
+        .map(|x| object_frame(a.object_from_armature, q, *x))
+        .collect();
     for f in 0..frames {
-        let posed = &pose.armature_from_bone_posed[f * b..(f + 1) * b];
+        let posed = &posed_all[f * b..(f + 1) * b];
         for i in 0..b {
             let parent_inv = skel.parents[i].map_or(Mat4::IDENTITY, |p| posed[p].inverse());
             let basis = rest_rel_inv[i] * parent_inv * posed[i];
@@ -821,11 +854,9 @@ fn action_output(
             out.rotation_quaternion.push([q.w, q.x, q.y, q.z]);
             out.location.push(location.to_array());
             out.scale.push(scale.to_array());
-            out.object_from_bone_posed
-                .push(a.object_from_armature * posed[i]);
+            out.object_from_bone_posed.push(posed[i]);
         }
     }
-    let _ = object_from_bone_rest;
     Ok(out)
 }
 
@@ -921,13 +952,10 @@ fn shape_key_output(input: &Input, mesh: &TriMesh, job: &Job) -> Result<Option<S
     Ok(Some(out))
 }
 
-/// Area-weighted barycentric surface samples: triangle `t` is drawn with
-/// probability proportional to its area (binary search in the f64 prefix
-/// sum of areas), and a point is placed uniformly inside it with the
-/// square-root barycentric map `(1 - sqrt(u), sqrt(u)(1 - w), sqrt(u) w)`.
-/// Each point is coloured by Eq. S1 at its interpolated, renormalised vertex
-/// normal. The draws come from one ChaCha8 stream in point order, so the
-/// result depends on the seed only.
+/// Area-weighted barycentric surface samples ([`SurfaceAnchors::sample`]:
+/// triangle `t` with probability `area_t / total`, uniform inside it, SFG
+/// Eq. 10; positions by SFG Eq. 11), each coloured by Eq. S1 at its
+/// interpolated, renormalised vertex normal. Depends on the seed only.
 pub fn surface_samples(
     mesh: &TriMesh,
     normals: &[Vec3],
@@ -938,40 +966,25 @@ pub fn surface_samples(
     if count == 0 {
         return Ok((Vec::new(), Vec::new()));
     }
-    let mut prefix = Vec::with_capacity(mesh.triangle_count());
-    let mut total = 0f64;
-    for t in 0..mesh.triangle_count() {
-        let [a, b, c] = mesh.corners(t).map(|p| p.as_dvec3());
-        total += 0.5 * (b - a).cross(c - a).length();
-        prefix.push(total);
-    }
-    if !(total > 0.0) {
-        return Err(Error::input(
-            "every triangle of the mesh has zero area; surface points need a surface",
-        ));
-    }
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut points = Vec::with_capacity(count);
-    let mut colors = Vec::with_capacity(count);
-    for i in 0..count {
-        let r: f64 = rng.random::<f64>() * total;
-        let t = prefix.partition_point(|&s| s <= r).min(prefix.len() - 1);
-        let (u, w): (f32, f32) = (rng.random(), rng.random());
-        let su = u.sqrt();
-        let bary = [1.0 - su, su * (1.0 - w), su * w];
-        let tri = mesh.triangles[t];
-        let corners = mesh.corners(t);
-        let p = corners[0] * bary[0] + corners[1] * bary[1] + corners[2] * bary[2];
-        let n = (normals[tri[0] as usize] * bary[0]
-            + normals[tri[1] as usize] * bary[1]
-            + normals[tri[2] as usize] * bary[2])
-            .normalize_or(Vec3::Z);
-        points.push(p.to_array());
-        colors.push(normal_grey(n));
-        if i % CHUNK == CHUNK - 1 {
-            job.step(i + 1, count)?;
-        }
-    }
+    let anchors = SurfaceAnchors::sample(mesh, count, seed)?;
+    job.checkpoint()?;
+    let points: Vec<[f32; 3]> = anchors
+        .positions(&mesh.positions)
+        .into_iter()
+        .map(|p| p.to_array())
+        .collect();
+    let colors = anchors
+        .vertices
+        .iter()
+        .zip(&anchors.barycentric)
+        .map(|(tri, b)| {
+            let n = (normals[tri[0] as usize] * b[0]
+                + normals[tri[1] as usize] * b[1]
+                + normals[tri[2] as usize] * b[2])
+                .normalize_or(Vec3::Z);
+            normal_grey(n)
+        })
+        .collect();
     Ok((points, colors))
 }
 
@@ -1409,6 +1422,64 @@ mod tests {
     }
 
     #[test]
+    fn scaled_rotated_armature_deforms_the_mesh_as_before() {
+        // The armature sits at scale 2, rotated and moved relative to the
+        // mesh object: the rebuilt bones (object space, unit axes) with the
+        // recovered channels must give the same skinning matrices
+        // object_from_armature * X * R^-1 * armature_from_object.
+        let mut input = bar();
+        let o = Mat4::from_scale_rotation_translation(
+            Vec3::splat(2.0),
+            Quat::from_rotation_z(0.7) * Quat::from_rotation_x(-0.3),
+            Vec3::new(0.5, -1.0, 0.25),
+        );
+        input.armature.as_mut().unwrap().object_from_armature = o;
+        let (out, _) = run(&input, &Config::default(), &Job::new()).unwrap();
+        let arm = out.armature.as_ref().unwrap();
+        let a = &out.actions[0];
+        let src = input.armature.as_ref().unwrap();
+        let rest_obj = &arm.object_from_bone_rest;
+        for f in 0..a.frames {
+            let mut posed = vec![Mat4::IDENTITY; 2];
+            for i in 0..2 {
+                let k = f * 2 + i;
+                let [w, x, y, z] = a.rotation_quaternion[k];
+                let basis = Mat4::from_scale_rotation_translation(
+                    Vec3::from_array(a.scale[k]),
+                    Quat::from_xyzw(x, y, z, w),
+                    Vec3::from_array(a.location[k]),
+                );
+                posed[i] = match src.parents[i] {
+                    Some(p) => posed[p] * (rest_obj[p].inverse() * rest_obj[i]) * basis,
+                    None => rest_obj[i] * basis,
+                };
+                let rebuilt = posed[i] * rest_obj[i].inverse();
+                let original = o
+                    * src.poses[0].armature_from_bone_posed[k]
+                    * src.armature_from_bone_rest[i].inverse()
+                    * o.inverse();
+                assert!(
+                    rebuilt.abs_diff_eq(original, 1e-4),
+                    "frame {f} bone {i}:\n{rebuilt}\nvs\n{original}"
+                );
+            }
+        }
+        // Heads and tails moved and scaled with the armature.
+        let tip_tail = o.transform_point3(Vec3::new(0.0, 0.0, 2.0));
+        assert!((Vec3::from_array(arm.tails[1]) - tip_tail).length() < 1e-5);
+        // Shear is refused.
+        let mut sheared = bar();
+        sheared.armature.as_mut().unwrap().object_from_armature = Mat4::from_cols_array(&[
+            1.0, 0.0, 0.0, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0,
+        ]);
+        let e = run(&sheared, &Config::default(), &Job::new()).unwrap_err();
+        assert!(
+            matches!(e, Error::Input(ref m) if m.contains("shears")),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn roll_matches_blender_convention() {
         // A frame rolled by r about its own Y axis reports roll r, for
         // directions all over the sphere (not only near the -Y singularity).
@@ -1505,7 +1576,7 @@ mod tests {
             vec![[0, 1, 2], [0, 2, 3]],
         )
         .unwrap();
-        let normals = vertex_normals(&mesh, &Job::new()).unwrap();
+        let normals = unit_vertex_normals(&mesh);
         assert!(normals.iter().all(|n| (*n - Vec3::Z).length() < 1e-6));
     }
 
@@ -1525,7 +1596,7 @@ mod tests {
             vec![[0, 1, 2], [3, 4, 5]],
         )
         .unwrap();
-        let normals = vertex_normals(&mesh, &Job::new()).unwrap();
+        let normals = unit_vertex_normals(&mesh);
         let (pts, cols) = surface_samples(&mesh, &normals, 4000, 7, &Job::new()).unwrap();
         assert_eq!(pts.len(), 4000);
         let big = pts.iter().filter(|p| p[0] >= 2.0).count() as f64 / 4000.0;

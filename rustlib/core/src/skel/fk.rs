@@ -566,6 +566,68 @@ pub(crate) mod tests {
         let _ = m3_identity::<f64>();
     }
 
+    /// Issue 3's convergence test: recover the bone lengths of a 4-bone
+    /// chain from orthographic 2D projections (front view: image = (x, z))
+    /// of its joints in several known poses, by gradient descent with a
+    /// small local Adam, from lengths 40% off.
+    #[test]
+    fn recovers_chain_bone_lengths_from_projected_joints() {
+        let names = (0..5).map(|i| format!("b{i}")).collect();
+        let parents = vec![None, Some(0), Some(1), Some(2), Some(3)];
+        let rest = (0..5).map(|i| Mat4::from_translation(Vec3::new(0.0, 0.0, 0.3 * i as f32))).collect();
+        let skel = Skeleton::new(names, parents, rest).unwrap();
+        let rig = FkRig::<f64>::new(&skel).unwrap();
+        let truth = vec![0.0, 0.5, 0.25, 0.4, 0.15];
+        let mut rng = ChaCha8Rng::seed_from_u64(77);
+        let poses: Vec<Pose<f64>> = (0..6)
+            .map(|_| Pose {
+                rotations: Rotations::AxisAngle(
+                    (0..5).map(|_| [rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8)]).collect(),
+                ),
+                root_rotation: [0.0, 0.0, rng.random_range(-0.5..0.5)],
+                root_translation: [rng.random_range(-0.2..0.2), 0.0, 0.0],
+            })
+            .collect();
+        let project = |p: V3<f64>| [p[0], p[2]];
+        let observed: Vec<Vec<[f64; 2]>> = poses
+            .iter()
+            .map(|pose| joint_positions(&pose_forward(&rig, pose, &truth).unwrap()).into_iter().map(project).collect())
+            .collect();
+        let mut lengths: Vec<f64> = truth.iter().map(|l| l * 0.6).collect();
+        let (lr, b1, b2) = (0.01, 0.9, 0.999);
+        let (mut m, mut v) = (vec![0.0; 5], vec![0.0; 5]);
+        let mut loss = f64::INFINITY;
+        for step in 1..=1500 {
+            let mut grad = vec![0.0; 5];
+            loss = 0.0;
+            for (pose, obs) in poses.iter().zip(&observed) {
+                let tape = pose_forward(&rig, pose, &lengths).unwrap();
+                let joints = joint_positions(&tape);
+                let mut dj = vec![[0.0; 3]; 5];
+                for ((p, o), d) in joints.iter().zip(obs).zip(dj.iter_mut()) {
+                    let r = [p[0] - o[0], p[2] - o[1]];
+                    loss += r[0] * r[0] + r[1] * r[1];
+                    *d = [2.0 * r[0], 0.0, 2.0 * r[1]];
+                }
+                let mut dg = vec![Affine::zero(); 5];
+                let mut dt0 = Affine::zero();
+                joint_positions_backward(&tape, &dj, &mut dg, &mut dt0);
+                let (_, dl) = pose_backward(&rig, &tape, &dg, &dt0);
+                grad.iter_mut().zip(dl).for_each(|(a, b)| *a += b);
+            }
+            for i in 0..5 {
+                m[i] = b1 * m[i] + (1.0 - b1) * grad[i];
+                v[i] = b2 * v[i] + (1.0 - b2) * grad[i] * grad[i];
+                let mh = m[i] / (1.0 - b1.powi(step));
+                let vh = v[i] / (1.0 - b2.powi(step));
+                lengths[i] -= lr * mh / (vh.sqrt() + 1e-12);
+            }
+        }
+        for i in 1..5 {
+            assert!((lengths[i] - truth[i]).abs() < 1e-3, "bone {i}: {} vs {} (loss {loss})", lengths[i], truth[i]);
+        }
+    }
+
     #[test]
     fn bad_inputs_are_rejected() {
         let skel = random_skeleton(4);

@@ -274,6 +274,17 @@ fn add12(acc: &mut [f64; 12], g: V3<f64>, x: V3<f64>) {
     }
 }
 
+/// `acc += g [x; 1]ᵀ` in the 12-entry layout of [`add12`].
+#[inline]
+fn outer_acc<T: Real>(acc: &mut [T; 12], g: V3<T>, x: V3<T>) {
+    for r in 0..3 {
+        acc[3 * r] += g[r] * x[0];
+        acc[3 * r + 1] += g[r] * x[1];
+        acc[3 * r + 2] += g[r] * x[2];
+        acc[9 + r] += g[r];
+    }
+}
+
 fn affine_of12<T: Real>(a: &[f64; 12]) -> Affine<T> {
     Affine {
         m: std::array::from_fn(|r| std::array::from_fn(|c| T::of(a[3 * r + c]))),
@@ -315,46 +326,55 @@ pub fn lbs_backward<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> Result<Lbs
                 skinning: vec![[0.0; 12]; nf * nb],
                 root: vec![[0.0; 12]; nf],
             };
+            // Frame-outer order keeps one frame's bone accumulators in L1;
+            // they sum at most BLOCK vertices in T before flushing to f64.
+            const BLOCK: usize = 256;
+            let mut acc: Vec<[T; 12]> = vec![[T::zero(); 12]; nb];
             let mut mv_k: Vec<V3<T>> = vec![v3_zero(); k];
-            let mut dw = vec![0.0f64; k];
-            for v in v0..v1 {
-                let p = input.rest[v];
-                let p64 = to64(p);
-                let idx = &input.weights.indices[v * k..(v + 1) * k];
-                let wts = &input.weights.values[v * k..(v + 1) * k];
-                dw.iter_mut().for_each(|x| *x = 0.0);
-                let mut dp = [0.0f64; 3];
-                for f in 0..nf {
-                    let g = d_out[f * n + v];
-                    let t0 = &input.world_from_root[f];
-                    let mats = &input.skinning[f * nb..(f + 1) * nb];
-                    let mut u = v3_zero::<T>();
-                    for i in 0..k {
-                        let q = mats[idx[i] as usize].apply(p);
-                        mv_k[i] = q;
-                        u = [u[0] + wts[i] * q[0], u[1] + wts[i] * q[1], u[2] + wts[i] * q[2]];
+            for f in 0..nf {
+                let t0 = &input.world_from_root[f];
+                let mats = &input.skinning[f * nb..(f + 1) * nb];
+                let mut b0 = v0;
+                while b0 < v1 {
+                    let b1 = (b0 + BLOCK).min(v1);
+                    acc.iter_mut().for_each(|a| *a = [T::zero(); 12]);
+                    let mut acc_root = [T::zero(); 12];
+                    for v in b0..b1 {
+                        let p = input.rest[v];
+                        let lv = v - v0;
+                        let idx = &input.weights.indices[v * k..(v + 1) * k];
+                        let wts = &input.weights.values[v * k..(v + 1) * k];
+                        let g = d_out[f * n + v];
+                        let mut u = v3_zero::<T>();
+                        for i in 0..k {
+                            let q = mats[idx[i] as usize].apply(p);
+                            mv_k[i] = q;
+                            u = [u[0] + wts[i] * q[0], u[1] + wts[i] * q[1], u[2] + wts[i] * q[2]];
+                        }
+                        outer_acc(&mut acc_root, g, u);
+                        let du = super::rot::mtv(&t0.m, g);
+                        let mut dp = part.rest[lv];
+                        for i in 0..k {
+                            let j = idx[i] as usize;
+                            let w = wts[i];
+                            part.weights[lv * k + i] += super::rot::dot(du, mv_k[i]);
+                            let wdu = [w * du[0], w * du[1], w * du[2]];
+                            let back = super::rot::mtv(&mats[j].m, wdu);
+                            dp = [dp[0] + back[0], dp[1] + back[1], dp[2] + back[2]];
+                            outer_acc(&mut acc[j], wdu, p);
+                        }
+                        part.rest[lv] = dp;
                     }
-                    let g64 = to64(g);
-                    add12(&mut part.root[f], g64, to64(u));
-                    let du = super::rot::mtv(&t0.m, g);
-                    for i in 0..k {
-                        let j = idx[i] as usize;
-                        let w = wts[i];
-                        dw[i] += super::rot::dot(du, mv_k[i]).to64();
-                        let m = &mats[j];
-                        let wdu = [w * du[0], w * du[1], w * du[2]];
-                        let back = super::rot::mtv(&m.m, wdu);
-                        dp[0] += back[0].to64();
-                        dp[1] += back[1].to64();
-                        dp[2] += back[2].to64();
-                        add12(&mut part.skinning[f * nb + j], to64(wdu), p64);
+                    for (dst, src) in part.skinning[f * nb..(f + 1) * nb].iter_mut().zip(&acc) {
+                        for (d, s) in dst.iter_mut().zip(src) {
+                            *d += s.to64();
+                        }
                     }
+                    for (d, s) in part.root[f].iter_mut().zip(&acc_root) {
+                        *d += s.to64();
+                    }
+                    b0 = b1;
                 }
-                let lv = v - v0;
-                for i in 0..k {
-                    part.weights[lv * k + i] = T::of(dw[i]);
-                }
-                part.rest[lv] = [T::of(dp[0]), T::of(dp[1]), T::of(dp[2])];
             }
             part
         })

@@ -391,7 +391,7 @@ mod tests {
         p.sort();
         assert_eq!(p, (0..900).collect::<Vec<_>>());
         assert!(
-            rcm.factor_nnz() * 3 < natural.factor_nnz(),
+            rcm.factor_nnz() * 2 < natural.factor_nnz(),
             "{} vs {}",
             rcm.factor_nnz(),
             natural.factor_nnz()

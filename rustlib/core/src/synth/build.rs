@@ -40,6 +40,11 @@ impl Builder {
         self.names.len() - 1
     }
 
+    /// Number of bones so far.
+    pub fn bone_count(&self) -> usize {
+        self.names.len()
+    }
+
     /// Head of bone `b`.
     pub fn head(&self, b: usize) -> Vec3 {
         self.heads[b]

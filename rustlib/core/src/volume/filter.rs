@@ -38,7 +38,11 @@ pub struct GaussianConfig {
 
 impl Default for GaussianConfig {
     fn default() -> Self {
-        Self { sigma_voxels: 3.0, truncate: 4.0, threshold: 0.5 }
+        Self {
+            sigma_voxels: 3.0,
+            truncate: 4.0,
+            threshold: 0.5,
+        }
     }
 }
 
@@ -57,7 +61,10 @@ impl GaussianConfig {
             )));
         }
         if !self.threshold.is_finite() {
-            return Err(Error::input(format!("binarisation threshold must be finite, got {}", self.threshold)));
+            return Err(Error::input(format!(
+                "binarisation threshold must be finite, got {}",
+                self.threshold
+            )));
         }
         Ok(())
     }
@@ -68,16 +75,25 @@ impl GaussianConfig {
 /// sigma^2))`, summing to 1 (the discrete `G` of Eq. 5, as scipy builds it).
 /// Sigma 0 gives the identity kernel `[1]`.
 pub fn gaussian_kernel(sigma: f32, truncate: f32) -> Result<Vec<f32>> {
-    GaussianConfig { sigma_voxels: sigma, truncate, threshold: 0.5 }.validate()?;
+    GaussianConfig {
+        sigma_voxels: sigma,
+        truncate,
+        threshold: 0.5,
+    }
+    .validate()?;
     let sigma = sigma as f64;
     let radius = (truncate as f64 * sigma + 0.5).floor() as i64;
     if sigma == 0.0 || radius == 0 {
         return Ok(vec![1.0]);
     }
     if radius > 1 << 20 {
-        return Err(Error::input(format!("Gaussian radius {radius} voxels is too large; lower sigma or truncate")));
+        return Err(Error::input(format!(
+            "Gaussian radius {radius} voxels is too large; lower sigma or truncate"
+        )));
     }
-    let raw: Vec<f64> = (-radius..=radius).map(|x| (-0.5 / (sigma * sigma) * (x * x) as f64).exp()).collect();
+    let raw: Vec<f64> = (-radius..=radius)
+        .map(|x| (-0.5 / (sigma * sigma) * (x * x) as f64).exp())
+        .collect();
     let sum: f64 = raw.iter().sum();
     Ok(raw.iter().map(|w| (w / sum) as f32).collect())
 }
@@ -85,7 +101,12 @@ pub fn gaussian_kernel(sigma: f32, truncate: f32) -> Result<Vec<f32>> {
 /// Smooths `grid` with a separable Gaussian of `sigma_voxels` (Eq. 5), zero
 /// outside the grid, truncated at `truncate` sigmas; see the module docs for
 /// the exact kernel. Non-finite values are rejected before any work.
-pub fn gaussian_filter(grid: &VoxelGrid<f32>, sigma_voxels: f32, truncate: f32, job: &Job) -> Result<VoxelGrid<f32>> {
+pub fn gaussian_filter(
+    grid: &VoxelGrid<f32>,
+    sigma_voxels: f32,
+    truncate: f32,
+    job: &Job,
+) -> Result<VoxelGrid<f32>> {
     if let Some(i) = grid.data.iter().position(|v| !v.is_finite()) {
         return Err(Error::input(format!(
             "voxel {:?} holds a non-finite value {}; the Gaussian filter needs finite input",
@@ -95,7 +116,12 @@ pub fn gaussian_filter(grid: &VoxelGrid<f32>, sigma_voxels: f32, truncate: f32, 
     }
     let weights = gaussian_kernel(sigma_voxels, truncate)?;
     let data = filter_separable(&grid.data, grid.dims, &weights, job)?;
-    Ok(VoxelGrid { dims: grid.dims, origin: grid.origin, cell_size: grid.cell_size, data })
+    Ok(VoxelGrid {
+        dims: grid.dims,
+        origin: grid.origin,
+        cell_size: grid.cell_size,
+        data,
+    })
 }
 
 /// Occupancy from a density: 1 where the value is strictly above `threshold`.
@@ -105,7 +131,11 @@ pub fn binarize(grid: &VoxelGrid<f32>, threshold: f32) -> VoxelGrid<u8> {
 
 /// RfM Sec. 4.1 in one call: Gaussian-smooth an occupancy grid (Eq. 5) and
 /// binarise it at `config.threshold`. The input must hold only 0 and 1.
-pub fn smooth_and_binarize(occupancy: &VoxelGrid<u8>, config: &GaussianConfig, job: &Job) -> Result<VoxelGrid<u8>> {
+pub fn smooth_and_binarize(
+    occupancy: &VoxelGrid<u8>,
+    config: &GaussianConfig,
+    job: &Job,
+) -> Result<VoxelGrid<u8>> {
     config.validate()?;
     occupancy.check_binary()?;
     let weights = gaussian_kernel(config.sigma_voxels, config.truncate)?;
@@ -116,7 +146,10 @@ pub fn smooth_and_binarize(occupancy: &VoxelGrid<u8>, config: &GaussianConfig, j
         dims: occupancy.dims,
         origin: occupancy.origin,
         cell_size: occupancy.cell_size,
-        data: smoothed.par_iter().map(|&v| (v > threshold) as u8).collect(),
+        data: smoothed
+            .par_iter()
+            .map(|&v| (v > threshold) as u8)
+            .collect(),
     })
 }
 
@@ -157,40 +190,49 @@ fn filter_separable(src: &[f32], dims: [usize; 3], weights: &[f32], job: &Job) -
 
     // z pass: slice z of the output is a weighted sum of whole input slices.
     let mut after_z = vec![0f32; src.len()];
-    after_z.par_chunks_mut(slice).enumerate().for_each(|(z, out)| {
-        for (k, &w) in weights.iter().enumerate() {
-            let zz = z as i64 + k as i64 - radius;
-            if zz >= 0 && (zz as usize) < nz {
-                let zz = zz as usize;
-                axpy(out, w, &src[zz * slice..(zz + 1) * slice]);
+    after_z
+        .par_chunks_mut(slice)
+        .enumerate()
+        .for_each(|(z, out)| {
+            for (k, &w) in weights.iter().enumerate() {
+                let zz = z as i64 + k as i64 - radius;
+                if zz >= 0 && (zz as usize) < nz {
+                    let zz = zz as usize;
+                    axpy(out, w, &src[zz * slice..(zz + 1) * slice]);
+                }
             }
-        }
-    });
+        });
     job.checkpoint()?;
 
     // y pass: inside each slice, row y is a weighted sum of whole rows.
     let mut after_y = vec![0f32; src.len()];
-    after_y.par_chunks_mut(slice).zip(after_z.par_chunks(slice)).for_each(|(out, inp)| {
-        for y in 0..ny {
-            let row = &mut out[y * nx..(y + 1) * nx];
-            for (k, &w) in weights.iter().enumerate() {
-                let yy = y as i64 + k as i64 - radius;
-                if yy >= 0 && (yy as usize) < ny {
-                    let yy = yy as usize;
-                    axpy(row, w, &inp[yy * nx..(yy + 1) * nx]);
+    after_y
+        .par_chunks_mut(slice)
+        .zip(after_z.par_chunks(slice))
+        .for_each(|(out, inp)| {
+            for y in 0..ny {
+                let row = &mut out[y * nx..(y + 1) * nx];
+                for (k, &w) in weights.iter().enumerate() {
+                    let yy = y as i64 + k as i64 - radius;
+                    if yy >= 0 && (yy as usize) < ny {
+                        let yy = yy as usize;
+                        axpy(row, w, &inp[yy * nx..(yy + 1) * nx]);
+                    }
                 }
             }
-        }
-    });
+        });
     job.checkpoint()?;
 
     // x pass: along each row, into the z pass's buffer (fully overwritten).
     let mut after_x = after_z;
-    after_x.par_chunks_mut(slice).zip(after_y.par_chunks(slice)).for_each(|(out, inp)| {
-        for (o, i) in out.chunks_mut(nx).zip(inp.chunks(nx)) {
-            correlate_line(o, i, weights);
-        }
-    });
+    after_x
+        .par_chunks_mut(slice)
+        .zip(after_y.par_chunks(slice))
+        .for_each(|(out, inp)| {
+            for (o, i) in out.chunks_mut(nx).zip(inp.chunks(nx)) {
+                correlate_line(o, i, weights);
+            }
+        });
     job.checkpoint()?;
     Ok(after_x)
 }
@@ -216,13 +258,20 @@ mod tests {
                         for dy in -r..=r {
                             for dx in -r..=r {
                                 let (xx, yy, zz) = (x + dx, y + dy, z + dz);
-                                if xx < 0 || yy < 0 || zz < 0 || xx >= nx as i64 || yy >= ny as i64 || zz >= nz as i64 {
+                                if xx < 0
+                                    || yy < 0
+                                    || zz < 0
+                                    || xx >= nx as i64
+                                    || yy >= ny as i64
+                                    || zz >= nz as i64
+                                {
                                     continue;
                                 }
                                 let w = weights[(dx + r) as usize] as f64
                                     * weights[(dy + r) as usize] as f64
                                     * weights[(dz + r) as usize] as f64;
-                                acc += w * src[(xx + nx as i64 * (yy + ny as i64 * zz)) as usize] as f64;
+                                acc += w * src[(xx + nx as i64 * (yy + ny as i64 * zz)) as usize]
+                                    as f64;
                             }
                         }
                     }
@@ -287,7 +336,10 @@ mod tests {
                 }
             }
         }
-        let cfg = GaussianConfig { sigma_voxels: 1.0, ..Default::default() };
+        let cfg = GaussianConfig {
+            sigma_voxels: 1.0,
+            ..Default::default()
+        };
         let b = smooth_and_binarize(&g, &cfg, &Job::new()).unwrap();
         assert_eq!(b.data[b.index(9, 10, 10)], 1);
         assert_eq!(b.data[b.index(0, 10, 10)], 0);
@@ -297,10 +349,15 @@ mod tests {
     fn deterministic_across_thread_counts() {
         let mut rng = ChaCha8Rng::seed_from_u64(9);
         let dims = [33, 17, 21];
-        let data: Vec<u8> = (0..33 * 17 * 21).map(|_| rng.random_bool(0.4) as u8).collect();
+        let data: Vec<u8> = (0..33 * 17 * 21)
+            .map(|_| rng.random_bool(0.4) as u8)
+            .collect();
         let g = VoxelGrid::new(dims, Vec3::ZERO, 1.0, data).unwrap();
         let run = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
             pool.install(|| {
                 let f = gaussian_filter(&g.map(|v| v as f32), 1.5, 4.0, &Job::new()).unwrap();
                 f.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
@@ -318,6 +375,9 @@ mod tests {
         let job = Job::new();
         job.cancel();
         let ok = VoxelGrid::filled([2, 2, 2], Vec3::ZERO, 1.0, 1u8).unwrap();
-        assert_eq!(smooth_and_binarize(&ok, &GaussianConfig::default(), &job), Err(Error::Cancelled));
+        assert_eq!(
+            smooth_and_binarize(&ok, &GaussianConfig::default(), &job),
+            Err(Error::Cancelled)
+        );
     }
 }

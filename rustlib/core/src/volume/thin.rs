@@ -7,9 +7,9 @@
 //!
 //! The algorithm, with the grid padded by one background voxel on each side:
 //! repeat until a full round over the border directions removes nothing;
-//! for each border direction in the order -y, +x, +z, +y, -x, -z (skimage's
-//! border codes 4, 2, 5, 3, 1, 6 on its `(p, r, c) = (z, y, x)` axes; for a
-//! single-slice grid, `nz == 1`, only the first four):
+//! for each border direction in the order -y, +y, +x, -x, +z, -z (skimage
+//! 0.26's border codes 4, 3, 2, 1, 5, 6 on its `(p, r, c) = (z, y, x)` axes;
+//! for a single-slice grid, `nz == 1`, only the first four):
 //! 1. collect, in raster order (x fastest), every set voxel whose neighbour
 //!    in that direction is background and which is not an end point (exactly
 //!    one set 26-neighbour), is Euler invariant (Lee's condition 1: the
@@ -17,8 +17,11 @@
 //!    set 26-neighbours form at most one 26-connected component: conditions
 //!    2 and 3, Lee's octree labelling);
 //! 2. re-check the candidates one by one in that order against the current
-//!    grid (simple, Euler invariant and not an end point) and delete those
-//!    that still pass.
+//!    grid and delete those that are still simple (skimage 0.26 re-checks
+//!    simplicity only; its unreleased main branch also re-checks Euler
+//!    invariance and end points and uses the order 4, 2, 5, 3, 1, 6, which
+//!    gives different voxels. `tests/test_thinning_vs_skimage.py` pins the
+//!    installed release).
 //!
 //! Step 1 reads the grid only, so it runs in parallel over fixed chunks of
 //! the foreground list and concatenates the chunk results in order; step 2
@@ -207,8 +210,16 @@ fn is_deletable(mask: u32) -> bool {
     !is_endpoint(mask) && is_euler_invariant(mask) && is_simple(mask)
 }
 
-/// The six border directions in skimage's order (codes 4, 2, 5, 3, 1, 6).
-const BORDERS: [(i32, i32, i32); 6] = [(0, -1, 0), (1, 0, 0), (0, 0, 1), (0, 1, 0), (-1, 0, 0), (0, 0, -1)];
+/// The six border directions in skimage 0.26's order (codes 4, 3, 2, 1, 5,
+/// 6: `r - 1`, `r + 1`, `c + 1`, `c - 1`, `p + 1`, `p - 1`).
+const BORDERS: [(i32, i32, i32); 6] = [
+    (0, -1, 0),
+    (0, 1, 0),
+    (1, 0, 0),
+    (-1, 0, 0),
+    (0, 0, 1),
+    (0, 0, -1),
+];
 
 /// A copy of the grid with a one-voxel background margin, so neighbourhood
 /// reads never leave the buffer.
@@ -235,10 +246,18 @@ impl Padded {
         }
         let mut offsets = [0isize; 27];
         for (k, o) in offsets.iter_mut().enumerate() {
-            let (dx, dy, dz) = ((k % 3) as isize - 1, ((k / 3) % 3) as isize - 1, (k / 9) as isize - 1);
+            let (dx, dy, dz) = (
+                (k % 3) as isize - 1,
+                ((k / 3) % 3) as isize - 1,
+                (k / 9) as isize - 1,
+            );
             *o = dx + dims[0] as isize * (dy + dims[1] as isize * dz);
         }
-        Self { dims, data, offsets }
+        Self {
+            dims,
+            data,
+            offsets,
+        }
     }
 
     #[inline]
@@ -260,7 +279,12 @@ impl Padded {
                 data.extend_from_slice(&self.data[start..start + nx]);
             }
         }
-        VoxelGrid { dims: like.dims, origin: like.origin, cell_size: like.cell_size, data }
+        VoxelGrid {
+            dims: like.dims,
+            origin: like.origin,
+            cell_size: like.cell_size,
+            data,
+        }
     }
 }
 
@@ -276,7 +300,13 @@ const CHUNK: usize = 4096;
 pub fn thin_lee(occupancy: &VoxelGrid<u8>, job: &Job) -> Result<VoxelGrid<u8>> {
     occupancy.check_binary()?;
     let mut grid = Padded::new(occupancy);
-    let mut foreground: Vec<usize> = grid.data.iter().enumerate().filter(|(_, &v)| v == 1).map(|(i, _)| i).collect();
+    let mut foreground: Vec<usize> = grid
+        .data
+        .iter()
+        .enumerate()
+        .filter(|(_, &v)| v == 1)
+        .map(|(i, _)| i)
+        .collect();
     let start_count = foreground.len().max(1);
     let num_borders = if occupancy.dims[2] == 1 { 4 } else { 6 };
     let border_offsets: Vec<isize> = BORDERS[..num_borders]
@@ -296,14 +326,16 @@ pub fn thin_lee(occupancy: &VoxelGrid<u8>, job: &Job) -> Result<VoxelGrid<u8>> {
                     chunk
                         .iter()
                         .copied()
-                        .filter(|&i| data[(i as isize + border) as usize] == 0 && is_deletable(grid.mask(i)))
+                        .filter(|&i| {
+                            data[(i as isize + border) as usize] == 0 && is_deletable(grid.mask(i))
+                        })
                         .collect::<Vec<_>>()
                 })
                 .collect::<Vec<_>>()
                 .concat();
             let mut removed = false;
             for &i in &candidates {
-                if is_deletable(grid.mask(i)) {
+                if is_simple(grid.mask(i)) {
                     grid.data[i] = 0;
                     removed = true;
                 }
@@ -342,7 +374,8 @@ pub fn thin_lee_reference(occupancy: &VoxelGrid<u8>) -> Result<VoxelGrid<u8>> {
                 for y in 1..py - 1 {
                     for x in 1..px - 1 {
                         let i = x + px * (y + py * z);
-                        let border = (x as i32 + bx) as usize + px * ((y as i32 + by) as usize + py * (z as i32 + bz) as usize);
+                        let border = (x as i32 + bx) as usize
+                            + px * ((y as i32 + by) as usize + py * (z as i32 + bz) as usize);
                         if grid.data[i] == 1 && grid.data[border] == 0 {
                             let n = reference::neighbourhood(&grid.data, [px, py], [x, y, z]);
                             if deletable(&n) {
@@ -355,7 +388,7 @@ pub fn thin_lee_reference(occupancy: &VoxelGrid<u8>) -> Result<VoxelGrid<u8>> {
             let mut removed = false;
             for [x, y, z] in candidates {
                 let n = reference::neighbourhood(&grid.data, [px, py], [x, y, z]);
-                if deletable(&n) {
+                if reference::components(&n) <= 1 {
                     grid.data[x + px * (y + py * z)] = 0;
                     removed = true;
                 }
@@ -463,7 +496,11 @@ mod tests {
             let sum: i32 = OCTANT_BITS
                 .iter()
                 .map(|bits| {
-                    let config: usize = bits.iter().enumerate().map(|(v, &b)| ((mask >> b & 1) as usize) << v).sum();
+                    let config: usize = bits
+                        .iter()
+                        .enumerate()
+                        .map(|(v, &b)| ((mask >> b & 1) as usize) << v)
+                        .sum();
                     EULER_DELTA[config] as i32
                 })
                 .sum();
@@ -510,7 +547,9 @@ mod tests {
     #[test]
     fn fast_thinning_matches_reference_twin() {
         let shapes = vec![
-            grid_from_fn([12, 9, 8], |x, y, z| (2.0..10.0).contains(&x) && (2.0..7.0).contains(&y) && (2.0..6.0).contains(&z)),
+            grid_from_fn([12, 9, 8], |x, y, z| {
+                (2.0..10.0).contains(&x) && (2.0..7.0).contains(&y) && (2.0..6.0).contains(&z)
+            }),
             grid_from_fn([16, 16, 8], |x, y, z| {
                 let r = ((x - 7.5).powi(2) + (y - 7.5).powi(2)).sqrt();
                 (r - 5.0).powi(2) + (z - 3.5).powi(2) < 4.0
@@ -529,12 +568,17 @@ mod tests {
 
     #[test]
     fn thin_bar_becomes_a_line_and_keeps_its_ends() {
-        let g = grid_from_fn([20, 7, 7], |x, y, z| (2.0..18.0).contains(&x) && (2.0..5.0).contains(&y) && (2.0..5.0).contains(&z));
+        let g = grid_from_fn([20, 7, 7], |x, y, z| {
+            (2.0..18.0).contains(&x) && (2.0..5.0).contains(&y) && (2.0..5.0).contains(&z)
+        });
         let s = thin_lee(&g, &Job::new()).unwrap();
         let pts = s.set_voxel_centres();
         assert!(pts.len() >= 10, "{}", pts.len());
         for p in &pts {
-            assert!((p.y - 3.0).abs() <= 1.0 && (p.z - 3.0).abs() <= 1.0, "{p:?}");
+            assert!(
+                (p.y - 3.0).abs() <= 1.0 && (p.z - 3.0).abs() <= 1.0,
+                "{p:?}"
+            );
         }
         let xs: Vec<f32> = pts.iter().map(|p| p.x).collect();
         assert!(xs.iter().cloned().fold(f32::INFINITY, f32::min) <= 4.0);
@@ -562,7 +606,10 @@ mod tests {
     fn deterministic_across_thread_counts() {
         let g = random_blob(11, [40, 36, 30]);
         let run = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
             pool.install(|| thin_lee(&g, &Job::new()).unwrap())
         };
         assert_eq!(run(1), run(2));
