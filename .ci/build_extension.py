@@ -47,13 +47,40 @@ def newest_wheel(wheels_dir):
     return wheels[-1]
 
 
-def set_manifest_wheels(manifest, wheel_names):
-    text = manifest.read_text(encoding="utf-8")
-    listed = ", ".join(f'"./wheels/{name}"' for name in wheel_names)
-    new, count = re.subn(r"(?m)^wheels\s*=\s*\[.*\]\s*$", f"wheels = [{listed}]", text)
+def wheel_platform(name):
+    """Blender's platform name for a wheel's platform tag."""
+    tag = name[:-4].split("-")[-1]
+    if "x86_64" in tag and ("linux" in tag):
+        return "linux-x64"
+    if "aarch64" in tag and "linux" in tag:
+        return "linux-arm64"
+    if tag.startswith("macosx") and ("arm64" in tag or "universal2" in tag):
+        return "macos-arm64"
+    if tag.startswith("macosx") and "x86_64" in tag:
+        return "macos-x64"
+    if tag == "win_amd64":
+        return "windows-x64"
+    if tag == "win_arm64":
+        return "windows-arm64"
+    sys.exit(f"build_extension: unknown platform tag {tag!r} in wheel {name}")
+
+
+def _replace_line(text, key, value, manifest):
+    new, count = re.subn(rf"(?m)^{key}\s*=\s*\[.*\]\s*$", f"{key} = {value}", text)
     if count != 1:
-        sys.exit(f"build_extension: {manifest} must have exactly one `wheels = [...]` line")
-    manifest.write_text(new, encoding="utf-8")
+        sys.exit(f"build_extension: {manifest} must have exactly one `{key} = [...]` line")
+    return new
+
+
+def set_manifest_wheels(manifest, wheel_names):
+    """Lists the bundled wheels and their platforms in the manifest."""
+    text = manifest.read_text(encoding="utf-8")
+    wheels = ", ".join(f'"./wheels/{name}"' for name in wheel_names)
+    platforms = sorted({wheel_platform(name) for name in wheel_names})
+    text = _replace_line(text, "wheels", f"[{wheels}]", manifest)
+    text = _replace_line(text, "platforms", "[" + ", ".join(f'"{p}"' for p in platforms) + "]",
+                         manifest)
+    manifest.write_text(text, encoding="utf-8")
 
 
 def run(cmd):

@@ -34,7 +34,7 @@ def find_zip(extension_dir):
     if not zips:
         sys.exit(f"with_extension: no limber-*.zip in {extension_dir}; run `make extension`")
     tag = platform_tag()
-    mine = [z for z in zips if tag and z.stem.endswith(tag)]
+    mine = [z for z in zips if tag and z.stem.replace("_", "-").endswith(tag)]
     if mine:
         return mine[-1]
     if len(zips) == 1:
@@ -44,8 +44,8 @@ def find_zip(extension_dir):
 
 def install(zip_path):
     """Installs and enables the extension in the running bpy; returns its module."""
+    import bpy  # first: addon_utils lives in Blender's bundled modules on bpy's path
     import addon_utils
-    import bpy
 
     bpy.ops.extensions.package_install_files(
         filepath=str(zip_path), repo="user_default", enable_on_install=True

@@ -55,11 +55,25 @@ def _character_mesh():
     return max(meshes, key=lambda o: (rigged(o), len(o.data.vertices)))
 
 
+def _reset_scene():
+    """Factory settings with an empty scene. They reset the preferences too,
+    which disables add-ons, so the extension enables itself again."""
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    if __package__ and __package__ not in bpy.context.preferences.addons:
+        import addon_utils
+
+        addon_utils.enable(__package__, default_set=True)
+    if not hasattr(bpy.types, "LIMBER_OT_roundtrip"):
+        raise BatchError(
+            "the Limber extension is not enabled; run through .ci/with_extension.py or enable it"
+        )
+
+
 def _import(path):
     path = pathlib.Path(path).resolve()
     if not path.is_file():
         raise BatchError(f"{path} does not exist")
-    bpy.ops.wm.read_factory_settings(use_empty=True)
+    _reset_scene()
     bpy.ops.import_scene.gltf(filepath=str(path))
     return _character_mesh()
 
@@ -93,9 +107,15 @@ def _frame_camera(scene, target, resolution):
     camera = bpy.data.objects.new("limber_demo_camera", camera_data)
     scene.collection.objects.link(camera)
     half_fov = math.atan(camera_data.sensor_width / (2 * camera_data.lens))
-    distance = 0.65 * size / math.tan(half_fov) + (hi.y - lo.y)
-    camera.location = (centre.x, centre.y - distance, centre.z)
-    camera.rotation_euler = (math.pi / 2, 0.0, 0.0)
+    distance = 0.65 * size / math.tan(half_fov) + max(hi.x - lo.x, hi.y - lo.y)
+    # Look across the character's wider horizontal extent (its front or
+    # back), turned 30 degrees for a three-quarter view; DESIGN.md's yaw:
+    # 0 is the camera on -Y looking along +Y, counter-clockwise from above.
+    yaw = 0.0 if (hi.x - lo.x) >= (hi.y - lo.y) else math.pi / 2
+    yaw += math.radians(30)
+    offset = Vector((math.sin(yaw), -math.cos(yaw), 0.0)) * distance
+    camera.location = centre + offset
+    camera.rotation_euler = (math.pi / 2, 0.0, yaw)
     scene.camera = camera
     sun_data = bpy.data.lights.new("limber_demo_sun", type="SUN")
     sun_data.energy = 3.0
@@ -121,6 +141,11 @@ def _frame_camera(scene, target, resolution):
 
 def _render(path, target, resolution=256, frame=None):
     scene = bpy.context.scene
+    # The surface point cloud samples the rest pose and does not follow the
+    # armature: keep it in the file, out of the picture.
+    for child in target.children:
+        if child.type == "POINTCLOUD":
+            child.hide_render = True
     _frame_camera(scene, target, resolution)
     if frame is not None:
         scene.frame_set(frame)

@@ -129,6 +129,10 @@ class LimberJobOperator:
     def invoke(self, context, event):
         if bpy.app.background:
             return self.execute(context)
+        return self.start_modal(context)
+
+    def start_modal(self, context):
+        """Reads the scene, starts the worker and the modal timer."""
         core = _core()
         try:
             inputs = self.prepare(context)

@@ -162,17 +162,48 @@ def read_character(context, obj, max_frames):
     return inputs
 
 
+def _unique_name(collection, base):
+    """`base`, or `base.001`, ... : the first name `collection` does not hold."""
+    if collection.get(base) is None:
+        return base
+    for index in range(1, 10_000):
+        name = f"{base}.{index:03d}"
+        if collection.get(name) is None:
+            return name
+    raise ValueError(f"no free name for '{base}'")
+
+
+def name_payload(payload, target):
+    """Gives every datablock the payload creates a free name derived from the
+    target's, so rebuilding twice never collides with the first result."""
+    data = bpy.data
+    if "armature" in payload:
+        base = _unique_name(data.objects, f"{target.name}_rig")
+        payload["armature"]["name"] = _unique_name(data.armatures, base)
+    for action in payload.get("actions", []):
+        action["name"] = _unique_name(data.actions, f"{action['name']}_limber")
+    animation = payload.get("shape_keys", {}).get("animation")
+    if animation is not None:
+        animation["name"] = _unique_name(data.actions, f"{animation['name']}_limber")
+    for cloud in payload.get("point_clouds", []):
+        cloud["name"] = _unique_name(data.objects, f"{target.name}_surface")
+    return payload
+
+
 def _rebuilt_copy(context, source, positions):
     """A bare copy of `source` (materials and UVs kept; no modifiers, vertex
     groups, shape keys, parent or animation) with the core's positions,
     linked to the source's collections."""
     mesh = source.data.copy()
-    mesh.name = f"{source.data.name}_limber"
-    obj = bpy.data.objects.new(f"{source.name}_limber", mesh)
+    mesh.name = _unique_name(bpy.data.meshes, f"{source.data.name}_limber")
+    obj = bpy.data.objects.new(_unique_name(bpy.data.objects, f"{source.name}_limber"), mesh)
     try:
         if mesh.shape_keys is not None:
             obj.shape_key_clear()
         obj.vertex_groups.clear()
+        obj.modifiers.clear()
+        obj.animation_data_clear()
+        mesh.animation_data_clear()
         mesh.vertices.foreach_set("co", np.ascontiguousarray(positions, np.float32).reshape(-1))
         mesh.update()
         obj.matrix_world = source.matrix_world.copy()
@@ -232,7 +263,12 @@ class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
         if source is None:
             raise ValueError(f"the source object '{self._source_name}' was removed meanwhile")
         target = _rebuilt_copy(context, source, payload["mesh"]["positions"])
-        writable = {k: v for k, v in payload.items() if k != "mesh"}
+        writable = name_payload({k: v for k, v in payload.items() if k != "mesh"}, target)
+        for color in writable.get("colors", []):
+            # The copy may carry the attribute from an earlier rebuild.
+            old = target.data.color_attributes.get(color["name"])
+            if old is not None:
+                target.data.color_attributes.remove(old)
         try:
             created = scene_write.write_character(context, target, writable)
         except Exception:

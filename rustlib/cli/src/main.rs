@@ -105,12 +105,12 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
     }
 }
 
+/// Positional arguments and `(option, value)` pairs.
+type SplitArgs = (Vec<String>, Vec<(String, String)>);
+
 /// Splits arguments into positionals and `(option, value)` pairs for the
 /// options in `with_value`; any other `-x` is a usage error.
-fn split_options(
-    args: &[String],
-    with_value: &[&str],
-) -> Result<(Vec<String>, Vec<(String, String)>), Failure> {
+fn split_options(args: &[String], with_value: &[&str]) -> Result<SplitArgs, Failure> {
     let mut positional = Vec::new();
     let mut options = Vec::new();
     let mut it = args.iter();

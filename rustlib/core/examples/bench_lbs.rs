@@ -12,14 +12,19 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
     let n = *args.first().unwrap_or(&20_000);
     let nb = *args.get(1).unwrap_or(&60);
     let nf = *args.get(2).unwrap_or(&32);
     let reps = *args.get(3).unwrap_or(&10);
     let k = 4;
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let rest: Vec<V3<f32>> = (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+    let rest: Vec<V3<f32>> = (0..n)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+        .collect();
     let mut indices = Vec::with_capacity(n * k);
     let mut values = Vec::with_capacity(n * k);
     for _ in 0..n {
@@ -35,8 +40,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let skinning: Vec<Affine<f32>> = (0..nf * nb).map(|_| rand_affine(&mut rng)).collect();
     let roots: Vec<Affine<f32>> = (0..nf).map(|_| rand_affine(&mut rng)).collect();
-    let input = LbsInput { rest: &rest, weights: &weights, skinning: &skinning, world_from_root: &roots };
-    let d_out: Vec<V3<f32>> = (0..n * nf).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+    let input = LbsInput {
+        rest: &rest,
+        weights: &weights,
+        skinning: &skinning,
+        world_from_root: &roots,
+    };
+    let d_out: Vec<V3<f32>> = (0..n * nf)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+        .collect();
     let mut fwd = Vec::new();
     let mut bwd = Vec::new();
     let mut checksum = 0.0f64;

@@ -69,9 +69,15 @@ impl Skeleton {
             }
         }
         if let Some(i) = armature_from_bone_rest.iter().position(|m| !m.is_finite()) {
-            return Err(Error::input(format!("bone {i} has a non-finite rest matrix")));
+            return Err(Error::input(format!(
+                "bone {i} has a non-finite rest matrix"
+            )));
         }
-        Ok(Self { names, parents, armature_from_bone_rest })
+        Ok(Self {
+            names,
+            parents,
+            armature_from_bone_rest,
+        })
     }
 
     /// Number of bones.
@@ -106,7 +112,10 @@ impl Skeleton {
 
     /// Rest head (joint) positions: the rest matrices' translations.
     pub fn rest_heads(&self) -> Vec<glam::Vec3> {
-        self.armature_from_bone_rest.iter().map(|m| m.w_axis.truncate()).collect()
+        self.armature_from_bone_rest
+            .iter()
+            .map(|m| m.w_axis.truncate())
+            .collect()
     }
 
     /// Index of the bone called `name`.

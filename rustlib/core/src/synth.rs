@@ -11,6 +11,9 @@
 //! motion phase and amplitude), and `frames` are produced by this crate's
 //! own FK and LBS from `clip`, so they are exactly what the known rig gives.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 pub mod build;
 
 use glam::Vec3;
@@ -21,7 +24,7 @@ use crate::error::Result;
 use crate::mesh::TriMesh;
 use crate::skel::fk::{clip_forward, FkRig, Pose, Rotations};
 use crate::skel::lbs::{lbs_forward, stack_frames, LbsInput};
-use crate::skel::{SparseWeights, Skeleton};
+use crate::skel::{Skeleton, SparseWeights};
 use build::Builder;
 
 /// A motion clip: per frame, one local axis-angle per bone (relative to
@@ -95,10 +98,25 @@ fn finish(name: &str, b: Builder, clip: Clip) -> Result<Character> {
     let tapes = clip_forward(&rig, &poses, &rig.rest_lengths)?;
     let (skinning, roots) = stack_frames(&tapes);
     let rest: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
-    let posed = lbs_forward(&LbsInput { rest: &rest, weights: &weights, skinning: &skinning, world_from_root: &roots })?;
+    let posed = lbs_forward(&LbsInput {
+        rest: &rest,
+        weights: &weights,
+        skinning: &skinning,
+        world_from_root: &roots,
+    })?;
     let n = rest.len();
-    let frames = posed.chunks(n).map(|f| f.iter().map(|p| Vec3::from_array(*p)).collect()).collect();
-    Ok(Character { name: name.to_string(), mesh, skeleton, weights, clip, frames })
+    let frames = posed
+        .chunks(n)
+        .map(|f| f.iter().map(|p| Vec3::from_array(*p)).collect())
+        .collect();
+    Ok(Character {
+        name: name.to_string(),
+        mesh,
+        skeleton,
+        weights,
+        clip,
+        frames,
+    })
 }
 
 fn phase(t: usize, v: &Variation) -> f32 {
@@ -129,9 +147,21 @@ pub fn biped(seed: u64) -> Result<Character> {
     let head = b.bone("head", Some(neck), p(0.0, 0.0, 1.6));
     let mut arms = Vec::new();
     for (side, sx) in [("L", 1.0f32), ("R", -1.0)] {
-        let sh = b.bone(&format!("shoulder.{side}"), Some(chest), p(0.06 * sx, 0.0, 1.44));
-        let ua = b.bone(&format!("upper_arm.{side}"), Some(sh), p(0.2 * sx, 0.0, 1.44));
-        let fa = b.bone(&format!("forearm.{side}"), Some(ua), p(0.46 * sx, 0.0, 1.44));
+        let sh = b.bone(
+            &format!("shoulder.{side}"),
+            Some(chest),
+            p(0.06 * sx, 0.0, 1.44),
+        );
+        let ua = b.bone(
+            &format!("upper_arm.{side}"),
+            Some(sh),
+            p(0.2 * sx, 0.0, 1.44),
+        );
+        let fa = b.bone(
+            &format!("forearm.{side}"),
+            Some(ua),
+            p(0.46 * sx, 0.0, 1.44),
+        );
         let ha = b.bone(&format!("hand.{side}"), Some(fa), p(0.7 * sx, 0.0, 1.44));
         arms.push((sh, ua, fa, ha, sx));
     }
@@ -143,22 +173,142 @@ pub fn biped(seed: u64) -> Result<Character> {
         legs.push((th, sn, ft, sx));
     }
     let (seg, rings) = (14, 6);
-    b.capsule(hips, p(-0.1, 0.0, 0.98), p(0.1, 0.0, 0.98), 0.11 * s, 0.09 * s, Vec3::Y, None, seg, rings);
-    b.capsule(spine, b.head(spine), b.head(chest), 0.12 * s, 0.09 * s, Vec3::X, Some((hips, 0.08 * s)), seg, rings);
-    b.capsule(chest, b.head(chest), b.head(neck), 0.15 * s, 0.1 * s, Vec3::X, Some((spine, 0.08 * s)), seg, rings);
-    b.capsule(neck, b.head(neck), b.head(head), 0.045 * s, 0.045 * s, Vec3::X, Some((chest, 0.05 * s)), seg, rings);
-    b.capsule(head, b.head(head) + p(0.0, 0.0, 0.05), p(0.0, 0.0, 1.78), 0.09 * s, 0.1 * s, Vec3::X, None, seg, rings);
+    b.capsule(
+        hips,
+        p(-0.1, 0.0, 0.98),
+        p(0.1, 0.0, 0.98),
+        0.11 * s,
+        0.09 * s,
+        Vec3::Y,
+        None,
+        seg,
+        rings,
+    );
+    b.capsule(
+        spine,
+        b.head(spine),
+        b.head(chest),
+        0.12 * s,
+        0.09 * s,
+        Vec3::X,
+        Some((hips, 0.08 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        chest,
+        b.head(chest),
+        b.head(neck),
+        0.15 * s,
+        0.1 * s,
+        Vec3::X,
+        Some((spine, 0.08 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        neck,
+        b.head(neck),
+        b.head(head),
+        0.045 * s,
+        0.045 * s,
+        Vec3::X,
+        Some((chest, 0.05 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        head,
+        b.head(head) + p(0.0, 0.0, 0.05),
+        p(0.0, 0.0, 1.78),
+        0.09 * s,
+        0.1 * s,
+        Vec3::X,
+        None,
+        seg,
+        rings,
+    );
     for &(sh, ua, fa, ha, sx) in &arms {
-        b.capsule(sh, b.head(sh), b.head(ua), 0.05 * s, 0.05 * s, Vec3::Z, Some((chest, 0.06 * s)), seg, rings);
-        b.capsule(ua, b.head(ua), b.head(fa), 0.045 * s, 0.045 * s, Vec3::Z, Some((sh, 0.08 * s)), seg, rings);
-        b.capsule(fa, b.head(fa), b.head(ha), 0.04 * s, 0.04 * s, Vec3::Z, Some((ua, 0.08 * s)), seg, rings);
-        b.capsule(ha, b.head(ha), p(0.8 * sx, 0.0, 1.44), 0.035 * s, 0.02 * s, Vec3::Y, Some((fa, 0.04 * s)), seg, rings);
+        b.capsule(
+            sh,
+            b.head(sh),
+            b.head(ua),
+            0.05 * s,
+            0.05 * s,
+            Vec3::Z,
+            Some((chest, 0.06 * s)),
+            seg,
+            rings,
+        );
+        b.capsule(
+            ua,
+            b.head(ua),
+            b.head(fa),
+            0.045 * s,
+            0.045 * s,
+            Vec3::Z,
+            Some((sh, 0.08 * s)),
+            seg,
+            rings,
+        );
+        b.capsule(
+            fa,
+            b.head(fa),
+            b.head(ha),
+            0.04 * s,
+            0.04 * s,
+            Vec3::Z,
+            Some((ua, 0.08 * s)),
+            seg,
+            rings,
+        );
+        b.capsule(
+            ha,
+            b.head(ha),
+            p(0.8 * sx, 0.0, 1.44),
+            0.035 * s,
+            0.02 * s,
+            Vec3::Y,
+            Some((fa, 0.04 * s)),
+            seg,
+            rings,
+        );
     }
     for &(th, sn, ft, sx) in &legs {
-        b.capsule(th, b.head(th), b.head(sn), 0.07 * s, 0.07 * s, Vec3::Y, Some((hips, 0.1 * s)), seg, rings);
-        b.capsule(sn, b.head(sn), b.head(ft), 0.055 * s, 0.055 * s, Vec3::Y, Some((th, 0.1 * s)), seg, rings);
+        b.capsule(
+            th,
+            b.head(th),
+            b.head(sn),
+            0.07 * s,
+            0.07 * s,
+            Vec3::Y,
+            Some((hips, 0.1 * s)),
+            seg,
+            rings,
+        );
+        b.capsule(
+            sn,
+            b.head(sn),
+            b.head(ft),
+            0.055 * s,
+            0.055 * s,
+            Vec3::Y,
+            Some((th, 0.1 * s)),
+            seg,
+            rings,
+        );
         // Foot: ankle to toe along −Y, sole resting on z = 0.
-        b.capsule(ft, b.head(ft) + p(0.0, 0.0, -0.05), p(0.1 * sx, -0.16, 0.05), 0.045 * s, 0.05 * s, Vec3::X, Some((sn, 0.05 * s)), seg, rings);
+        b.capsule(
+            ft,
+            b.head(ft) + p(0.0, 0.0, -0.05),
+            p(0.1 * sx, -0.16, 0.05),
+            0.045 * s,
+            0.05 * s,
+            Vec3::X,
+            Some((sn, 0.05 * s)),
+            seg,
+            rings,
+        );
     }
     let mut clip = empty_clip(b.bone_count());
     let a = v.amplitude;
@@ -196,8 +346,16 @@ pub fn snake(seed: u64) -> Result<Character> {
     let mut chain = Vec::new();
     for i in 0..n {
         let parent = chain.last().copied();
-        let name = if i == 0 { "head".to_string() } else { format!("body.{i:02}") };
-        chain.push(b.bone(&name, parent, Vec3::new(0.0, -0.6 * v.scale + seg_len * i as f32, r)));
+        let name = if i == 0 {
+            "head".to_string()
+        } else {
+            format!("body.{i:02}")
+        };
+        chain.push(b.bone(
+            &name,
+            parent,
+            Vec3::new(0.0, -0.6 * v.scale + seg_len * i as f32, r),
+        ));
     }
     let tip = Vec3::new(0.0, -0.6 * v.scale + seg_len * n as f32, r);
     b.tube(&chain, tip, r, r * 0.3, 16, 12);
@@ -231,24 +389,122 @@ pub fn quadruped(seed: u64) -> Result<Character> {
     let mut legs = Vec::new();
     for (end, y, parent) in [("front", -0.3f32, chest), ("back", 0.3, hips)] {
         for (side, sx) in [("L", 1.0f32), ("R", -1.0)] {
-            let up = b.bone(&format!("upper_leg_{end}.{side}"), Some(parent), p(0.14 * sx, y, 0.65));
-            let lo = b.bone(&format!("lower_leg_{end}.{side}"), Some(up), p(0.14 * sx, y, 0.35));
+            let up = b.bone(
+                &format!("upper_leg_{end}.{side}"),
+                Some(parent),
+                p(0.14 * sx, y, 0.65),
+            );
+            let lo = b.bone(
+                &format!("lower_leg_{end}.{side}"),
+                Some(up),
+                p(0.14 * sx, y, 0.35),
+            );
             legs.push((up, lo, sx, y, end == "front"));
         }
     }
     let (seg, rings) = (14, 6);
-    b.capsule(hips, b.head(hips), b.head(spine), 0.14 * s, 0.13 * s, Vec3::X, None, seg, rings);
-    b.capsule(spine, b.head(spine), b.head(chest), 0.14 * s, 0.13 * s, Vec3::X, Some((hips, 0.1 * s)), seg, rings);
-    b.capsule(chest, b.head(chest), p(0.0, -0.38, 0.74), 0.15 * s, 0.14 * s, Vec3::X, Some((spine, 0.08 * s)), seg, rings);
-    b.capsule(neck, b.head(neck), b.head(head), 0.06 * s, 0.06 * s, Vec3::X, Some((chest, 0.06 * s)), seg, rings);
-    b.capsule(head, b.head(head), p(0.0, -0.72, 0.92), 0.08 * s, 0.07 * s, Vec3::X, Some((neck, 0.04 * s)), seg, rings);
-    b.capsule(tail1, b.head(tail1), b.head(tail2), 0.04 * s, 0.04 * s, Vec3::X, Some((hips, 0.05 * s)), seg, rings);
-    b.capsule(tail2, b.head(tail2), p(0.0, 0.8, 0.86), 0.03 * s, 0.03 * s, Vec3::X, Some((tail1, 0.06 * s)), seg, rings);
+    b.capsule(
+        hips,
+        b.head(hips),
+        b.head(spine),
+        0.14 * s,
+        0.13 * s,
+        Vec3::X,
+        None,
+        seg,
+        rings,
+    );
+    b.capsule(
+        spine,
+        b.head(spine),
+        b.head(chest),
+        0.14 * s,
+        0.13 * s,
+        Vec3::X,
+        Some((hips, 0.1 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        chest,
+        b.head(chest),
+        p(0.0, -0.38, 0.74),
+        0.15 * s,
+        0.14 * s,
+        Vec3::X,
+        Some((spine, 0.08 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        neck,
+        b.head(neck),
+        b.head(head),
+        0.06 * s,
+        0.06 * s,
+        Vec3::X,
+        Some((chest, 0.06 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        head,
+        b.head(head),
+        p(0.0, -0.72, 0.92),
+        0.08 * s,
+        0.07 * s,
+        Vec3::X,
+        Some((neck, 0.04 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        tail1,
+        b.head(tail1),
+        b.head(tail2),
+        0.04 * s,
+        0.04 * s,
+        Vec3::X,
+        Some((hips, 0.05 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        tail2,
+        b.head(tail2),
+        p(0.0, 0.8, 0.86),
+        0.03 * s,
+        0.03 * s,
+        Vec3::X,
+        Some((tail1, 0.06 * s)),
+        seg,
+        rings,
+    );
     for &(up, lo, sx, y, _) in &legs {
         let parent_bone = if y < 0.0 { chest } else { hips };
-        b.capsule(up, b.head(up), b.head(lo), 0.055 * s, 0.055 * s, Vec3::Y, Some((parent_bone, 0.08 * s)), seg, rings);
+        b.capsule(
+            up,
+            b.head(up),
+            b.head(lo),
+            0.055 * s,
+            0.055 * s,
+            Vec3::Y,
+            Some((parent_bone, 0.08 * s)),
+            seg,
+            rings,
+        );
         // The lower leg's end cap (half its radius deep) reaches z = 0.
-        b.capsule(lo, b.head(lo), p(0.14 * sx, y, 0.02), 0.04 * s, 0.04 * s, Vec3::Y, Some((up, 0.08 * s)), seg, rings);
+        b.capsule(
+            lo,
+            b.head(lo),
+            p(0.14 * sx, y, 0.02),
+            0.04 * s,
+            0.04 * s,
+            Vec3::Y,
+            Some((up, 0.08 * s)),
+            seg,
+            rings,
+        );
     }
     let mut clip = empty_clip(b.bone_count());
     for t in 0..FRAMES {
@@ -285,18 +541,86 @@ pub fn flyer(seed: u64) -> Result<Character> {
     let tail = b.bone("tail", Some(body), p(0.0, 0.25, 1.0));
     let mut wings = Vec::new();
     for (side, sx) in [("L", 1.0f32), ("R", -1.0)] {
-        let inner = b.bone(&format!("wing_inner.{side}"), Some(body), p(0.08 * sx, -0.05, 1.04));
-        let outer = b.bone(&format!("wing_outer.{side}"), Some(inner), p(0.45 * sx, -0.05, 1.04));
+        let inner = b.bone(
+            &format!("wing_inner.{side}"),
+            Some(body),
+            p(0.08 * sx, -0.05, 1.04),
+        );
+        let outer = b.bone(
+            &format!("wing_outer.{side}"),
+            Some(inner),
+            p(0.45 * sx, -0.05, 1.04),
+        );
         wings.push((inner, outer, sx));
     }
     let (seg, rings) = (16, 8);
-    b.capsule(body, b.head(body), b.head(neck), 0.1 * s, 0.09 * s, Vec3::X, None, seg, rings);
-    b.capsule(neck, b.head(neck), b.head(head), 0.05 * s, 0.05 * s, Vec3::X, Some((body, 0.05 * s)), seg, rings);
-    b.capsule(head, b.head(head), p(0.0, -0.45, 1.07), 0.06 * s, 0.055 * s, Vec3::X, Some((neck, 0.03 * s)), seg, rings);
-    b.capsule(tail, b.head(tail), p(0.0, 0.5, 1.0), 0.09 * s, 0.015 * s, Vec3::X, Some((body, 0.06 * s)), seg, rings);
+    b.capsule(
+        body,
+        b.head(body),
+        b.head(neck),
+        0.1 * s,
+        0.09 * s,
+        Vec3::X,
+        None,
+        seg,
+        rings,
+    );
+    b.capsule(
+        neck,
+        b.head(neck),
+        b.head(head),
+        0.05 * s,
+        0.05 * s,
+        Vec3::X,
+        Some((body, 0.05 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        head,
+        b.head(head),
+        p(0.0, -0.45, 1.07),
+        0.06 * s,
+        0.055 * s,
+        Vec3::X,
+        Some((neck, 0.03 * s)),
+        seg,
+        rings,
+    );
+    b.capsule(
+        tail,
+        b.head(tail),
+        p(0.0, 0.5, 1.0),
+        0.09 * s,
+        0.015 * s,
+        Vec3::X,
+        Some((body, 0.06 * s)),
+        seg,
+        rings,
+    );
     for &(inner, outer, sx) in &wings {
-        b.capsule(inner, b.head(inner), b.head(outer), 0.14 * s, 0.015 * s, Vec3::Y, Some((body, 0.08 * s)), seg, rings);
-        b.capsule(outer, b.head(outer), p(0.85 * sx, 0.0, 1.04), 0.11 * s, 0.01 * s, Vec3::Y, Some((inner, 0.1 * s)), seg, rings);
+        b.capsule(
+            inner,
+            b.head(inner),
+            b.head(outer),
+            0.14 * s,
+            0.015 * s,
+            Vec3::Y,
+            Some((body, 0.08 * s)),
+            seg,
+            rings,
+        );
+        b.capsule(
+            outer,
+            b.head(outer),
+            p(0.85 * sx, 0.0, 1.04),
+            0.11 * s,
+            0.01 * s,
+            Vec3::Y,
+            Some((inner, 0.1 * s)),
+            seg,
+            rings,
+        );
     }
     let mut clip = empty_clip(b.bone_count());
     for t in 0..FRAMES {
@@ -339,14 +663,24 @@ pub fn hinged_box(seed: u64) -> Result<Character> {
         clip.rotations[t][lid] = [-1.1 * open, 0.0, 0.0];
         // Doors swing outward about their vertical hinges, mirrored.
         clip.rotations[t][door_l] = [0.0, 0.0, 1.2 * open];
-        clip.rotations[t][door_r] = [0.0, 0.0, -1.2 * (0.5 * (1.0 - (ph + 0.8).cos()) * v.amplitude)];
+        clip.rotations[t][door_r] = [
+            0.0,
+            0.0,
+            -1.2 * (0.5 * (1.0 - (ph + 0.8).cos()) * v.amplitude),
+        ];
     }
     finish("hinged_box", b, clip)
 }
 
 /// Every procedural character for one seed.
 pub fn all(seed: u64) -> Result<Vec<Character>> {
-    Ok(vec![biped(seed)?, snake(seed)?, quadruped(seed)?, flyer(seed)?, hinged_box(seed)?])
+    Ok(vec![
+        biped(seed)?,
+        snake(seed)?,
+        quadruped(seed)?,
+        flyer(seed)?,
+        hinged_box(seed)?,
+    ])
 }
 
 #[cfg(test)]
@@ -374,7 +708,11 @@ mod tests {
             assert!(max_disp > 0.1, "{} barely moves: {max_disp}", c.name);
             // Frame-to-frame motion is continuous (no teleporting vertices).
             for w in c.frames.windows(2) {
-                let step = w[0].iter().zip(&w[1]).map(|(a, b)| (*a - *b).length()).fold(0.0, f32::max);
+                let step = w[0]
+                    .iter()
+                    .zip(&w[1])
+                    .map(|(a, b)| (*a - *b).length())
+                    .fold(0.0, f32::max);
                 assert!(step < 0.35, "{} jumps {step}", c.name);
             }
             // Mirrored names pair up with mirrored heads.

@@ -175,7 +175,12 @@ impl From<crate::mesh::VoxelGrid> for VoxelGrid<u8> {
     /// Takes over the mesh voxeliser's occupancy without copying: both use
     /// the same layout (x fastest, origin at the centre of voxel (0, 0, 0)).
     fn from(grid: crate::mesh::VoxelGrid) -> Self {
-        Self { dims: grid.dims, origin: grid.origin, cell_size: grid.cell, data: grid.occupied }
+        Self {
+            dims: grid.dims,
+            origin: grid.origin,
+            cell_size: grid.cell,
+            data: grid.occupied,
+        }
     }
 }
 

@@ -109,6 +109,7 @@ struct SkelBuild {
 /// bones and Limber skeletons require unique joint names.
 fn unique_names(names: &mut [String]) {
     let mut seen: HashMap<String, usize> = HashMap::new();
+    #[allow(clippy::needless_range_loop)]
     for i in 0..names.len() {
         if seen.contains_key(&names[i]) {
             let base = names[i].clone();
@@ -299,6 +300,9 @@ struct RawMesh {
     skin_weights: Vec<[f32; 4]>,
 }
 
+/// A POINTS primitive's positions (glTF space, node-local) and colours.
+type RawPoints = (Vec<Vec3>, Option<Vec<[f32; 4]>>);
+
 fn to_vec3s(v: &[f32]) -> Vec<Vec3> {
     v.chunks_exact(3).map(Vec3::from_slice).collect()
 }
@@ -322,7 +326,7 @@ fn read_mesh(
     node: &::gltf::Node,
     mesh: &::gltf::Mesh,
     buffers: &[Vec<u8>],
-) -> Result<(Option<RawMesh>, Vec<(Vec<Vec3>, Option<Vec<[f32; 4]>>)>)> {
+) -> Result<(Option<RawMesh>, Vec<RawPoints>)> {
     let mname = mesh
         .name()
         .or(node.name())
@@ -833,12 +837,12 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
 
     let mut scene = Scene::default();
     let mut mesh_of_node: HashMap<usize, usize> = HashMap::new();
-    let mut raw_points: Vec<(usize, Vec<Vec3>, Option<Vec<[f32; 4]>>)> = Vec::new();
+    let mut raw_points: Vec<(usize, RawPoints)> = Vec::new();
     for node in doc.nodes() {
         let Some(mesh) = node.mesh() else { continue };
         let (raw, points) = read_mesh(&node, &mesh, &buffers)?;
-        for (p, c) in points {
-            raw_points.push((node.index(), p, c));
+        for pc in points {
+            raw_points.push((node.index(), pc));
         }
         let Some(mut raw) = raw else { continue };
         let ni = node.index();
@@ -893,7 +897,7 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         mesh_of_node.insert(ni, scene.meshes.len());
         scene.meshes.push(raw.data);
     }
-    for (node, positions, colors) in raw_points {
+    for (node, (positions, colors)) in raw_points {
         let world = nodes.world[node];
         let mut parent_mesh = None;
         let mut p = Some(node);

@@ -6,6 +6,9 @@
 //! its gradient with respect to the logits (and positions / rotations where
 //! they enter).
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -25,7 +28,11 @@ pub struct HardConcrete {
 
 impl Default for HardConcrete {
     fn default() -> Self {
-        Self { temperature: 1.0, gamma: -0.1, zeta: 1.1 }
+        Self {
+            temperature: 1.0,
+            gamma: -0.1,
+            zeta: 1.1,
+        }
     }
 }
 
@@ -72,10 +79,15 @@ impl HardConcrete {
         self.validate()?;
         finite_logits(logits)?;
         if noise.len() != logits.len() || noise.iter().any(|u| !(*u > 0.0 && *u < 1.0)) {
-            return Err(Error::input("Hard Concrete noise must be one value in (0, 1) per logit"));
+            return Err(Error::input(
+                "Hard Concrete noise must be one value in (0, 1) per logit",
+            ));
         }
         let (t, g, z) = (T::of(self.temperature), T::of(self.gamma), T::of(self.zeta));
-        let mut out = GateSample { z: Vec::with_capacity(logits.len()), dz_dx: Vec::with_capacity(logits.len()) };
+        let mut out = GateSample {
+            z: Vec::with_capacity(logits.len()),
+            dz_dx: Vec::with_capacity(logits.len()),
+        };
         for (&x, &u) in logits.iter().zip(noise) {
             let s = sigmoid((T::of(u.ln() - (1.0 - u).ln()) + x) / t);
             let raw = s * (z - g) + g;
@@ -98,7 +110,9 @@ impl HardConcrete {
     /// gives the same gates on any machine.
     pub fn sample<T: Real>(&self, logits: &[T], seed: u64) -> Result<GateSample<T>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let noise: Vec<f64> = (0..logits.len()).map(|_| rng.random::<f64>().clamp(1e-6, 1.0 - 1e-6)).collect();
+        let noise: Vec<f64> = (0..logits.len())
+            .map(|_| rng.random::<f64>().clamp(1e-6, 1.0 - 1e-6))
+            .collect();
         self.sample_with_noise(logits, &noise)
     }
 
@@ -108,13 +122,20 @@ impl HardConcrete {
         self.validate()?;
         finite_logits(logits)?;
         let (g, z) = (T::of(self.gamma), T::of(self.zeta));
-        let mut out = GateSample { z: Vec::new(), dz_dx: Vec::new() };
+        let mut out = GateSample {
+            z: Vec::new(),
+            dz_dx: Vec::new(),
+        };
         for &x in logits {
             let s = sigmoid(x);
             let raw = s * (z - g) + g;
             let inside = raw > T::zero() && raw < T::one();
             out.z.push(raw.max(T::zero()).min(T::one()));
-            out.dz_dx.push(if inside { (z - g) * s * (T::one() - s) } else { T::zero() });
+            out.dz_dx.push(if inside {
+                (z - g) * s * (T::one() - s)
+            } else {
+                T::zero()
+            });
         }
         Ok(out)
     }
@@ -144,9 +165,16 @@ impl HardConcrete {
     /// `dL/dx_m = (1/N²)(1 − P_m) a_m Σ_n S_mn a_n` and
     /// `dL/dp_m = (2/N²) Σ_{n≠m} a_m a_n S_mn (−2/r²)(p_m − p_n)`.
     /// O(N²); returns `(value, dL/dx, dL/dp)`.
-    pub fn sparse_loss<T: Real>(&self, logits: &[T], positions: &[V3<T>], radius: f64) -> Result<(T, Vec<T>, Vec<V3<T>>)> {
+    pub fn sparse_loss<T: Real>(
+        &self,
+        logits: &[T],
+        positions: &[V3<T>],
+        radius: f64,
+    ) -> Result<(T, Vec<T>, Vec<V3<T>>)> {
         if positions.len() != logits.len() || logits.is_empty() {
-            return Err(Error::input("L_sparse needs one position per logit (and at least one joint)"));
+            return Err(Error::input(
+                "L_sparse needs one position per logit (and at least one joint)",
+            ));
         }
         if !(radius > 0.0 && radius.is_finite()) {
             return Err(Error::input("L_sparse radius r must be positive"));
@@ -170,7 +198,11 @@ impl HardConcrete {
                 let s = if k == m {
                     1.0
                 } else {
-                    let d = [pos[m][0] - pos[k][0], pos[m][1] - pos[k][1], pos[m][2] - pos[k][2]];
+                    let d = [
+                        pos[m][0] - pos[k][0],
+                        pos[m][1] - pos[k][1],
+                        pos[m][2] - pos[k][2],
+                    ];
                     let s = (-(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * inv_r2).exp();
                     for c in 0..3 {
                         gpos[c] += 2.0 * inv_n2 * a[m] * a[k] * s * (-2.0 * inv_r2) * d[c];
@@ -209,8 +241,11 @@ pub fn mirror_pairs<T: Real>(positions: &[V3<T>]) -> Vec<usize> {
 
 /// Eq. 14 `L_sym = (1/N) Σ_n (x_n − x_{M(n)})²` and its gradient.
 pub fn symmetry_loss<T: Real>(logits: &[T], pairs: &[usize]) -> Result<(T, Vec<T>)> {
-    if pairs.len() != logits.len() || pairs.iter().any(|&m| m >= logits.len()) || logits.is_empty() {
-        return Err(Error::input("symmetry loss: need one in-range mirror partner per logit"));
+    if pairs.len() != logits.len() || pairs.iter().any(|&m| m >= logits.len()) || logits.is_empty()
+    {
+        return Err(Error::input(
+            "symmetry loss: need one in-range mirror partner per logit",
+        ));
     }
     finite_logits(logits)?;
     let inv_n = 1.0 / logits.len() as f64;
@@ -230,10 +265,20 @@ pub fn symmetry_loss<T: Real>(logits: &[T], pairs: &[usize]) -> Result<(T, Vec<T
 /// (all prompts x frames, `S` samples), `⟨·⟩` the mean over samples, and
 /// `gate_of[e]` the joint whose gate scales slot `e` (RfM stores edge
 /// rotations on the parent node).
-pub fn gate_residuals_forward<T: Real>(rotations: &[V3<T>], gate_of: &[usize], z: &[T]) -> Result<Vec<V3<T>>> {
+pub fn gate_residuals_forward<T: Real>(
+    rotations: &[V3<T>],
+    gate_of: &[usize],
+    z: &[T],
+) -> Result<Vec<V3<T>>> {
     let e = gate_of.len();
-    if e == 0 || rotations.is_empty() || rotations.len() % e != 0 || gate_of.iter().any(|&g| g >= z.len()) {
-        return Err(Error::input("gate residuals: rotations must be samples x slots, each slot with an in-range gate"));
+    if e == 0
+        || rotations.is_empty()
+        || rotations.len() % e != 0
+        || gate_of.iter().any(|&g| g >= z.len())
+    {
+        return Err(Error::input(
+            "gate residuals: rotations must be samples x slots, each slot with an in-range gate",
+        ));
     }
     let mean = slot_means(rotations, e);
     Ok(rotations
@@ -271,7 +316,9 @@ pub fn gate_residuals_backward<T: Real>(
 ) -> Result<(Vec<V3<T>>, Vec<T>)> {
     let e = gate_of.len();
     if d_out.len() != rotations.len() {
-        return Err(Error::input("gate residuals backward: gradient length differs from the rotations"));
+        return Err(Error::input(
+            "gate residuals backward: gradient length differs from the rotations",
+        ));
     }
     gate_residuals_forward(rotations, gate_of, z)?;
     let mean = slot_means(rotations, e);
@@ -308,7 +355,11 @@ mod tests {
         assert!(a.z.iter().all(|z| (0.0..=1.0).contains(z)));
         let noise = vec![0.3, 0.5, 0.45, 0.6, 0.2];
         let s = hc.sample_with_noise(&x, &noise).unwrap();
-        let num = numeric_gradient(&mut |x: &[f64]| hc.sample_with_noise(x, &noise).unwrap().z.iter().sum(), &x, 1e-6);
+        let num = numeric_gradient(
+            &mut |x: &[f64]| hc.sample_with_noise(x, &noise).unwrap().z.iter().sum(),
+            &x,
+            1e-6,
+        );
         assert!(max_relative_error(&s.dz_dx, &num) < 1e-6);
         // Saturated logits clip to exact 0 / 1 (the point masses of S3).
         assert_eq!(s.z[0], 0.0);
@@ -328,7 +379,9 @@ mod tests {
         let mut nonzero = [0usize; 3];
         for s in 0..trials {
             let g = hc.sample(&x, s).unwrap();
-            g.z.iter().enumerate().for_each(|(i, z)| nonzero[i] += (*z > 0.0) as usize);
+            g.z.iter()
+                .enumerate()
+                .for_each(|(i, z)| nonzero[i] += (*z > 0.0) as usize);
         }
         for i in 0..3 {
             let mc = nonzero[i] as f64 / trials as f64;
@@ -347,7 +400,12 @@ mod tests {
         let far: Vec<V3<f64>> = (0..4).map(|i| [i as f64 * 10.0, 0.0, 0.0]).collect();
         let (v, _, _) = hc.sparse_loss(&x, &far, 0.1).unwrap();
         assert!((v - hc.expected_l0(&x).unwrap().0 / 16.0).abs() < 1e-12);
-        let near: Vec<V3<f64>> = vec![[0.0, 0.0, 0.0], [0.05, 0.02, 0.0], [0.1, -0.04, 0.03], [0.02, 0.09, -0.05]];
+        let near: Vec<V3<f64>> = vec![
+            [0.0, 0.0, 0.0],
+            [0.05, 0.02, 0.0],
+            [0.1, -0.04, 0.03],
+            [0.02, 0.09, -0.05],
+        ];
         let (v2, dx, dp) = hc.sparse_loss(&x, &near, 0.1).unwrap();
         assert!(v2 > v);
         let mut xx = x.clone();
@@ -367,29 +425,43 @@ mod tests {
 
     #[test]
     fn symmetry_pairs_mirror_across_x_and_loss_gradients() {
-        let pos: Vec<V3<f64>> = vec![[0.0, 0.0, 1.0], [0.3, 0.0, 0.5], [-0.31, 0.01, 0.5], [0.2, 0.1, 1.5]];
+        let pos: Vec<V3<f64>> = vec![
+            [0.0, 0.0, 1.0],
+            [0.3, 0.0, 0.5],
+            [-0.31, 0.01, 0.5],
+            [0.2, 0.1, 1.5],
+        ];
         let pairs = mirror_pairs(&pos);
         assert_eq!(pairs[..3], [0, 2, 1]);
         let x = vec![0.5f64, 1.0, -1.0, 0.2];
         let (v, g) = symmetry_loss(&x, &pairs).unwrap();
         assert!(v > 0.0);
-        let num = numeric_gradient(&mut |y: &[f64]| symmetry_loss(y, &pairs).unwrap().0, &x, 1e-6);
+        let num = numeric_gradient(
+            &mut |y: &[f64]| symmetry_loss(y, &pairs).unwrap().0,
+            &x,
+            1e-6,
+        );
         assert!(max_relative_error(&g, &num) < 1e-8);
     }
 
     #[test]
     fn gated_residuals_lock_to_mean_and_gradients_check() {
-        let rot: Vec<V3<f64>> = (0..12).map(|i| [(i as f64).sin(), (i as f64 * 0.7).cos(), 0.1 * i as f64]).collect();
+        let rot: Vec<V3<f64>> = (0..12)
+            .map(|i| [(i as f64).sin(), (i as f64 * 0.7).cos(), 0.1 * i as f64])
+            .collect();
         let gate_of = vec![0, 1, 1]; // 4 samples x 3 slots, 2 gates
         let z = vec![0.0, 1.0];
         let out = gate_residuals_forward(&rot, &gate_of, &z).unwrap();
         let mean = slot_means(&rot, 3);
         for s in 0..4 {
             assert_eq!(out[s * 3], mean[0]); // z = 0: the mean pose
-            assert!((0..3).all(|c| (out[s * 3 + 1][c] - rot[s * 3 + 1][c]).abs() < 1e-12)); // z = 1: full motion
+            assert!((0..3).all(|c| (out[s * 3 + 1][c] - rot[s * 3 + 1][c]).abs() < 1e-12));
+            // z = 1: full motion
         }
         let z = vec![0.3, 0.8];
-        let g: Vec<V3<f64>> = (0..12).map(|i| [(i as f64 * 1.3).cos(), 0.5, -(i as f64 * 0.2)]).collect();
+        let g: Vec<V3<f64>> = (0..12)
+            .map(|i| [(i as f64 * 1.3).cos(), 0.5, -(i as f64 * 0.2)])
+            .collect();
         let (dr, dz) = gate_residuals_backward(&rot, &gate_of, &z, &g).unwrap();
         let mut x: Vec<f64> = rot.iter().flatten().copied().collect();
         x.extend_from_slice(&z);
@@ -397,7 +469,10 @@ mod tests {
             &mut |y: &[f64]| {
                 let r: Vec<V3<f64>> = y[..36].chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
                 let o = gate_residuals_forward(&r, &gate_of, &y[36..]).unwrap();
-                o.iter().zip(&g).map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).sum()
+                o.iter()
+                    .zip(&g)
+                    .map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+                    .sum()
             },
             &x,
             1e-6,

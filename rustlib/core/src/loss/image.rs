@@ -52,18 +52,21 @@ fn masked_mean<T: Real>(
     f: impl Fn(f64) -> (f64, f64),
 ) -> Result<(T, Vec<T>)> {
     let pixels = check_images(pred, target, channels, mask)?;
-    let weight = |p: usize| mask.map_or(1.0, |m| m[p].to64());
-    let total: f64 = (0..pixels).map(weight).sum::<f64>() * channels as f64;
+    let weight_sum = mask.map_or(pixels as f64, |m| m.iter().map(|w| w.to64()).sum::<f64>());
+    let total = weight_sum * channels as f64;
     if total <= 0.0 {
         return Err(Error::input("mask is all zero, so the loss has no pixels; check the mask"));
     }
+    let inv_total = 1.0 / total;
     let mut value = 0.0;
     let mut grad = vec![T::zero(); pred.len()];
-    for (i, g) in grad.iter_mut().enumerate() {
-        let w = weight(i / channels) / total;
-        let (v, d) = f(pred[i].to64() - target[i].to64());
-        value += w * v;
-        *g = T::of(w * d);
+    for (p, ((g, x), y)) in grad.chunks_mut(channels).zip(pred.chunks(channels)).zip(target.chunks(channels)).enumerate() {
+        let w = mask.map_or(inv_total, |m| m[p].to64() * inv_total);
+        for ((g, x), y) in g.iter_mut().zip(x).zip(y) {
+            let (v, d) = f(x.to64() - y.to64());
+            value += w * v;
+            *g = T::of(w * d);
+        }
     }
     Ok((T::of(value), grad))
 }

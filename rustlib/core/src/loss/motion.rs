@@ -8,6 +8,9 @@
 //! (RfM Table S3, MorphGS's λ). Sums accumulate in f64. Where a term is not
 //! differentiable (|0|, ||0||, ReLU at 0) the subgradient 0 is used.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
@@ -37,8 +40,14 @@ fn sign<T: Real>(x: T) -> T {
 /// difference `v(t+1) − 2v(t) + v(t−1)` (unit frame spacing). `positions`
 /// is frame-major (`t * vertex_count + i`). Returns the value and its
 /// gradient with respect to every position. Needs at least 3 frames.
-pub fn smooth_second_difference<T: Real>(positions: &[V3<T>], vertex_count: usize) -> Result<(T, Vec<V3<T>>)> {
-    if vertex_count == 0 || positions.len() % vertex_count != 0 || positions.len() / vertex_count < 3 {
+pub fn smooth_second_difference<T: Real>(
+    positions: &[V3<T>],
+    vertex_count: usize,
+) -> Result<(T, Vec<V3<T>>)> {
+    if vertex_count == 0
+        || positions.len() % vertex_count != 0
+        || positions.len() / vertex_count < 3
+    {
         return Err(Error::input(format!(
             "second-difference smoothness needs at least 3 frames of {vertex_count} vertices; got {} positions",
             positions.len()
@@ -57,7 +66,8 @@ pub fn smooth_second_difference<T: Real>(positions: &[V3<T>], vertex_count: usiz
             let mut g = vec![[T::zero(); 3]; nf];
             for t in 1..nf - 1 {
                 let a = [0, 1, 2].map(|c| {
-                    positions[(t + 1) * vertex_count + i][c] - T::of(2.0) * positions[t * vertex_count + i][c]
+                    positions[(t + 1) * vertex_count + i][c]
+                        - T::of(2.0) * positions[t * vertex_count + i][c]
                         + positions[(t - 1) * vertex_count + i][c]
                 });
                 let n = norm(a);
@@ -91,10 +101,14 @@ pub fn smooth_second_difference<T: Real>(positions: &[V3<T>], vertex_count: usiz
 pub fn smooth_first_difference_l1<T: Real>(params: &[Vec<T>]) -> Result<(T, Vec<Vec<T>>)> {
     let d = params.first().map(|p| p.len()).unwrap_or(0);
     if params.len() < 2 || params.iter().any(|p| p.len() != d) {
-        return Err(Error::input("first-difference smoothness needs at least 2 frames of equal-length parameters"));
+        return Err(Error::input(
+            "first-difference smoothness needs at least 2 frames of equal-length parameters",
+        ));
     }
     if params.iter().flatten().any(|x| !x.is_finite()) {
-        return Err(Error::input("first-difference smoothness: a parameter is not finite"));
+        return Err(Error::input(
+            "first-difference smoothness: a parameter is not finite",
+        ));
     }
     let mut total = 0.0f64;
     let mut grad = vec![vec![T::zero(); d]; params.len()];
@@ -114,7 +128,10 @@ pub fn smooth_first_difference_l1<T: Real>(params: &[Vec<T>]) -> Result<(T, Vec<
 /// `(‖δ_root‖₁ + Σ_j |α_j|) / J` with `α_j = ‖θ_j‖` the rotation angle of
 /// joint `j`'s axis-angle `θ_j` and `J` the joint count. Returns the value,
 /// `dL/dθ_j` and `dL/dδ_root`.
-pub fn transformation_l1<T: Real>(axis_angles: &[V3<T>], root_translation: V3<T>) -> Result<(T, Vec<V3<T>>, V3<T>)> {
+pub fn transformation_l1<T: Real>(
+    axis_angles: &[V3<T>],
+    root_translation: V3<T>,
+) -> Result<(T, Vec<V3<T>>, V3<T>)> {
     if axis_angles.is_empty() {
         return Err(Error::input("transformation L1 needs at least one joint"));
     }
@@ -126,7 +143,11 @@ pub fn transformation_l1<T: Real>(axis_angles: &[V3<T>], root_translation: V3<T>
     for w in axis_angles {
         let a = norm(*w);
         total += a.to64();
-        d_rot.push(if a > T::zero() { [w[0] / a / j, w[1] / a / j, w[2] / a / j] } else { [T::zero(); 3] });
+        d_rot.push(if a > T::zero() {
+            [w[0] / a / j, w[1] / a / j, w[2] / a / j]
+        } else {
+            [T::zero(); 3]
+        });
     }
     let d_root = root_translation.map(|x| sign(x) / j);
     Ok((T::of(total) / j, d_rot, d_root))
@@ -161,7 +182,10 @@ pub fn gravity<T: Real>(points: &[V3<T>]) -> Result<(T, Vec<V3<T>>)> {
     finite3(points)?;
     let inv = 1.0 / points.len() as f64;
     let total: f64 = points.iter().map(|p| p[2].to64()).sum();
-    let grad = points.iter().map(|_| [T::zero(), T::zero(), T::of(inv)]).collect();
+    let grad = points
+        .iter()
+        .map(|_| [T::zero(), T::zero(), T::of(inv)])
+        .collect();
     Ok((T::of(total * inv), grad))
 }
 
@@ -205,7 +229,12 @@ impl<T: Real> CrossingBarrier<T> {
         finite3(canonical_vertices)?;
         let radii = canonical_nodes
             .par_iter()
-            .map(|&p| canonical_vertices.iter().map(|&v| norm(sub(v, p))).fold(T::infinity(), |a, b| a.min(b)))
+            .map(|&p| {
+                canonical_vertices
+                    .iter()
+                    .map(|&v| norm(sub(v, p)))
+                    .fold(T::infinity(), |a, b| a.min(b))
+            })
             .collect();
         let dist = tree::tree_distance_matrix(parents);
         let mut pairs = Vec::new();
@@ -222,7 +251,11 @@ impl<T: Real> CrossingBarrier<T> {
     /// Value and gradient for one frame's node positions.
     pub fn value_and_grad(&self, nodes: &[V3<T>]) -> Result<(T, Vec<V3<T>>)> {
         if nodes.len() != self.radii.len() {
-            return Err(Error::input(format!("crossing barrier built for {} nodes, got {}", self.radii.len(), nodes.len())));
+            return Err(Error::input(format!(
+                "crossing barrier built for {} nodes, got {}",
+                self.radii.len(),
+                nodes.len()
+            )));
         }
         finite3(nodes)?;
         let mut total = 0.0f64;
@@ -264,20 +297,32 @@ mod tests {
     #[test]
     fn smoothness_gradients_and_values() {
         let mut rng = ChaCha8Rng::seed_from_u64(41);
-        let x: Vec<f64> = (0..5 * 4 * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let x: Vec<f64> = (0..5 * 4 * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let (v, g) = smooth_second_difference(&pts(&x), 4).unwrap();
-        let num = numeric_gradient(&mut |x: &[f64]| smooth_second_difference(&pts(x), 4).unwrap().0, &x, 1e-6);
+        let num = numeric_gradient(
+            &mut |x: &[f64]| smooth_second_difference(&pts(x), 4).unwrap().0,
+            &x,
+            1e-6,
+        );
         assert!(max_relative_error(&flat(&g), &num) < 1e-7 && v > 0.0);
         // Constant velocity has zero acceleration.
         let lin: Vec<V3<f64>> = (0..4).map(|t| [t as f64 * 0.3, 1.0, -(t as f64)]).collect();
         assert!(smooth_second_difference(&lin, 1).unwrap().0.abs() < 1e-12);
         assert!(smooth_second_difference(&lin[..2], 1).is_err());
 
-        let params: Vec<Vec<f64>> = (0..4).map(|_| (0..5).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+        let params: Vec<Vec<f64>> = (0..4)
+            .map(|_| (0..5).map(|_| rng.random_range(-1.0..1.0)).collect())
+            .collect();
         let (v1, g1) = smooth_first_difference_l1(&params).unwrap();
         let xf: Vec<f64> = params.iter().flatten().copied().collect();
         let num = numeric_gradient(
-            &mut |x: &[f64]| smooth_first_difference_l1(&x.chunks(5).map(|c| c.to_vec()).collect::<Vec<_>>()).unwrap().0,
+            &mut |x: &[f64]| {
+                smooth_first_difference_l1(&x.chunks(5).map(|c| c.to_vec()).collect::<Vec<_>>())
+                    .unwrap()
+                    .0
+            },
             &xf,
             1e-7,
         );
@@ -301,7 +346,11 @@ mod tests {
         let (vg, gg) = ground_penetration(&p).unwrap();
         let below: Vec<f64> = p.iter().filter(|q| q[2] < 0.0).map(|q| -q[2]).collect();
         assert!((vg - below.iter().sum::<f64>() / below.len() as f64).abs() < 1e-12);
-        let num = numeric_gradient(&mut |x: &[f64]| ground_penetration(&pts(x)).unwrap().0, &x, 1e-7);
+        let num = numeric_gradient(
+            &mut |x: &[f64]| ground_penetration(&pts(x)).unwrap().0,
+            &x,
+            1e-7,
+        );
         assert!(max_relative_error(&flat(&gg), &num) < 1e-6);
         assert_eq!(ground_penetration(&[[0.0, 0.0, 1.0f64]]).unwrap().0, 0.0);
         let (vz, gz) = gravity(&p).unwrap();
@@ -313,7 +362,9 @@ mod tests {
     #[test]
     fn crossing_barrier_only_between_far_tree_nodes() {
         // A 12-node chain folded so node 11 sits near node 0.
-        let parents: Vec<Option<usize>> = (0..12).map(|i| if i == 0 { None } else { Some(i - 1) }).collect();
+        let parents: Vec<Option<usize>> = (0..12)
+            .map(|i| if i == 0 { None } else { Some(i - 1) })
+            .collect();
         let nodes: Vec<V3<f64>> = (0..12).map(|i| [i as f64 * 0.1, 0.0, 0.0]).collect();
         // Canonical surface: a tube of radius 0.05 around the chain.
         let verts: Vec<V3<f64>> = (0..12).map(|i| [i as f64 * 0.1, 0.05, 0.0]).collect();
@@ -327,7 +378,11 @@ mod tests {
         let (v, g) = b.value_and_grad(&folded).unwrap();
         assert!(v > 0.0);
         let x = flat(&folded);
-        let num = numeric_gradient(&mut |x: &[f64]| b.value_and_grad(&pts(x)).unwrap().0, &x, 1e-7);
+        let num = numeric_gradient(
+            &mut |x: &[f64]| b.value_and_grad(&pts(x)).unwrap().0,
+            &x,
+            1e-7,
+        );
         assert!(max_relative_error(&flat(&g), &num) < 1e-6);
     }
 }

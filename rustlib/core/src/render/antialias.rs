@@ -17,7 +17,10 @@
 //! which is continuous in `d` and moves coverage linearly with the edge, so
 //! the gradient reaches the edge's two vertices. An edge is a silhouette
 //! edge when it borders one triangle, more than two (non-manifold), or two
-//! triangles facing opposite ways on screen. Horizontal pairs consider only
+//! triangles facing opposite ways on screen. Where the segment first crosses
+//! an interior edge, the search walks into the neighbouring triangle and
+//! continues (at most 32 triangles), so thin rim triangles that cover no
+//! pixel centre still yield their silhouette edge. Horizontal pairs consider only
 //! edges closer to vertical (`|dx| <= |dy|`), vertical pairs the others, so
 //! each edge is blended along one axis. All blend terms are computed from
 //! the input colours and added, so the pass is linear in the colours.
@@ -37,6 +40,8 @@ use crate::real::Real;
 const BOUNDARY: u32 = u32::MAX;
 /// Marker for an edge shared by more than two triangles.
 const NON_MANIFOLD: u32 = u32::MAX - 1;
+/// Most triangles the antialias walk crosses between two pixel centres.
+const MAX_WALK: usize = 32;
 
 /// For each triangle edge `k` (corners `k`, `k + 1 mod 3`), the triangle on
 /// the other side. Built once per mesh topology.
@@ -172,32 +177,59 @@ fn pair_event<T: Real>(
     let half = T::of(0.5);
     let (fx, fy) = (T::of((front % w) as f64) + half, T::of((front / w) as f64) + half);
     let (front_centre, cross_line) = if axis == 0 { (fx, fy) } else { (fy, fx) };
-    let corners = triangles[tri];
-    for k in 0..3 {
-        let a = screen.xyz[corners[k] as usize];
-        let b = screen.xyz[corners[(k + 1) % 3] as usize];
-        let (dx, dy) = ((b[0] - a[0]).abs(), (b[1] - a[1]).abs());
-        if (axis == 0) != (dx <= dy) {
-            continue;
+    // Walk from F's triangle along the segment towards O: a crossed
+    // interior edge leads into its neighbour (thin rim triangles often cover
+    // no pixel centre), until a silhouette edge is crossed. Bounded walk.
+    let mut tri = tri;
+    let mut came_from: Option<usize> = None;
+    let mut d_prev = T::neg_infinity();
+    for _ in 0..MAX_WALK {
+        let corners = triangles[tri];
+        let mut next: Option<(usize, T)> = None;
+        for k in 0..3 {
+            if came_from == Some(k) {
+                continue;
+            }
+            let a = screen.xyz[corners[k] as usize];
+            let b = screen.xyz[corners[(k + 1) % 3] as usize];
+            let Some(c) = crossing(a, b, axis, cross_line) else { continue };
+            let d = (c - front_centre) * T::of(direction as f64);
+            if d < T::zero() || d > T::one() || d < d_prev {
+                continue;
+            }
+            if !is_silhouette(screen, triangles, topo, tri, k) {
+                next = Some((k, d));
+                continue;
+            }
+            let (dx, dy) = ((b[0] - a[0]).abs(), (b[1] - a[1]).abs());
+            if (axis == 0) != (dx <= dy) {
+                // The other pair direction resolves this edge.
+                return None;
+            }
+            let (target, source, alpha, alpha_slope) =
+                if d >= half { (other, front, d - half, 1i8) } else { (front, other, half - d, -1i8) };
+            return Some(AntialiasEvent {
+                target: target as u32,
+                source: source as u32,
+                alpha,
+                tri: tri as u32,
+                edge: k as u8,
+                axis: axis as u8,
+                direction,
+                alpha_slope,
+                cross_line,
+            });
         }
-        let Some(c) = crossing(a, b, axis, cross_line) else { continue };
-        let d = (c - front_centre) * T::of(direction as f64);
-        if d < T::zero() || d > T::one() || !is_silhouette(screen, triangles, topo, tri, k) {
-            continue;
-        }
-        let (target, source, alpha, alpha_slope) =
-            if d >= half { (other, front, d - half, 1i8) } else { (front, other, half - d, -1i8) };
-        return Some(AntialiasEvent {
-            target: target as u32,
-            source: source as u32,
-            alpha,
-            tri: tri as u32,
-            edge: k as u8,
-            axis: axis as u8,
-            direction,
-            alpha_slope,
-            cross_line,
+        let (k, d) = next?;
+        let n = topo.opposite[tri][k] as usize;
+        let (va, vb) = (corners[k], corners[(k + 1) % 3]);
+        let nc = triangles[n];
+        came_from = (0..3).find(|&j| {
+            let (x, y) = (nc[j], nc[(j + 1) % 3]);
+            (x == va && y == vb) || (x == vb && y == va)
         });
+        tri = n;
+        d_prev = d;
     }
     None
 }
@@ -231,10 +263,11 @@ pub fn antialias_events<T: Real>(
             let mut out = Vec::new();
             for ix in 0..w {
                 let p = iy * w + ix;
-                if ix + 1 < w {
+                // Cheap id test first: interior pairs never reach pair_event.
+                if ix + 1 < w && raster.triangle[p] != raster.triangle[p + 1] {
                     out.extend(pair_event(raster, screen, triangles, topo, p, p + 1, 0));
                 }
-                if iy + 1 < h {
+                if iy + 1 < h && raster.triangle[p] != raster.triangle[p + w] {
                     out.extend(pair_event(raster, screen, triangles, topo, p, p + w, 1));
                 }
             }
@@ -363,6 +396,58 @@ mod tests {
             let tx: f64 = d_screen.iter().map(|g| g[0]).sum();
             assert!(tx.abs() < 1e-9, "{tx}");
         }
+    }
+
+    /// Welded UV sphere of radius 1: one vertex per pole, outward winding.
+    pub(crate) fn uv_sphere(lat: usize, lon: usize) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+        let mut xyz = vec![[0.0, 0.0, 1.0]];
+        for i in 1..lat {
+            let th = std::f64::consts::PI * i as f64 / lat as f64;
+            for j in 0..lon {
+                let ph = 2.0 * std::f64::consts::PI * j as f64 / lon as f64;
+                xyz.push([th.sin() * ph.cos(), th.sin() * ph.sin(), th.cos()]);
+            }
+        }
+        xyz.push([0.0, 0.0, -1.0]);
+        let south = (xyz.len() - 1) as u32;
+        let ring = |i: usize, j: usize| (1 + (i - 1) * lon + j % lon) as u32;
+        let mut tris = Vec::new();
+        for j in 0..lon {
+            tris.push([0, ring(1, j), ring(1, j + 1)]);
+            tris.push([south, ring(lat - 1, j + 1), ring(lat - 1, j)]);
+        }
+        for i in 1..lat - 1 {
+            for j in 0..lon {
+                let (a, b, cc, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j + 1), ring(i + 1, j));
+                tris.push([a, d, cc]);
+                tris.push([a, cc, b]);
+            }
+        }
+        (xyz, tris)
+    }
+
+    #[test]
+    fn sphere_silhouette_gradient_is_the_disc_perimeter() {
+        // A fine UV sphere seen orthographically is a disc of radius R px.
+        // Growing the screen radius by dR adds 2 pi R dR of coverage, so the
+        // AA gradient along the radial direction must sum to 2 pi R. Rim
+        // triangles are slivers that cover no pixel centre: this needs the
+        // walk across interior edges (without it, most events are lost).
+        let (lat, lon, radius, c) = (48usize, 96usize, 40.0, 50.0);
+        let (sphere_xyz, tris) = uv_sphere(lat, lon);
+        let xyz: Vec<[f64; 3]> = sphere_xyz.iter().map(|&[x, y, z]| [c + radius * x, c - radius * z, 5.0 + radius * y]).collect();
+        let s = ScreenVertices { width: 100, height: 100, perspective: false, near: 0.0, xyz };
+        let r = rasterize(&s, &tris).unwrap();
+        let topo = EdgeTopology::new(&tris, s.xyz.len()).unwrap();
+        let ev = antialias_events(&r, &s, &tris, &topo).unwrap();
+        let cov = r.coverage();
+        let (_, g) = antialias_backward(&cov, 1, &ev, &s, &tris, &vec![1.0; 100 * 100]).unwrap();
+        let radial: f64 = g.iter().zip(&s.xyz).map(|(g, v)| (g[0] * (v[0] - c) + g[1] * (v[1] - c)) / radius).sum();
+        let perimeter = 2.0 * std::f64::consts::PI * radius;
+        assert!((radial - perimeter).abs() < 0.05 * perimeter, "{radial} vs {perimeter}");
+        let total: f64 = antialias(&cov, 1, &ev).unwrap().iter().sum();
+        let area = std::f64::consts::PI * radius * radius;
+        assert!((total - area).abs() < 0.01 * area, "{total} vs {area}");
     }
 
     #[test]

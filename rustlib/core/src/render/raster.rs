@@ -92,6 +92,9 @@ fn edge<T: Real>(a: [T; 3], b: [T; 3], px: T, py: T) -> T {
 #[derive(Clone, Copy)]
 struct Setup<T> {
     v: [[T; 3]; 3],
+    inv_area: T,
+    inv_z: [T; 3],
+    positive: bool,
     x0: usize,
     x1: usize,
     y0: usize,
@@ -121,30 +124,38 @@ fn setup<T: Real>(screen: &ScreenVertices<T>, tri: [u32; 3]) -> Option<Setup<T>>
     if x0 > x1 || y0 > y1 {
         return None;
     }
-    Some(Setup { v, x0: x0 as usize, x1: x1 as usize, y0: y0 as usize, y1: y1 as usize })
+    Some(Setup {
+        v,
+        inv_area: T::one() / area,
+        inv_z: v.map(|c| T::one() / c[2]),
+        positive: area > T::zero(),
+        x0: x0 as usize,
+        x1: x1 as usize,
+        y0: y0 as usize,
+        y1: y1 as usize,
+    })
 }
 
 /// Barycentrics and depth of triangle `v` at pixel `(ix, iy)`, or `None`
 /// when the pixel centre is outside. The one evaluation both rasterisers use.
 #[inline(always)]
-fn eval_pixel<T: Real>(v: &[[T; 3]; 3], ix: usize, iy: usize, perspective: bool) -> Option<([T; 3], T)> {
+fn eval_pixel<T: Real>(s: &Setup<T>, ix: usize, iy: usize, perspective: bool) -> Option<([T; 3], T)> {
+    let v = &s.v;
     let half = T::of(0.5);
     let px = T::of(ix as f64) + half;
     let py = T::of(iy as f64) + half;
-    let area = edge(v[0], v[1], v[2][0], v[2][1]);
     let e = [edge(v[1], v[2], px, py), edge(v[2], v[0], px, py), edge(v[0], v[1], px, py)];
-    let inside = if area > T::zero() {
-        e.iter().all(|&x| x >= T::zero())
+    let inside = if s.positive {
+        e[0] >= T::zero() && e[1] >= T::zero() && e[2] >= T::zero()
     } else {
-        e.iter().all(|&x| x <= T::zero())
+        e[0] <= T::zero() && e[1] <= T::zero() && e[2] <= T::zero()
     };
     if !inside {
         return None;
     }
-    let inv_area = T::one() / area;
-    let l = e.map(|x| x * inv_area);
+    let l = e.map(|x| x * s.inv_area);
     if perspective {
-        let q = [l[0] / v[0][2], l[1] / v[1][2], l[2] / v[2][2]];
+        let q = [l[0] * s.inv_z[0], l[1] * s.inv_z[1], l[2] * s.inv_z[2]];
         let inv_s = T::one() / (q[0] + q[1] + q[2]);
         let b = q.map(|x| x * inv_s);
         Some((b, b[0] * v[0][2] + b[1] * v[1][2] + b[2] * v[2][2]))
@@ -218,7 +229,7 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
                     for iy in s.y0.max(tile_y0)..=s.y1.min(tile_y1) {
                         let row = (iy - tile_y0) * w;
                         for ix in s.x0.max(tile_x0)..=s.x1.min(tile_x1) {
-                            if let Some((b, z)) = eval_pixel(&s.v, ix, iy, screen.perspective) {
+                            if let Some((b, z)) = eval_pixel(&s, ix, iy, screen.perspective) {
                                 let k = row + ix;
                                 if z < depth_band[k] {
                                     depth_band[k] = z;
@@ -245,7 +256,7 @@ pub fn rasterize_reference<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u3
             let k = iy * screen.width + ix;
             for (t, s) in setups.iter().enumerate() {
                 let Some(s) = s else { continue };
-                if let Some((b, z)) = eval_pixel(&s.v, ix, iy, screen.perspective) {
+                if let Some((b, z)) = eval_pixel(s, ix, iy, screen.perspective) {
                     if z < out.depth[k] {
                         out.depth[k] = z;
                         out.bary[k] = b;
@@ -340,21 +351,26 @@ pub fn rasterize_backward<T: Real>(
 ) -> Result<Vec<[T; 3]>> {
     check_backward(raster, screen, triangles, d_bary)?;
     let w = raster.width;
-    let mut terms = vec![[T::zero(); 9]; raster.triangle.len()];
-    terms.par_chunks_mut(w).enumerate().for_each(|(iy, row)| {
-        for (ix, out) in row.iter_mut().enumerate() {
-            let k = iy * w + ix;
-            let t = raster.triangle[k];
-            if t != NO_TRIANGLE {
-                let v = triangles[t as usize].map(|i| screen.xyz[i as usize]);
-                *out = bary_backward_pixel(&v, ix, iy, raster.perspective, d_bary[k]);
+    // Terms of covered pixels only, row by row, in pixel order.
+    let rows: Vec<Vec<[T; 9]>> = (0..raster.height)
+        .into_par_iter()
+        .map(|iy| {
+            let mut out = Vec::new();
+            for ix in 0..w {
+                let k = iy * w + ix;
+                let t = raster.triangle[k];
+                if t != NO_TRIANGLE {
+                    let v = triangles[t as usize].map(|i| screen.xyz[i as usize]);
+                    out.push(bary_backward_pixel(&v, ix, iy, raster.perspective, d_bary[k]));
+                }
             }
-        }
-    });
+            out
+        })
+        .collect();
     let mut d_screen = vec![[T::zero(); 3]; screen.xyz.len()];
-    for (k, g) in terms.iter().enumerate() {
-        let t = raster.triangle[k];
-        if t != NO_TRIANGLE {
+    for (iy, row) in rows.iter().enumerate() {
+        let covered = raster.triangle[iy * w..(iy + 1) * w].iter().filter(|&&t| t != NO_TRIANGLE);
+        for (&t, g) in covered.zip(row) {
             for (c, &vi) in triangles[t as usize].iter().enumerate() {
                 let d = &mut d_screen[vi as usize];
                 d[0] += g[c * 3];

@@ -17,6 +17,9 @@
 //! - world transform `T₀ ∘ G_i` with `T₀ = [R(ω₀) | t₀]`, rotation about the
 //!   armature origin then translation: SFG Eq. 8's factored root.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use super::rot::{
@@ -44,8 +47,11 @@ impl<T: Real> FkRig<T> {
     /// Prepares a validated skeleton. Fails if a rest matrix is singular.
     pub fn new(skeleton: &Skeleton) -> Result<Self> {
         let n = skeleton.len();
-        let rest: Vec<Affine<f64>> =
-            skeleton.armature_from_bone_rest.iter().map(Affine::<f64>::from_mat4).collect();
+        let rest: Vec<Affine<f64>> = skeleton
+            .armature_from_bone_rest
+            .iter()
+            .map(Affine::<f64>::from_mat4)
+            .collect();
         let mut inv = Vec::with_capacity(n);
         for (i, a) in rest.iter().enumerate() {
             inv.push(a.inverse().ok_or_else(|| {
@@ -126,14 +132,21 @@ fn check_lengths<T: Real>(rig: &FkRig<T>, local_rotations: usize, lengths: &[T])
 /// FK forward: `G_i = G_p ∘ [Q_i R_i | (l_i/l⁰_i) t_i]`, `M_i = G_i A_i⁻¹`
 /// (module doc). `local_rotations[i]` is `R_i`; `lengths[i]` is `l_i`
 /// (use `rig.rest_lengths` for the rest proportions).
-pub fn fk_forward<T: Real>(rig: &FkRig<T>, local_rotations: &[M3<T>], lengths: &[T]) -> Result<FkTape<T>> {
+pub fn fk_forward<T: Real>(
+    rig: &FkRig<T>,
+    local_rotations: &[M3<T>],
+    lengths: &[T],
+) -> Result<FkTape<T>> {
     check_lengths(rig, local_rotations.len(), lengths)?;
     let n = rig.len();
     let mut local = Vec::with_capacity(n);
     let mut world: Vec<Affine<T>> = Vec::with_capacity(n);
     for i in 0..n {
         let rest = &rig.parent_from_bone_rest[i];
-        let l = Affine { m: mm(&rest.m, &local_rotations[i]), t: scale(rest.t, rig.length_scale(i, lengths)) };
+        let l = Affine {
+            m: mm(&rest.m, &local_rotations[i]),
+            t: scale(rest.t, rig.length_scale(i, lengths)),
+        };
         let g = match rig.parents[i] {
             None => l,
             Some(p) => world[p].compose(&l),
@@ -141,8 +154,16 @@ pub fn fk_forward<T: Real>(rig: &FkRig<T>, local_rotations: &[M3<T>], lengths: &
         local.push(l);
         world.push(g);
     }
-    let skinning = world.iter().zip(&rig.bone_from_armature_rest).map(|(g, b)| g.compose(b)).collect();
-    Ok(FkTape { parent_from_bone: local, root_from_bone: world, skinning })
+    let skinning = world
+        .iter()
+        .zip(&rig.bone_from_armature_rest)
+        .map(|(g, b)| g.compose(b))
+        .collect();
+    Ok(FkTape {
+        parent_from_bone: local,
+        root_from_bone: world,
+        skinning,
+    })
 }
 
 /// Maps gradients of the skinning matrices `M_i = G_i ∘ A_i⁻¹` to gradients
@@ -152,7 +173,11 @@ pub fn skinning_grad_to_bone_grad<T: Real>(
     d_skinning: &[Affine<T>],
     d_root_from_bone: &mut [Affine<T>],
 ) {
-    for ((dg, dm), b) in d_root_from_bone.iter_mut().zip(d_skinning).zip(&rig.bone_from_armature_rest) {
+    for ((dg, dm), b) in d_root_from_bone
+        .iter_mut()
+        .zip(d_skinning)
+        .zip(&rig.bone_from_armature_rest)
+    {
         // M.m = G.m B.m, M.t = G.m B.t + G.t.
         let dgm = super::rot::m3_add(&mmt(&dm.m, &b.m), &outer(dm.t, b.t));
         dg.add_assign(&Affine { m: dgm, t: dm.t });
@@ -177,7 +202,10 @@ pub fn fk_backward<T: Real>(
             Some(p) => {
                 let gp = &tape.root_from_bone[p];
                 let li = &tape.parent_from_bone[i];
-                let dl = Affine { m: mtm(&gp.m, &dgi.m), t: mtv(&gp.m, dgi.t) };
+                let dl = Affine {
+                    m: mtm(&gp.m, &dgi.m),
+                    t: mtv(&gp.m, dgi.t),
+                };
                 let dgp = Affine {
                     m: super::rot::m3_add(&mmt(&dgi.m, &li.m), &outer(dgi.t, li.t)),
                     t: dgi.t,
@@ -278,12 +306,16 @@ pub fn pose_forward<T: Real>(rig: &FkRig<T>, pose: &Pose<T>, lengths: &[T]) -> R
     }
     let finite = |v: &[T]| v.iter().all(|x| x.is_finite());
     if !finite(&pose.root_rotation) || !finite(&pose.root_translation) {
-        return Err(Error::input("pose root rotation or translation is not finite"));
+        return Err(Error::input(
+            "pose root rotation or translation is not finite",
+        ));
     }
     let (mats, jacs): (Vec<M3<T>>, RotationJacobians<T>) = match &pose.rotations {
         Rotations::AxisAngle(w) => {
             if let Some(i) = w.iter().position(|x| !finite(x)) {
-                return Err(Error::input(format!("axis-angle rotation of bone {i} is not finite")));
+                return Err(Error::input(format!(
+                    "axis-angle rotation of bone {i} is not finite"
+                )));
             }
             let (m, j): (Vec<_>, Vec<_>) = w.iter().map(|&x| axis_angle_to_matrix(x)).unzip();
             (m, RotationJacobians::AxisAngle(j))
@@ -305,7 +337,10 @@ pub fn pose_forward<T: Real>(rig: &FkRig<T>, pose: &Pose<T>, lengths: &[T]) -> R
     let (r0, root_jacobian) = axis_angle_to_matrix(pose.root_rotation);
     Ok(PoseTape {
         fk,
-        world_from_root: Affine { m: r0, t: pose.root_translation },
+        world_from_root: Affine {
+            m: r0,
+            t: pose.root_translation,
+        },
         root_jacobian,
         rotation_jacobians: jacs,
     })
@@ -313,8 +348,15 @@ pub fn pose_forward<T: Real>(rig: &FkRig<T>, pose: &Pose<T>, lengths: &[T]) -> R
 
 /// Poses every frame of a clip in parallel (one task per frame, so the
 /// result does not depend on the thread count).
-pub fn clip_forward<T: Real>(rig: &FkRig<T>, poses: &[Pose<T>], lengths: &[T]) -> Result<Vec<PoseTape<T>>> {
-    poses.par_iter().map(|p| pose_forward(rig, p, lengths)).collect()
+pub fn clip_forward<T: Real>(
+    rig: &FkRig<T>,
+    poses: &[Pose<T>],
+    lengths: &[T],
+) -> Result<Vec<PoseTape<T>>> {
+    poses
+        .par_iter()
+        .map(|p| pose_forward(rig, p, lengths))
+        .collect()
 }
 
 /// Pose backward: from `dL/dG_i` (root-space bone transforms) and `dL/dT₀`
@@ -327,12 +369,18 @@ pub fn pose_backward<T: Real>(
 ) -> (PoseGrad<T>, Vec<T>) {
     let (d_rot, d_len) = fk_backward(rig, &tape.fk, d_root_from_bone);
     let rotations = match &tape.rotation_jacobians {
-        RotationJacobians::AxisAngle(j) => {
-            Rotations::AxisAngle(j.iter().zip(&d_rot).map(|(j, d)| pull_back3(j, d)).collect())
-        }
-        RotationJacobians::Quaternion(j) => {
-            Rotations::Quaternion(j.iter().zip(&d_rot).map(|(j, d)| pull_back4(j, d)).collect())
-        }
+        RotationJacobians::AxisAngle(j) => Rotations::AxisAngle(
+            j.iter()
+                .zip(&d_rot)
+                .map(|(j, d)| pull_back3(j, d))
+                .collect(),
+        ),
+        RotationJacobians::Quaternion(j) => Rotations::Quaternion(
+            j.iter()
+                .zip(&d_rot)
+                .map(|(j, d)| pull_back4(j, d))
+                .collect(),
+        ),
     };
     let grad = PoseGrad {
         rotations,
@@ -345,7 +393,11 @@ pub fn pose_backward<T: Real>(
 /// World positions of the bones' heads (the joints): `T₀ ∘ G_i` applied to
 /// the origin.
 pub fn joint_positions<T: Real>(tape: &PoseTape<T>) -> Vec<V3<T>> {
-    tape.fk.root_from_bone.iter().map(|g| tape.world_from_root.apply(g.t)).collect()
+    tape.fk
+        .root_from_bone
+        .iter()
+        .map(|g| tape.world_from_root.apply(g.t))
+        .collect()
 }
 
 /// Backward of [`joint_positions`]: adds `dL/dG_i` into `d_root_from_bone`
@@ -357,9 +409,18 @@ pub fn joint_positions_backward<T: Real>(
     d_world_from_root: &mut Affine<T>,
 ) {
     let r0 = &tape.world_from_root.m;
-    for ((g, dp), dg) in tape.fk.root_from_bone.iter().zip(d_positions).zip(d_root_from_bone.iter_mut()) {
+    for ((g, dp), dg) in tape
+        .fk
+        .root_from_bone
+        .iter()
+        .zip(d_positions)
+        .zip(d_root_from_bone.iter_mut())
+    {
         dg.t = super::rot::add(dg.t, mtv(r0, *dp));
-        d_world_from_root.add_assign(&Affine { m: outer(*dp, g.t), t: *dp });
+        d_world_from_root.add_assign(&Affine {
+            m: outer(*dp, g.t),
+            t: *dp,
+        });
     }
 }
 
@@ -405,11 +466,19 @@ pub(crate) mod tests {
         let mut r3 = || -> V3<f64> { std::array::from_fn(|_| rng.random_range(-1.0..1.0)) };
         let aa: Vec<V3<f64>> = (0..n).map(|_| r3()).collect();
         let rotations = if quat {
-            Rotations::Quaternion(aa.iter().map(|&w| super::super::rot::quat_from_axis_angle(w)).collect())
+            Rotations::Quaternion(
+                aa.iter()
+                    .map(|&w| super::super::rot::quat_from_axis_angle(w))
+                    .collect(),
+            )
         } else {
             Rotations::AxisAngle(aa)
         };
-        Pose { rotations, root_rotation: r3(), root_translation: r3() }
+        Pose {
+            rotations,
+            root_rotation: r3(),
+            root_translation: r3(),
+        }
     }
 
     fn flatten(p: &Pose<f64>, lengths: &[f64]) -> Vec<f64> {
@@ -426,11 +495,20 @@ pub(crate) mod tests {
 
     fn unflatten(x: &[f64], like: &Pose<f64>, n: usize) -> (Pose<f64>, Vec<f64>) {
         let (rotations, off) = match &like.rotations {
-            Rotations::AxisAngle(_) => {
-                (Rotations::AxisAngle((0..n).map(|i| [x[3 * i], x[3 * i + 1], x[3 * i + 2]]).collect()), 3 * n)
-            }
+            Rotations::AxisAngle(_) => (
+                Rotations::AxisAngle(
+                    (0..n)
+                        .map(|i| [x[3 * i], x[3 * i + 1], x[3 * i + 2]])
+                        .collect(),
+                ),
+                3 * n,
+            ),
             Rotations::Quaternion(_) => (
-                Rotations::Quaternion((0..n).map(|i| [x[4 * i], x[4 * i + 1], x[4 * i + 2], x[4 * i + 3]]).collect()),
+                Rotations::Quaternion(
+                    (0..n)
+                        .map(|i| [x[4 * i], x[4 * i + 1], x[4 * i + 2], x[4 * i + 3]])
+                        .collect(),
+                ),
                 4 * n,
             ),
         };
@@ -455,9 +533,15 @@ pub(crate) mod tests {
                 assert!(m.t[i].abs() < 1e-12);
             }
         }
-        for (p, a) in joint_positions(&tape).iter().zip(&skel.armature_from_bone_rest) {
+        for (p, a) in joint_positions(&tape)
+            .iter()
+            .zip(&skel.armature_from_bone_rest)
+        {
             let h = a.w_axis;
-            assert!((p[0] - h.x as f64).abs() + (p[1] - h.y as f64).abs() + (p[2] - h.z as f64).abs() < 1e-6);
+            assert!(
+                (p[0] - h.x as f64).abs() + (p[1] - h.y as f64).abs() + (p[2] - h.z as f64).abs()
+                    < 1e-6
+            );
         }
     }
 
@@ -469,16 +553,23 @@ pub(crate) mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         for quat in [false, true] {
             let pose = random_pose(&mut rng, n, quat);
-            let lengths: Vec<f64> = rig.rest_lengths.iter().map(|l| l * rng.random_range(0.7..1.3)).collect();
+            let lengths: Vec<f64> = rig
+                .rest_lengths
+                .iter()
+                .map(|l| l * rng.random_range(0.7..1.3))
+                .collect();
             // Loss: random linear functional of skinning matrices and joints.
             let w_skin: Vec<Affine<f64>> = (0..n)
                 .map(|_| Affine {
-                    m: std::array::from_fn(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))),
+                    m: std::array::from_fn(|_| {
+                        std::array::from_fn(|_| rng.random_range(-1.0..1.0))
+                    }),
                     t: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
                 })
                 .collect();
-            let w_joint: Vec<V3<f64>> =
-                (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+            let w_joint: Vec<V3<f64>> = (0..n)
+                .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+                .collect();
             let loss = |pose: &Pose<f64>, lengths: &[f64]| -> f64 {
                 let tape = pose_forward(&rig, pose, lengths).unwrap();
                 let mut s = 0.0;
@@ -540,7 +631,9 @@ pub(crate) mod tests {
         rots[0] = mm(&ra, &rb);
         let composed = fk_forward(&rig, &rots, &rig.rest_lengths).unwrap();
         let a0 = Affine::<f64>::from_mat4(&skel.armature_from_bone_rest[0]);
-        let motion = a0.compose(&Affine { m: ra, t: [0.0; 3] }).compose(&a0.inverse().unwrap());
+        let motion = a0
+            .compose(&Affine { m: ra, t: [0.0; 3] })
+            .compose(&a0.inverse().unwrap());
         for i in 0..6 {
             let want = motion.compose(&base.root_from_bone[i]);
             let got = composed.root_from_bone[i];
@@ -554,10 +647,22 @@ pub(crate) mod tests {
         // The second root (bone 6) is unaffected.
         assert_eq!(base.root_from_bone[6], composed.root_from_bone[6]);
         // Quaternion and axis-angle parameterisations agree.
-        let w: Vec<V3<f64>> = (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
-        let q = w.iter().map(|&x| super::super::rot::quat_from_axis_angle(x)).collect();
-        let pa = Pose { rotations: Rotations::AxisAngle(w), root_rotation: wa, root_translation: [0.1, 0.2, 0.3] };
-        let pq = Pose { rotations: Rotations::Quaternion(q), ..pa.clone() };
+        let w: Vec<V3<f64>> = (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
+        let q = w
+            .iter()
+            .map(|&x| super::super::rot::quat_from_axis_angle(x))
+            .collect();
+        let pa = Pose {
+            rotations: Rotations::AxisAngle(w),
+            root_rotation: wa,
+            root_translation: [0.1, 0.2, 0.3],
+        };
+        let pq = Pose {
+            rotations: Rotations::Quaternion(q),
+            ..pa.clone()
+        };
         let ta = pose_forward(&rig, &pa, &rig.rest_lengths).unwrap();
         let tq = pose_forward(&rig, &pq, &rig.rest_lengths).unwrap();
         for (a, b) in joint_positions(&ta).iter().zip(joint_positions(&tq).iter()) {
@@ -574,7 +679,9 @@ pub(crate) mod tests {
     fn recovers_chain_bone_lengths_from_projected_joints() {
         let names = (0..5).map(|i| format!("b{i}")).collect();
         let parents = vec![None, Some(0), Some(1), Some(2), Some(3)];
-        let rest = (0..5).map(|i| Mat4::from_translation(Vec3::new(0.0, 0.0, 0.3 * i as f32))).collect();
+        let rest = (0..5)
+            .map(|i| Mat4::from_translation(Vec3::new(0.0, 0.0, 0.3 * i as f32)))
+            .collect();
         let skel = Skeleton::new(names, parents, rest).unwrap();
         let rig = FkRig::<f64>::new(&skel).unwrap();
         let truth = vec![0.0, 0.5, 0.25, 0.4, 0.15];
@@ -582,7 +689,15 @@ pub(crate) mod tests {
         let poses: Vec<Pose<f64>> = (0..6)
             .map(|_| Pose {
                 rotations: Rotations::AxisAngle(
-                    (0..5).map(|_| [rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8), rng.random_range(-0.8..0.8)]).collect(),
+                    (0..5)
+                        .map(|_| {
+                            [
+                                rng.random_range(-0.8..0.8),
+                                rng.random_range(-0.8..0.8),
+                                rng.random_range(-0.8..0.8),
+                            ]
+                        })
+                        .collect(),
                 ),
                 root_rotation: [0.0, 0.0, rng.random_range(-0.5..0.5)],
                 root_translation: [rng.random_range(-0.2..0.2), 0.0, 0.0],
@@ -591,14 +706,19 @@ pub(crate) mod tests {
         let project = |p: V3<f64>| [p[0], p[2]];
         let observed: Vec<Vec<[f64; 2]>> = poses
             .iter()
-            .map(|pose| joint_positions(&pose_forward(&rig, pose, &truth).unwrap()).into_iter().map(project).collect())
+            .map(|pose| {
+                joint_positions(&pose_forward(&rig, pose, &truth).unwrap())
+                    .into_iter()
+                    .map(project)
+                    .collect()
+            })
             .collect();
         let mut lengths: Vec<f64> = truth.iter().map(|l| l * 0.6).collect();
         let (lr, b1, b2) = (0.01, 0.9, 0.999);
-        let (mut m, mut v) = (vec![0.0; 5], vec![0.0; 5]);
+        let (mut m, mut v) = ([0.0; 5], [0.0; 5]);
         let mut loss = f64::INFINITY;
         for step in 1..=1500 {
-            let mut grad = vec![0.0; 5];
+            let mut grad = [0.0; 5];
             loss = 0.0;
             for (pose, obs) in poses.iter().zip(&observed) {
                 let tape = pose_forward(&rig, pose, &lengths).unwrap();
@@ -624,7 +744,12 @@ pub(crate) mod tests {
             }
         }
         for i in 1..5 {
-            assert!((lengths[i] - truth[i]).abs() < 1e-3, "bone {i}: {} vs {} (loss {loss})", lengths[i], truth[i]);
+            assert!(
+                (lengths[i] - truth[i]).abs() < 1e-3,
+                "bone {i}: {} vs {} (loss {loss})",
+                lengths[i],
+                truth[i]
+            );
         }
     }
 
@@ -636,7 +761,10 @@ pub(crate) mod tests {
         let mut p = Pose::<f64>::rest(skel.len());
         p.root_translation[1] = f64::NAN;
         assert!(pose_forward(&rig, &p, &rig.rest_lengths).is_err());
-        let pq = Pose { rotations: Rotations::Quaternion(vec![[0.0; 4]; skel.len()]), ..Pose::rest(skel.len()) };
+        let pq = Pose {
+            rotations: Rotations::Quaternion(vec![[0.0; 4]; skel.len()]),
+            ..Pose::rest(skel.len())
+        };
         let e = pose_forward(&rig, &pq, &rig.rest_lengths).unwrap_err();
         assert!(e.to_string().contains("quaternion of bone 0"), "{e}");
     }

@@ -11,6 +11,9 @@
 //! number of threads. [`lbs_forward_reference`] / [`lbs_backward_reference`]
 //! are its serial, literal twins.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use super::fk::PoseTape;
@@ -41,7 +44,9 @@ impl<T: Real> SparseWeights<T> {
     /// [`SparseWeights::normalised`]).
     pub fn new(k: usize, bone_count: usize, indices: Vec<u32>, values: Vec<T>) -> Result<Self> {
         if k == 0 {
-            return Err(Error::input("sparse weights need at least one influence per vertex (k >= 1)"));
+            return Err(Error::input(
+                "sparse weights need at least one influence per vertex (k >= 1)",
+            ));
         }
         if indices.len() != values.len() || indices.len() % k != 0 || indices.is_empty() {
             return Err(Error::input(format!(
@@ -64,12 +69,20 @@ impl<T: Real> SparseWeights<T> {
                 values[i]
             )));
         }
-        if let Some(v) = values.chunks(k).position(|row| row.iter().fold(T::zero(), |a, &b| a + b) <= T::zero()) {
+        if let Some(v) = values
+            .chunks(k)
+            .position(|row| row.iter().fold(T::zero(), |a, &b| a + b) <= T::zero())
+        {
             return Err(Error::input(format!(
                 "vertex {v} has no influence (its weights sum to 0); give every vertex at least one bone"
             )));
         }
-        Ok(Self { k, bone_count, indices, values })
+        Ok(Self {
+            k,
+            bone_count,
+            indices,
+            values,
+        })
     }
 
     /// Top-`k` of dense weights (`dense[v * bone_count + j]`), renormalised
@@ -90,7 +103,11 @@ impl<T: Real> SparseWeights<T> {
             order.clear();
             order.extend(0..bone_count);
             // Stable sort, descending weight: ties keep the lower index.
-            order.sort_by(|&a, &b| row[b].partial_cmp(&row[a]).unwrap_or(std::cmp::Ordering::Equal));
+            order.sort_by(|&a, &b| {
+                row[b]
+                    .partial_cmp(&row[a])
+                    .unwrap_or(std::cmp::Ordering::Equal)
+            });
             for i in 0..k {
                 if i < k_eff {
                     indices.push(order[i] as u32);
@@ -123,7 +140,12 @@ impl<T: Real> SparseWeights<T> {
     /// Dense `vertex_count x bone_count` copy (row-major).
     pub fn to_dense(&self) -> Vec<T> {
         let mut d = vec![T::zero(); self.vertex_count() * self.bone_count];
-        for (v, (idx, val)) in self.indices.chunks(self.k).zip(self.values.chunks(self.k)).enumerate() {
+        for (v, (idx, val)) in self
+            .indices
+            .chunks(self.k)
+            .zip(self.values.chunks(self.k))
+            .enumerate()
+        {
             for (&j, &w) in idx.iter().zip(val) {
                 d[v * self.bone_count + j as usize] += w;
             }
@@ -148,9 +170,17 @@ impl<T: Real> SparseWeights<T> {
 pub fn normalise_backward<T: Real>(raw: &SparseWeights<T>, d_normalised: &[T]) -> Vec<T> {
     let k = raw.k;
     let mut out = vec![T::zero(); raw.values.len()];
-    for ((row, drow), orow) in raw.values.chunks(k).zip(d_normalised.chunks(k)).zip(out.chunks_mut(k)) {
+    for ((row, drow), orow) in raw
+        .values
+        .chunks(k)
+        .zip(d_normalised.chunks(k))
+        .zip(out.chunks_mut(k))
+    {
         let s = row.iter().fold(T::zero(), |a, &b| a + b);
-        let wd = row.iter().zip(drow).fold(T::zero(), |acc, (&a, &d)| acc + a / s * d);
+        let wd = row
+            .iter()
+            .zip(drow)
+            .fold(T::zero(), |acc, (&a, &d)| acc + a / s * d);
         for ((o, &d), _) in orow.iter_mut().zip(drow).zip(row) {
             *o = (d - wd) / s;
         }
@@ -205,7 +235,11 @@ impl<'a, T: Real> LbsInput<'a, T> {
                 self.skinning.len()
             )));
         }
-        if let Some(v) = self.rest.iter().position(|p| !p.iter().all(|x| x.is_finite())) {
+        if let Some(v) = self
+            .rest
+            .iter()
+            .position(|p| !p.iter().all(|x| x.is_finite()))
+        {
             return Err(Error::input(format!("rest vertex {v} is not finite")));
         }
         Ok(())
@@ -228,31 +262,41 @@ pub fn lbs_forward<T: Real>(input: &LbsInput<T>) -> Result<Vec<V3<T>>> {
     let k = input.weights.k;
     let world_from_bind: Vec<Affine<T>> = (0..input.frames())
         .flat_map(|f| {
-            let r0 = Affine { m: input.world_from_root[f].m, t: v3_zero() };
-            input.skinning[f * nb..(f + 1) * nb].iter().map(move |m| r0.compose(m))
+            let r0 = Affine {
+                m: input.world_from_root[f].m,
+                t: v3_zero(),
+            };
+            input.skinning[f * nb..(f + 1) * nb]
+                .iter()
+                .map(move |m| r0.compose(m))
         })
         .collect();
     let chunk = chunk_size(n);
     let mut out = vec![v3_zero::<T>(); n * input.frames()];
-    out.par_chunks_mut(n).enumerate().for_each(|(f, frame_out)| {
-        let mats = &world_from_bind[f * nb..(f + 1) * nb];
-        let t0 = input.world_from_root[f].t;
-        frame_out.par_chunks_mut(chunk).enumerate().for_each(|(c, block)| {
-            let v0 = c * chunk;
-            for (i, o) in block.iter_mut().enumerate() {
-                let v = v0 + i;
-                let p = input.rest[v];
-                let idx = &input.weights.indices[v * k..(v + 1) * k];
-                let wts = &input.weights.values[v * k..(v + 1) * k];
-                let mut acc = t0;
-                for (&j, &w) in idx.iter().zip(wts) {
-                    let q = mats[j as usize].apply(p);
-                    acc = [acc[0] + w * q[0], acc[1] + w * q[1], acc[2] + w * q[2]];
-                }
-                *o = acc;
-            }
+    out.par_chunks_mut(n)
+        .enumerate()
+        .for_each(|(f, frame_out)| {
+            let mats = &world_from_bind[f * nb..(f + 1) * nb];
+            let t0 = input.world_from_root[f].t;
+            frame_out
+                .par_chunks_mut(chunk)
+                .enumerate()
+                .for_each(|(c, block)| {
+                    let v0 = c * chunk;
+                    for (i, o) in block.iter_mut().enumerate() {
+                        let v = v0 + i;
+                        let p = input.rest[v];
+                        let idx = &input.weights.indices[v * k..(v + 1) * k];
+                        let wts = &input.weights.values[v * k..(v + 1) * k];
+                        let mut acc = t0;
+                        for (&j, &w) in idx.iter().zip(wts) {
+                            let q = mats[j as usize].apply(p);
+                            acc = [acc[0] + w * q[0], acc[1] + w * q[1], acc[2] + w * q[2]];
+                        }
+                        *o = acc;
+                    }
+                });
         });
-    });
     Ok(out)
 }
 
@@ -349,7 +393,11 @@ pub fn lbs_backward<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> Result<Lbs
                         for i in 0..k {
                             let q = mats[idx[i] as usize].apply(p);
                             mv_k[i] = q;
-                            u = [u[0] + wts[i] * q[0], u[1] + wts[i] * q[1], u[2] + wts[i] * q[2]];
+                            u = [
+                                u[0] + wts[i] * q[0],
+                                u[1] + wts[i] * q[1],
+                                u[2] + wts[i] * q[2],
+                            ];
                         }
                         outer_acc(&mut acc_root, g, u);
                         let du = super::rot::mtv(&t0.m, g);
@@ -379,21 +427,22 @@ pub fn lbs_backward<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> Result<Lbs
             part
         })
         .collect();
-    let reduce = |pick: &(dyn Fn(&ChunkGrad<T>) -> &Vec<[f64; 12]> + Sync), len: usize| -> Vec<Affine<T>> {
-        (0..len)
-            .into_par_iter()
-            .map(|i| {
-                let mut acc = [0.0f64; 12];
-                for part in &parts {
-                    let x = &pick(part)[i];
-                    for (a, b) in acc.iter_mut().zip(x) {
-                        *a += b;
+    let reduce =
+        |pick: &(dyn Fn(&ChunkGrad<T>) -> &Vec<[f64; 12]> + Sync), len: usize| -> Vec<Affine<T>> {
+            (0..len)
+                .into_par_iter()
+                .map(|i| {
+                    let mut acc = [0.0f64; 12];
+                    for part in &parts {
+                        let x = &pick(part)[i];
+                        for (a, b) in acc.iter_mut().zip(x) {
+                            *a += b;
+                        }
                     }
-                }
-                affine_of12(&acc)
-            })
-            .collect()
-    };
+                    affine_of12(&acc)
+                })
+                .collect()
+        };
     let skinning = reduce(&|p| &p.skinning, nf * nb);
     let world_from_root = reduce(&|p| &p.root, nf);
     let mut weights = Vec::with_capacity(n * k);
@@ -402,7 +451,12 @@ pub fn lbs_backward<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> Result<Lbs
         weights.extend_from_slice(&part.weights);
         rest.extend_from_slice(&part.rest);
     }
-    Ok(LbsGrad { skinning, world_from_root, weights, rest })
+    Ok(LbsGrad {
+        skinning,
+        world_from_root,
+        weights,
+        rest,
+    })
 }
 
 /// Serial literal twin of [`lbs_forward`]: blends `M_j v` with the weights,
@@ -419,7 +473,8 @@ pub fn lbs_forward_reference<T: Real>(input: &LbsInput<T>) -> Result<Vec<V3<T>>>
             let p = to64(input.rest[v]);
             let mut u = [0.0f64; 3];
             for i in 0..k {
-                let m: Affine<f64> = input.skinning[f * nb + input.weights.indices[v * k + i] as usize].cast();
+                let m: Affine<f64> =
+                    input.skinning[f * nb + input.weights.indices[v * k + i] as usize].cast();
                 let w = input.weights.values[v * k + i].to64();
                 let q = m.apply(p);
                 for r in 0..3 {
@@ -441,7 +496,9 @@ pub fn lbs_backward_reference<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> 
     let nb = input.weights.bone_count;
     let k = input.weights.k;
     if d_out.len() != n * nf {
-        return Err(Error::input("LBS backward: output gradient has the wrong length"));
+        return Err(Error::input(
+            "LBS backward: output gradient has the wrong length",
+        ));
     }
     let mut d_skin = vec![[0.0f64; 12]; nf * nb];
     let mut d_root = vec![[0.0f64; 12]; nf];
@@ -476,21 +533,30 @@ pub fn lbs_backward_reference<T: Real>(input: &LbsInput<T>, d_out: &[V3<T>]) -> 
         skinning: d_skin.iter().map(affine_of12).collect(),
         world_from_root: d_root.iter().map(affine_of12).collect(),
         weights: d_w.iter().map(|&x| T::of(x)).collect(),
-        rest: d_rest.iter().map(|r| [T::of(r[0]), T::of(r[1]), T::of(r[2])]).collect(),
+        rest: d_rest
+            .iter()
+            .map(|r| [T::of(r[0]), T::of(r[1]), T::of(r[2])])
+            .collect(),
     })
 }
 
 /// Stacks posed frames into the `(skinning, world_from_root)` arrays of
 /// [`LbsInput`] (frame-major).
 pub fn stack_frames<T: Real>(tapes: &[PoseTape<T>]) -> (Vec<Affine<T>>, Vec<Affine<T>>) {
-    let skinning = tapes.iter().flat_map(|t| t.fk.skinning.iter().copied()).collect();
+    let skinning = tapes
+        .iter()
+        .flat_map(|t| t.fk.skinning.iter().copied())
+        .collect();
     let roots = tapes.iter().map(|t| t.world_from_root).collect();
     (skinning, roots)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::super::fk::{clip_forward, pose_backward, skinning_grad_to_bone_grad, tests::random_skeleton, FkRig, Pose, Rotations};
+    use super::super::fk::{
+        clip_forward, pose_backward, skinning_grad_to_bone_grad, tests::random_skeleton, FkRig,
+        Pose, Rotations,
+    };
     use super::*;
     use crate::real::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
@@ -512,17 +578,31 @@ mod tests {
 
     fn case(seed: u64, n: usize, nb: usize, nf: usize, k: usize) -> Case {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let rest = (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
-        let dense: Vec<f64> = (0..n * nb).map(|_| rng.random_range(0.0..1.0f64).powi(3)).collect();
+        let rest = (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
+        let dense: Vec<f64> = (0..n * nb)
+            .map(|_| rng.random_range(0.0..1.0f64).powi(3))
+            .collect();
         let weights = SparseWeights::from_dense(&dense, nb, k).unwrap();
         let skinning = (0..nf * nb).map(|_| rand_affine(&mut rng)).collect();
         let roots = (0..nf).map(|_| rand_affine(&mut rng)).collect();
-        Case { rest, weights, skinning, roots }
+        Case {
+            rest,
+            weights,
+            skinning,
+            roots,
+        }
     }
 
     impl Case {
         fn input(&self) -> LbsInput<'_, f64> {
-            LbsInput { rest: &self.rest, weights: &self.weights, skinning: &self.skinning, world_from_root: &self.roots }
+            LbsInput {
+                rest: &self.rest,
+                weights: &self.weights,
+                skinning: &self.skinning,
+                world_from_root: &self.roots,
+            }
         }
     }
 
@@ -547,12 +627,22 @@ mod tests {
     #[test]
     fn normalise_backward_matches_central_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(11);
-        let raw = SparseWeights::new(3, 5, vec![0, 1, 2, 3, 4, 0], (0..6).map(|_| rng.random_range(0.1..1.0)).collect()).unwrap();
+        let raw = SparseWeights::new(
+            3,
+            5,
+            vec![0, 1, 2, 3, 4, 0],
+            (0..6).map(|_| rng.random_range(0.1..1.0)).collect(),
+        )
+        .unwrap();
         let g: Vec<f64> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
         let analytic = normalise_backward(&raw, &g);
         let numeric = numeric_gradient(
             &mut |x: &[f64]| {
-                let w = SparseWeights { values: x.to_vec(), ..raw.clone() }.normalised();
+                let w = SparseWeights {
+                    values: x.to_vec(),
+                    ..raw.clone()
+                }
+                .normalised();
                 w.values.iter().zip(&g).map(|(a, b)| a * b).sum()
             },
             &raw.values,
@@ -582,21 +672,35 @@ mod tests {
         let fast = lbs_forward(&c.input()).unwrap();
         let slow = lbs_forward_reference(&c.input()).unwrap();
         // Unfactored: T₀ folded into every bone matrix, identity root.
-        let folded: Vec<Affine<f64>> =
-            (0..3).flat_map(|f| (0..7).map(move |j| (f, j))).map(|(f, j)| c.roots[f].compose(&c.skinning[f * 7 + j])).collect();
+        let folded: Vec<Affine<f64>> = (0..3)
+            .flat_map(|f| (0..7).map(move |j| (f, j)))
+            .map(|(f, j)| c.roots[f].compose(&c.skinning[f * 7 + j]))
+            .collect();
         let ids = vec![Affine::identity(); 3];
-        let unfactored = lbs_forward_reference(&LbsInput { skinning: &folded, world_from_root: &ids, ..c.input() }).unwrap();
+        let unfactored = lbs_forward_reference(&LbsInput {
+            skinning: &folded,
+            world_from_root: &ids,
+            ..c.input()
+        })
+        .unwrap();
         for ((a, b), u) in fast.iter().zip(&slow).zip(&unfactored) {
             for r in 0..3 {
                 assert!((a[r] - b[r]).abs() < 1e-12 && (b[r] - u[r]).abs() < 1e-12);
             }
         }
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let g: Vec<V3<f64>> = (0..fast.len()).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+        let g: Vec<V3<f64>> = (0..fast.len())
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
         let gf = lbs_backward(&c.input(), &g).unwrap();
         let gs = lbs_backward_reference(&c.input(), &g).unwrap();
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()));
-        for (a, b) in gf.skinning.iter().zip(&gs.skinning).chain(gf.world_from_root.iter().zip(&gs.world_from_root)) {
+        for (a, b) in gf
+            .skinning
+            .iter()
+            .zip(&gs.skinning)
+            .chain(gf.world_from_root.iter().zip(&gs.world_from_root))
+        {
             for r in 0..3 {
                 assert!(close(a.t[r], b.t[r]));
                 for cc in 0..3 {
@@ -604,19 +708,32 @@ mod tests {
                 }
             }
         }
-        assert!(gf.weights.iter().zip(&gs.weights).all(|(a, b)| close(*a, *b)));
-        assert!(gf.rest.iter().zip(&gs.rest).all(|(a, b)| (0..3).all(|r| close(a[r], b[r]))));
+        assert!(gf
+            .weights
+            .iter()
+            .zip(&gs.weights)
+            .all(|(a, b)| close(*a, *b)));
+        assert!(gf
+            .rest
+            .iter()
+            .zip(&gs.rest)
+            .all(|(a, b)| (0..3).all(|r| close(a[r], b[r]))));
     }
 
     #[test]
     fn lbs_gradient_matches_central_differences() {
         let c = case(4, 6, 4, 2, 3);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let g: Vec<V3<f64>> = (0..12).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+        let g: Vec<V3<f64>> = (0..12)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
         let grad = lbs_backward(&c.input(), &g).unwrap();
         let loss = |c: &Case| -> f64 {
             let out = lbs_forward(&c.input()).unwrap();
-            out.iter().zip(&g).map(|(o, g)| super::super::rot::dot(*o, *g)).sum()
+            out.iter()
+                .zip(&g)
+                .map(|(o, g)| super::super::rot::dot(*o, *g))
+                .sum()
         };
         let pack = |c: &Case| -> Vec<f64> {
             let mut x = Vec::new();
@@ -645,12 +762,25 @@ mod tests {
             let skinning = (0..8).map(|_| read_affine(&mut it)).collect();
             let roots = (0..2).map(|_| read_affine(&mut it)).collect();
             let values = (0..18).map(|_| it.next().unwrap()).collect();
-            let rest = (0..6).map(|_| [it.next().unwrap(), it.next().unwrap(), it.next().unwrap()]).collect();
-            Case { rest, weights: SparseWeights { values, ..c.weights.clone() }, skinning, roots }
+            let rest = (0..6)
+                .map(|_| [it.next().unwrap(), it.next().unwrap(), it.next().unwrap()])
+                .collect();
+            Case {
+                rest,
+                weights: SparseWeights {
+                    values,
+                    ..c.weights.clone()
+                },
+                skinning,
+                roots,
+            }
         };
         let analytic = pack(&Case {
             rest: grad.rest.clone(),
-            weights: SparseWeights { values: grad.weights.clone(), ..c.weights.clone() },
+            weights: SparseWeights {
+                values: grad.weights.clone(),
+                ..c.weights.clone()
+            },
             skinning: grad.skinning.clone(),
             roots: grad.world_from_root.clone(),
         });
@@ -662,14 +792,33 @@ mod tests {
     fn lbs_is_bit_identical_across_thread_counts() {
         let c = case(6, 5000, 9, 4, 4);
         let w32 = c.weights.cast::<f32>();
-        let rest: Vec<V3<f32>> = c.rest.iter().map(|r| [r[0] as f32, r[1] as f32, r[2] as f32]).collect();
+        let rest: Vec<V3<f32>> = c
+            .rest
+            .iter()
+            .map(|r| [r[0] as f32, r[1] as f32, r[2] as f32])
+            .collect();
         let skin: Vec<Affine<f32>> = c.skinning.iter().map(|a| a.cast()).collect();
         let roots: Vec<Affine<f32>> = c.roots.iter().map(|a| a.cast()).collect();
-        let input = LbsInput { rest: &rest, weights: &w32, skinning: &skin, world_from_root: &roots };
-        let g: Vec<V3<f32>> = (0..20000).map(|i| [(i as f32).sin(), (i as f32 * 0.3).cos(), 0.5]).collect();
+        let input = LbsInput {
+            rest: &rest,
+            weights: &w32,
+            skinning: &skin,
+            world_from_root: &roots,
+        };
+        let g: Vec<V3<f32>> = (0..20000)
+            .map(|i| [(i as f32).sin(), (i as f32 * 0.3).cos(), 0.5])
+            .collect();
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            pool.install(|| (lbs_forward(&input).unwrap(), lbs_backward(&input, &g).unwrap()))
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                (
+                    lbs_forward(&input).unwrap(),
+                    lbs_backward(&input, &g).unwrap(),
+                )
+            })
         };
         let (a, b) = (run(1), run(2));
         assert!(a.0 == b.0 && a.1 == b.1);
@@ -685,22 +834,46 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(10);
         let poses: Vec<Pose<f64>> = (0..2)
             .map(|_| Pose {
-                rotations: Rotations::AxisAngle((0..nb).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect()),
+                rotations: Rotations::AxisAngle(
+                    (0..nb)
+                        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+                        .collect(),
+                ),
                 root_rotation: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
                 root_translation: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
             })
             .collect();
-        let g: Vec<V3<f64>> = (0..40).map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))).collect();
+        let g: Vec<V3<f64>> = (0..40)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
         let loss = |x: &[f64]| -> f64 {
             let lengths = &x[..nb];
             let tapes = clip_forward(&rig, &poses, lengths).unwrap();
             let (s, r) = stack_frames(&tapes);
-            let out = lbs_forward(&LbsInput { rest: &c.rest, weights: &c.weights, skinning: &s, world_from_root: &r }).unwrap();
-            out.iter().zip(&g).map(|(o, g)| super::super::rot::dot(*o, *g)).sum()
+            let out = lbs_forward(&LbsInput {
+                rest: &c.rest,
+                weights: &c.weights,
+                skinning: &s,
+                world_from_root: &r,
+            })
+            .unwrap();
+            out.iter()
+                .zip(&g)
+                .map(|(o, g)| super::super::rot::dot(*o, *g))
+                .sum()
         };
         let tapes = clip_forward(&rig, &poses, &rig.rest_lengths).unwrap();
         let (s, r) = stack_frames(&tapes);
-        let lg = lbs_backward(&LbsInput { rest: &c.rest, weights: &c.weights, skinning: &s, world_from_root: &r }, &g).unwrap();
+        let lg = lbs_backward(
+            &LbsInput {
+                rest: &c.rest,
+                weights: &c.weights,
+                skinning: &s,
+                world_from_root: &r,
+            },
+            &g,
+        )
+        .unwrap();
         let mut d_len = vec![0.0; nb];
         for f in 0..2 {
             let mut dg = vec![Affine::zero(); nb];
@@ -709,6 +882,9 @@ mod tests {
             d_len.iter_mut().zip(dl).for_each(|(a, b)| *a += b);
         }
         let numeric = numeric_gradient(&mut |x: &[f64]| loss(x), &rig.rest_lengths, 1e-6);
-        assert!(max_relative_error(&d_len, &numeric) < 1e-7, "{d_len:?} {numeric:?}");
+        assert!(
+            max_relative_error(&d_len, &numeric) < 1e-7,
+            "{d_len:?} {numeric:?}"
+        );
     }
 }

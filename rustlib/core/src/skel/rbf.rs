@@ -9,6 +9,9 @@
 //! from `a_n = −|v − p_n|² / r_n²` shifted by its maximum, so a vertex far
 //! from every joint (all kernels underflowing) still gets finite weights.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use rayon::prelude::*;
 
 use super::lbs::SparseWeights;
@@ -32,16 +35,31 @@ pub struct RbfGrad<T> {
 
 fn validate<T: Real>(vertices: &[V3<T>], joints: &[V3<T>], radii: &[T], k: usize) -> Result<()> {
     if vertices.is_empty() || joints.is_empty() {
-        return Err(Error::input("RBF weights need at least one vertex and one joint"));
+        return Err(Error::input(
+            "RBF weights need at least one vertex and one joint",
+        ));
     }
     if radii.len() != joints.len() {
-        return Err(Error::input(format!("{} joints but {} radii; give one radius per joint", joints.len(), radii.len())));
+        return Err(Error::input(format!(
+            "{} joints but {} radii; give one radius per joint",
+            joints.len(),
+            radii.len()
+        )));
     }
     if k == 0 || k > joints.len() {
-        return Err(Error::input(format!("K = {k} nearest joints requested but there are {} joints", joints.len())));
+        return Err(Error::input(format!(
+            "K = {k} nearest joints requested but there are {} joints",
+            joints.len()
+        )));
     }
-    if let Some(n) = radii.iter().position(|r| !(r.is_finite() && *r > T::zero())) {
-        return Err(Error::input(format!("radius of joint {n} is {:?}; radii must be positive and finite", radii[n])));
+    if let Some(n) = radii
+        .iter()
+        .position(|r| !(r.is_finite() && *r > T::zero()))
+    {
+        return Err(Error::input(format!(
+            "radius of joint {n} is {:?}; radii must be positive and finite",
+            radii[n]
+        )));
     }
     let finite = |p: &V3<T>| p.iter().all(|x| x.is_finite());
     if let Some(n) = joints.iter().position(|p| !finite(p)) {
@@ -74,7 +92,12 @@ fn nearest<T: Real>(v: V3<T>, joints: &[V3<T>], k: usize, out: &mut Vec<(T, u32)
 
 /// RfM Eq. 6 forward: per vertex, the `k` nearest joints and their
 /// normalised Gaussian weights `exp(−d²/r_n²) / Σ exp(−d²/r_m²)`.
-pub fn rbf_weights_forward<T: Real>(vertices: &[V3<T>], joints: &[V3<T>], radii: &[T], k: usize) -> Result<RbfTape<T>> {
+pub fn rbf_weights_forward<T: Real>(
+    vertices: &[V3<T>],
+    joints: &[V3<T>],
+    radii: &[T],
+    k: usize,
+) -> Result<RbfTape<T>> {
     validate(vertices, joints, radii, k)?;
     let rows: Vec<(Vec<u32>, Vec<T>)> = vertices
         .par_chunks(1024)
@@ -84,11 +107,17 @@ pub fn rbf_weights_forward<T: Real>(vertices: &[V3<T>], joints: &[V3<T>], radii:
                 .iter()
                 .map(|&v| {
                     nearest(v, joints, k, &mut near);
-                    let a: Vec<T> = near.iter().map(|&(d, n)| -d / (radii[n as usize] * radii[n as usize])).collect();
+                    let a: Vec<T> = near
+                        .iter()
+                        .map(|&(d, n)| -d / (radii[n as usize] * radii[n as usize]))
+                        .collect();
                     let amax = a.iter().fold(T::neg_infinity(), |m, &x| m.max(x));
                     let e: Vec<T> = a.iter().map(|&x| (x - amax).exp()).collect();
                     let s = e.iter().fold(T::zero(), |acc, &x| acc + x);
-                    (near.iter().map(|&(_, n)| n).collect(), e.iter().map(|&x| x / s).collect())
+                    (
+                        near.iter().map(|&(_, n)| n).collect(),
+                        e.iter().map(|&x| x / s).collect(),
+                    )
                 })
                 .collect::<Vec<_>>()
         })
@@ -99,7 +128,9 @@ pub fn rbf_weights_forward<T: Real>(vertices: &[V3<T>], joints: &[V3<T>], radii:
         indices.extend(i);
         values.extend(w);
     }
-    Ok(RbfTape { weights: SparseWeights::new(k, joints.len(), indices, values)? })
+    Ok(RbfTape {
+        weights: SparseWeights::new(k, joints.len(), indices, values)?,
+    })
 }
 
 /// RfM Eq. 6 backward: from `dL/dw` (layout of `tape.weights.values`) to
@@ -117,7 +148,9 @@ pub fn rbf_weights_backward<T: Real>(
     let k = tape.weights.k;
     validate(vertices, joints, radii, k)?;
     if d_weights.len() != vertices.len() * k || tape.weights.vertex_count() != vertices.len() {
-        return Err(Error::input("RBF backward: weight gradient does not match the vertices and K"));
+        return Err(Error::input(
+            "RBF backward: weight gradient does not match the vertices and K",
+        ));
     }
     let nj = joints.len();
     let chunk = vertices.len().div_ceil(16).max(1024);
@@ -202,21 +235,28 @@ mod tests {
         let grad = rbf_weights_backward(&verts, &joints, &radii, &tape, &g).unwrap();
         let loss = |joints: &[V3<f64>], radii: &[f64]| -> f64 {
             let t = rbf_weights_forward(&verts, joints, radii, 3).unwrap();
-            assert_eq!(t.weights.indices, tape.weights.indices, "step changed a neighbour set");
+            assert_eq!(
+                t.weights.indices, tape.weights.indices,
+                "step changed a neighbour set"
+            );
             t.weights.values.iter().zip(&g).map(|(a, b)| a * b).sum()
         };
         let mut x: Vec<f64> = radii.clone();
         joints.iter().for_each(|p| x.extend_from_slice(p));
         let numeric = numeric_gradient(
             &mut |x: &[f64]| {
-                let j: Vec<V3<f64>> = (0..6).map(|n| [x[6 + 3 * n], x[7 + 3 * n], x[8 + 3 * n]]).collect();
+                let j: Vec<V3<f64>> = (0..6)
+                    .map(|n| [x[6 + 3 * n], x[7 + 3 * n], x[8 + 3 * n]])
+                    .collect();
                 loss(&j, &x[..6])
             },
             &x,
             1e-6,
         );
         let mut analytic = grad.radii.clone();
-        grad.joints.iter().for_each(|p| analytic.extend_from_slice(p));
+        grad.joints
+            .iter()
+            .for_each(|p| analytic.extend_from_slice(p));
         assert!(max_relative_error(&analytic, &numeric) < 1e-7);
     }
 }

@@ -5,6 +5,9 @@
 //! Everything is generic over [`Real`] so gradient checks run in `f64`.
 //! Matrices are row-major, `m[row][col]`, and act on column vectors.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use crate::real::Real;
 
 /// A 3-vector.
@@ -58,7 +61,11 @@ pub fn dot<T: Real>(a: V3<T>, b: V3<T>) -> T {
 /// Cross product.
 #[inline]
 pub fn cross<T: Real>(a: V3<T>, b: V3<T>) -> V3<T> {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 /// Euclidean norm.
@@ -165,12 +172,18 @@ pub struct Affine<T> {
 impl<T: Real> Affine<T> {
     /// The identity transform.
     pub fn identity() -> Self {
-        Self { m: m3_identity(), t: v3_zero() }
+        Self {
+            m: m3_identity(),
+            t: v3_zero(),
+        }
     }
 
     /// The all-zero transform (the zero gradient).
     pub fn zero() -> Self {
-        Self { m: m3_zero(), t: v3_zero() }
+        Self {
+            m: m3_zero(),
+            t: v3_zero(),
+        }
     }
 
     /// `self(x) = m x + t`.
@@ -181,7 +194,10 @@ impl<T: Real> Affine<T> {
 
     /// `self ∘ other`.
     pub fn compose(&self, other: &Self) -> Self {
-        Self { m: mm(&self.m, &other.m), t: self.apply(other.t) }
+        Self {
+            m: mm(&self.m, &other.m),
+            t: self.apply(other.t),
+        }
     }
 
     /// Elementwise sum (accumulating gradients).
@@ -202,7 +218,14 @@ impl<T: Real> Affine<T> {
                 m[i][j] = U::of(self.m[i][j].to64());
             }
         }
-        Affine { m, t: [U::of(self.t[0].to64()), U::of(self.t[1].to64()), U::of(self.t[2].to64())] }
+        Affine {
+            m,
+            t: [
+                U::of(self.t[0].to64()),
+                U::of(self.t[1].to64()),
+                U::of(self.t[2].to64()),
+            ],
+        }
     }
 
     /// From a glam matrix (its last row is ignored: affine part only).
@@ -214,7 +237,14 @@ impl<T: Real> Affine<T> {
                 *mij = T::of(c[j][i] as f64);
             }
         }
-        Self { m, t: [T::of(c[3][0] as f64), T::of(c[3][1] as f64), T::of(c[3][2] as f64)] }
+        Self {
+            m,
+            t: [
+                T::of(c[3][0] as f64),
+                T::of(c[3][1] as f64),
+                T::of(c[3][2] as f64),
+            ],
+        }
     }
 
     /// The inverse computed in f64, or `None` when the linear part is
@@ -239,7 +269,13 @@ impl<T: Real> Affine<T> {
             }
         }
         let t = mv(&inv, a.t);
-        Some(Affine { m: inv, t: [-t[0], -t[1], -t[2]] }.cast())
+        Some(
+            Affine {
+                m: inv,
+                t: [-t[0], -t[1], -t[2]],
+            }
+            .cast(),
+        )
     }
 }
 
@@ -285,10 +321,8 @@ pub fn axis_angle_to_matrix<T: Real>(w: V3<T>) -> (M3<T>, [M3<T>; 3]) {
         let sym = m3_add(&mm(&ei, &k), &mm(&k, &ei));
         for r_ in 0..3 {
             for c_ in 0..3 {
-                ji[r_][c_] = a * ei[r_][c_]
-                    + b * sym[r_][c_]
-                    + c * w[i] * k[r_][c_]
-                    + d * w[i] * k2[r_][c_];
+                ji[r_][c_] =
+                    a * ei[r_][c_] + b * sym[r_][c_] + c * w[i] * k[r_][c_] + d * w[i] * k2[r_][c_];
             }
         }
     }
@@ -298,7 +332,11 @@ pub fn axis_angle_to_matrix<T: Real>(w: V3<T>) -> (M3<T>, [M3<T>; 3]) {
 /// Pulls a matrix gradient `dL/dR` back to the 3 parameters whose
 /// Jacobian is `jac` (from [`axis_angle_to_matrix`]).
 pub fn pull_back3<T: Real>(jac: &[M3<T>; 3], d_r: &M3<T>) -> V3<T> {
-    [m3_inner(&jac[0], d_r), m3_inner(&jac[1], d_r), m3_inner(&jac[2], d_r)]
+    [
+        m3_inner(&jac[0], d_r),
+        m3_inner(&jac[1], d_r),
+        m3_inner(&jac[2], d_r),
+    ]
 }
 
 /// Pulls a matrix gradient back to the 4 quaternion components.
@@ -318,20 +356,48 @@ pub fn pull_back4<T: Real>(jac: &[M3<T>; 4], d_r: &M3<T>) -> [T; 4] {
 pub fn quat_to_matrix<T: Real>(q: [T; 4]) -> Option<(M3<T>, [M3<T>; 4])> {
     let [x, y, z, w] = q;
     let n = x * x + y * y + z * z + w * w;
-    if !(n.to64() >= 1e-20) {
+    if n.to64().is_nan() || n.to64() < 1e-20 {
         return None;
     }
     let two = T::of(2.0);
     let rh: M3<T> = [
-        [w * w + x * x - y * y - z * z, two * (x * y - w * z), two * (x * z + w * y)],
-        [two * (x * y + w * z), w * w - x * x + y * y - z * z, two * (y * z - w * x)],
-        [two * (x * z - w * y), two * (y * z + w * x), w * w - x * x - y * y + z * z],
+        [
+            w * w + x * x - y * y - z * z,
+            two * (x * y - w * z),
+            two * (x * z + w * y),
+        ],
+        [
+            two * (x * y + w * z),
+            w * w - x * x + y * y - z * z,
+            two * (y * z - w * x),
+        ],
+        [
+            two * (x * z - w * y),
+            two * (y * z + w * x),
+            w * w - x * x - y * y + z * z,
+        ],
     ];
     // Partial derivatives of R_h with respect to x, y, z, w.
-    let dx: M3<T> = [[two * x, two * y, two * z], [two * y, -two * x, -two * w], [two * z, two * w, -two * x]];
-    let dy: M3<T> = [[-two * y, two * x, two * w], [two * x, two * y, two * z], [-two * w, two * z, -two * y]];
-    let dz: M3<T> = [[-two * z, -two * w, two * x], [two * w, -two * z, two * y], [two * x, two * y, two * z]];
-    let dw: M3<T> = [[two * w, -two * z, two * y], [two * z, two * w, -two * x], [-two * y, two * x, two * w]];
+    let dx: M3<T> = [
+        [two * x, two * y, two * z],
+        [two * y, -two * x, -two * w],
+        [two * z, two * w, -two * x],
+    ];
+    let dy: M3<T> = [
+        [-two * y, two * x, two * w],
+        [two * x, two * y, two * z],
+        [-two * w, two * z, -two * y],
+    ];
+    let dz: M3<T> = [
+        [-two * z, -two * w, two * x],
+        [two * w, -two * z, two * y],
+        [two * x, two * y, two * z],
+    ];
+    let dw: M3<T> = [
+        [two * w, -two * z, two * y],
+        [two * z, two * w, -two * x],
+        [-two * y, two * x, two * w],
+    ];
     let inv_n = T::one() / n;
     let mut r = m3_zero();
     for i in 0..3 {
@@ -382,7 +448,11 @@ pub fn matrix_to_axis_angle<T: Real>(r: &M3<T>) -> V3<T> {
     let tr = r64[0][0] + r64[1][1] + r64[2][2];
     let cos_t = ((tr - 1.0) * 0.5).clamp(-1.0, 1.0);
     let th = cos_t.acos();
-    let v = [r64[2][1] - r64[1][2], r64[0][2] - r64[2][0], r64[1][0] - r64[0][1]];
+    let v = [
+        r64[2][1] - r64[1][2],
+        r64[0][2] - r64[2][0],
+        r64[1][0] - r64[0][1],
+    ];
     let out = if th < 1e-6 {
         [v[0] * 0.5, v[1] * 0.5, v[2] * 0.5]
     } else if std::f64::consts::PI - th > 1e-4 {
@@ -459,7 +529,10 @@ mod tests {
                 &w,
                 1e-6,
             );
-            assert!(max_relative_error(&analytic, &numeric) < 1e-7, "{analytic:?} {numeric:?}");
+            assert!(
+                max_relative_error(&analytic, &numeric) < 1e-7,
+                "{analytic:?} {numeric:?}"
+            );
         }
     }
 
@@ -508,7 +581,10 @@ mod tests {
     #[test]
     fn affine_inverse_round_trips() {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let a = Affine { m: rand_m3(&mut rng), t: [0.3, -0.2, 0.9] };
+        let a = Affine {
+            m: rand_m3(&mut rng),
+            t: [0.3, -0.2, 0.9],
+        };
         let inv = a.inverse().unwrap();
         let id = a.compose(&inv);
         for i in 0..3 {

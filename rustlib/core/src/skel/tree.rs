@@ -6,6 +6,9 @@
 //! rig-from-motion (hundreds of joints, no names) can use them too. Each one
 //! requires `parents[i] < i` where present; [`validate_parents`] checks it.
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use crate::error::{Error, Result};
 
 /// Checks that `parents` is sorted parents first (`parents[i] < i`).
@@ -47,7 +50,12 @@ pub fn depths(parents: &[Option<usize>]) -> Vec<usize> {
 /// Number of edges on the tree path between joints `a` and `b`, or `None`
 /// when they lie in different trees (a forest with several roots). Walks up
 /// from the deeper joint to the lowest common ancestor: O(depth).
-pub fn tree_distance(parents: &[Option<usize>], depth: &[usize], a: usize, b: usize) -> Option<usize> {
+pub fn tree_distance(
+    parents: &[Option<usize>],
+    depth: &[usize],
+    a: usize,
+    b: usize,
+) -> Option<usize> {
     let (mut a, mut b) = (a, b);
     let mut dist = 0;
     while a != b {
@@ -120,7 +128,16 @@ mod tests {
 
     // 0 -> 1 -> 2 -> 3, 1 -> 4 -> 5, and a second root 6 -> 7.
     fn forest() -> Vec<Option<usize>> {
-        vec![None, Some(0), Some(1), Some(2), Some(1), Some(4), None, Some(6)]
+        vec![
+            None,
+            Some(0),
+            Some(1),
+            Some(2),
+            Some(1),
+            Some(4),
+            None,
+            Some(6),
+        ]
     }
 
     #[test]
@@ -130,7 +147,10 @@ mod tests {
         assert!(validate_parents(&[None, Some(2), Some(0)]).is_err());
         assert_eq!(children(&p)[1], vec![2, 4]);
         assert_eq!(depths(&p), vec![0, 1, 2, 3, 2, 3, 0, 1]);
-        assert_eq!(chains(&p), vec![vec![0, 1], vec![2, 3], vec![4, 5], vec![6, 7]]);
+        assert_eq!(
+            chains(&p),
+            vec![vec![0, 1], vec![2, 3], vec![4, 5], vec![6, 7]]
+        );
     }
 
     #[test]
@@ -140,7 +160,11 @@ mod tests {
         let m = tree_distance_matrix(&p);
         for a in 0..p.len() {
             for b in 0..p.len() {
-                let want = if m[a][b] == usize::MAX { None } else { Some(m[a][b]) };
+                let want = if m[a][b] == usize::MAX {
+                    None
+                } else {
+                    Some(m[a][b])
+                };
                 assert_eq!(tree_distance(&p, &d, a, b), want, "{a} {b}");
             }
         }

@@ -3,11 +3,14 @@
 //! into the parent bone near the joint, tubes with smooth weights along a
 //! chain, and subdivided rigid boxes (weights 0/1).
 
+// Index loops mirror the equations (matrix entries, frames x vertices).
+#![allow(clippy::needless_range_loop)]
+
 use glam::{Mat4, Vec3};
 
 use crate::error::Result;
 use crate::mesh::TriMesh;
-use crate::skel::{SparseWeights, Skeleton};
+use crate::skel::{Skeleton, SparseWeights};
 
 /// Accumulates bones, mesh shells and per-vertex weights (top-4, sum 1).
 #[derive(Debug, Default)]
@@ -142,7 +145,15 @@ impl Builder {
     /// last point `tip`), radius tapering from `r0` to `r1`. Each ring's
     /// weights are hat functions centred on the bones' midpoints (at most
     /// two bones per ring), so weights vary smoothly along the body.
-    pub fn tube(&mut self, chain: &[usize], tip: Vec3, r0: f32, r1: f32, segments: usize, rings_per_bone: usize) {
+    pub fn tube(
+        &mut self,
+        chain: &[usize],
+        tip: Vec3,
+        r0: f32,
+        r1: f32,
+        segments: usize,
+        rings_per_bone: usize,
+    ) {
         let mut pts: Vec<Vec3> = chain.iter().map(|&b| self.heads[b]).collect();
         pts.push(tip);
         let nb = chain.len();
@@ -162,7 +173,12 @@ impl Builder {
             let rad = r0 + (r1 - r0) * (r as f32 / total as f32);
             // Hat weights on bone midpoints.
             let mut w: Vec<(u32, f32)> = (0..nb)
-                .map(|k| (chain[k] as u32, (1.0 - (s - (k as f32 + 0.5)).abs()).max(0.0)))
+                .map(|k| {
+                    (
+                        chain[k] as u32,
+                        (1.0 - (s - (k as f32 + 0.5)).abs()).max(0.0),
+                    )
+                })
                 .filter(|x| x.1 > 0.0)
                 .collect();
             if w.is_empty() {
@@ -240,7 +256,11 @@ impl Builder {
 
     /// Validated mesh, skeleton and top-4 weights (renormalised).
     pub fn finish(self) -> Result<(TriMesh, Skeleton, SparseWeights<f32>)> {
-        let rest = self.heads.iter().map(|&h| Mat4::from_translation(h)).collect();
+        let rest = self
+            .heads
+            .iter()
+            .map(|&h| Mat4::from_translation(h))
+            .collect();
         let skeleton = Skeleton::new(self.names, self.parents, rest)?;
         let mut indices = Vec::with_capacity(self.weights.len() * 4);
         let mut values = Vec::with_capacity(self.weights.len() * 4);

@@ -180,15 +180,26 @@ fn correlate_line(out: &mut [f32], src: &[f32], weights: &[f32]) {
     }
 }
 
+/// Per row `(y, z)`: whether any value is non-zero. Occupancy grids of
+/// characters are mostly empty, and skipping all-zero rows (whose terms
+/// would add exactly 0) is what keeps a 256^3 filter well under a second.
+fn nonzero_rows(data: &[f32], nx: usize) -> Vec<bool> {
+    data.par_chunks(nx)
+        .map(|row| row.iter().any(|&v| v != 0.0))
+        .collect()
+}
+
 /// The three 1D passes: z, then y, then x (scipy's axis order), each one
-/// parallel over z-slices with a fixed per-sample summation order.
+/// parallel over z-slices with a fixed per-sample summation order. Rows of
+/// zeros are skipped, which changes no value.
 fn filter_separable(src: &[f32], dims: [usize; 3], weights: &[f32], job: &Job) -> Result<Vec<f32>> {
     let [nx, ny, nz] = dims;
     let slice = nx * ny;
     let radius = (weights.len() / 2) as i64;
     job.checkpoint()?;
 
-    // z pass: slice z of the output is a weighted sum of whole input slices.
+    // z pass: row (y, z) of the output sums rows (y, z + k) of the input.
+    let live = nonzero_rows(src, nx);
     let mut after_z = vec![0f32; src.len()];
     after_z
         .par_chunks_mut(slice)
@@ -196,25 +207,33 @@ fn filter_separable(src: &[f32], dims: [usize; 3], weights: &[f32], job: &Job) -
         .for_each(|(z, out)| {
             for (k, &w) in weights.iter().enumerate() {
                 let zz = z as i64 + k as i64 - radius;
-                if zz >= 0 && (zz as usize) < nz {
-                    let zz = zz as usize;
-                    axpy(out, w, &src[zz * slice..(zz + 1) * slice]);
+                if zz < 0 || zz as usize >= nz {
+                    continue;
+                }
+                let zz = zz as usize;
+                for y in 0..ny {
+                    if live[y + ny * zz] {
+                        let s = (y + ny * zz) * nx;
+                        axpy(&mut out[y * nx..(y + 1) * nx], w, &src[s..s + nx]);
+                    }
                 }
             }
         });
     job.checkpoint()?;
 
-    // y pass: inside each slice, row y is a weighted sum of whole rows.
+    // y pass: inside each slice, row y sums rows y + k.
+    let live = nonzero_rows(&after_z, nx);
     let mut after_y = vec![0f32; src.len()];
     after_y
         .par_chunks_mut(slice)
         .zip(after_z.par_chunks(slice))
-        .for_each(|(out, inp)| {
+        .enumerate()
+        .for_each(|(z, (out, inp))| {
             for y in 0..ny {
                 let row = &mut out[y * nx..(y + 1) * nx];
                 for (k, &w) in weights.iter().enumerate() {
                     let yy = y as i64 + k as i64 - radius;
-                    if yy >= 0 && (yy as usize) < ny {
+                    if yy >= 0 && (yy as usize) < ny && live[yy as usize + ny * z] {
                         let yy = yy as usize;
                         axpy(row, w, &inp[yy * nx..(yy + 1) * nx]);
                     }
@@ -224,13 +243,19 @@ fn filter_separable(src: &[f32], dims: [usize; 3], weights: &[f32], job: &Job) -
     job.checkpoint()?;
 
     // x pass: along each row, into the z pass's buffer (fully overwritten).
+    let live = nonzero_rows(&after_y, nx);
     let mut after_x = after_z;
     after_x
         .par_chunks_mut(slice)
         .zip(after_y.par_chunks(slice))
-        .for_each(|(out, inp)| {
-            for (o, i) in out.chunks_mut(nx).zip(inp.chunks(nx)) {
-                correlate_line(o, i, weights);
+        .enumerate()
+        .for_each(|(z, (out, inp))| {
+            for (y, (o, i)) in out.chunks_mut(nx).zip(inp.chunks(nx)).enumerate() {
+                if live[y + ny * z] {
+                    correlate_line(o, i, weights);
+                } else {
+                    o.fill(0.0);
+                }
             }
         });
     job.checkpoint()?;

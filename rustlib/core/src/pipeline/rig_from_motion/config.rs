@@ -34,6 +34,17 @@ pub struct Config {
     pub initial_radius_factor: f32,
     /// Minimum tree distance for the self-crossing barrier (Eq. 9: 10).
     pub crossing_min_tree_distance: usize,
+    /// Frames on which Eq. 9's barrier is evaluated per step (a random
+    /// subset; all frames every step costs O(frames x joints^2)).
+    pub crossing_frames_per_step: usize,
+    /// Vertices drawn per step for the data term (0: all). A random subset
+    /// per step is an unbiased estimate of the mean vertex error.
+    pub batch_vertices: usize,
+    /// Apply Eq. 7-8 (ground, gravity, smoothness) to example motions too.
+    /// Off by default: the paper adds them to make distilled motion
+    /// physically plausible, while an example motion is the answer itself
+    /// and gravity would pull the fit away from it.
+    pub example_physics: bool,
 
     // --- Stochastic skeleton (Sec. 4.3, Eq. 2-4) ---
     /// Hard Concrete temperature T (Table S3: 1.0).
@@ -98,6 +109,9 @@ impl Default for Config {
             rbf_neighbours: 3,
             initial_radius_factor: 2.0,
             crossing_min_tree_distance: 10,
+            crossing_frames_per_step: 2,
+            batch_vertices: 2048,
+            example_physics: false,
             hc_temperature: 1.0,
             hc_gamma: -0.1,
             hc_zeta: 1.1,

@@ -1,0 +1,69 @@
+//! Rigs one procedural character from its own animation and prints the
+//! report and skeleton scores as JSON:
+//! `cargo run --release -p limber-core --example rig_synth -- biped [config.json]`.
+
+use limber_core::pipeline::rig_from_motion::{self as rfm, metrics};
+use limber_core::{synth, Job};
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let which = args.get(1).map(String::as_str).unwrap_or("snake");
+    let config: rfm::Config = match args.get(2) {
+        Some(p) => match std::fs::read_to_string(p).map_err(|e| e.to_string()).and_then(|s| serde_json::from_str(&s).map_err(|e| e.to_string())) {
+            Ok(c) => c,
+            Err(e) => {
+                eprintln!("bad config: {e}");
+                std::process::exit(2);
+            }
+        },
+        None => rfm::Config::default(),
+    };
+    let ch = match which {
+        "biped" => synth::biped(0),
+        "snake" => synth::snake(0),
+        "quadruped" => synth::quadruped(0),
+        "flyer" => synth::flyer(0),
+        _ => synth::hinged_box(0),
+    };
+    let ch = match ch {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{e}");
+            std::process::exit(1);
+        }
+    };
+    let input = rfm::Input {
+        mesh: ch.mesh.clone(),
+        motions: vec![rfm::Motion {
+            name: "clip".into(),
+            fps: ch.clip.fps,
+            ground: rfm::Ground::Grounded,
+            frames: ch.frames.clone(),
+        }],
+    };
+    let t = std::time::Instant::now();
+    match rfm::run(&input, &config, &Job::new()) {
+        Ok((out, report)) => {
+            let (lo, hi) = ch.mesh.bounds();
+            let frame = metrics::MetricFrame::from_bounds(lo, hi);
+            let truth = metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
+            let mut joints = out.heads.clone();
+            let mut bones_idx = Vec::new();
+            for (b, p) in out.parents.iter().enumerate() {
+                joints.push(out.tails[b]);
+                let _ = p;
+                bones_idx.push((b, out.heads.len() + b));
+            }
+            let pred = metrics::SkeletonGeometry { joints, bones: bones_idx };
+            let scores = metrics::skeleton_scores(&frame.apply(&pred), &frame.apply(&truth));
+            println!(
+                "{}",
+                serde_json::json!({"character": which, "seconds": t.elapsed().as_secs_f64(), "scores": scores, "bones": out.bone_names, "report": report})
+            );
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::exit(1);
+        }
+    }
+}

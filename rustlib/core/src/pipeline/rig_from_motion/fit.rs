@@ -1,0 +1,201 @@
+//! Parameter initialisation and the Adam loop shared by warm-up and
+//! refinement.
+
+use glam::{Mat3, Quat, Vec3};
+
+use super::model::{Batch, Breakdown, DataTarget, GateMode, Model, Weights};
+use super::rigid_fit::fit_rigid;
+use crate::error::{Error, Result};
+use crate::job::Job;
+use crate::optim::{Adam, ParamGroupConfig, Schedule};
+use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
+use crate::skel::rbf::rbf_weights_forward;
+use crate::skel::{Affine, V3};
+
+fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
+    let m = Mat3::from_quat(q);
+    // Affine stores rows: m[r][c].
+    Affine {
+        m: std::array::from_fn(|r| std::array::from_fn(|c| m.col(c)[r])),
+        t: [t.x, t.y, t.z],
+    }
+}
+
+/// Sets the model's rotations and root so that each bone's world skinning
+/// transform matches `target[s * bones + b]` as closely as the model allows:
+/// the root transform takes the root bone's target exactly, every other
+/// bone the rotation part of its target relative to its posed parent
+/// (translations follow from the kinematic chain).
+pub fn set_from_world(model: &mut Model, target: &[Affine<f32>]) -> Result<()> {
+    let nb = model.bone_count;
+    let samples = model.sample_count();
+    if target.len() != nb * samples {
+        return Err(Error::input("world transforms do not match bones x samples"));
+    }
+    let root_bone = (0..nb).find(|&b| model.rig.parents[b].is_none()).unwrap_or(0);
+    for s in 0..samples {
+        let tgt = &target[s * nb..(s + 1) * nb];
+        // T0 = the root bone's world skinning (its own rotation is identity,
+        // so its skinning matrix in root space is the identity).
+        let t0 = tgt[root_bone];
+        let aa = matrix_to_axis_angle(&orthonormalise(&t0.m));
+        model.root[s * 6..s * 6 + 3].copy_from_slice(&aa);
+        model.root[s * 6 + 3..s * 6 + 6].copy_from_slice(&t0.t);
+        // Parents first: G_b.m = G_p.m * Q_b * R_b with Q_b the rest
+        // relative rotation; the target gives G_b.m = T0.m^T * S_b.m * A_b.m.
+        let mut g_m: Vec<M3<f32>> = vec![[[0.0; 3]; 3]; nb];
+        for b in 0..nb {
+            let rest_rel = model.rig.parent_from_bone_rest[b].m;
+            let bind = model.rig.bone_from_armature_rest[b];
+            let a_m = inverse_rotation(&bind.m);
+            let want = mm(&mtm(&t0.m, &tgt[b].m), &a_m);
+            let r = match model.rig.parents[b] {
+                None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                Some(p) => mtm(&mm(&g_m[p], &rest_rel), &want),
+            };
+            let r = if model.rig.parents[b].is_none() { r } else { orthonormalise(&r) };
+            let aa = if model.rig.parents[b].is_none() { [0.0; 3] } else { matrix_to_axis_angle(&r) };
+            model.rotations[(s * nb + b) * 3..(s * nb + b) * 3 + 3].copy_from_slice(&aa);
+            let (rm, _) = crate::skel::rot::axis_angle_to_matrix(aa);
+            g_m[b] = match model.rig.parents[b] {
+                None => mm(&rest_rel, &rm),
+                Some(p) => mm(&mm(&g_m[p], &rest_rel), &rm),
+            };
+        }
+    }
+    Ok(())
+}
+
+/// The inverse of a rotation block (its transpose); bind matrices here are
+/// rigid.
+fn inverse_rotation(m: &M3<f32>) -> M3<f32> {
+    std::array::from_fn(|r| std::array::from_fn(|c| m[c][r]))
+}
+
+/// The nearest rotation to `m` (polar factor through a quaternion fit).
+fn orthonormalise(m: &M3<f32>) -> M3<f32> {
+    let cols = Mat3::from_cols(
+        Vec3::new(m[0][0], m[1][0], m[2][0]),
+        Vec3::new(m[0][1], m[1][1], m[2][1]),
+        Vec3::new(m[0][2], m[1][2], m[2][2]),
+    );
+    let q = Quat::from_mat3(&cols).normalize();
+    let r = Mat3::from_quat(q);
+    std::array::from_fn(|row| std::array::from_fn(|c| r.col(c)[row]))
+}
+
+/// Initialises an example-motion model by rigid fits: every dense node's
+/// motion is the weighted least-squares rigid transform of the vertices its
+/// RBF kernel covers (Horn's method), nodes without enough support inherit
+/// their parent's. Then [`set_from_world`] turns those into rotations.
+/// (The paper optimises from rest under SDS; with an example motion the
+/// data term is known, and starting near its optimum saves most of the
+/// warm-up.)
+pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>], node_parents: &[Option<usize>]) -> Result<()> {
+    let nn = model.nodes.len();
+    let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let rbf = rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
+    let k = model.rbf_k;
+    let mut support: Vec<Vec<(usize, f32)>> = vec![Vec::new(); nn];
+    for v in 0..rest.len() {
+        for slot in 0..k {
+            let w = rbf.weights.values[v * k + slot];
+            if w > 1e-3 {
+                support[rbf.weights.indices[v * k + slot] as usize].push((v, w));
+            }
+        }
+    }
+    let samples = model.sample_count();
+    let nb = model.bone_count;
+    let mut world = vec![Affine::<f32>::identity(); samples * nb];
+    for s in 0..samples {
+        let frame = &frames[s];
+        let mut node_world = vec![Affine::<f32>::identity(); nn];
+        for n in 0..nn {
+            let sup = &support[n];
+            let total: f32 = sup.iter().map(|x| x.1).sum();
+            let fitted = if sup.len() >= 4 && total > 0.5 {
+                let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
+                let b: Vec<Vec3> = sup.iter().map(|&(v, _)| frame[v]).collect();
+                let w: Vec<f32> = sup.iter().map(|x| x.1).collect();
+                fit_rigid(&a, &b, &w)
+            } else {
+                None
+            };
+            node_world[n] = match (fitted, node_parents[n]) {
+                (Some((q, t)), _) => affine_from(q, t),
+                (None, Some(p)) => node_world[p],
+                (None, None) => Affine::identity(),
+            };
+        }
+        // Bone b of the dense model is the bone of the node it moves.
+        for n in 0..nn {
+            world[s * nb + model.node_bone[n] as usize] = node_world[n];
+        }
+    }
+    set_from_world(model, &world)
+}
+
+/// One optimisation stage's settings.
+#[derive(Debug, Clone)]
+pub struct Stage {
+    pub name: &'static str,
+    pub steps: usize,
+    pub lr_kinematics: f64,
+    pub lr_kinematics_schedule: Schedule,
+    pub lr_logits: f64,
+    pub weights: Weights,
+    pub batch_size: usize,
+    pub crossing_samples_per_step: usize,
+    pub seed: u64,
+}
+
+/// Result of a stage: first and last loss breakdowns.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct StageLog {
+    pub steps: usize,
+    pub first: Breakdown,
+    pub last: Breakdown,
+}
+
+/// Runs Adam on the model (groups: rotations, root, radii, logits) for a
+/// stage, reporting progress and honouring cancellation.
+pub fn optimise(model: &mut Model, rest: &[Vec3], target: &DataTarget<'_>, stage: &Stage, job: &Job) -> Result<StageLog> {
+    job.stage(stage.name);
+    let kin = ParamGroupConfig::new("rotations", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
+    let root = ParamGroupConfig::new("root", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
+    let radii = ParamGroupConfig::new("radii", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
+    let logits = ParamGroupConfig::new("logits", stage.lr_logits);
+    let mut adam = Adam::new(vec![kin, root, radii, logits])?;
+    let mut log = StageLog { steps: stage.steps, ..StageLog::default() };
+    let samples = model.sample_count();
+    let gated = model.gate_of.is_some();
+    for step in 0..stage.steps {
+        let step_seed = stage.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(step as u64);
+        let batch = Batch::draw(rest.len(), stage.batch_size, step_seed);
+        let crossing: Vec<usize> = (0..stage.crossing_samples_per_step.min(samples))
+            .map(|i| ((step_seed as usize).wrapping_add(i * 7919)) % samples.max(1))
+            .collect();
+        let gates = if gated { GateMode::Sampled(step_seed ^ 0xA5A5) } else { GateMode::Deterministic };
+        let (loss, grads) = model.evaluate(rest, target, &batch, &stage.weights, gates, &crossing)?;
+        if !loss.total.is_finite() {
+            return Err(Error::numerical(format!("{}: the loss became non-finite at step {step}", stage.name)));
+        }
+        if step == 0 {
+            log.first = loss;
+        }
+        log.last = loss;
+        adam.step(0, &mut model.rotations, &grads.rotations)?;
+        adam.step(1, &mut model.root, &grads.root)?;
+        adam.step(2, &mut model.radii, &grads.radii)?;
+        // Radii stay positive: the RBF kernel needs r > 0.
+        for r in &mut model.radii {
+            *r = r.max(1e-4);
+        }
+        if gated {
+            adam.step(3, &mut model.logits, &grads.logits)?;
+        }
+        job.step(step + 1, stage.steps)?;
+    }
+    Ok(log)
+}

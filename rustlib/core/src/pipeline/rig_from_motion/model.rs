@@ -1,0 +1,472 @@
+//! The articulated animation model of RfM Sec. 4.2-4.3, shared by the
+//! warm-up (dense skeleton, Hard Concrete gates) and the refinement (pruned
+//! bones, no gates).
+//!
+//! Skeleton: RfM stores one axis-angle rotation per edge on the edge's
+//! parent node (Sec. 4.2). Here every edge `p -> c` is an FK bone whose head
+//! is node `p`'s position, so its rotation turns node `c`'s subtree about
+//! `p`; a root bone sits at the root node. Bone rest frames are aligned with
+//! the normalised frame's axes (their orientation only matters for the
+//! output, which is converted to Blender bone frames afterwards). Root
+//! motion is SFG Eq. 8's factored transform `T0`; the root bone's own
+//! rotation stays at identity so the two are not redundant.
+//!
+//! Skin: RfM Eq. 6 RBF weights over the K nearest dense nodes with learnable
+//! radii; node `n` moves with the bone `node_bone[n]`.
+//!
+//! Gates (warm-up only): edge rotations are Eq. 10's mean pose plus the gated
+//! residual, the gate of edge `p -> c` being node `p`'s (it articulates its
+//! children).
+
+use glam::Vec3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+use crate::loss::gates::{
+    gate_residuals_backward, gate_residuals_forward, mirror_pairs, symmetry_loss, HardConcrete,
+};
+use crate::loss::motion::{ground_penetration, gravity, smooth_second_difference, CrossingBarrier};
+use crate::skel::fk::{pose_backward, pose_forward, skinning_grad_to_bone_grad};
+use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput};
+use crate::skel::rbf::{rbf_weights_backward, rbf_weights_forward};
+use crate::skel::{Affine, FkRig, Pose, Rotations, Skeleton, SparseWeights, V3};
+
+/// One motion's frames inside the model.
+#[derive(Debug, Clone)]
+pub struct MotionSlot {
+    /// First sample (frame) index of this motion.
+    pub first: usize,
+    pub frames: usize,
+    /// Ground, gravity and smoothness apply (Eq. 7-8); off for swimming,
+    /// flying and, by default, example motions.
+    pub physics: bool,
+}
+
+/// What the data term compares against.
+#[derive(Debug, Clone)]
+pub enum DataTarget<'a> {
+    /// Example motion: target vertex positions per sample (normalised
+    /// units), `targets[sample][vertex]`.
+    Vertices(&'a [Vec<Vec3>]),
+}
+
+/// Weights of the objective's terms (Eq. 15, Table S3) for one stage.
+#[derive(Debug, Clone, Copy)]
+pub struct Weights {
+    pub data: f32,
+    pub smooth: f32,
+    pub ground: f32,
+    pub gravity: f32,
+    pub crossing: f32,
+    pub sparse: f32,
+    pub sym: f32,
+}
+
+/// How gates are drawn in one evaluation.
+#[derive(Debug, Clone, Copy)]
+pub enum GateMode {
+    /// Eq. 2-3 with seeded uniform noise (training).
+    Sampled(u64),
+    /// The deterministic test-time gate.
+    Deterministic,
+}
+
+/// The model's parameters and fixed structure.
+#[derive(Debug, Clone)]
+pub struct Model {
+    pub rig: FkRig<f32>,
+    pub bone_count: usize,
+    /// Dense node positions at rest (RBF centres), normalised units.
+    pub nodes: Vec<V3<f32>>,
+    /// Bone that moves each node.
+    pub node_bone: Vec<u32>,
+    /// Per bone: the node whose gate scales its rotation (`None`: ungated).
+    pub gate_of: Option<Vec<usize>>,
+    pub hard_concrete: HardConcrete,
+    pub motions: Vec<MotionSlot>,
+    pub rbf_k: usize,
+    /// Axis-angle per sample and bone, `(s * bone_count + b) * 3`.
+    pub rotations: Vec<f32>,
+    /// Per sample: root axis-angle then root translation.
+    pub root: Vec<f32>,
+    /// RBF radius per node.
+    pub radii: Vec<f32>,
+    /// Hard Concrete logit per node (empty when ungated).
+    pub logits: Vec<f32>,
+    /// Mirror partner of each node for Eq. 14.
+    pub mirror: Vec<usize>,
+    /// Eq. 9's barrier over the dense nodes (warm-up only).
+    pub crossing: Option<CrossingBarrier<f32>>,
+    /// Rest ground height (lowest rest vertex, normalised z).
+    pub ground_z: f32,
+    /// Spatial sparsity radius r of Eq. 12-13 (normalised units).
+    pub sparsity_radius: f64,
+}
+
+/// Loss values of one evaluation (unweighted terms and the weighted total).
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Breakdown {
+    pub total: f64,
+    pub data: f64,
+    pub smooth: f64,
+    pub ground: f64,
+    pub gravity: f64,
+    pub crossing: f64,
+    pub sparse: f64,
+    pub sym: f64,
+}
+
+/// Gradients with the layout of the model's parameters.
+#[derive(Debug, Clone)]
+pub struct Grads {
+    pub rotations: Vec<f32>,
+    pub root: Vec<f32>,
+    pub radii: Vec<f32>,
+    pub logits: Vec<f32>,
+}
+
+/// A set of vertices evaluated in one step.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    pub vertex_ids: Vec<usize>,
+}
+
+impl Batch {
+    /// All vertices when there are at most `size`, otherwise `size` distinct
+    /// vertices drawn from `seed` (sorted, so evaluation order is fixed).
+    pub fn draw(vertex_count: usize, size: usize, seed: u64) -> Self {
+        if size == 0 || vertex_count <= size {
+            return Self { vertex_ids: (0..vertex_count).collect() };
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut ids: Vec<usize> = (0..vertex_count).collect();
+        // Partial Fisher-Yates: the first `size` entries are a uniform sample.
+        for i in 0..size {
+            let j = rng.random_range(i..vertex_count);
+            ids.swap(i, j);
+        }
+        ids.truncate(size);
+        ids.sort_unstable();
+        Self { vertex_ids: ids }
+    }
+}
+
+fn v3(p: Vec3) -> V3<f32> {
+    [p.x, p.y, p.z]
+}
+
+/// Builds the FK skeleton of a bone tree whose bone `b` has its head at
+/// `heads[b]` and parent `parents[b]` (parents first), rest frames aligned
+/// with the axes.
+pub fn axis_aligned_skeleton(heads: &[Vec3], parents: &[Option<usize>]) -> Result<Skeleton> {
+    let names = (0..heads.len()).map(|i| format!("b{i}")).collect();
+    let rest = heads.iter().map(|&h| glam::Mat4::from_translation(h)).collect();
+    Skeleton::new(names, parents.to_vec(), rest)
+}
+
+impl Model {
+    /// Number of samples (frames over all motions).
+    pub fn sample_count(&self) -> usize {
+        self.root.len() / 6
+    }
+
+    fn rotation_slices(&self) -> Vec<V3<f32>> {
+        self.rotations.chunks(3).map(|c| [c[0], c[1], c[2]]).collect()
+    }
+
+    /// Evaluates the objective on `batch` and returns its value and gradient.
+    ///
+    /// Terms (Eq. 15): `w_data` times the mean squared vertex error (the
+    /// example-motion data term that stands in for SDS), Eq. 8 smoothness,
+    /// Eq. 7 ground and Eq. 8 gravity on motions with physics, Eq. 9's
+    /// barrier averaged over `crossing_samples`, and on gated models Eq. 11
+    /// sparsity and Eq. 14 symmetry.
+    pub fn evaluate(
+        &self,
+        rest: &[Vec3],
+        target: &DataTarget<'_>,
+        batch: &Batch,
+        weights: &Weights,
+        gates: GateMode,
+        crossing_samples: &[usize],
+    ) -> Result<(Breakdown, Grads)> {
+        let s_count = self.sample_count();
+        let nb = self.bone_count;
+        let nv = batch.vertex_ids.len();
+        let nn = self.nodes.len();
+        let rows = nv + nn;
+
+        // --- Gates and gated rotations (Eq. 2-3, 10).
+        let rot_raw = self.rotation_slices();
+        let gate = match (&self.gate_of, gates) {
+            (Some(_), GateMode::Sampled(seed)) => Some(self.hard_concrete.sample::<f32>(&self.logits, seed)?),
+            (Some(_), GateMode::Deterministic) => Some(self.hard_concrete.test_gate::<f32>(&self.logits)?),
+            (None, _) => None,
+        };
+        let rot_used = match (&self.gate_of, &gate) {
+            (Some(gate_of), Some(g)) => gate_residuals_forward(&rot_raw, gate_of, &g.z)?,
+            _ => rot_raw.clone(),
+        };
+
+        // --- Skin weights of the batch (Eq. 6) plus one-hot node rows.
+        let batch_rest: Vec<V3<f32>> = batch.vertex_ids.iter().map(|&i| v3(rest[i])).collect();
+        let rbf = rbf_weights_forward(&batch_rest, &self.nodes, &self.radii, self.rbf_k)?;
+        let k = self.rbf_k;
+        let mut indices: Vec<u32> = rbf.weights.indices.iter().map(|&n| self.node_bone[n as usize]).collect();
+        let mut values = rbf.weights.values.clone();
+        for n in 0..nn {
+            for slot in 0..k {
+                indices.push(self.node_bone[n]);
+                values.push(if slot == 0 { 1.0 } else { 0.0 });
+            }
+        }
+        let skin = SparseWeights::new(k, nb, indices, values)?;
+        let mut lbs_rest = batch_rest.clone();
+        lbs_rest.extend_from_slice(&self.nodes);
+
+        // --- FK per sample.
+        let lengths = self.rig.rest_lengths.clone();
+        let tapes: Vec<_> = (0..s_count)
+            .into_par_iter()
+            .map(|s| {
+                let r = &self.root[s * 6..s * 6 + 6];
+                let pose = Pose {
+                    rotations: Rotations::AxisAngle(rot_used[s * nb..(s + 1) * nb].to_vec()),
+                    root_rotation: [r[0], r[1], r[2]],
+                    root_translation: [r[3], r[4], r[5]],
+                };
+                pose_forward(&self.rig, &pose, &lengths)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let (skinning, world_from_root) = crate::skel::lbs::stack_frames(&tapes);
+        let input = LbsInput { rest: &lbs_rest, weights: &skin, skinning: &skinning, world_from_root: &world_from_root };
+        let posed = lbs_forward(&input)?;
+
+        // --- Loss terms on posed positions.
+        let mut d_posed = vec![[0.0f32; 3]; posed.len()];
+        let mut out = Breakdown::default();
+        match target {
+            DataTarget::Vertices(frames) => {
+                if frames.len() != s_count {
+                    return Err(Error::input(format!(
+                        "{} target frames for {s_count} model samples",
+                        frames.len()
+                    )));
+                }
+                let inv = 1.0 / (s_count * nv).max(1) as f64;
+                let mut sum = 0.0f64;
+                for s in 0..s_count {
+                    for (j, &vid) in batch.vertex_ids.iter().enumerate() {
+                        let p = posed[s * rows + j];
+                        let t = frames[s][vid];
+                        let d = [p[0] - t.x, p[1] - t.y, p[2] - t.z];
+                        sum += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f64;
+                        let g = (2.0 * inv) as f32 * weights.data;
+                        d_posed[s * rows + j] = [g * d[0], g * d[1], g * d[2]];
+                    }
+                }
+                out.data = sum * inv;
+            }
+        }
+        for m in &self.motions {
+            if !m.physics || nv == 0 {
+                continue;
+            }
+            let gather = |shift_z: f32| -> Vec<V3<f32>> {
+                (0..m.frames)
+                    .flat_map(|f| {
+                        let s = m.first + f;
+                        (0..nv).map(move |j| (s, j))
+                    })
+                    .map(|(s, j)| {
+                        let p = posed[s * rows + j];
+                        [p[0], p[1], p[2] - shift_z]
+                    })
+                    .collect()
+            };
+            let pts = gather(self.ground_z);
+            let mut add = |g: &[V3<f32>], w: f32| {
+                for (idx, gi) in g.iter().enumerate() {
+                    let (f, j) = (idx / nv, idx % nv);
+                    let d = &mut d_posed[(m.first + f) * rows + j];
+                    for c in 0..3 {
+                        d[c] += w * gi[c];
+                    }
+                }
+            };
+            if m.frames >= 3 && weights.smooth > 0.0 {
+                let (v, g) = smooth_second_difference(&pts, nv)?;
+                out.smooth += v as f64;
+                add(&g, weights.smooth);
+            }
+            if weights.ground > 0.0 {
+                let (v, g) = ground_penetration(&pts)?;
+                out.ground += v as f64;
+                add(&g, weights.ground);
+            }
+            if weights.gravity > 0.0 {
+                let (v, g) = gravity(&pts)?;
+                out.gravity += v as f64;
+                add(&g, weights.gravity);
+            }
+        }
+        if let (Some(barrier), true) = (&self.crossing, weights.crossing > 0.0) {
+            let frames: Vec<usize> = crossing_samples.iter().copied().filter(|&s| s < s_count).collect();
+            if !frames.is_empty() {
+                let inv = 1.0 / frames.len() as f32;
+                for &s in &frames {
+                    let nodes_posed = &posed[s * rows + nv..(s + 1) * rows];
+                    let (v, g) = barrier.value_and_grad(nodes_posed)?;
+                    out.crossing += (v * inv) as f64;
+                    for (n, gn) in g.iter().enumerate() {
+                        let d = &mut d_posed[s * rows + nv + n];
+                        for c in 0..3 {
+                            d[c] += weights.crossing * inv * gn[c];
+                        }
+                    }
+                }
+            }
+        }
+
+        // --- Backward through LBS, FK, gates and RBF.
+        let lg = lbs_backward(&input, &d_posed)?;
+        let per_sample: Vec<(Vec<V3<f32>>, [f32; 6])> = (0..s_count)
+            .into_par_iter()
+            .map(|s| {
+                let mut d_g = vec![Affine::<f32>::zero(); nb];
+                skinning_grad_to_bone_grad(&self.rig, &lg.skinning[s * nb..(s + 1) * nb], &mut d_g);
+                let (pg, _) = pose_backward(&self.rig, &tapes[s], &d_g, &lg.world_from_root[s]);
+                let rot = match pg.rotations {
+                    Rotations::AxisAngle(v) => v,
+                    Rotations::Quaternion(_) => vec![[0.0; 3]; nb],
+                };
+                let r = pg.root_rotation;
+                let t = pg.root_translation;
+                (rot, [r[0], r[1], r[2], t[0], t[1], t[2]])
+            })
+            .collect();
+        let mut d_rot_used: Vec<V3<f32>> = Vec::with_capacity(s_count * nb);
+        let mut d_root = Vec::with_capacity(s_count * 6);
+        for (rot, root) in per_sample {
+            d_rot_used.extend(rot);
+            d_root.extend(root);
+        }
+        let (d_rot_raw, d_logits) = match (&self.gate_of, &gate) {
+            (Some(gate_of), Some(g)) => {
+                let (dr, dz) = gate_residuals_backward(&rot_raw, gate_of, &g.z, &d_rot_used)?;
+                let dl: Vec<f32> = dz.iter().zip(&g.dz_dx).map(|(a, b)| a * b).collect();
+                (dr, dl)
+            }
+            _ => (d_rot_used, Vec::new()),
+        };
+        let mut d_rotations: Vec<f32> = d_rot_raw.iter().flat_map(|v| v.iter().copied()).collect();
+        // The root bone's own rotation is fixed: T0 carries root motion.
+        for s in 0..s_count {
+            for b in 0..nb {
+                if self.rig.parents[b].is_none() {
+                    d_rotations[(s * nb + b) * 3..(s * nb + b) * 3 + 3].fill(0.0);
+                }
+            }
+        }
+        let d_w_batch = &lg.weights[..nv * k];
+        let rg = rbf_weights_backward(&batch_rest, &self.nodes, &self.radii, &rbf, d_w_batch)?;
+
+        // --- Gate regularisers (Eq. 11-14).
+        let mut d_logits = d_logits;
+        if self.gate_of.is_some() {
+            if weights.sparse > 0.0 {
+                let (v, dx, _) = self.hard_concrete.sparse_loss(&self.logits, &self.nodes, self.sparsity_radius)?;
+                out.sparse = v as f64;
+                for (d, g) in d_logits.iter_mut().zip(dx) {
+                    *d += weights.sparse * g;
+                }
+            }
+            if weights.sym > 0.0 {
+                let (v, g) = symmetry_loss(&self.logits, &self.mirror)?;
+                out.sym = v as f64;
+                for (d, gi) in d_logits.iter_mut().zip(g) {
+                    *d += weights.sym * gi;
+                }
+            }
+        }
+        out.total = weights.data as f64 * out.data
+            + weights.smooth as f64 * out.smooth
+            + weights.ground as f64 * out.ground
+            + weights.gravity as f64 * out.gravity
+            + weights.crossing as f64 * out.crossing
+            + weights.sparse as f64 * out.sparse
+            + weights.sym as f64 * out.sym;
+        Ok((out, Grads { rotations: d_rotations, root: d_root, radii: rg.radii, logits: d_logits }))
+    }
+
+    /// Skinning matrices of every bone for every sample (world from rest,
+    /// `T0` folded in), with the gates in `gates`.
+    pub fn world_skinning(&self, gates: GateMode) -> Result<Vec<Affine<f32>>> {
+        let nb = self.bone_count;
+        let rot_raw = self.rotation_slices();
+        let rot_used = match &self.gate_of {
+            Some(gate_of) => {
+                let g = match gates {
+                    GateMode::Sampled(seed) => self.hard_concrete.sample::<f32>(&self.logits, seed)?,
+                    GateMode::Deterministic => self.hard_concrete.test_gate::<f32>(&self.logits)?,
+                };
+                gate_residuals_forward(&rot_raw, gate_of, &g.z)?
+            }
+            None => rot_raw,
+        };
+        let lengths = self.rig.rest_lengths.clone();
+        let mut out = Vec::with_capacity(self.sample_count() * nb);
+        for s in 0..self.sample_count() {
+            let r = &self.root[s * 6..s * 6 + 6];
+            let pose = Pose {
+                rotations: Rotations::AxisAngle(rot_used[s * nb..(s + 1) * nb].to_vec()),
+                root_rotation: [r[0], r[1], r[2]],
+                root_translation: [r[3], r[4], r[5]],
+            };
+            let tape = pose_forward(&self.rig, &pose, &lengths)?;
+            for m in &tape.fk.skinning {
+                out.push(tape.world_from_root.compose(m));
+            }
+        }
+        Ok(out)
+    }
+
+    /// Posed positions of `rest` vertices for every sample (normalised
+    /// units), with the model's current skin and the given gates.
+    pub fn pose_vertices(&self, rest: &[Vec3], gates: GateMode) -> Result<Vec<Vec<Vec3>>> {
+        let world = self.world_skinning(gates)?;
+        let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
+        let rbf = rbf_weights_forward(&rest3, &self.nodes, &self.radii, self.rbf_k)?;
+        let k = self.rbf_k;
+        let nb = self.bone_count;
+        Ok((0..self.sample_count())
+            .into_par_iter()
+            .map(|s| {
+                let mats = &world[s * nb..(s + 1) * nb];
+                rest3
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &p)| {
+                        let mut acc = [0.0f32; 3];
+                        for slot in 0..k {
+                            let w = rbf.weights.values[i * k + slot];
+                            let b = self.node_bone[rbf.weights.indices[i * k + slot] as usize] as usize;
+                            let q = mats[b].apply(p);
+                            for c in 0..3 {
+                                acc[c] += w * q[c];
+                            }
+                        }
+                        Vec3::from(acc)
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+
+    /// Mirror partners from the node positions (Eq. 14).
+    pub fn refresh_mirror(&mut self) {
+        self.mirror = mirror_pairs(&self.nodes);
+    }
+}
