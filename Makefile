@@ -6,7 +6,7 @@ PY     := $(VENV)/bin/python
 BUILD  := build
 OUT    := out
 
-RUST_SOURCES  := Cargo.toml Cargo.lock $(shell find rustlib -name '*.rs' -o -name 'Cargo.toml' -o -name 'pyproject.toml')
+RUST_SOURCES  := Cargo.toml Cargo.lock $(shell find rustlib -name '*.rs' -o -name 'Cargo.toml' -o -name 'pyproject.toml' -o -name '*.pyi')
 ADDON_SOURCES := $(shell find addon -type f -not -path '*/__pycache__/*' -not -name '*.pyc')
 WHEEL_STAMP   := $(BUILD)/wheels/.built
 EXT_STAMP     := $(BUILD)/extension/.built
@@ -29,8 +29,11 @@ node_modules/.ok: package.json
 setup: $(VENV)/.ok node_modules/.ok
 
 # The abi3 wheel of the binding (one per platform serves Blender 4.5 to 5.x).
+# For a wheel that loads in Blender's own builds (glibc 2.28), use
+# WHEEL_FLAGS="--zig --compatibility manylinux_2_28" (needs `pip install ziglang`).
+WHEEL_FLAGS ?=
 $(WHEEL_STAMP): $(VENV)/.ok $(RUST_SOURCES)
-	$(PY) -m maturin build --release -m rustlib/python/Cargo.toml -o $(BUILD)/wheels
+	$(PY) -m maturin build --release $(WHEEL_FLAGS) -m rustlib/python/Cargo.toml -o $(BUILD)/wheels
 	touch $@
 
 wheel: $(WHEEL_STAMP)

@@ -127,7 +127,7 @@ def _frame_camera(scene, target, resolution):
     scene.world.use_nodes = True
     background = scene.world.node_tree.nodes.get("Background")
     if background is not None:
-        background.inputs["Color"].default_value = (0.6, 0.62, 0.65, 1.0)
+        background.inputs["Color"].default_value = (0.18, 0.2, 0.24, 1.0)
         background.inputs["Strength"].default_value = 0.8
     render = scene.render
     render.engine = "CYCLES"
@@ -137,6 +137,21 @@ def _frame_camera(scene, target, resolution):
     scene.cycles.device = "CPU"
     scene.cycles.samples = 16
     scene.cycles.use_denoising = False
+
+
+def _normal_grey_material(target):
+    """Shows the core's POINT colour attribute (RfM Eq. S1 normal grey) on
+    the rebuilt mesh, in place of the copied materials."""
+    material = bpy.data.materials.new("limber_normal_grey")
+    material.use_nodes = True
+    nodes = material.node_tree.nodes
+    principled = nodes.get("Principled BSDF")
+    attribute = nodes.new("ShaderNodeAttribute")
+    attribute.attribute_name = "limber_normal_grey"
+    material.node_tree.links.new(attribute.outputs["Color"], principled.inputs["Base Color"])
+    principled.inputs["Roughness"].default_value = 0.6
+    target.data.materials.clear()
+    target.data.materials.append(material)
 
 
 def _render(path, target, resolution=256, frame=None):
@@ -165,6 +180,8 @@ def cmd_demo(args):
     fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
     source = _import(fixture)
     target, last = _run_job(source, out / "demo.glb")
+    if args.shading == "normal-grey":
+        _normal_grey_material(target)
     _render(out / "demo.png", target, resolution=args.resolution, frame=args.frame)
     _save(out / "demo.blend")
     last["fixture"] = str(fixture)
@@ -201,6 +218,8 @@ def parser():
     demo.add_argument("--fixture", help="glTF character (default: tests/fixtures/CesiumMan.glb)")
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
+    demo.add_argument("--shading", choices=("normal-grey", "original"), default="normal-grey",
+                      help="render the core's Eq. S1 colour attribute or the copied materials")
     demo.set_defaults(func=cmd_demo)
     rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
     rt.add_argument("--input", required=True)

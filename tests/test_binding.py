@@ -325,3 +325,33 @@ def test_gltf_errors(tmp_path):
     with pytest.raises(lc.InputError) as info:
         lc.write_gltf(str(tmp_path / "x.glb"), {"meshes": [{"positions": np.zeros((3, 3))}]})
     assert "float64" in str(info.value)
+
+
+def test_shape_keys_and_vertex_animation_through_the_binding():
+    kw = bar(with_armature=False)
+    p = kw["positions"]
+    keys = np.ascontiguousarray(np.stack([p, p + [0, 0, 1], p + [1, 0, 0]]), np.float32)
+    kw["shape_keys"] = {
+        "names": ["Basis", "Up", "Side"],
+        "positions": keys,
+        "relative_to": np.array([0, 0, 0], np.int32),
+        "animation": {"name": "keys", "fps": 24.0, "frame_start": 1,
+                      "values": np.array([[0, 0, 0], [0, 1, 0.5]], np.float32)},
+    }
+    kw["vertex_animation"] = {"name": "cache", "fps": 24.0, "frame_start": 1,
+                              "positions": np.ascontiguousarray(np.stack([p, p * 2]), np.float32)}
+    payload, report = lc.roundtrip(**kw)
+    sk = payload["shape_keys"]
+    assert sk["names"] == ["Up", "Side", "cache_0001", "cache_0002"]
+    assert sk["deltas"].shape == (4, 20, 3)
+    np.testing.assert_array_equal(sk["deltas"][0], np.tile([0, 0, 1], (20, 1)))
+    np.testing.assert_array_equal(sk["deltas"][3], p)
+    np.testing.assert_array_equal(sk["animation"]["values"], [[0, 0, 1, 0], [1, 0.5, 0, 1]])
+    assert report["shape_keys"] == 4 and report["baked_frames"] == 2
+    bad = dict(kw, vertex_animation=dict(kw["vertex_animation"],
+                                         positions=np.zeros((2, 19, 3), np.float32)))
+    with pytest.raises(lc.InputError, match=r"vertex_animation\['positions'\]"):
+        lc.roundtrip(**bad)
+    bad = dict(kw, shape_keys=dict(kw["shape_keys"], relative_to=np.array([0, 0, 7], np.int32)))
+    with pytest.raises(lc.InputError, match="relative_to"):
+        lc.roundtrip(**bad)

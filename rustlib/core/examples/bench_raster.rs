@@ -11,7 +11,9 @@
 use std::time::Instant;
 
 use limber_core::loss::image::l2;
-use limber_core::render::antialias::{antialias, antialias_backward, antialias_events, EdgeTopology};
+use limber_core::render::antialias::{
+    antialias, antialias_backward, antialias_events, EdgeTopology,
+};
 use limber_core::render::camera::{Camera, CameraKind, CameraView, SensorFit};
 use limber_core::render::interp::{interpolate, interpolate_backward};
 use limber_core::render::raster::{rasterize, rasterize_backward};
@@ -27,7 +29,11 @@ fn sphere(target_tris: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>, Vec<f32>) {
         let th = std::f64::consts::PI * i as f64 / lat as f64;
         for j in 0..lon {
             let ph = 2.0 * std::f64::consts::PI * j as f64 / lon as f64;
-            p.push([(th.sin() * ph.cos()) as f32, (th.sin() * ph.sin()) as f32, th.cos() as f32]);
+            p.push([
+                (th.sin() * ph.cos()) as f32,
+                (th.sin() * ph.sin()) as f32,
+                th.cos() as f32,
+            ]);
         }
     }
     p.push([0.0, 0.0, -1.0]);
@@ -40,12 +46,20 @@ fn sphere(target_tris: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>, Vec<f32>) {
     }
     for i in 1..lat - 1 {
         for j in 0..lon {
-            let (a, b, c, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j + 1), ring(i + 1, j));
+            let (a, b, c, d) = (
+                ring(i, j),
+                ring(i, j + 1),
+                ring(i + 1, j + 1),
+                ring(i + 1, j),
+            );
             t.push([a, d, c]);
             t.push([a, c, b]);
         }
     }
-    let colours = p.iter().flat_map(|v| [0.5 + 0.5 * v[0], 0.5 + 0.5 * v[1], 0.5 + 0.5 * v[2]]).collect();
+    let colours = p
+        .iter()
+        .flat_map(|v| [0.5 + 0.5 * v[0], 0.5 + 0.5 * v[1], 0.5 + 0.5 * v[2]])
+        .collect();
     (p, t, colours)
 }
 
@@ -59,7 +73,12 @@ fn camera(res: u32) -> Result<CameraView> {
         ortho_scale: None,
         resolution: [res, res],
         // On -Y looking +Y, +Z up, 3.5 m away.
-        world_from_camera: [[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, -1.0, -3.5], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+        world_from_camera: [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, -3.5],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
         clip_start: 0.1,
         fps: None,
     }
@@ -116,7 +135,11 @@ fn colour(c: &Case, backward: bool) -> Result<f64> {
 
 /// Median milliseconds of `forward` and of `both`, timed alternately so
 /// that both see the same machine load (the 2-core machine is shared).
-fn paired_median_ms(c: &Case, run: fn(&Case, bool) -> Result<f64>, reps: usize) -> Result<(f64, f64)> {
+fn paired_median_ms(
+    c: &Case,
+    run: fn(&Case, bool) -> Result<f64>,
+    reps: usize,
+) -> Result<(f64, f64)> {
     let mut sink = 0.0;
     for _ in 0..3 {
         sink += run(c, false)? + run(c, true)?;
@@ -149,13 +172,27 @@ fn main() -> Result<()> {
             let topo = EdgeTopology::new(&tris, p.len())?;
             // Target: the same sphere shifted a little, so gradients are
             // non-zero along the whole silhouette.
-            let shifted: Vec<[f32; 3]> = p.iter().map(|v| [v[0] * 0.95 + 0.03, v[1], v[2] * 0.95 - 0.02]).collect();
+            let shifted: Vec<[f32; 3]> = p
+                .iter()
+                .map(|v| [v[0] * 0.95 + 0.03, v[1], v[2] * 0.95 - 0.02])
+                .collect();
             for pass in ["silhouette", "colour"] {
-                let mut case = Case { view: &view, p: &shifted, tris: &tris, colours: &colours, topo: &topo, target: &[] };
+                let mut case = Case {
+                    view: &view,
+                    p: &shifted,
+                    tris: &tris,
+                    colours: &colours,
+                    topo: &topo,
+                    target: &[],
+                };
                 let target = if pass == "silhouette" {
                     let proj = view.project(&shifted)?;
                     let r = rasterize(&proj.screen, &tris)?;
-                    antialias(&r.coverage(), 1, &antialias_events(&r, &proj.screen, &tris, &topo)?)?
+                    antialias(
+                        &r.coverage(),
+                        1,
+                        &antialias_events(&r, &proj.screen, &tris, &topo)?,
+                    )?
                 } else {
                     let proj = view.project(&shifted)?;
                     let r = rasterize(&proj.screen, &tris)?;
@@ -164,10 +201,18 @@ fn main() -> Result<()> {
                 };
                 case.target = &target;
                 case.p = &p;
-                let run: fn(&Case, bool) -> Result<f64> = if pass == "silhouette" { silhouette } else { colour };
+                let run: fn(&Case, bool) -> Result<f64> = if pass == "silhouette" {
+                    silhouette
+                } else {
+                    colour
+                };
                 let reps = if n >= 100_000 { 21 } else { 41 };
                 let (fwd, both) = paired_median_ms(&case, run, reps)?;
-                println!("| {pass} | {res}x{res} | {} | {fwd:.2} | {both:.2} | {:.2} |", tris.len(), both / fwd);
+                println!(
+                    "| {pass} | {res}x{res} | {} | {fwd:.2} | {both:.2} | {:.2} |",
+                    tris.len(),
+                    both / fwd
+                );
             }
         }
     }

@@ -9,7 +9,10 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let which = args.get(1).map(String::as_str).unwrap_or("snake");
     let config: rfm::Config = match args.get(2) {
-        Some(p) => match std::fs::read_to_string(p).map_err(|e| e.to_string()).and_then(|s| serde_json::from_str(&s).map_err(|e| e.to_string())) {
+        Some(p) => match std::fs::read_to_string(p)
+            .map_err(|e| e.to_string())
+            .and_then(|s| serde_json::from_str(&s).map_err(|e| e.to_string()))
+        {
             Ok(c) => c,
             Err(e) => {
                 eprintln!("bad config: {e}");
@@ -46,7 +49,10 @@ fn main() {
         Ok((out, report)) => {
             let (lo, hi) = ch.mesh.bounds();
             let frame = metrics::MetricFrame::from_bounds(lo, hi);
-            let truth = metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
+            let truth = metrics::SkeletonGeometry::from_parents(
+                ch.skeleton.rest_heads(),
+                &ch.skeleton.parents,
+            );
             let mut joints = out.heads.clone();
             let mut bones_idx = Vec::new();
             for (b, p) in out.parents.iter().enumerate() {
@@ -54,7 +60,10 @@ fn main() {
                 let _ = p;
                 bones_idx.push((b, out.heads.len() + b));
             }
-            let pred = metrics::SkeletonGeometry { joints, bones: bones_idx };
+            let pred = metrics::SkeletonGeometry {
+                joints,
+                bones: bones_idx,
+            };
             let scores = metrics::skeleton_scores(&frame.apply(&pred), &frame.apply(&truth));
             println!(
                 "{}",

@@ -35,13 +35,18 @@ pub mod soft;
 pub mod splat;
 pub mod texture;
 
-pub use antialias::{antialias, antialias_backward, antialias_events, AntialiasEvents, EdgeTopology};
+pub use antialias::{
+    antialias, antialias_backward, antialias_events, AntialiasEvents, EdgeTopology,
+};
 pub use camera::{Camera, CameraKind, CameraView, Projection, SensorFit};
 pub use interp::{interpolate, interpolate_backward};
-pub use soft::{soft_silhouette, soft_silhouette_backward, SoftSilhouette};
-pub use splat::{splat, splat_backward, GaussianGradients, ScreenGaussians, Splat};
-pub use texture::{sample_bilinear, sample_bilinear_backward, Texture};
 pub use raster::{
     rasterize, rasterize_backward, rasterize_backward_reference, rasterize_reference, Raster,
     ScreenVertices, NO_TRIANGLE, TILE_SIZE,
 };
+pub use soft::{soft_silhouette, soft_silhouette_backward, SoftSilhouette};
+pub use splat::{
+    project_isotropic, project_isotropic_backward, splat, splat_backward, GaussianGradients,
+    ScreenGaussians, Splat,
+};
+pub use texture::{sample_bilinear, sample_bilinear_backward, Texture};

@@ -9,7 +9,9 @@
 //! the renderer and the image losses.
 
 use limber_core::loss::image::l2;
-use limber_core::render::antialias::{antialias, antialias_backward, antialias_events, EdgeTopology};
+use limber_core::render::antialias::{
+    antialias, antialias_backward, antialias_events, EdgeTopology,
+};
 use limber_core::render::camera::{Camera, CameraKind, CameraView, SensorFit};
 use limber_core::render::interp::{interpolate, interpolate_backward};
 use limber_core::render::raster::{rasterize, rasterize_backward};
@@ -27,7 +29,11 @@ fn dot(a: V3, b: V3) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: V3, b: V3) -> V3 {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn normalize(a: V3) -> V3 {
     let l = dot(a, a).sqrt();
@@ -95,7 +101,14 @@ fn push_box(positions: &mut Vec<V3>, triangles: &mut Vec<[u32; 3]>, lo: V3, hi: 
             if i & 4 == 0 { lo[2] } else { hi[2] },
         ]);
     }
-    let quads = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    let quads = [
+        [0, 2, 3, 1],
+        [4, 5, 7, 6],
+        [0, 1, 5, 4],
+        [2, 6, 7, 3],
+        [0, 4, 6, 2],
+        [1, 3, 7, 5],
+    ];
     for q in quads {
         triangles.push([base + q[0], base + q[1], base + q[2]]);
         triangles.push([base + q[0], base + q[2], base + q[3]]);
@@ -108,7 +121,14 @@ fn coloured_box(n: usize, half: f64) -> (Vec<V3>, Vec<[u32; 3]>, Vec<f64>) {
     let mut positions: Vec<V3> = Vec::new();
     let mut triangles = Vec::new();
     // Six faces, each an (n+1)^2 grid with its own vertices.
-    let faces: [(usize, f64); 6] = [(0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0), (2, 1.0), (2, -1.0)];
+    let faces: [(usize, f64); 6] = [
+        (0, 1.0),
+        (0, -1.0),
+        (1, 1.0),
+        (1, -1.0),
+        (2, 1.0),
+        (2, -1.0),
+    ];
     for (axis, sign) in faces {
         let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
         let base = positions.len() as u32;
@@ -139,7 +159,11 @@ fn coloured_box(n: usize, half: f64) -> (Vec<V3>, Vec<[u32; 3]>, Vec<f64>) {
         .iter()
         .flat_map(|p| {
             let q = p.map(|c| c / half);
-            [0.5 + 0.4 * q[0], 0.5 + 0.4 * q[1] * q[2], 0.5 + 0.3 * q[2] + 0.1 * q[0] * q[1]]
+            [
+                0.5 + 0.4 * q[0],
+                0.5 + 0.4 * q[1] * q[2],
+                0.5 + 0.3 * q[2] + 0.1 * q[0] * q[1],
+            ]
         })
         .collect();
     (positions, triangles, colours)
@@ -154,7 +178,12 @@ struct Adam {
 }
 impl Adam {
     fn new(n: usize, lr: f64) -> Self {
-        Self { lr, m: vec![0.0; n], v: vec![0.0; n], t: 0 }
+        Self {
+            lr,
+            m: vec![0.0; n],
+            v: vec![0.0; n],
+            t: 0,
+        }
     }
     fn step(&mut self, x: &mut [f64], g: &[f64]) {
         self.t += 1;
@@ -176,7 +205,13 @@ struct SilhouetteRender {
     coverage: Vec<f64>,
 }
 
-fn silhouette(view: &CameraView, p: &[V3], tris: &[[u32; 3]], topo: &EdgeTopology, d_image: Option<&[f64]>) -> (SilhouetteRender, Vec<V3>) {
+fn silhouette(
+    view: &CameraView,
+    p: &[V3],
+    tris: &[[u32; 3]],
+    topo: &EdgeTopology,
+    d_image: Option<&[f64]>,
+) -> (SilhouetteRender, Vec<V3>) {
     let proj = view.project(p).unwrap();
     let r = rasterize(&proj.screen, tris).unwrap();
     let ev = antialias_events(&r, &proj.screen, tris, topo).unwrap();
@@ -184,7 +219,8 @@ fn silhouette(view: &CameraView, p: &[V3], tris: &[[u32; 3]], topo: &EdgeTopolog
     let image = antialias(&coverage, 1, &ev).unwrap();
     let grad = match d_image {
         Some(g) => {
-            let (_, d_screen) = antialias_backward(&coverage, 1, &ev, &proj.screen, tris, g).unwrap();
+            let (_, d_screen) =
+                antialias_backward(&coverage, 1, &ev, &proj.screen, tris, g).unwrap();
             view.project_backward(&proj, &d_screen).unwrap()
         }
         None => Vec::new(),
@@ -202,11 +238,19 @@ fn iou(a: &[f64], b: &[f64]) -> f64 {
 fn fits_cube_vertices_to_a_16x16_silhouette() {
     let view = look_at([3.0, -4.0, 2.5], [0.0, 0.0, 0.0], 16);
     let (mut target_p, mut tris) = (Vec::new(), Vec::new());
-    push_box(&mut target_p, &mut tris, [-0.55, -0.45, -0.5], [0.5, 0.6, 0.55]);
+    push_box(
+        &mut target_p,
+        &mut tris,
+        [-0.55, -0.45, -0.5],
+        [0.5, 0.6, 0.55],
+    );
     let topo = EdgeTopology::new(&tris, 8).unwrap();
     let target = silhouette(&view, &target_p, &tris, &topo, None).0;
     // Start smaller and off-centre: about half the target's pixels.
-    let mut x: Vec<f64> = target_p.iter().flat_map(|p| [0.6 * p[0] + 0.15, 0.6 * p[1] - 0.1, 0.6 * p[2] + 0.1]).collect();
+    let mut x: Vec<f64> = target_p
+        .iter()
+        .flat_map(|p| [0.6 * p[0] + 0.15, 0.6 * p[1] - 0.1, 0.6 * p[2] + 0.1])
+        .collect();
     let to_points = |x: &[f64]| x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect::<Vec<V3>>();
     let start = silhouette(&view, &to_points(&x), &tris, &topo, None).0;
     let (start_loss, _) = l2(&start.image, &target.image, 1, None).unwrap();
@@ -222,7 +266,10 @@ fn fits_cube_vertices_to_a_16x16_silhouette() {
     let end = silhouette(&view, &to_points(&x), &tris, &topo, None).0;
     let (end_loss, _) = l2(&end.image, &target.image, 1, None).unwrap();
     let end_iou = iou(&end.coverage, &target.coverage);
-    assert!(end_loss < 0.05 * start_loss, "loss {start_loss} -> {end_loss}");
+    assert!(
+        end_loss < 0.05 * start_loss,
+        "loss {start_loss} -> {end_loss}"
+    );
     assert!(end_iou > 0.95, "IoU {end_iou}");
 }
 
@@ -234,20 +281,37 @@ fn rigid(x: &[f64], centre: V3, rest: &[V3]) -> (Vec<V3>, [V3; 3]) {
     let rx = rotation([1.0, 0.0, 0.0], x[3]);
     let m = mat_mul(&rz, &mat_mul(&ry, &rx));
     let t = [x[0], x[1], x[2]];
-    let posed = rest.iter().map(|&p| add(add(centre, t), mat_vec(&m, sub(p, centre)))).collect();
+    let posed = rest
+        .iter()
+        .map(|&p| add(add(centre, t), mat_vec(&m, sub(p, centre))))
+        .collect();
     // World axes of the three revolute joints (Z outermost).
-    let axes = [mat_vec(&mat_mul(&rz, &ry), [1.0, 0.0, 0.0]), mat_vec(&rz, [0.0, 1.0, 0.0]), [0.0, 0.0, 1.0]];
+    let axes = [
+        mat_vec(&mat_mul(&rz, &ry), [1.0, 0.0, 0.0]),
+        mat_vec(&rz, [0.0, 1.0, 0.0]),
+        [0.0, 0.0, 1.0],
+    ];
     (posed, axes)
 }
 
-fn colour_render(view: &CameraView, p: &[V3], tris: &[[u32; 3]], topo: &EdgeTopology, colours: &[f64], d_image: Option<&[f64]>) -> (Vec<f64>, Vec<V3>) {
+fn colour_render(
+    view: &CameraView,
+    p: &[V3],
+    tris: &[[u32; 3]],
+    topo: &EdgeTopology,
+    colours: &[f64],
+    d_image: Option<&[f64]>,
+) -> (Vec<f64>, Vec<V3>) {
     let proj = view.project(p).unwrap();
     let r = rasterize(&proj.screen, tris).unwrap();
     let shaded = interpolate(&r, tris, colours, 3).unwrap();
     let ev = antialias_events(&r, &proj.screen, tris, topo).unwrap();
     let image = antialias(&shaded, 3, &ev).unwrap();
-    let Some(g) = d_image else { return (image, Vec::new()) };
-    let (d_shaded, mut d_screen) = antialias_backward(&shaded, 3, &ev, &proj.screen, tris, g).unwrap();
+    let Some(g) = d_image else {
+        return (image, Vec::new());
+    };
+    let (d_shaded, mut d_screen) =
+        antialias_backward(&shaded, 3, &ev, &proj.screen, tris, g).unwrap();
     let (_, d_bary) = interpolate_backward(&r, tris, colours, 3, &d_shaded).unwrap();
     let d_from_bary = rasterize_backward(&r, &proj.screen, tris, &d_bary).unwrap();
     for (a, b) in d_screen.iter_mut().zip(&d_from_bary) {
@@ -265,7 +329,15 @@ fn recovers_a_rigid_transform_from_one_colour_image() {
     let topo = EdgeTopology::new(&tris, rest.len()).unwrap();
     let centre = [0.0; 3];
     let truth = [0.08, -0.06, 0.05, 0.12, -0.1, 0.15];
-    let target = colour_render(&view, &rigid(&truth, centre, &rest).0, &tris, &topo, &colours, None).0;
+    let target = colour_render(
+        &view,
+        &rigid(&truth, centre, &rest).0,
+        &tris,
+        &topo,
+        &colours,
+        None,
+    )
+    .0;
     let mut x = vec![0.0; 6];
     let mut adam = Adam::new(6, 0.004);
     for it in 0..400 {
@@ -290,8 +362,14 @@ fn recovers_a_rigid_transform_from_one_colour_image() {
         adam.step(&mut x, &g);
     }
     for k in 0..3 {
-        assert!((x[k] - truth[k]).abs() < 0.01, "translation {x:?} vs {truth:?}");
-        assert!((x[3 + k] - truth[3 + k]).abs() < 0.02, "rotation {x:?} vs {truth:?}");
+        assert!(
+            (x[k] - truth[k]).abs() < 0.01,
+            "translation {x:?} vs {truth:?}"
+        );
+        assert!(
+            (x[3 + k] - truth[3 + k]).abs() < 0.02,
+            "rotation {x:?} vs {truth:?}"
+        );
     }
 }
 
@@ -306,12 +384,23 @@ struct Joint {
 /// Poses a rigid-part character: each vertex follows one joint (weight 1,
 /// the innermost joint of its part). Returns posed vertices and per-joint
 /// world axis and world pivot, for `d v / d angle_k = axis_k x (v - pivot_k)`.
-fn pose(joints: &[Joint], angles: &[f64], rest: &[V3], part_joint: &[Option<usize>]) -> (Vec<V3>, Vec<(V3, V3)>) {
+fn pose(
+    joints: &[Joint],
+    angles: &[f64],
+    rest: &[V3],
+    part_joint: &[Option<usize>],
+) -> (Vec<V3>, Vec<(V3, V3)>) {
     // world_from_rest of each joint: rotation and translation.
     let mut xf: Vec<([[f64; 3]; 3], V3)> = Vec::new();
     let mut frames = Vec::new();
     for (j, joint) in joints.iter().enumerate() {
-        let (pr, pt) = joint.parent.map_or(([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0; 3]), |p| xf[p]);
+        let (pr, pt) = joint.parent.map_or(
+            (
+                [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+                [0.0; 3],
+            ),
+            |p| xf[p],
+        );
         let world_axis = mat_vec(&pr, joint.axis);
         let world_pivot = add(mat_vec(&pr, joint.pivot), pt);
         frames.push((world_axis, world_pivot));
@@ -336,34 +425,94 @@ fn pose(joints: &[Joint], angles: &[f64], rest: &[V3], part_joint: &[Option<usiz
 fn recovers_a_skinned_pose_from_three_silhouettes() {
     let (mut rest, mut tris) = (Vec::new(), Vec::new());
     let mut part: Vec<Option<usize>> = Vec::new();
-    let mut add_part = |lo: V3, hi: V3, joint: Option<usize>, rest: &mut Vec<V3>, tris: &mut Vec<[u32; 3]>| {
-        push_box(rest, tris, lo, hi);
-        part.extend([joint; 8]);
-    };
-    add_part([-0.2, -0.12, 0.7], [0.2, 0.12, 1.3], None, &mut rest, &mut tris); // torso
-    add_part([-0.1, -0.1, 1.32], [0.1, 0.1, 1.52], None, &mut rest, &mut tris); // head
-    add_part([0.2, -0.06, 1.18], [0.5, 0.06, 1.28], Some(1), &mut rest, &mut tris); // left upper arm
-    add_part([0.5, -0.05, 1.18], [0.8, 0.05, 1.27], Some(2), &mut rest, &mut tris); // left forearm
-    add_part([-0.5, -0.06, 1.18], [-0.2, 0.06, 1.28], Some(3), &mut rest, &mut tris); // right upper arm
+    let mut add_part =
+        |lo: V3, hi: V3, joint: Option<usize>, rest: &mut Vec<V3>, tris: &mut Vec<[u32; 3]>| {
+            push_box(rest, tris, lo, hi);
+            part.extend([joint; 8]);
+        };
+    add_part(
+        [-0.2, -0.12, 0.7],
+        [0.2, 0.12, 1.3],
+        None,
+        &mut rest,
+        &mut tris,
+    ); // torso
+    add_part(
+        [-0.1, -0.1, 1.32],
+        [0.1, 0.1, 1.52],
+        None,
+        &mut rest,
+        &mut tris,
+    ); // head
+    add_part(
+        [0.2, -0.06, 1.18],
+        [0.5, 0.06, 1.28],
+        Some(1),
+        &mut rest,
+        &mut tris,
+    ); // left upper arm
+    add_part(
+        [0.5, -0.05, 1.18],
+        [0.8, 0.05, 1.27],
+        Some(2),
+        &mut rest,
+        &mut tris,
+    ); // left forearm
+    add_part(
+        [-0.5, -0.06, 1.18],
+        [-0.2, 0.06, 1.28],
+        Some(3),
+        &mut rest,
+        &mut tris,
+    ); // right upper arm
     let joints = [
-        Joint { parent: None, pivot: [0.2, 0.0, 1.23], axis: [0.0, 1.0, 0.0] }, // left shoulder, raise
-        Joint { parent: Some(0), pivot: [0.2, 0.0, 1.23], axis: [0.0, 0.0, 1.0] }, // left shoulder, swing
-        Joint { parent: Some(1), pivot: [0.5, 0.0, 1.23], axis: [0.0, 1.0, 0.0] }, // left elbow
-        Joint { parent: None, pivot: [-0.2, 0.0, 1.23], axis: [0.0, 1.0, 0.0] }, // right shoulder
+        Joint {
+            parent: None,
+            pivot: [0.2, 0.0, 1.23],
+            axis: [0.0, 1.0, 0.0],
+        }, // left shoulder, raise
+        Joint {
+            parent: Some(0),
+            pivot: [0.2, 0.0, 1.23],
+            axis: [0.0, 0.0, 1.0],
+        }, // left shoulder, swing
+        Joint {
+            parent: Some(1),
+            pivot: [0.5, 0.0, 1.23],
+            axis: [0.0, 1.0, 0.0],
+        }, // left elbow
+        Joint {
+            parent: None,
+            pivot: [-0.2, 0.0, 1.23],
+            axis: [0.0, 1.0, 0.0],
+        }, // right shoulder
     ];
     let topo = EdgeTopology::new(&tris, rest.len()).unwrap();
-    let views: Vec<CameraView> =
-        [0.0, 90.0, 45.0].iter().map(|&yaw| Camera::model_sheet(yaw, [0.0, 0.0, 1.1], 4.0, 2.0, [48, 48]).view().unwrap()).collect();
+    let views: Vec<CameraView> = [0.0, 90.0, 45.0]
+        .iter()
+        .map(|&yaw| {
+            Camera::model_sheet(yaw, [0.0, 0.0, 1.1], 4.0, 2.0, [48, 48])
+                .view()
+                .unwrap()
+        })
+        .collect();
     let truth = [-0.45, 0.35, -0.5, 0.4];
     let target_p = pose(&joints, &truth, &rest, &part).0;
-    let targets: Vec<Vec<f64>> = views.iter().map(|v| silhouette(v, &target_p, &tris, &topo, None).0.image).collect();
+    let targets: Vec<Vec<f64>> = views
+        .iter()
+        .map(|v| silhouette(v, &target_p, &tris, &topo, None).0.image)
+        .collect();
     // The target's forearm lies beyond the rest pose's silhouette, where the
     // antialias gradient (which lives on silhouette edges) cannot see it:
     // start with soft silhouettes (wide basin), finish with the exact pass.
     let sigma = 6.0;
     let soft_targets: Vec<Vec<f64>> = views
         .iter()
-        .map(|v| soft_silhouette(&v.project(&target_p).unwrap().screen, &tris, sigma).unwrap().image)
+        .map(|v| {
+            soft_silhouette(&v.project(&target_p).unwrap().screen, &tris, sigma)
+                .unwrap()
+                .image
+        })
         .collect();
     let mut x = vec![0.0; 4];
     let mut adam = Adam::new(4, 0.02);
@@ -405,7 +554,10 @@ fn recovers_a_skinned_pose_from_three_silhouettes() {
         adam.step(&mut x, &g);
     }
     for k in 0..4 {
-        assert!((x[k] - truth[k]).abs() < 0.05, "joint {k}: {x:?} vs {truth:?}");
+        assert!(
+            (x[k] - truth[k]).abs() < 0.05,
+            "joint {k}: {x:?} vs {truth:?}"
+        );
     }
     // The recovered pose also reproduces the silhouettes.
     let posed = pose(&joints, &x, &rest, &part).0;

@@ -30,8 +30,10 @@ use pyo3::prelude::*;
 fn _panic_for_test(py: Python<'_>, message: &str) -> PyResult<()> {
     let message = message.to_string();
     errors::guard(|| -> PyResult<()> {
-        py.detach(|| errors::guard_detached(|| -> ::limber_core::Result<()> { panic!("{message}") }))
-            .map_err(|e| errors::to_py(py, e))
+        py.detach(|| {
+            errors::guard_detached(|| -> ::limber_core::Result<()> { panic!("{message}") })
+        })
+        .map_err(|e| errors::to_py(py, e))
     })
 }
 

@@ -12,12 +12,21 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::real::Real;
 
-fn check_images<T: Real>(pred: &[T], target: &[T], channels: usize, mask: Option<&[T]>) -> Result<usize> {
+fn check_images<T: Real>(
+    pred: &[T],
+    target: &[T],
+    channels: usize,
+    mask: Option<&[T]>,
+) -> Result<usize> {
     if channels == 0 {
-        return Err(Error::input("image channel count is 0; give at least one channel"));
+        return Err(Error::input(
+            "image channel count is 0; give at least one channel",
+        ));
     }
     if pred.is_empty() {
-        return Err(Error::input("predicted image is empty; render at least one pixel"));
+        return Err(Error::input(
+            "predicted image is empty; render at least one pixel",
+        ));
     }
     if pred.len() != target.len() || pred.len() % channels != 0 {
         return Err(Error::input(format!(
@@ -29,15 +38,28 @@ fn check_images<T: Real>(pred: &[T], target: &[T], channels: usize, mask: Option
     let pixels = pred.len() / channels;
     if let Some(m) = mask {
         if m.len() != pixels {
-            return Err(Error::input(format!("mask has {} values; the images have {pixels} pixels", m.len())));
+            return Err(Error::input(format!(
+                "mask has {} values; the images have {pixels} pixels",
+                m.len()
+            )));
         }
         if let Some(i) = m.iter().position(|w| !w.is_finite() || *w < T::zero()) {
-            return Err(Error::input(format!("mask value {i} is {:?}; mask weights must be finite and >= 0", m[i])));
+            return Err(Error::input(format!(
+                "mask value {i} is {:?}; mask weights must be finite and >= 0",
+                m[i]
+            )));
         }
     }
     if let Some(i) = pred.iter().chain(target).position(|v| !v.is_finite()) {
-        let which = if i < pred.len() { "predicted" } else { "target" };
-        return Err(Error::input(format!("{which} image value {} is NaN or infinite", i % pred.len())));
+        let which = if i < pred.len() {
+            "predicted"
+        } else {
+            "target"
+        };
+        return Err(Error::input(format!(
+            "{which} image value {} is NaN or infinite",
+            i % pred.len()
+        )));
     }
     Ok(pixels)
 }
@@ -55,12 +77,19 @@ fn masked_mean<T: Real>(
     let weight_sum = mask.map_or(pixels as f64, |m| m.iter().map(|w| w.to64()).sum::<f64>());
     let total = weight_sum * channels as f64;
     if total <= 0.0 {
-        return Err(Error::input("mask is all zero, so the loss has no pixels; check the mask"));
+        return Err(Error::input(
+            "mask is all zero, so the loss has no pixels; check the mask",
+        ));
     }
     let inv_total = 1.0 / total;
     let mut value = 0.0;
     let mut grad = vec![T::zero(); pred.len()];
-    for (p, ((g, x), y)) in grad.chunks_mut(channels).zip(pred.chunks(channels)).zip(target.chunks(channels)).enumerate() {
+    for (p, ((g, x), y)) in grad
+        .chunks_mut(channels)
+        .zip(pred.chunks(channels))
+        .zip(target.chunks(channels))
+        .enumerate()
+    {
         let w = mask.map_or(inv_total, |m| m[p].to64() * inv_total);
         for ((g, x), y) in g.iter_mut().zip(x).zip(y) {
             let (v, d) = f(x.to64() - y.to64());
@@ -74,12 +103,33 @@ fn masked_mean<T: Real>(
 /// Masked mean absolute error and its gradient with respect to `pred`.
 /// `mask` holds one non-negative weight per pixel (e.g. the target's alpha);
 /// the gradient of `|0|` is taken as 0.
-pub fn l1<T: Real>(pred: &[T], target: &[T], channels: usize, mask: Option<&[T]>) -> Result<(T, Vec<T>)> {
-    masked_mean(pred, target, channels, mask, |d| (d.abs(), if d > 0.0 { 1.0 } else if d < 0.0 { -1.0 } else { 0.0 }))
+pub fn l1<T: Real>(
+    pred: &[T],
+    target: &[T],
+    channels: usize,
+    mask: Option<&[T]>,
+) -> Result<(T, Vec<T>)> {
+    masked_mean(pred, target, channels, mask, |d| {
+        (
+            d.abs(),
+            if d > 0.0 {
+                1.0
+            } else if d < 0.0 {
+                -1.0
+            } else {
+                0.0
+            },
+        )
+    })
 }
 
 /// Masked mean squared error and its gradient with respect to `pred`.
-pub fn l2<T: Real>(pred: &[T], target: &[T], channels: usize, mask: Option<&[T]>) -> Result<(T, Vec<T>)> {
+pub fn l2<T: Real>(
+    pred: &[T],
+    target: &[T],
+    channels: usize,
+    mask: Option<&[T]>,
+) -> Result<(T, Vec<T>)> {
     masked_mean(pred, target, channels, mask, |d| (d * d, 2.0 * d))
 }
 
@@ -95,7 +145,9 @@ pub fn soft_iou<T: Real>(pred: &[T], target: &[T]) -> Result<(T, Vec<T>)> {
         union += p + t - p * t;
     }
     if union <= 0.0 {
-        return Err(Error::input("both silhouettes are empty, so IoU is undefined; check the masks"));
+        return Err(Error::input(
+            "both silhouettes are empty, so IoU is undefined; check the masks",
+        ));
     }
     let grad = target
         .iter()
@@ -107,6 +159,9 @@ pub fn soft_iou<T: Real>(pred: &[T], target: &[T]) -> Result<(T, Vec<T>)> {
     Ok((T::of(1.0 - inter / union), grad))
 }
 
+/// `(value, d/dA, d/dB)` of a loss between two 2D point sets.
+pub type PointSetLoss<T> = (T, Vec<[T; 2]>, Vec<[T; 2]>);
+
 /// Value and gradients of the 2D Chamfer distance under L1, MorphGS
 /// appendix Eq. 3 (`CD_l1(S, S_hat)`):
 ///
@@ -115,7 +170,7 @@ pub fn soft_iou<T: Real>(pred: &[T], target: &[T]) -> Result<(T, Vec<T>)> {
 /// Returns `(value, d/dA, d/dB)`. Nearest neighbours are found by brute
 /// force in parallel (ties go to the lower index), contributions are summed
 /// in point order, so the result is deterministic.
-pub fn chamfer_l1_2d<T: Real>(a: &[[T; 2]], b: &[[T; 2]]) -> Result<(T, Vec<[T; 2]>, Vec<[T; 2]>)> {
+pub fn chamfer_l1_2d<T: Real>(a: &[[T; 2]], b: &[[T; 2]]) -> Result<PointSetLoss<T>> {
     if a.is_empty() || b.is_empty() {
         return Err(Error::input(format!(
             "Chamfer distance needs two non-empty point sets; got {} and {} points",
@@ -123,8 +178,14 @@ pub fn chamfer_l1_2d<T: Real>(a: &[[T; 2]], b: &[[T; 2]]) -> Result<(T, Vec<[T; 
             b.len()
         )));
     }
-    if let Some(i) = a.iter().chain(b).position(|p| p.iter().any(|c| !c.is_finite())) {
-        return Err(Error::input(format!("Chamfer point {i} (first set, then second) is NaN or infinite")));
+    if let Some(i) = a
+        .iter()
+        .chain(b)
+        .position(|p| p.iter().any(|c| !c.is_finite()))
+    {
+        return Err(Error::input(format!(
+            "Chamfer point {i} (first set, then second) is NaN or infinite"
+        )));
     }
     let nearest = |from: &[[T; 2]], to: &[[T; 2]]| -> Vec<(usize, f64)> {
         from.par_iter()
@@ -141,7 +202,15 @@ pub fn chamfer_l1_2d<T: Real>(a: &[[T; 2]], b: &[[T; 2]]) -> Result<(T, Vec<[T; 
             })
             .collect()
     };
-    let sign = |x: f64| if x > 0.0 { 1.0 } else if x < 0.0 { -1.0 } else { 0.0 };
+    let sign = |x: f64| {
+        if x > 0.0 {
+            1.0
+        } else if x < 0.0 {
+            -1.0
+        } else {
+            0.0
+        }
+    };
     let mut grad_a = vec![[T::zero(); 2]; a.len()];
     let mut grad_b = vec![[T::zero(); 2]; b.len()];
     let mut value = 0.0;
@@ -218,8 +287,16 @@ mod tests {
         let xb = random(14, 7);
         let pts = |x: &[f64]| x.chunks(2).map(|c| [c[0], c[1]]).collect::<Vec<_>>();
         let (_, ga, gb) = chamfer_l1_2d(&pts(&xa), &pts(&xb)).unwrap();
-        let na = numeric_gradient(&mut |x| chamfer_l1_2d(&pts(x), &pts(&xb)).unwrap().0, &xa, 1e-7);
-        let nb = numeric_gradient(&mut |x| chamfer_l1_2d(&pts(&xa), &pts(x)).unwrap().0, &xb, 1e-7);
+        let na = numeric_gradient(
+            &mut |x| chamfer_l1_2d(&pts(x), &pts(&xb)).unwrap().0,
+            &xa,
+            1e-7,
+        );
+        let nb = numeric_gradient(
+            &mut |x| chamfer_l1_2d(&pts(&xa), &pts(x)).unwrap().0,
+            &xb,
+            1e-7,
+        );
         let flat = |g: Vec<[f64; 2]>| g.into_iter().flatten().collect::<Vec<_>>();
         assert!(max_relative_error(&flat(ga), &na) < 1e-6);
         assert!(max_relative_error(&flat(gb), &nb) < 1e-6);

@@ -130,7 +130,9 @@ const STILL_TOLERANCE: f32 = 1e-5;
 
 fn validate(input: &Input, config: &Config) -> Result<()> {
     if input.motions.is_empty() {
-        return Err(Error::input("rig from motion needs at least one motion; the mesh has no animation to learn from"));
+        return Err(Error::input(
+            "rig from motion needs at least one motion; the mesh has no animation to learn from",
+        ));
     }
     let nv = input.mesh.vertex_count();
     for m in &input.motions {
@@ -142,7 +144,10 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
             )));
         }
         if !(m.fps.is_finite() && m.fps > 0.0) {
-            return Err(Error::input(format!("motion {:?} has frame rate {}; give a positive fps", m.name, m.fps)));
+            return Err(Error::input(format!(
+                "motion {:?} has frame rate {}; give a positive fps",
+                m.name, m.fps
+            )));
         }
         for (f, frame) in m.frames.iter().enumerate() {
             if frame.len() != nv {
@@ -161,13 +166,20 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
         }
     }
     if config.voxel_resolution < 16 || config.voxel_resolution > 1024 {
-        return Err(Error::input(format!("voxel_resolution {} must lie in 16..=1024", config.voxel_resolution)));
+        return Err(Error::input(format!(
+            "voxel_resolution {} must lie in 16..=1024",
+            config.voxel_resolution
+        )));
     }
     if config.rbf_neighbours == 0 || config.max_influences == 0 {
-        return Err(Error::input("rbf_neighbours and max_influences must be at least 1"));
+        return Err(Error::input(
+            "rbf_neighbours and max_influences must be at least 1",
+        ));
     }
     if !(config.d_min > 0.0 && config.smoothing_sigma > 0.0 && config.initial_radius_factor > 0.0) {
-        return Err(Error::input("d_min, smoothing_sigma and initial_radius_factor must be positive"));
+        return Err(Error::input(
+            "d_min, smoothing_sigma and initial_radius_factor must be positive",
+        ));
     }
     Ok(())
 }
@@ -175,24 +187,43 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
 /// Runs the whole pipeline. Inputs are checked before any work.
 pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)> {
     validate(input, config)?;
-    let mut report = Report { vertices: input.mesh.vertex_count(), motions: input.motions.len(), ..Report::default() };
+    let mut report = Report {
+        vertices: input.mesh.vertex_count(),
+        motions: input.motions.len(),
+        ..Report::default()
+    };
     let mut clock = Instant::now();
     let mut lap = |name: &str, report: &mut Report| {
-        report.timings.push((name.to_string(), clock.elapsed().as_secs_f64()));
+        report
+            .timings
+            .push((name.to_string(), clock.elapsed().as_secs_f64()));
         clock = Instant::now();
     };
 
     // Normalised units (Config::d_min).
     let frame = NormalisedFrame::of_mesh(&input.mesh)?;
-    let rest: Vec<Vec3> = input.mesh.positions.iter().map(|&p| frame.to_norm(p)).collect();
+    let rest: Vec<Vec3> = input
+        .mesh
+        .positions
+        .iter()
+        .map(|&p| frame.to_norm(p))
+        .collect();
     let mesh_norm = TriMesh::new(rest.clone(), input.mesh.triangles.clone())?;
     let targets: Vec<Vec<Vec3>> = input
         .motions
         .iter()
-        .flat_map(|m| m.frames.iter().map(|f| f.iter().map(|&p| frame.to_norm(p)).collect::<Vec<_>>()))
+        .flat_map(|m| {
+            m.frames
+                .iter()
+                .map(|f| f.iter().map(|&p| frame.to_norm(p)).collect::<Vec<_>>())
+        })
         .collect();
     let still = input.motions.iter().all(|m| {
-        m.frames.iter().all(|f| f.iter().zip(&input.mesh.positions).all(|(a, b)| ((*a - *b) * frame.scale).length() < STILL_TOLERANCE))
+        m.frames.iter().all(|f| {
+            f.iter()
+                .zip(&input.mesh.positions)
+                .all(|(a, b)| ((*a - *b) * frame.scale).length() < STILL_TOLERANCE)
+        })
     });
     if still {
         return Err(Error::input(
@@ -220,7 +251,12 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     };
     hc.validate()?;
     let motions = motion_slots(input, config);
-    let nodes: Vec<V3<f32>> = dense.tree.positions.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let nodes: Vec<V3<f32>> = dense
+        .tree
+        .positions
+        .iter()
+        .map(|p| [p.x, p.y, p.z])
+        .collect();
     let node_count = nodes.len();
     let heads: Vec<Vec3> = (0..node_count)
         .map(|i| dense.tree.parents[i].map_or(dense.tree.positions[i], |p| dense.tree.positions[p]))
@@ -229,14 +265,23 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let rig = FkRig::<f32>::new(&skeleton)?;
     let samples = targets.len();
     let rbf_k = config.rbf_neighbours.min(node_count);
-    let crossing = CrossingBarrier::new(&dense.tree.parents, &nodes, &rest.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(), config.crossing_min_tree_distance)?;
+    let crossing = CrossingBarrier::new(
+        &dense.tree.parents,
+        &nodes,
+        &rest.iter().map(|p| [p.x, p.y, p.z]).collect::<Vec<_>>(),
+        config.crossing_min_tree_distance,
+    )?;
     let ground_z = rest.iter().map(|p| p.z).fold(f32::INFINITY, f32::min);
     let mut warm = Model {
         rig,
         bone_count: node_count,
         nodes: nodes.clone(),
         node_bone: (0..node_count as u32).collect(),
-        gate_of: Some((0..node_count).map(|i| dense.tree.parents[i].unwrap_or(i)).collect()),
+        gate_of: Some(
+            (0..node_count)
+                .map(|i| dense.tree.parents[i].unwrap_or(i))
+                .collect(),
+        ),
         hard_concrete: hc,
         motions: motions.clone(),
         rbf_k,
@@ -251,7 +296,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     };
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
-    fit::init_from_example(&mut warm, &rest, &targets, &dense.tree.parents)?;
+    fit::init_from_example(&mut warm, &rest, &targets)?;
     let warm_weights = Weights {
         data: config.w_data,
         smooth: config.w_smooth,
@@ -266,7 +311,10 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         name: "warm-up",
         steps: warm_steps,
         lr_kinematics: config.lr_kinematics_start as f64,
-        lr_kinematics_schedule: Schedule::Linear { final_lr: config.lr_kinematics_end as f64, steps: warm_steps as u64 },
+        lr_kinematics_schedule: Schedule::Linear {
+            final_lr: config.lr_kinematics_end as f64,
+            steps: warm_steps as u64,
+        },
         lr_logits: config.lr_logits as f64,
         weights: warm_weights,
         batch_size: config.batch_vertices,
@@ -282,7 +330,6 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let fin = postprocess::finalise(&dense.tree, &warm.logits, config)?;
     report.active_joints_after_pruning = fin.active_after_pruning;
     report.bones = fin.heads.len();
-    let dense_world = warm.world_skinning(GateMode::Deterministic)?;
 
     // --- Refinement on the pruned rig (no gates).
     let bone_count = fin.heads.len();
@@ -305,18 +352,22 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         ground_z,
         sparsity_radius: config.sparsity_radius as f64,
     };
-    let seed_world: Vec<_> = (0..samples)
-        .flat_map(|s| fin.representative.iter().map(move |&n| (s, n)))
-        .map(|(s, n)| dense_world[s * node_count + n])
-        .collect();
-    fit::set_from_world(&mut refined, &seed_world)?;
+    // The pruned rig starts from rigid fits of its own bones (summed dense
+    // weights), which is where the dense model's motion would put it if the
+    // pruned joints had been rigid all along.
+    fit::init_from_example(&mut refined, &rest, &targets)?;
     let refine_stage = fit::Stage {
         name: "refinement",
         steps: config.refine_steps,
         lr_kinematics: config.lr_refine as f64,
         lr_kinematics_schedule: Schedule::Constant,
         lr_logits: 0.0,
-        weights: Weights { sparse: 0.0, sym: 0.0, crossing: 0.0, ..warm_weights },
+        weights: Weights {
+            sparse: 0.0,
+            sym: 0.0,
+            crossing: 0.0,
+            ..warm_weights
+        },
         batch_size: config.batch_vertices,
         crossing_samples_per_step: 0,
         seed: config.seed ^ 0x5EED,
@@ -368,15 +419,31 @@ fn build_output(
     let nb = model.bone_count;
     let heads: Vec<Vec3> = fin.heads.iter().map(|&p| frame.from_norm(p)).collect();
     let tails: Vec<Vec3> = fin.tails.iter().map(|&p| frame.from_norm(p)).collect();
-    let rolls: Vec<f32> = heads.iter().zip(&tails).map(|(h, t)| output::sensible_roll(*t - *h)).collect();
-    let armature_from_bone_rest: Vec<Mat4> = (0..nb)
-        .map(|b| Mat4::from_rotation_translation(Quat::from_mat3(&output::bone_rotation(tails[b] - heads[b], rolls[b])), heads[b]))
+    let rolls: Vec<f32> = heads
+        .iter()
+        .zip(&tails)
+        .map(|(h, t)| output::sensible_roll(*t - *h))
         .collect();
-    let names = bones::name_bones(&heads, &tails, &fin.parents, frame.centre.x, 0.05 / frame.scale * 2.0);
+    let armature_from_bone_rest: Vec<Mat4> = (0..nb)
+        .map(|b| {
+            Mat4::from_rotation_translation(
+                Quat::from_mat3(&output::bone_rotation(tails[b] - heads[b], rolls[b])),
+                heads[b],
+            )
+        })
+        .collect();
+    let names = bones::name_bones(
+        &heads,
+        &tails,
+        &fin.parents,
+        frame.centre.x,
+        0.05 / frame.scale * 2.0,
+    );
 
     // Skin: dense RBF weights summed per bone (Sec. 4.3), top influences.
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let rbf = crate::skel::rbf::rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
+    let rbf =
+        crate::skel::rbf::rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
     let k = model.rbf_k;
     let influences = config.max_influences;
     let mut weight_indices = Vec::with_capacity(rest.len() * influences);
@@ -397,7 +464,13 @@ fn build_output(
         for i in 0..influences {
             let (b, w) = per_bone.get(i).copied().unwrap_or((0, 0.0));
             weight_indices.push(b);
-            weight_values.push(if sum > 0.0 { w / sum } else if i == 0 { 1.0 } else { 0.0 });
+            weight_values.push(if sum > 0.0 {
+                w / sum
+            } else if i == 0 {
+                1.0
+            } else {
+                0.0
+            });
         }
     }
 
@@ -416,7 +489,9 @@ fn build_output(
         let mut fitted = Vec::with_capacity(m.frames.len());
         for f in 0..m.frames.len() {
             let s = first + f;
-            let skin_obj: Vec<Mat4> = (0..nb).map(|b| to_object_space(frame, &world[s * nb + b])).collect();
+            let skin_obj: Vec<Mat4> = (0..nb)
+                .map(|b| to_object_space(frame, &world[s * nb + b]))
+                .collect();
             for (q, t) in output::pose_basis(&armature_from_bone_rest, &fin.parents, &skin_obj) {
                 rotations_wxyz.push([q.w, q.x, q.y, q.z]);
                 locations.push([t.x, t.y, t.z]);
@@ -434,9 +509,19 @@ fn build_output(
         }
         let scores = metrics::reconstruction_scores(&fitted, &m.frames, diagonal)
             .ok_or_else(|| Error::numerical("could not score the fit"))?;
-        report.fit_rmse_percent_diagonal.push(scores.rmse_percent_diagonal);
-        report.fit_mae_percent_diagonal.push(scores.mae_percent_diagonal);
-        clips.push(ClipOut { name: m.name.clone(), fps: m.fps, frames: m.frames.len(), rotations_wxyz, locations });
+        report
+            .fit_rmse_percent_diagonal
+            .push(scores.rmse_percent_diagonal);
+        report
+            .fit_mae_percent_diagonal
+            .push(scores.mae_percent_diagonal);
+        clips.push(ClipOut {
+            name: m.name.clone(),
+            fps: m.fps,
+            frames: m.frames.len(),
+            rotations_wxyz,
+            locations,
+        });
         fitted_frames.push(fitted);
         first += m.frames.len();
     }
@@ -453,4 +538,136 @@ fn build_output(
         clips,
         fitted_frames,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth;
+
+    fn example_input(ch: &synth::Character) -> Input {
+        Input {
+            mesh: ch.mesh.clone(),
+            motions: vec![Motion {
+                name: "clip".into(),
+                fps: ch.clip.fps,
+                ground: Ground::Grounded,
+                frames: ch.frames.clone(),
+            }],
+        }
+    }
+
+    /// A quick configuration for tests: coarser voxels, fewer steps.
+    fn quick() -> Config {
+        Config {
+            voxel_resolution: 96,
+            smoothing_sigma: 1.5,
+            warmup_steps_per_motion: 300,
+            refine_steps: 1000,
+            batch_vertices: 512,
+            ..Config::default()
+        }
+    }
+
+    #[test]
+    fn snake_is_rigged_from_its_wave_with_joints_on_the_true_chain() {
+        let ch = synth::snake(0).unwrap();
+        let (out, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        // A smoke test at a tenth of the default steps; the quality table in
+        // bench/RESULTS.md measures the default schedule.
+        assert!(report.fit_rmse_percent_diagonal[0] < 2.0, "{report:?}");
+        assert!(
+            report.bones < report.dense_joints,
+            "pruning removed nothing: {report:?}"
+        );
+        // Every discovered joint lies near the true bone chain.
+        let (lo, hi) = ch.mesh.bounds();
+        let frame = metrics::MetricFrame::from_bounds(lo, hi);
+        let truth =
+            metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
+        let pred = metrics::SkeletonGeometry::from_parents(out.heads.clone(), &out.parents);
+        let s = metrics::skeleton_scores(&frame.apply(&pred), &frame.apply(&truth));
+        assert!(s.j2b < 5.0, "{s:?}");
+        // Output is well formed: weights sum to one, one clip, rest matrices rigid.
+        assert_eq!(out.clips.len(), 1);
+        assert_eq!(
+            out.clips[0].rotations_wxyz.len(),
+            ch.frames.len() * out.bone_names.len()
+        );
+        for row in out.weight_values.chunks(out.influences) {
+            assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-4);
+        }
+        let names: std::collections::HashSet<_> = out.bone_names.iter().collect();
+        assert_eq!(
+            names.len(),
+            out.bone_names.len(),
+            "bone names must be unique"
+        );
+    }
+
+    #[test]
+    fn same_seed_same_rig_on_any_thread_count() {
+        let ch = synth::snake(1).unwrap();
+        let cfg = Config {
+            warmup_steps_per_motion: 40,
+            refine_steps: 40,
+            ..quick()
+        };
+        let run_in = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| run(&example_input(&ch), &cfg, &Job::new()).unwrap().0)
+        };
+        let (a, b) = (run_in(1), run_in(2));
+        assert_eq!(a.heads, b.heads);
+        assert_eq!(a.weight_values, b.weight_values);
+        assert_eq!(a.clips[0].rotations_wxyz, b.clips[0].rotations_wxyz);
+    }
+
+    #[test]
+    fn bad_motion_is_rejected_before_work() {
+        let ch = synth::snake(0).unwrap();
+        let job = Job::new();
+        let mut input = example_input(&ch);
+        input.motions.clear();
+        assert!(
+            matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("no animation"))
+        );
+        let mut input = example_input(&ch);
+        input.motions[0].frames.truncate(1);
+        assert!(
+            matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("1 frame"))
+        );
+        let mut input = example_input(&ch);
+        input.motions[0].frames[3][7].x = f32::NAN;
+        assert!(
+            matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("frame 3 vertex 7"))
+        );
+        let mut input = example_input(&ch);
+        input.motions[0].frames[2].pop();
+        assert!(
+            matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("vertex count"))
+        );
+        let mut input = example_input(&ch);
+        let rest = input.mesh.positions.clone();
+        input.motions[0].frames = vec![rest.clone(), rest];
+        assert!(
+            matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("never moves"))
+        );
+        // Nothing ran: the job never entered a stage.
+        assert_eq!(job.progress().0, "");
+    }
+
+    #[test]
+    fn cancellation_stops_the_run() {
+        let ch = synth::snake(0).unwrap();
+        let job = Job::new();
+        job.cancel();
+        assert_eq!(
+            run(&example_input(&ch), &quick(), &job).unwrap_err(),
+            Error::Cancelled
+        );
+    }
 }

@@ -53,18 +53,25 @@ pub struct EdgeTopology {
 impl EdgeTopology {
     /// Builds the edge adjacency of `triangles` over `vertex_count` vertices.
     pub fn new(triangles: &[[u32; 3]], vertex_count: usize) -> Result<Self> {
-        if let Some(t) = triangles.iter().position(|tri| tri.iter().any(|&v| v as usize >= vertex_count)) {
+        if let Some(t) = triangles
+            .iter()
+            .position(|tri| tri.iter().any(|&v| v as usize >= vertex_count))
+        {
             return Err(Error::input(format!(
                 "triangle {t} refers to vertex {:?}, but the mesh has only {vertex_count} vertices",
                 triangles[t]
             )));
         }
-        let mut first: HashMap<(u32, u32), (u32, u8, u32)> = HashMap::with_capacity(triangles.len() * 2);
+        let mut first: HashMap<(u32, u32), (u32, u8, u32)> =
+            HashMap::with_capacity(triangles.len() * 2);
         for (t, tri) in triangles.iter().enumerate() {
             for k in 0..3 {
                 let (a, b) = (tri[k], tri[(k + 1) % 3]);
                 let key = (a.min(b), a.max(b));
-                first.entry(key).and_modify(|e| e.2 += 1).or_insert((t as u32, k as u8, 1));
+                first
+                    .entry(key)
+                    .and_modify(|e| e.2 += 1)
+                    .or_insert((t as u32, k as u8, 1));
             }
         }
         let mut opposite = vec![[BOUNDARY; 3]; triangles.len()];
@@ -127,7 +134,13 @@ fn signed_area<T: Real>(v: &[[T; 3]; 3]) -> T {
     (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0])
 }
 
-fn is_silhouette<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]], topo: &EdgeTopology, t: usize, k: usize) -> bool {
+fn is_silhouette<T: Real>(
+    screen: &ScreenVertices<T>,
+    triangles: &[[u32; 3]],
+    topo: &EdgeTopology,
+    t: usize,
+    k: usize,
+) -> bool {
     match topo.opposite[t][k] {
         BOUNDARY | NON_MANIFOLD => true,
         n => {
@@ -171,11 +184,18 @@ fn pair_event<T: Real>(
         return None;
     }
     let p0_front = t1 == NO_TRIANGLE || (t0 != NO_TRIANGLE && raster.depth[p0] <= raster.depth[p1]);
-    let (front, other, direction) = if p0_front { (p0, p1, 1i8) } else { (p1, p0, -1i8) };
+    let (front, other, direction) = if p0_front {
+        (p0, p1, 1i8)
+    } else {
+        (p1, p0, -1i8)
+    };
     let tri = raster.triangle[front] as usize;
     let w = raster.width;
     let half = T::of(0.5);
-    let (fx, fy) = (T::of((front % w) as f64) + half, T::of((front / w) as f64) + half);
+    let (fx, fy) = (
+        T::of((front % w) as f64) + half,
+        T::of((front / w) as f64) + half,
+    );
     let (front_centre, cross_line) = if axis == 0 { (fx, fy) } else { (fy, fx) };
     // Walk from F's triangle along the segment towards O: a crossed
     // interior edge leads into its neighbour (thin rim triangles often cover
@@ -192,7 +212,9 @@ fn pair_event<T: Real>(
             }
             let a = screen.xyz[corners[k] as usize];
             let b = screen.xyz[corners[(k + 1) % 3] as usize];
-            let Some(c) = crossing(a, b, axis, cross_line) else { continue };
+            let Some(c) = crossing(a, b, axis, cross_line) else {
+                continue;
+            };
             let d = (c - front_centre) * T::of(direction as f64);
             if d < T::zero() || d > T::one() || d < d_prev {
                 continue;
@@ -206,8 +228,11 @@ fn pair_event<T: Real>(
                 // The other pair direction resolves this edge.
                 return None;
             }
-            let (target, source, alpha, alpha_slope) =
-                if d >= half { (other, front, d - half, 1i8) } else { (front, other, half - d, -1i8) };
+            let (target, source, alpha, alpha_slope) = if d >= half {
+                (other, front, d - half, 1i8)
+            } else {
+                (front, other, half - d, -1i8)
+            };
             return Some(AntialiasEvent {
                 target: target as u32,
                 source: source as u32,
@@ -251,10 +276,18 @@ pub fn antialias_events<T: Real>(
         )));
     }
     if raster.width != screen.width || raster.height != screen.height {
-        return Err(Error::input("raster and screen vertices have different image sizes; rasterise these vertices"));
+        return Err(Error::input(
+            "raster and screen vertices have different image sizes; rasterise these vertices",
+        ));
     }
-    if let Some(p) = raster.triangle.iter().position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len()) {
-        return Err(Error::input(format!("raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again")));
+    if let Some(p) = raster
+        .triangle
+        .iter()
+        .position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len())
+    {
+        return Err(Error::input(format!(
+            "raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again"
+        )));
     }
     let (w, h) = (raster.width, raster.height);
     let rows: Vec<Vec<AntialiasEvent<T>>> = (0..h)
@@ -274,10 +307,19 @@ pub fn antialias_events<T: Real>(
             out
         })
         .collect();
-    Ok(AntialiasEvents { width: w, height: h, events: rows.into_iter().flatten().collect() })
+    Ok(AntialiasEvents {
+        width: w,
+        height: h,
+        events: rows.into_iter().flatten().collect(),
+    })
 }
 
-fn check_image<T: Real>(events: &AntialiasEvents<T>, image: &[T], channels: usize, what: &str) -> Result<()> {
+fn check_image<T: Real>(
+    events: &AntialiasEvents<T>,
+    image: &[T],
+    channels: usize,
+    what: &str,
+) -> Result<()> {
     if channels == 0 || image.len() != events.width * events.height * channels {
         return Err(Error::input(format!(
             "{what} has {} values; expected {}x{} pixels x {channels} channels (channels >= 1)",
@@ -290,7 +332,11 @@ fn check_image<T: Real>(events: &AntialiasEvents<T>, image: &[T], channels: usiz
 }
 
 /// Applies the antialias blends to an image (`channels` values per pixel).
-pub fn antialias<T: Real>(colour: &[T], channels: usize, events: &AntialiasEvents<T>) -> Result<Vec<T>> {
+pub fn antialias<T: Real>(
+    colour: &[T],
+    channels: usize,
+    events: &AntialiasEvents<T>,
+) -> Result<Vec<T>> {
     check_image(events, colour, channels, "colour image")?;
     let mut out = colour.to_vec();
     for e in &events.events {
@@ -316,8 +362,15 @@ pub fn antialias_backward<T: Real>(
     check_image(events, colour, channels, "colour image")?;
     check_image(events, d_out, channels, "output gradient")?;
     check_mesh(screen, triangles)?;
-    if let Some(e) = events.events.iter().find(|e| e.tri as usize >= triangles.len()) {
-        return Err(Error::input(format!("antialias event names triangle {}, which the mesh does not have", e.tri)));
+    if let Some(e) = events
+        .events
+        .iter()
+        .find(|e| e.tri as usize >= triangles.len())
+    {
+        return Err(Error::input(format!(
+            "antialias event names triangle {}, which the mesh does not have",
+            e.tri
+        )));
     }
     let mut d_colour = d_out.to_vec();
     let mut d_screen = vec![[T::zero(); 3]; screen.xyz.len()];
@@ -360,8 +413,22 @@ mod tests {
     use rand_chacha::ChaCha8Rng;
 
     fn square(x0: f64, y0: f64, side: f64) -> (ScreenVertices<f64>, Vec<[u32; 3]>) {
-        let xyz = vec![[x0, y0, 2.0], [x0 + side, y0, 2.0], [x0 + side, y0 + side, 2.0], [x0, y0 + side, 2.0]];
-        (ScreenVertices { width: 24, height: 24, perspective: false, near: 0.0, xyz }, vec![[0, 1, 2], [0, 2, 3]])
+        let xyz = vec![
+            [x0, y0, 2.0],
+            [x0 + side, y0, 2.0],
+            [x0 + side, y0 + side, 2.0],
+            [x0, y0 + side, 2.0],
+        ];
+        (
+            ScreenVertices {
+                width: 24,
+                height: 24,
+                perspective: false,
+                near: 0.0,
+                xyz,
+            },
+            vec![[0, 1, 2], [0, 2, 3]],
+        )
     }
 
     fn coverage_sum(s: &ScreenVertices<f64>, tris: &[[u32; 3]]) -> f64 {
@@ -381,17 +448,31 @@ mod tests {
         for (x0, y0, side) in [(3.3, 4.7, 10.2), (5.8, 2.1, 7.45)] {
             let (s, tris) = square(x0, y0, side);
             let total = coverage_sum(&s, &tris);
-            assert!((total - side * side).abs() < 0.25, "{total} vs {}", side * side);
+            assert!(
+                (total - side * side).abs() < 0.25,
+                "{total} vs {}",
+                side * side
+            );
             // d area / d (right edge x) = side: known-answer gradient.
             let r = rasterize(&s, &tris).unwrap();
             let topo = EdgeTopology::new(&tris, 4).unwrap();
             let ev = antialias_events(&r, &s, &tris, &topo).unwrap();
             let cov = r.coverage();
-            let (_, d_screen) = antialias_backward(&cov, 1, &ev, &s, &tris, &vec![1.0; 24 * 24]).unwrap();
+            let (_, d_screen) =
+                antialias_backward(&cov, 1, &ev, &s, &tris, &vec![1.0; 24 * 24]).unwrap();
             // Corners again cost at most one pixel of edge length.
-            assert!((d_screen[1][0] + d_screen[2][0] - side).abs() < 1.0, "{d_screen:?}");
-            assert!((d_screen[0][0] + d_screen[3][0] + side).abs() < 1.0, "{d_screen:?}");
-            assert!((d_screen[2][1] + d_screen[3][1] - side).abs() < 1.0, "{d_screen:?}");
+            assert!(
+                (d_screen[1][0] + d_screen[2][0] - side).abs() < 1.0,
+                "{d_screen:?}"
+            );
+            assert!(
+                (d_screen[0][0] + d_screen[3][0] + side).abs() < 1.0,
+                "{d_screen:?}"
+            );
+            assert!(
+                (d_screen[2][1] + d_screen[3][1] - side).abs() < 1.0,
+                "{d_screen:?}"
+            );
             // Translation moves coverage without changing it.
             let tx: f64 = d_screen.iter().map(|g| g[0]).sum();
             assert!(tx.abs() < 1e-9, "{tx}");
@@ -418,7 +499,12 @@ mod tests {
         }
         for i in 1..lat - 1 {
             for j in 0..lon {
-                let (a, b, cc, d) = (ring(i, j), ring(i, j + 1), ring(i + 1, j + 1), ring(i + 1, j));
+                let (a, b, cc, d) = (
+                    ring(i, j),
+                    ring(i, j + 1),
+                    ring(i + 1, j + 1),
+                    ring(i + 1, j),
+                );
                 tris.push([a, d, cc]);
                 tris.push([a, cc, b]);
             }
@@ -435,16 +521,32 @@ mod tests {
         // walk across interior edges (without it, most events are lost).
         let (lat, lon, radius, c) = (48usize, 96usize, 40.0, 50.0);
         let (sphere_xyz, tris) = uv_sphere(lat, lon);
-        let xyz: Vec<[f64; 3]> = sphere_xyz.iter().map(|&[x, y, z]| [c + radius * x, c - radius * z, 5.0 + radius * y]).collect();
-        let s = ScreenVertices { width: 100, height: 100, perspective: false, near: 0.0, xyz };
+        let xyz: Vec<[f64; 3]> = sphere_xyz
+            .iter()
+            .map(|&[x, y, z]| [c + radius * x, c - radius * z, 5.0 + radius * y])
+            .collect();
+        let s = ScreenVertices {
+            width: 100,
+            height: 100,
+            perspective: false,
+            near: 0.0,
+            xyz,
+        };
         let r = rasterize(&s, &tris).unwrap();
         let topo = EdgeTopology::new(&tris, s.xyz.len()).unwrap();
         let ev = antialias_events(&r, &s, &tris, &topo).unwrap();
         let cov = r.coverage();
         let (_, g) = antialias_backward(&cov, 1, &ev, &s, &tris, &vec![1.0; 100 * 100]).unwrap();
-        let radial: f64 = g.iter().zip(&s.xyz).map(|(g, v)| (g[0] * (v[0] - c) + g[1] * (v[1] - c)) / radius).sum();
+        let radial: f64 = g
+            .iter()
+            .zip(&s.xyz)
+            .map(|(g, v)| (g[0] * (v[0] - c) + g[1] * (v[1] - c)) / radius)
+            .sum();
         let perimeter = 2.0 * std::f64::consts::PI * radius;
-        assert!((radial - perimeter).abs() < 0.05 * perimeter, "{radial} vs {perimeter}");
+        assert!(
+            (radial - perimeter).abs() < 0.05 * perimeter,
+            "{radial} vs {perimeter}"
+        );
         let total: f64 = antialias(&cov, 1, &ev).unwrap().iter().sum();
         let area = std::f64::consts::PI * radius * radius;
         assert!((total - area).abs() < 0.01 * area, "{total} vs {area}");
@@ -469,18 +571,28 @@ mod tests {
         let (screen, tris) = random_soup(7, w, h, 31, true);
         let topo = EdgeTopology::new(&tris, screen.xyz.len()).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(8);
-        let colour: Vec<f64> = (0..w * h * ch).map(|_| rng.random_range(0.0..1.0)).collect();
-        let weights: Vec<f64> = (0..w * h * ch).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let colour: Vec<f64> = (0..w * h * ch)
+            .map(|_| rng.random_range(0.0..1.0))
+            .collect();
+        let weights: Vec<f64> = (0..w * h * ch)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let r = rasterize(&screen, &tris).unwrap();
         let ev = antialias_events(&r, &screen, &tris, &topo).unwrap();
         assert!(ev.events.len() > 20);
-        let (d_col, d_screen) = antialias_backward(&colour, ch, &ev, &screen, &tris, &weights).unwrap();
+        let (d_col, d_screen) =
+            antialias_backward(&colour, ch, &ev, &screen, &tris, &weights).unwrap();
         let loss = |s: &ScreenVertices<f64>, c: &[f64]| {
             let r2 = rasterize(s, &tris).unwrap();
             assert_eq!(r2.triangle, r.triangle);
             let ev2 = antialias_events(&r2, s, &tris, &topo).unwrap();
             assert_eq!(ev2.events.len(), ev.events.len());
-            antialias(c, ch, &ev2).unwrap().iter().zip(&weights).map(|(x, y)| x * y).sum::<f64>()
+            antialias(c, ch, &ev2)
+                .unwrap()
+                .iter()
+                .zip(&weights)
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
         };
         let num_c = numeric_gradient(&mut |c| loss(&screen, c), &colour, 1e-6);
         assert!(max_relative_error(&d_col, &num_c) < 1e-8);
@@ -507,14 +619,19 @@ mod tests {
         let (screen, tris) = random_soup(150, 64, 40, 9, true);
         let topo = EdgeTopology::new(&tris, screen.xyz.len()).unwrap();
         let run = |n| {
-            rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
-                let r = rasterize(&screen, &tris).unwrap();
-                let ev = antialias_events(&r, &screen, &tris, &topo).unwrap();
-                let cov = r.coverage();
-                let img = antialias(&cov, 1, &ev).unwrap();
-                let g = antialias_backward(&cov, 1, &ev, &screen, &tris, &vec![1.0; 64 * 40]).unwrap();
-                (img, g)
-            })
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let r = rasterize(&screen, &tris).unwrap();
+                    let ev = antialias_events(&r, &screen, &tris, &topo).unwrap();
+                    let cov = r.coverage();
+                    let img = antialias(&cov, 1, &ev).unwrap();
+                    let g = antialias_backward(&cov, 1, &ev, &screen, &tris, &vec![1.0; 64 * 40])
+                        .unwrap();
+                    (img, g)
+                })
         };
         assert_eq!(run(1), run(2));
     }

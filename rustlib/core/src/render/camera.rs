@@ -119,7 +119,11 @@ impl Camera {
         let x_axis = [c, s, 0.0];
         let y_axis = [0.0, 0.0, 1.0];
         let z_axis = [s, -c, 0.0];
-        let eye = [target[0] + distance * s, target[1] - distance * c, target[2]];
+        let eye = [
+            target[0] + distance * s,
+            target[1] - distance * c,
+            target[2],
+        ];
         let mut m = [[0.0; 4]; 4];
         for r in 0..3 {
             m[r] = [x_axis[r], y_axis[r], z_axis[r], eye[r]];
@@ -152,12 +156,16 @@ impl Camera {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::input(format!("camera {name} is {v}; it must be a positive number")))
+                Err(Error::input(format!(
+                    "camera {name} is {v}; it must be a positive number"
+                )))
             }
         };
         let m = &self.world_from_camera;
         if m.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::input("camera world_from_camera has a NaN or infinite entry"));
+            return Err(Error::input(
+                "camera world_from_camera has a NaN or infinite entry",
+            ));
         }
         if m[3] != [0.0, 0.0, 0.0, 1.0] {
             return Err(Error::input(format!(
@@ -228,7 +236,11 @@ fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 /// A validated camera ready to project: rotation rows are the camera's axes
@@ -269,7 +281,11 @@ impl CameraView {
 
     fn project_one<T: Real>(&self, p: [T; 3]) -> ([T; 3], [[T; 3]; 3]) {
         let r = self.camera_from_world_rot.map(|row| row.map(T::of));
-        let d = [p[0] - T::of(self.eye[0]), p[1] - T::of(self.eye[1]), p[2] - T::of(self.eye[2])];
+        let d = [
+            p[0] - T::of(self.eye[0]),
+            p[1] - T::of(self.eye[1]),
+            p[2] - T::of(self.eye[2]),
+        ];
         let pc = [
             r[0][0] * d[0] + r[0][1] * d[1] + r[0][2] * d[2],
             r[1][0] * d[0] + r[1][1] * d[1] + r[1][2] * d[2],
@@ -292,7 +308,11 @@ impl CameraView {
             let y = half_h - k * pc[1];
             (
                 [x, y, depth],
-                [[k, T::zero(), T::zero()], [T::zero(), -k, T::zero()], [T::zero(), T::zero(), -T::one()]],
+                [
+                    [k, T::zero(), T::zero()],
+                    [T::zero(), -k, T::zero()],
+                    [T::zero(), T::zero(), -T::one()],
+                ],
             )
         };
         let mut j = [[T::zero(); 3]; 3];
@@ -307,10 +327,16 @@ impl CameraView {
     /// Projects world points to screen vertices with their Jacobians.
     /// Errors on a non-finite point (naming it).
     pub fn project<T: Real>(&self, p_world: &[[T; 3]]) -> Result<Projection<T>> {
-        if let Some(i) = p_world.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-            return Err(Error::input(format!("point {i} to project has a NaN or infinite coordinate")));
+        if let Some(i) = p_world
+            .iter()
+            .position(|p| p.iter().any(|v| !v.is_finite()))
+        {
+            return Err(Error::input(format!(
+                "point {i} to project has a NaN or infinite coordinate"
+            )));
         }
-        let (xyz, jacobian): (Vec<_>, Vec<_>) = p_world.iter().map(|&p| self.project_one(p)).unzip();
+        let (xyz, jacobian): (Vec<_>, Vec<_>) =
+            p_world.iter().map(|&p| self.project_one(p)).unzip();
         Ok(Projection {
             screen: super::raster::ScreenVertices {
                 width: self.width,
@@ -326,7 +352,11 @@ impl CameraView {
     /// Backward of [`CameraView::project`]: maps the gradient with respect
     /// to screen vertices to the gradient with respect to world points,
     /// `d p_world[i] = J[i]^T d screen[i]`.
-    pub fn project_backward<T: Real>(&self, proj: &Projection<T>, d_screen: &[[T; 3]]) -> Result<Vec<[T; 3]>> {
+    pub fn project_backward<T: Real>(
+        &self,
+        proj: &Projection<T>,
+        d_screen: &[[T; 3]],
+    ) -> Result<Vec<[T; 3]>> {
         if d_screen.len() != proj.jacobian.len() {
             return Err(Error::input(format!(
                 "screen gradient has {} vertices but the projection has {}",
@@ -350,6 +380,7 @@ impl CameraView {
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop, clippy::type_complexity)]
 mod tests {
     use super::*;
     use crate::real::{max_relative_error, numeric_gradient};
@@ -363,7 +394,12 @@ mod tests {
             sensor_fit: fit,
             ortho_scale: Some(4.0),
             resolution: res,
-            world_from_camera: [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]],
+            world_from_camera: [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
             clip_start: 0.1,
             fps: None,
         }
@@ -380,28 +416,70 @@ mod tests {
         let p = [1.0, 0.5, -10.0];
         // 1920x1080, AUTO -> horizontal: f = 50/36*1920 = 2666.667 px;
         // x = 960 + f*0.1, y = 540 - f*0.05.
-        let v = identity_cam(CameraKind::Perspective, SensorFit::Auto, [1920, 1080]).view().unwrap();
+        let v = identity_cam(CameraKind::Perspective, SensorFit::Auto, [1920, 1080])
+            .view()
+            .unwrap();
         let f = 50.0 / 36.0 * 1920.0;
-        assert!(close(v.project_point(p), [960.0 + f * 0.1, 540.0 - f * 0.05, 10.0], 1e-9));
+        assert!(close(
+            v.project_point(p),
+            [960.0 + f * 0.1, 540.0 - f * 0.05, 10.0],
+            1e-9
+        ));
         // Portrait 1080x1920, AUTO -> vertical fit, but Blender still uses
         // the sensor WIDTH for the longer (vertical) side: f = 50/36*1920.
-        let v = identity_cam(CameraKind::Perspective, SensorFit::Auto, [1080, 1920]).view().unwrap();
-        assert!(close(v.project_point(p), [540.0 + f * 0.1, 960.0 - f * 0.05, 10.0], 1e-9));
+        let v = identity_cam(CameraKind::Perspective, SensorFit::Auto, [1080, 1920])
+            .view()
+            .unwrap();
+        assert!(close(
+            v.project_point(p),
+            [540.0 + f * 0.1, 960.0 - f * 0.05, 10.0],
+            1e-9
+        ));
         // Portrait with HORIZONTAL fit: sensor width spans 1080 px.
-        let v = identity_cam(CameraKind::Perspective, SensorFit::Horizontal, [1080, 1920]).view().unwrap();
+        let v = identity_cam(CameraKind::Perspective, SensorFit::Horizontal, [1080, 1920])
+            .view()
+            .unwrap();
         let f = 50.0 / 36.0 * 1080.0;
-        assert!(close(v.project_point(p), [540.0 + f * 0.1, 960.0 - f * 0.05, 10.0], 1e-9));
+        assert!(close(
+            v.project_point(p),
+            [540.0 + f * 0.1, 960.0 - f * 0.05, 10.0],
+            1e-9
+        ));
         // VERTICAL fit uses the sensor HEIGHT (24 mm) over the image height.
-        let v = identity_cam(CameraKind::Perspective, SensorFit::Vertical, [1920, 1080]).view().unwrap();
+        let v = identity_cam(CameraKind::Perspective, SensorFit::Vertical, [1920, 1080])
+            .view()
+            .unwrap();
         let f = 50.0 / 24.0 * 1080.0;
-        assert!(close(v.project_point(p), [960.0 + f * 0.1, 540.0 - f * 0.05, 10.0], 1e-9));
+        assert!(close(
+            v.project_point(p),
+            [960.0 + f * 0.1, 540.0 - f * 0.05, 10.0],
+            1e-9
+        ));
         // ORTHO, ortho_scale 4 m over the longer side: 1920/4 = 480 px/m.
-        let v = identity_cam(CameraKind::Orthographic, SensorFit::Auto, [1920, 1080]).view().unwrap();
-        assert!(close(v.project_point(p), [960.0 + 480.0, 540.0 - 240.0, 10.0], 1e-9));
-        let v = identity_cam(CameraKind::Orthographic, SensorFit::Auto, [1080, 1920]).view().unwrap();
-        assert!(close(v.project_point(p), [540.0 + 480.0, 960.0 - 240.0, 10.0], 1e-9));
-        let v = identity_cam(CameraKind::Orthographic, SensorFit::Vertical, [1920, 1080]).view().unwrap();
-        assert!(close(v.project_point(p), [960.0 + 270.0, 540.0 - 135.0, 10.0], 1e-9));
+        let v = identity_cam(CameraKind::Orthographic, SensorFit::Auto, [1920, 1080])
+            .view()
+            .unwrap();
+        assert!(close(
+            v.project_point(p),
+            [960.0 + 480.0, 540.0 - 240.0, 10.0],
+            1e-9
+        ));
+        let v = identity_cam(CameraKind::Orthographic, SensorFit::Auto, [1080, 1920])
+            .view()
+            .unwrap();
+        assert!(close(
+            v.project_point(p),
+            [540.0 + 480.0, 960.0 - 240.0, 10.0],
+            1e-9
+        ));
+        let v = identity_cam(CameraKind::Orthographic, SensorFit::Vertical, [1920, 1080])
+            .view()
+            .unwrap();
+        assert!(close(
+            v.project_point(p),
+            [960.0 + 270.0, 540.0 - 135.0, 10.0],
+            1e-9
+        ));
     }
 
     #[test]
@@ -411,19 +489,88 @@ mod tests {
         // scale 5; pixel = (ndc.x * w, (1 - ndc.y) * h), depth = ndc.z.
         // bpy computes in f32, hence the 2e-3 px tolerance.
         let m = [
-            [0.9751703143119812, 0.041133981198072433, 0.2176024615764618, 1.0],
-            [0.19767680764198303, 0.28127777576446533, -0.9390456080436707, -6.0],
-            [-0.0998334214091301, 0.9587444067001343, 0.2661624848842621, 2.0],
+            [
+                0.9751703143119812,
+                0.041133981198072433,
+                0.2176024615764618,
+                1.0,
+            ],
+            [
+                0.19767680764198303,
+                0.28127777576446533,
+                -0.9390456080436707,
+                -6.0,
+            ],
+            [
+                -0.0998334214091301,
+                0.9587444067001343,
+                0.2661624848842621,
+                2.0,
+            ],
             [0.0, 0.0, 0.0, 1.0],
         ];
         let pts = [[0.3, 0.2, 1.5], [-0.7, 1.1, 0.4], [1.2, -0.5, 2.5]];
         let cases: [(CameraKind, SensorFit, [u32; 2], [[f64; 3]; 3]); 6] = [
-            (CameraKind::Perspective, SensorFit::Auto, [640, 480], [[380.403213501, 114.102859497, 6.107484818], [312.116909027, 207.22117424, 7.463006973], [473.722229004, -13.799571991, 4.988148212]]),
-            (CameraKind::Perspective, SensorFit::Auto, [480, 640], [[300.403203964, 194.102859497, 6.107484818], [232.116923332, 287.22114563, 7.463006973], [393.722219467, 66.200447083, 4.988148212]]),
-            (CameraKind::Perspective, SensorFit::Horizontal, [480, 640], [[285.302410126, 225.577163696, 6.107484818], [234.08768177, 295.415878296, 7.463006973], [355.291671753, 129.650344849, 4.988148212]]),
-            (CameraKind::Perspective, SensorFit::Vertical, [640, 480], [[401.544342041, 70.038871765, 6.107484818], [309.357833862, 195.748558044, 7.463006973], [527.524986267, -102.629413605, 4.988148212]]),
-            (CameraKind::Orthographic, SensorFit::Auto, [480, 640], [[315.890407562, 161.823234558, 6.107484818], [227.897515297, 269.676361084, 7.463006973], [397.739496231, 59.5677948, 4.988148212]]),
-            (CameraKind::Orthographic, SensorFit::Vertical, [640, 480], [[376.917800903, 121.367425919, 6.107484818], [310.923137665, 202.257270813, 7.463006973], [438.304634094, 44.6758461, 4.988148212]]),
+            (
+                CameraKind::Perspective,
+                SensorFit::Auto,
+                [640, 480],
+                [
+                    [380.403213501, 114.102859497, 6.107484818],
+                    [312.116909027, 207.22117424, 7.463006973],
+                    [473.722229004, -13.799571991, 4.988148212],
+                ],
+            ),
+            (
+                CameraKind::Perspective,
+                SensorFit::Auto,
+                [480, 640],
+                [
+                    [300.403203964, 194.102859497, 6.107484818],
+                    [232.116923332, 287.22114563, 7.463006973],
+                    [393.722219467, 66.200447083, 4.988148212],
+                ],
+            ),
+            (
+                CameraKind::Perspective,
+                SensorFit::Horizontal,
+                [480, 640],
+                [
+                    [285.302410126, 225.577163696, 6.107484818],
+                    [234.08768177, 295.415878296, 7.463006973],
+                    [355.291671753, 129.650344849, 4.988148212],
+                ],
+            ),
+            (
+                CameraKind::Perspective,
+                SensorFit::Vertical,
+                [640, 480],
+                [
+                    [401.544342041, 70.038871765, 6.107484818],
+                    [309.357833862, 195.748558044, 7.463006973],
+                    [527.524986267, -102.629413605, 4.988148212],
+                ],
+            ),
+            (
+                CameraKind::Orthographic,
+                SensorFit::Auto,
+                [480, 640],
+                [
+                    [315.890407562, 161.823234558, 6.107484818],
+                    [227.897515297, 269.676361084, 7.463006973],
+                    [397.739496231, 59.5677948, 4.988148212],
+                ],
+            ),
+            (
+                CameraKind::Orthographic,
+                SensorFit::Vertical,
+                [640, 480],
+                [
+                    [376.917800903, 121.367425919, 6.107484818],
+                    [310.923137665, 202.257270813, 7.463006973],
+                    [438.304634094, 44.6758461, 4.988148212],
+                ],
+            ),
         ];
         for (kind, fit, res, expected) in cases {
             let cam = Camera {
@@ -441,7 +588,10 @@ mod tests {
             let v = cam.view().unwrap();
             for (p, e) in pts.iter().zip(&expected) {
                 let got = v.project_point(*p);
-                assert!(close(got, *e, 2e-3), "{kind:?} {fit:?} {res:?}: {got:?} vs {e:?}");
+                assert!(
+                    close(got, *e, 2e-3),
+                    "{kind:?} {fit:?} {res:?}: {got:?} vs {e:?}"
+                );
             }
         }
     }
@@ -457,9 +607,15 @@ mod tests {
         let again = Camera::from_json(&serde_json::to_string(&cam).unwrap()).unwrap();
         assert_eq!(cam, again);
         let bad = text.replace("[64, 48]", "[0, 48]");
-        assert!(Camera::from_json(&bad).unwrap_err().to_string().contains("resolution"));
+        assert!(Camera::from_json(&bad)
+            .unwrap_err()
+            .to_string()
+            .contains("resolution"));
         let ortho = text.replace("PERSP", "ORTHO");
-        assert!(Camera::from_json(&ortho).unwrap_err().to_string().contains("ortho_scale"));
+        assert!(Camera::from_json(&ortho)
+            .unwrap_err()
+            .to_string()
+            .contains("ortho_scale"));
         let skew = text.replace("[1,0,0,0],[0,1,0,0]", "[1,1,0,0],[0,1,0,0]");
         assert!(Camera::from_json(&skew).is_err());
     }
@@ -468,26 +624,41 @@ mod tests {
     fn model_sheet_yaw_conventions() {
         // Yaw 0: camera on -Y looking +Y, image up = +Z, character's left
         // (+X) on the image's right.
-        let v = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100]).view().unwrap();
+        let v = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100])
+            .view()
+            .unwrap();
         assert!(close(v.eye, [0.0, -5.0, 1.0], 1e-12));
-        assert!(close(v.project_point([0.0, 0.0, 1.0]), [50.0, 50.0, 5.0], 1e-9));
+        assert!(close(
+            v.project_point([0.0, 0.0, 1.0]),
+            [50.0, 50.0, 5.0],
+            1e-9
+        ));
         let s = v.project_point([0.5, 0.0, 1.5]);
         assert!(close(s, [75.0, 25.0, 5.0], 1e-9), "{s:?}");
         // Yaw 90: from +X looking at the left side; +Y (character's back)
         // appears on the image's right, depth shrinks towards +X.
-        let v = Camera::model_sheet(90.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100]).view().unwrap();
+        let v = Camera::model_sheet(90.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100])
+            .view()
+            .unwrap();
         assert!(close(v.eye, [5.0, 0.0, 1.0], 1e-12));
         let s = v.project_point([1.0, 0.5, 1.0]);
         assert!(close(s, [75.0, 50.0, 4.0], 1e-9), "{s:?}");
         // Yaw 180: from +Y, the character's left (+X) is on the image's left.
-        let v = Camera::model_sheet(180.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100]).view().unwrap();
+        let v = Camera::model_sheet(180.0, [0.0, 0.0, 1.0], 5.0, 2.0, [100, 100])
+            .view()
+            .unwrap();
         let s = v.project_point([0.5, 0.0, 1.0]);
         assert!(close(s, [25.0, 50.0, 5.0], 1e-9), "{s:?}");
     }
 
     #[test]
     fn projection_jacobian_matches_central_differences() {
-        let m = [[0.8, -0.6, 0.0, 0.3], [0.0, 0.0, -1.0, -4.0], [0.6, 0.8, 0.0, 1.0], [0.0, 0.0, 0.0, 1.0]];
+        let m = [
+            [0.8, -0.6, 0.0, 0.3],
+            [0.0, 0.0, -1.0, -4.0],
+            [0.6, 0.8, 0.0, 1.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
         for kind in [CameraKind::Perspective, CameraKind::Orthographic] {
             let mut cam = identity_cam(kind, SensorFit::Auto, [64, 48]);
             cam.world_from_camera = m;
@@ -496,8 +667,12 @@ mod tests {
             let proj = v.project::<f64>(&[p]).unwrap();
             for r in 0..3 {
                 let analytic = proj.jacobian[0][r].to_vec();
-                let numeric = numeric_gradient(&mut |x| v.project_point([x[0], x[1], x[2]])[r], &p, 1e-6);
-                assert!(max_relative_error(&analytic, &numeric) < 1e-7, "{kind:?} row {r}");
+                let numeric =
+                    numeric_gradient(&mut |x| v.project_point([x[0], x[1], x[2]])[r], &p, 1e-6);
+                assert!(
+                    max_relative_error(&analytic, &numeric) < 1e-7,
+                    "{kind:?} row {r}"
+                );
             }
             let back = v.project_backward(&proj, &[[1.0, 2.0, 3.0]]).unwrap();
             let numeric = numeric_gradient(

@@ -9,9 +9,16 @@ use super::raster::{Raster, NO_TRIANGLE};
 use crate::error::{Error, Result};
 use crate::real::Real;
 
-fn check<T: Real>(raster: &Raster<T>, triangles: &[[u32; 3]], attrs: &[T], channels: usize) -> Result<usize> {
+fn check<T: Real>(
+    raster: &Raster<T>,
+    triangles: &[[u32; 3]],
+    attrs: &[T],
+    channels: usize,
+) -> Result<usize> {
     if channels == 0 {
-        return Err(Error::input("attribute channel count is 0; give at least one channel"));
+        return Err(Error::input(
+            "attribute channel count is 0; give at least one channel",
+        ));
     }
     if attrs.len() % channels != 0 {
         return Err(Error::input(format!(
@@ -20,42 +27,61 @@ fn check<T: Real>(raster: &Raster<T>, triangles: &[[u32; 3]], attrs: &[T], chann
         )));
     }
     let n_vert = attrs.len() / channels;
-    if let Some(t) = triangles.iter().position(|tri| tri.iter().any(|&v| v as usize >= n_vert)) {
+    if let Some(t) = triangles
+        .iter()
+        .position(|tri| tri.iter().any(|&v| v as usize >= n_vert))
+    {
         return Err(Error::input(format!(
             "triangle {t} refers to vertex {:?}, but attributes exist for only {n_vert} vertices",
             triangles[t]
         )));
     }
-    if let Some(p) = raster.triangle.iter().position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len()) {
-        return Err(Error::input(format!("raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again")));
+    if let Some(p) = raster
+        .triangle
+        .iter()
+        .position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len())
+    {
+        return Err(Error::input(format!(
+            "raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again"
+        )));
     }
     if let Some(i) = attrs.iter().position(|a| !a.is_finite()) {
-        return Err(Error::input(format!("attribute value {i} (vertex {}) is NaN or infinite", i / channels)));
+        return Err(Error::input(format!(
+            "attribute value {i} (vertex {}) is NaN or infinite",
+            i / channels
+        )));
     }
     Ok(n_vert)
 }
 
 /// Interpolates per-vertex attributes (`channels` values per vertex) into a
 /// `width * height * channels` image; pixels without a triangle get 0.
-pub fn interpolate<T: Real>(raster: &Raster<T>, triangles: &[[u32; 3]], attrs: &[T], channels: usize) -> Result<Vec<T>> {
+pub fn interpolate<T: Real>(
+    raster: &Raster<T>,
+    triangles: &[[u32; 3]],
+    attrs: &[T],
+    channels: usize,
+) -> Result<Vec<T>> {
     check(raster, triangles, attrs, channels)?;
     let mut out = vec![T::zero(); raster.triangle.len() * channels];
-    out.par_chunks_mut(channels * raster.width.max(1)).enumerate().for_each(|(iy, row)| {
-        for (ix, px) in row.chunks_mut(channels).enumerate() {
-            let k = iy * raster.width + ix;
-            let t = raster.triangle[k];
-            if t == NO_TRIANGLE {
-                continue;
+    out.par_chunks_mut(channels * raster.width.max(1))
+        .enumerate()
+        .for_each(|(iy, row)| {
+            for (ix, px) in row.chunks_mut(channels).enumerate() {
+                let k = iy * raster.width + ix;
+                let t = raster.triangle[k];
+                if t == NO_TRIANGLE {
+                    continue;
+                }
+                let b = raster.bary[k];
+                let tri = triangles[t as usize];
+                for (c, o) in px.iter_mut().enumerate() {
+                    *o = b[0] * attrs[tri[0] as usize * channels + c]
+                        + b[1] * attrs[tri[1] as usize * channels + c]
+                        + b[2] * attrs[tri[2] as usize * channels + c];
+                }
             }
-            let b = raster.bary[k];
-            let tri = triangles[t as usize];
-            for (c, o) in px.iter_mut().enumerate() {
-                *o = b[0] * attrs[tri[0] as usize * channels + c]
-                    + b[1] * attrs[tri[1] as usize * channels + c]
-                    + b[2] * attrs[tri[2] as usize * channels + c];
-            }
-        }
-    });
+        });
     Ok(out)
 }
 
@@ -78,21 +104,24 @@ pub fn interpolate_backward<T: Real>(
         )));
     }
     let mut d_bary = vec![[T::zero(); 3]; raster.triangle.len()];
-    d_bary.par_chunks_mut(raster.width.max(1)).enumerate().for_each(|(iy, row)| {
-        for (ix, db) in row.iter_mut().enumerate() {
-            let k = iy * raster.width + ix;
-            let t = raster.triangle[k];
-            if t == NO_TRIANGLE {
-                continue;
+    d_bary
+        .par_chunks_mut(raster.width.max(1))
+        .enumerate()
+        .for_each(|(iy, row)| {
+            for (ix, db) in row.iter_mut().enumerate() {
+                let k = iy * raster.width + ix;
+                let t = raster.triangle[k];
+                if t == NO_TRIANGLE {
+                    continue;
+                }
+                let tri = triangles[t as usize];
+                let g = &d_out[k * channels..(k + 1) * channels];
+                for (j, out) in db.iter_mut().enumerate() {
+                    let a = &attrs[tri[j] as usize * channels..(tri[j] as usize + 1) * channels];
+                    *out = g.iter().zip(a).fold(T::zero(), |s, (&x, &y)| s + x * y);
+                }
             }
-            let tri = triangles[t as usize];
-            let g = &d_out[k * channels..(k + 1) * channels];
-            for (j, out) in db.iter_mut().enumerate() {
-                let a = &attrs[tri[j] as usize * channels..(tri[j] as usize + 1) * channels];
-                *out = g.iter().zip(a).fold(T::zero(), |s, (&x, &y)| s + x * y);
-            }
-        }
-    });
+        });
     let mut d_attrs = vec![T::zero(); attrs.len()];
     for (k, &t) in raster.triangle.iter().enumerate() {
         if t == NO_TRIANGLE {
@@ -124,8 +153,12 @@ mod tests {
         for persp in [true, false] {
             let (screen, tris) = random_soup(5, w, h, 21, persp);
             let mut rng = ChaCha8Rng::seed_from_u64(3);
-            let attrs: Vec<f64> = (0..screen.xyz.len() * ch).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let weights: Vec<f64> = (0..w * h * ch).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let attrs: Vec<f64> = (0..screen.xyz.len() * ch)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
+            let weights: Vec<f64> = (0..w * h * ch)
+                .map(|_| rng.random_range(-1.0..1.0))
+                .collect();
             let r = rasterize(&screen, &tris).unwrap();
             let (d_attr, d_bary) = interpolate_backward(&r, &tris, &attrs, ch, &weights).unwrap();
             let d_screen = rasterize_backward(&r, &screen, &tris, &d_bary).unwrap();
@@ -161,7 +194,10 @@ mod tests {
         let (screen, tris) = random_soup(2, 8, 8, 1, false);
         let r = rasterize(&screen, &tris).unwrap();
         assert!(interpolate(&r, &tris, &[0.0; 5], 2).is_err());
-        assert!(interpolate(&r, &tris, &[0.0; 6], 2).unwrap_err().to_string().contains("triangle"));
+        assert!(interpolate(&r, &tris, &[0.0; 6], 2)
+            .unwrap_err()
+            .to_string()
+            .contains("triangle"));
         assert!(interpolate(&r, &tris, &[0.0; 6], 0).is_err());
     }
 }

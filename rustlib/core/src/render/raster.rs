@@ -56,23 +56,44 @@ pub struct Raster<T> {
 impl<T: Real> Raster<T> {
     /// Coverage mask: 1 where a triangle covers the pixel centre, else 0.
     pub fn coverage(&self) -> Vec<T> {
-        self.triangle.iter().map(|&t| if t == NO_TRIANGLE { T::zero() } else { T::one() }).collect()
+        self.triangle
+            .iter()
+            .map(|&t| {
+                if t == NO_TRIANGLE {
+                    T::zero()
+                } else {
+                    T::one()
+                }
+            })
+            .collect()
     }
 }
 
 /// Validates screen vertices and triangles at the entry of every kernel.
-pub(crate) fn check_mesh<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) -> Result<()> {
+pub(crate) fn check_mesh<T: Real>(
+    screen: &ScreenVertices<T>,
+    triangles: &[[u32; 3]],
+) -> Result<()> {
     if screen.width == 0 || screen.height == 0 {
         return Err(Error::input(format!(
             "image is {}x{} pixels; both sides must be at least 1",
             screen.width, screen.height
         )));
     }
-    if let Some(i) = screen.xyz.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-        return Err(Error::input(format!("screen vertex {i} has a NaN or infinite coordinate")));
+    if let Some(i) = screen
+        .xyz
+        .iter()
+        .position(|v| v.iter().any(|c| !c.is_finite()))
+    {
+        return Err(Error::input(format!(
+            "screen vertex {i} has a NaN or infinite coordinate"
+        )));
     }
     let n = screen.xyz.len() as u64;
-    if let Some(t) = triangles.iter().position(|tri| tri.iter().any(|&v| v as u64 >= n)) {
+    if let Some(t) = triangles
+        .iter()
+        .position(|tri| tri.iter().any(|&v| v as u64 >= n))
+    {
         return Err(Error::input(format!(
             "triangle {t} refers to vertex {:?}, but there are only {n} screen vertices",
             triangles[t]
@@ -139,12 +160,21 @@ fn setup<T: Real>(screen: &ScreenVertices<T>, tri: [u32; 3]) -> Option<Setup<T>>
 /// Barycentrics and depth of triangle `v` at pixel `(ix, iy)`, or `None`
 /// when the pixel centre is outside. The one evaluation both rasterisers use.
 #[inline(always)]
-fn eval_pixel<T: Real>(s: &Setup<T>, ix: usize, iy: usize, perspective: bool) -> Option<([T; 3], T)> {
+fn eval_pixel<T: Real>(
+    s: &Setup<T>,
+    ix: usize,
+    iy: usize,
+    perspective: bool,
+) -> Option<([T; 3], T)> {
     let v = &s.v;
     let half = T::of(0.5);
     let px = T::of(ix as f64) + half;
     let py = T::of(iy as f64) + half;
-    let e = [edge(v[1], v[2], px, py), edge(v[2], v[0], px, py), edge(v[0], v[1], px, py)];
+    let e = [
+        edge(v[1], v[2], px, py),
+        edge(v[2], v[0], px, py),
+        edge(v[0], v[1], px, py),
+    ];
     let inside = if s.positive {
         e[0] >= T::zero() && e[1] >= T::zero() && e[2] >= T::zero()
     } else {
@@ -184,7 +214,11 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
     let (w, h) = (screen.width, screen.height);
     let tiles_x = w.div_ceil(TILE_SIZE);
     let tiles_y = h.div_ceil(TILE_SIZE);
-    let setups: Vec<Option<Setup<T>>> = triangles.par_iter().with_min_len(1024).map(|&t| setup(screen, t)).collect();
+    let setups: Vec<Option<Setup<T>>> = triangles
+        .par_iter()
+        .with_min_len(1024)
+        .map(|&t| setup(screen, t))
+        .collect();
     // Counting sort of (tile, triangle) pairs: bins hold triangle ids in
     // increasing order, which fixes the depth-tie rule.
     let mut counts = vec![0u32; tiles_x * tiles_y + 1];
@@ -225,7 +259,9 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
                 let tile_x1 = (tile_x0 + TILE_SIZE).min(w) - 1;
                 let tile_y1 = (tile_y0 + TILE_SIZE).min(h) - 1;
                 for &t in &bins[counts[tile] as usize..counts[tile + 1] as usize] {
-                    let Some(s) = setups[t as usize] else { continue };
+                    let Some(s) = setups[t as usize] else {
+                        continue;
+                    };
                     for iy in s.y0.max(tile_y0)..=s.y1.min(tile_y1) {
                         let row = (iy - tile_y0) * w;
                         for ix in s.x0.max(tile_x0)..=s.x1.min(tile_x1) {
@@ -247,7 +283,10 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
 
 /// Brute-force twin of [`rasterize`]: every pixel tests every triangle in
 /// index order. Slow; exists to prove the binned rasteriser right.
-pub fn rasterize_reference<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) -> Result<Raster<T>> {
+pub fn rasterize_reference<T: Real>(
+    screen: &ScreenVertices<T>,
+    triangles: &[[u32; 3]],
+) -> Result<Raster<T>> {
     check_mesh(screen, triangles)?;
     let setups: Vec<Option<Setup<T>>> = triangles.iter().map(|&t| setup(screen, t)).collect();
     let mut out = empty_raster(screen);
@@ -274,13 +313,23 @@ pub fn rasterize_reference<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u3
 /// `[k * 3 + c]`. Differentiates `l_k = E_k / A`, `q_k = l_k / z_k`,
 /// `b_k = q_k / sum q` (module doc) by hand.
 #[inline(always)]
-fn bary_backward_pixel<T: Real>(v: &[[T; 3]; 3], ix: usize, iy: usize, perspective: bool, db: [T; 3]) -> [T; 9] {
+fn bary_backward_pixel<T: Real>(
+    v: &[[T; 3]; 3],
+    ix: usize,
+    iy: usize,
+    perspective: bool,
+    db: [T; 3],
+) -> [T; 9] {
     let half = T::of(0.5);
     let px = T::of(ix as f64) + half;
     let py = T::of(iy as f64) + half;
     let area = edge(v[0], v[1], v[2][0], v[2][1]);
     let inv_area = T::one() / area;
-    let e = [edge(v[1], v[2], px, py), edge(v[2], v[0], px, py), edge(v[0], v[1], px, py)];
+    let e = [
+        edge(v[1], v[2], px, py),
+        edge(v[2], v[0], px, py),
+        edge(v[0], v[1], px, py),
+    ];
     let l = e.map(|x| x * inv_area);
     let mut g = [T::zero(); 9];
     let dl = if perspective {
@@ -321,9 +370,17 @@ fn bary_backward_pixel<T: Real>(v: &[[T; 3]; 3], ix: usize, iy: usize, perspecti
     g
 }
 
-fn check_backward<T: Real>(raster: &Raster<T>, screen: &ScreenVertices<T>, triangles: &[[u32; 3]], d_bary: &[[T; 3]]) -> Result<()> {
+fn check_backward<T: Real>(
+    raster: &Raster<T>,
+    screen: &ScreenVertices<T>,
+    triangles: &[[u32; 3]],
+    d_bary: &[[T; 3]],
+) -> Result<()> {
     check_mesh(screen, triangles)?;
-    if d_bary.len() != raster.triangle.len() || raster.width != screen.width || raster.height != screen.height {
+    if d_bary.len() != raster.triangle.len()
+        || raster.width != screen.width
+        || raster.height != screen.height
+    {
         return Err(Error::input(format!(
             "barycentric gradient has {} pixels, raster {}x{}, screen {}x{}; they must match",
             d_bary.len(),
@@ -333,8 +390,14 @@ fn check_backward<T: Real>(raster: &Raster<T>, screen: &ScreenVertices<T>, trian
             screen.height
         )));
     }
-    if let Some(p) = raster.triangle.iter().position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len()) {
-        return Err(Error::input(format!("raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again")));
+    if let Some(p) = raster
+        .triangle
+        .iter()
+        .position(|&t| t != NO_TRIANGLE && t as usize >= triangles.len())
+    {
+        return Err(Error::input(format!(
+            "raster pixel {p} names a triangle the mesh does not have; rasterise this mesh again"
+        )));
     }
     Ok(())
 }
@@ -361,7 +424,13 @@ pub fn rasterize_backward<T: Real>(
                 let t = raster.triangle[k];
                 if t != NO_TRIANGLE {
                     let v = triangles[t as usize].map(|i| screen.xyz[i as usize]);
-                    out.push(bary_backward_pixel(&v, ix, iy, raster.perspective, d_bary[k]));
+                    out.push(bary_backward_pixel(
+                        &v,
+                        ix,
+                        iy,
+                        raster.perspective,
+                        d_bary[k],
+                    ));
                 }
             }
             out
@@ -369,7 +438,9 @@ pub fn rasterize_backward<T: Real>(
         .collect();
     let mut d_screen = vec![[T::zero(); 3]; screen.xyz.len()];
     for (iy, row) in rows.iter().enumerate() {
-        let covered = raster.triangle[iy * w..(iy + 1) * w].iter().filter(|&&t| t != NO_TRIANGLE);
+        let covered = raster.triangle[iy * w..(iy + 1) * w]
+            .iter()
+            .filter(|&&t| t != NO_TRIANGLE);
         for (&t, g) in covered.zip(row) {
             for (c, &vi) in triangles[t as usize].iter().enumerate() {
                 let d = &mut d_screen[vi as usize];
@@ -413,6 +484,7 @@ pub fn rasterize_backward_reference<T: Real>(
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop, clippy::type_complexity)]
 pub(crate) mod tests {
     use super::*;
     use crate::real::{max_relative_error, numeric_gradient};
@@ -420,7 +492,13 @@ pub(crate) mod tests {
     use rand_chacha::ChaCha8Rng;
 
     /// Random triangle soup in a `w x h` image, depths in [2, 5].
-    pub(crate) fn random_soup(n_tri: usize, w: usize, h: usize, seed: u64, perspective: bool) -> (ScreenVertices<f64>, Vec<[u32; 3]>) {
+    pub(crate) fn random_soup(
+        n_tri: usize,
+        w: usize,
+        h: usize,
+        seed: u64,
+        perspective: bool,
+    ) -> (ScreenVertices<f64>, Vec<[u32; 3]>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut xyz = Vec::new();
         let mut tris = Vec::new();
@@ -429,11 +507,24 @@ pub(crate) mod tests {
             let cy = rng.random_range(-2.0..h as f64 + 2.0);
             let r = rng.random_range(1.0..(w.min(h) as f64 * 0.4));
             for _ in 0..3 {
-                xyz.push([cx + rng.random_range(-r..r), cy + rng.random_range(-r..r), rng.random_range(2.0..5.0)]);
+                xyz.push([
+                    cx + rng.random_range(-r..r),
+                    cy + rng.random_range(-r..r),
+                    rng.random_range(2.0..5.0),
+                ]);
             }
             tris.push([3 * t as u32, 3 * t as u32 + 1, 3 * t as u32 + 2]);
         }
-        (ScreenVertices { width: w, height: h, perspective, near: 0.1, xyz }, tris)
+        (
+            ScreenVertices {
+                width: w,
+                height: h,
+                perspective,
+                near: 0.1,
+                xyz,
+            },
+            tris,
+        )
     }
 
     #[test]
@@ -445,7 +536,9 @@ pub(crate) mod tests {
             assert_eq!(fast, slow);
             assert!(fast.triangle.iter().filter(|&&t| t != NO_TRIANGLE).count() > w * h / 5);
             let mut rng = ChaCha8Rng::seed_from_u64(seed + 10);
-            let db: Vec<[f64; 3]> = (0..w * h).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
+            let db: Vec<[f64; 3]> = (0..w * h)
+                .map(|_| [rng.random(), rng.random(), rng.random()])
+                .collect();
             let g_fast = rasterize_backward(&fast, &screen, &tris, &db).unwrap();
             let g_slow = rasterize_backward_reference(&slow, &screen, &tris, &db).unwrap();
             assert_eq!(g_fast, g_slow);
@@ -457,20 +550,29 @@ pub(crate) mod tests {
                 near: 0.1f32,
                 xyz: screen.xyz.iter().map(|v| v.map(|c| c as f32)).collect(),
             };
-            assert_eq!(rasterize(&s32, &tris).unwrap(), rasterize_reference(&s32, &tris).unwrap());
+            assert_eq!(
+                rasterize(&s32, &tris).unwrap(),
+                rasterize_reference(&s32, &tris).unwrap()
+            );
         }
     }
 
     #[test]
     fn deterministic_across_thread_counts() {
         let (screen, tris) = random_soup(200, 70, 45, 7, true);
-        let db: Vec<[f64; 3]> = (0..70 * 45).map(|i| [(i % 7) as f64, 1.0, -(i % 3) as f64]).collect();
+        let db: Vec<[f64; 3]> = (0..70 * 45)
+            .map(|i| [(i % 7) as f64, 1.0, -(i % 3) as f64])
+            .collect();
         let run = |n| {
-            rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
-                let r = rasterize(&screen, &tris).unwrap();
-                let g = rasterize_backward(&r, &screen, &tris, &db).unwrap();
-                (r, g)
-            })
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let r = rasterize(&screen, &tris).unwrap();
+                    let g = rasterize_backward(&r, &screen, &tris, &db).unwrap();
+                    (r, g)
+                })
         };
         assert_eq!(run(1), run(2));
     }
@@ -499,7 +601,8 @@ pub(crate) mod tests {
         }
         // A nearer triangle wins the depth test.
         let mut s2 = screen.clone();
-        s2.xyz.extend([[0.0, 0.0, 0.5], [8.0, 0.0, 0.5], [0.0, 8.0, 0.5]]);
+        s2.xyz
+            .extend([[0.0, 0.0, 0.5], [8.0, 0.0, 0.5], [0.0, 8.0, 0.5]]);
         let r = rasterize(&s2, &[[0, 1, 2], [3, 4, 5]]).unwrap();
         assert_eq!(r.triangle[0], 1);
     }
@@ -517,7 +620,13 @@ pub(crate) mod tests {
                 [8.0 + 10.0 * x / d, 8.0 - 10.0 * y / d, d]
             })
             .collect();
-        let screen = ScreenVertices { width: 16, height: 16, perspective: true, near: 0.1, xyz };
+        let screen = ScreenVertices {
+            width: 16,
+            height: 16,
+            perspective: true,
+            near: 0.1,
+            xyz,
+        };
         let r = rasterize(&screen, &[[0, 1, 2]]).unwrap();
         let mut checked = 0;
         for k in 0..256 {
@@ -527,7 +636,10 @@ pub(crate) mod tests {
                 let y: f64 = (0..3).map(|i| b[i] * world[i][1]).sum();
                 let d = 2.0 + x;
                 let (px, py) = ((k % 16) as f64 + 0.5, (k / 16) as f64 + 0.5);
-                assert!((8.0 + 10.0 * x / d - px).abs() < 1e-9 && (8.0 - 10.0 * y / d - py).abs() < 1e-9);
+                assert!(
+                    (8.0 + 10.0 * x / d - px).abs() < 1e-9
+                        && (8.0 - 10.0 * y / d - py).abs() < 1e-9
+                );
                 assert!((r.depth[k] - d).abs() < 1e-9);
                 checked += 1;
             }
@@ -541,7 +653,9 @@ pub(crate) mod tests {
             let (screen, tris) = random_soup(6, 20, 18, 11, persp);
             let r = rasterize(&screen, &tris).unwrap();
             let mut rng = ChaCha8Rng::seed_from_u64(5);
-            let db: Vec<[f64; 3]> = (0..20 * 18).map(|_| [rng.random(), rng.random(), rng.random()]).collect();
+            let db: Vec<[f64; 3]> = (0..20 * 18)
+                .map(|_| [rng.random(), rng.random(), rng.random()])
+                .collect();
             let analytic = rasterize_backward(&r, &screen, &tris, &db).unwrap();
             // Keep the pixel-to-triangle assignment fixed while probing:
             // evaluate the same pixels' barycentrics from moved vertices.
@@ -561,7 +675,11 @@ pub(crate) mod tests {
                             // Same formula as eval_pixel, without the inside test.
                             let (px, py) = (ix as f64 + 0.5, iy as f64 + 0.5);
                             let a = edge(v[0], v[1], v[2][0], v[2][1]);
-                            let l = [edge(v[1], v[2], px, py) / a, edge(v[2], v[0], px, py) / a, edge(v[0], v[1], px, py) / a];
+                            let l = [
+                                edge(v[1], v[2], px, py) / a,
+                                edge(v[2], v[0], px, py) / a,
+                                edge(v[0], v[1], px, py) / a,
+                            ];
                             let b = if persp {
                                 let q = [l[0] / v[0][2], l[1] / v[1][2], l[2] / v[2][2]];
                                 let s = q[0] + q[1] + q[2];
@@ -585,11 +703,23 @@ pub(crate) mod tests {
 
     #[test]
     fn rejects_bad_input() {
-        let screen = ScreenVertices { width: 4, height: 4, perspective: false, near: 0.0, xyz: vec![[0.0, 0.0, 1.0]; 3] };
-        assert!(rasterize(&screen, &[[0, 1, 3]]).unwrap_err().to_string().contains("triangle 0"));
+        let screen = ScreenVertices {
+            width: 4,
+            height: 4,
+            perspective: false,
+            near: 0.0,
+            xyz: vec![[0.0, 0.0, 1.0]; 3],
+        };
+        assert!(rasterize(&screen, &[[0, 1, 3]])
+            .unwrap_err()
+            .to_string()
+            .contains("triangle 0"));
         let mut nan = screen.clone();
         nan.xyz[1][0] = f64::NAN;
-        assert!(rasterize(&nan, &[[0, 1, 2]]).unwrap_err().to_string().contains("vertex 1"));
+        assert!(rasterize(&nan, &[[0, 1, 2]])
+            .unwrap_err()
+            .to_string()
+            .contains("vertex 1"));
         let mut empty = screen;
         empty.width = 0;
         assert!(rasterize(&empty, &[[0, 1, 2]]).is_err());

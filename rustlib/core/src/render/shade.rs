@@ -9,7 +9,10 @@ use crate::real::Real;
 /// the grey colour `c = (0.5 s + 0.5) (1, 1, 1)`. Returns 3 values per
 /// normal. Normals are used as given (the paper's are unit length).
 pub fn normal_grey<T: Real>(normals: &[[T; 3]]) -> Result<Vec<T>> {
-    if let Some(i) = normals.iter().position(|n| n.iter().any(|c| !c.is_finite())) {
+    if let Some(i) = normals
+        .iter()
+        .position(|n| n.iter().any(|c| !c.is_finite()))
+    {
         return Err(Error::input(format!("normal {i} is NaN or infinite")));
     }
     let third = T::of(1.0 / 3.0);
@@ -26,7 +29,10 @@ pub fn normal_grey<T: Real>(normals: &[[T; 3]]) -> Result<Vec<T>> {
 /// Backward of [`normal_grey`]: `d n_j = sum_c d c_c / 6` for each axis `j`.
 pub fn normal_grey_backward<T: Real>(d_colour: &[T]) -> Result<Vec<[T; 3]>> {
     if d_colour.len() % 3 != 0 {
-        return Err(Error::input(format!("colour gradient has {} values, not 3 per normal", d_colour.len())));
+        return Err(Error::input(format!(
+            "colour gradient has {} values, not 3 per normal",
+            d_colour.len()
+        )));
     }
     let sixth = T::of(1.0 / 6.0);
     Ok(d_colour
@@ -63,6 +69,7 @@ pub fn depth_attribute_backward<T: Real>(d_depth: &[T], d_screen: &mut [[T; 3]])
 }
 
 #[cfg(test)]
+#[allow(clippy::needless_range_loop, clippy::type_complexity)]
 mod tests {
     use super::super::interp::{interpolate, interpolate_backward};
     use super::super::raster::{rasterize, rasterize_backward, tests::random_soup};
@@ -83,7 +90,11 @@ mod tests {
             let c = normal_grey(&[[x[0], x[1], x[2]], [x[3], x[4], x[5]]]).unwrap();
             c.iter().zip(&w).map(|(a, b)| a * b).sum()
         };
-        let g: Vec<f64> = normal_grey_backward(&w).unwrap().into_iter().flatten().collect();
+        let g: Vec<f64> = normal_grey_backward(&w)
+            .unwrap()
+            .into_iter()
+            .flatten()
+            .collect();
         assert!(max_relative_error(&g, &numeric_gradient(&mut |x| f(x), &n, 1e-6)) < 1e-9);
     }
 

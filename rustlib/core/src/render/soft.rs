@@ -42,7 +42,13 @@ pub struct SoftSilhouette<T> {
 fn segment_distance2<T: Real>(a: [T; 3], b: [T; 3], px: T, py: T) -> (T, T) {
     let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
     let len2 = ex * ex + ey * ey;
-    let t = if len2 > T::zero() { (((px - a[0]) * ex + (py - a[1]) * ey) / len2).max(T::zero()).min(T::one()) } else { T::zero() };
+    let t = if len2 > T::zero() {
+        (((px - a[0]) * ex + (py - a[1]) * ey) / len2)
+            .max(T::zero())
+            .min(T::one())
+    } else {
+        T::zero()
+    };
     let (dx, dy) = (px - (a[0] + t * ex), py - (a[1] + t * ey));
     (dx * dx + dy * dy, t)
 }
@@ -51,9 +57,14 @@ fn segment_distance2<T: Real>(a: [T; 3], b: [T; 3], px: T, py: T) -> (T, T) {
 #[inline(always)]
 fn probability<T: Real>(v: &[[T; 3]; 3], px: T, py: T, sigma: T) -> (T, T, usize, T) {
     let e = |a: [T; 3], b: [T; 3]| (b[0] - a[0]) * (py - a[1]) - (b[1] - a[1]) * (px - a[0]);
-    let area = (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
+    let area =
+        (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
     let ee = [e(v[1], v[2]), e(v[2], v[0]), e(v[0], v[1])];
-    let inside = if area > T::zero() { ee.iter().all(|&x| x >= T::zero()) } else { ee.iter().all(|&x| x <= T::zero()) };
+    let inside = if area > T::zero() {
+        ee.iter().all(|&x| x >= T::zero())
+    } else {
+        ee.iter().all(|&x| x <= T::zero())
+    };
     let mut best = (T::infinity(), 0usize, T::zero());
     for k in 0..3 {
         let (d2, t) = segment_distance2(v[k], v[(k + 1) % 3], px, py);
@@ -61,22 +72,33 @@ fn probability<T: Real>(v: &[[T; 3]; 3], px: T, py: T, sigma: T) -> (T, T, usize
             best = (d2, k, t);
         }
     }
-    let x = if inside { best.0 / sigma } else { -best.0 / sigma };
+    let x = if inside {
+        best.0 / sigma
+    } else {
+        -best.0 / sigma
+    };
     let d = T::one() / (T::one() + (-x).exp());
     (d, x, best.1, best.2)
 }
 
 fn usable<T: Real>(screen: &ScreenVertices<T>, v: &[[T; 3]; 3]) -> bool {
-    let area = (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
+    let area =
+        (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
     area != T::zero() && v.iter().all(|c| c[2] > screen.near)
 }
 
 /// Renders the soft silhouette with sharpness `sigma` (squared pixels;
 /// larger is blurrier and reaches further).
-pub fn soft_silhouette<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]], sigma: T) -> Result<SoftSilhouette<T>> {
+pub fn soft_silhouette<T: Real>(
+    screen: &ScreenVertices<T>,
+    triangles: &[[u32; 3]],
+    sigma: T,
+) -> Result<SoftSilhouette<T>> {
     check_mesh(screen, triangles)?;
     if !(sigma.is_finite() && sigma > T::zero()) {
-        return Err(Error::input(format!("soft silhouette sigma is {sigma:?}; it must be a positive number of squared pixels")));
+        return Err(Error::input(format!(
+            "soft silhouette sigma is {sigma:?}; it must be a positive number of squared pixels"
+        )));
     }
     let (w, h) = (screen.width, screen.height);
     let reach = (sigma.to64() * (1.0 / EPS - 1.0).ln()).sqrt();
@@ -92,13 +114,22 @@ pub fn soft_silhouette<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3
             let xs = v.map(|c| c[0].to64());
             let ys = v.map(|c| c[1].to64());
             let lo_x = (xs[0].min(xs[1]).min(xs[2]) - reach - 0.5).ceil().max(0.0);
-            let hi_x = (xs[0].max(xs[1]).max(xs[2]) + reach - 0.5).floor().min(w as f64 - 1.0);
+            let hi_x = (xs[0].max(xs[1]).max(xs[2]) + reach - 0.5)
+                .floor()
+                .min(w as f64 - 1.0);
             let lo_y = (ys[0].min(ys[1]).min(ys[2]) - reach - 0.5).ceil().max(0.0);
-            let hi_y = (ys[0].max(ys[1]).max(ys[2]) + reach - 0.5).floor().min(h as f64 - 1.0);
+            let hi_y = (ys[0].max(ys[1]).max(ys[2]) + reach - 0.5)
+                .floor()
+                .min(h as f64 - 1.0);
             if lo_x > hi_x || lo_y > hi_y {
                 return None;
             }
-            Some([lo_x as usize / TILE_SIZE, hi_x as usize / TILE_SIZE, lo_y as usize / TILE_SIZE, hi_y as usize / TILE_SIZE])
+            Some([
+                lo_x as usize / TILE_SIZE,
+                hi_x as usize / TILE_SIZE,
+                lo_y as usize / TILE_SIZE,
+                hi_y as usize / TILE_SIZE,
+            ])
         })
         .collect();
     let mut tile_start = vec![0u32; tiles_x * tiles_y + 1];
@@ -139,7 +170,14 @@ pub fn soft_silhouette<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3
             *out = T::one() - keep;
         }
     });
-    Ok(SoftSilhouette { width: w, height: h, sigma, image, tile_start, tile_list })
+    Ok(SoftSilhouette {
+        width: w,
+        height: h,
+        sigma,
+        image,
+        tile_start,
+        tile_list,
+    })
 }
 
 /// Backward of [`soft_silhouette`]: gradient of the screen vertices (`x`,
@@ -152,7 +190,10 @@ pub fn soft_silhouette_backward<T: Real>(
     d_image: &[T],
 ) -> Result<Vec<[T; 3]>> {
     check_mesh(screen, triangles)?;
-    if d_image.len() != soft.image.len() || soft.width != screen.width || soft.height != screen.height {
+    if d_image.len() != soft.image.len()
+        || soft.width != screen.width
+        || soft.height != screen.height
+    {
         return Err(Error::input(format!(
             "soft silhouette gradient has {} pixels; the image has {}x{}",
             d_image.len(),
@@ -160,8 +201,14 @@ pub fn soft_silhouette_backward<T: Real>(
             soft.height
         )));
     }
-    if let Some(&t) = soft.tile_list.iter().find(|&&t| t as usize >= triangles.len()) {
-        return Err(Error::input(format!("soft silhouette names triangle {t}, which the mesh does not have")));
+    if let Some(&t) = soft
+        .tile_list
+        .iter()
+        .find(|&&t| t as usize >= triangles.len())
+    {
+        return Err(Error::input(format!(
+            "soft silhouette names triangle {t}, which the mesh does not have"
+        )));
     }
     let (w, h) = (soft.width, soft.height);
     let tiles_x = w.div_ceil(TILE_SIZE);
@@ -170,7 +217,8 @@ pub fn soft_silhouette_backward<T: Real>(
     let local: Vec<Vec<T>> = (0..tiles_x * tiles_y)
         .into_par_iter()
         .map(|tile| {
-            let list = &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
+            let list =
+                &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
             let mut acc = vec![T::zero(); list.len() * 6];
             let mut probs: Vec<(T, T, usize, T)> = Vec::with_capacity(list.len());
             let mut suffix: Vec<T> = Vec::with_capacity(list.len() + 1);
@@ -222,7 +270,8 @@ pub fn soft_silhouette_backward<T: Real>(
         .collect();
     let mut d_screen = vec![[T::zero(); 3]; screen.xyz.len()];
     for (tile, acc) in local.iter().enumerate() {
-        let list = &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
+        let list =
+            &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
         for (j, &t) in list.iter().enumerate() {
             for (c, &vi) in triangles[t as usize].iter().enumerate() {
                 d_screen[vi as usize][0] += acc[j * 6 + c * 2];
@@ -285,11 +334,15 @@ mod tests {
         let err = max_relative_error(&flat, &num);
         assert!(err < 1e-5, "{err}");
         let run = |n| {
-            rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
-                let s = soft_silhouette(&screen, &tris, 3.0).unwrap();
-                let g = soft_silhouette_backward(&screen, &tris, &s, &wts).unwrap();
-                (s, g)
-            })
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let s = soft_silhouette(&screen, &tris, 3.0).unwrap();
+                    let g = soft_silhouette_backward(&screen, &tris, &s, &wts).unwrap();
+                    (s, g)
+                })
         };
         assert_eq!(run(1), run(2));
     }

@@ -26,6 +26,7 @@ use rayon::prelude::*;
 use crate::error::{Error, Result};
 use crate::real::Real;
 
+use super::camera::{CameraView, Projection};
 use super::raster::TILE_SIZE;
 
 const ALPHA_MAX: f64 = 0.99;
@@ -48,9 +49,15 @@ pub struct ScreenGaussians<T> {
 impl<T: Real> ScreenGaussians<T> {
     fn validate(&self) -> Result<usize> {
         let n = self.mean.len();
-        if [self.depth.len(), self.scale.len(), self.rotation.len(), self.colour.len(), self.opacity.len()]
-            .iter()
-            .any(|&m| m != n)
+        if [
+            self.depth.len(),
+            self.scale.len(),
+            self.rotation.len(),
+            self.colour.len(),
+            self.opacity.len(),
+        ]
+        .iter()
+        .any(|&m| m != n)
         {
             return Err(Error::input(format!(
                 "Gaussian arrays disagree: {n} means, {} depths, {} scales, {} rotations, {} colours, {} opacities",
@@ -62,18 +69,30 @@ impl<T: Real> ScreenGaussians<T> {
             )));
         }
         for i in 0..n {
-            let finite = self.mean[i].iter().chain(&self.scale[i]).chain(&self.colour[i]).all(|v| v.is_finite())
+            let finite = self.mean[i]
+                .iter()
+                .chain(&self.scale[i])
+                .chain(&self.colour[i])
+                .all(|v| v.is_finite())
                 && self.depth[i].is_finite()
                 && self.rotation[i].is_finite()
                 && self.opacity[i].is_finite();
             if !finite {
-                return Err(Error::input(format!("Gaussian {i} has a NaN or infinite attribute")));
+                return Err(Error::input(format!(
+                    "Gaussian {i} has a NaN or infinite attribute"
+                )));
             }
             if self.scale[i].iter().any(|&s| s <= T::zero()) {
-                return Err(Error::input(format!("Gaussian {i} has scale {:?}; scales must be positive", self.scale[i])));
+                return Err(Error::input(format!(
+                    "Gaussian {i} has scale {:?}; scales must be positive",
+                    self.scale[i]
+                )));
             }
             if self.opacity[i] < T::zero() || self.opacity[i] > T::one() {
-                return Err(Error::input(format!("Gaussian {i} has opacity {:?}; it must lie in [0, 1]", self.opacity[i])));
+                return Err(Error::input(format!(
+                    "Gaussian {i} has opacity {:?}; it must lie in [0, 1]",
+                    self.opacity[i]
+                )));
             }
         }
         Ok(n)
@@ -132,23 +151,41 @@ fn eval<T: Real>(g: &ScreenGaussians<T>, i: usize, px: T, py: T) -> (T, bool, T,
 pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Result<Splat<T>> {
     let n = g.validate()?;
     if width == 0 || height == 0 {
-        return Err(Error::input(format!("splat image is {width}x{height}; both sides must be at least 1")));
+        return Err(Error::input(format!(
+            "splat image is {width}x{height}; both sides must be at least 1"
+        )));
     }
     let mut order: Vec<u32> = (0..n as u32).collect();
-    order.sort_by(|&a, &b| g.depth[a as usize].partial_cmp(&g.depth[b as usize]).unwrap_or(std::cmp::Ordering::Equal).then(a.cmp(&b)));
+    order.sort_by(|&a, &b| {
+        g.depth[a as usize]
+            .partial_cmp(&g.depth[b as usize])
+            .unwrap_or(std::cmp::Ordering::Equal)
+            .then(a.cmp(&b))
+    });
     let tiles_x = width.div_ceil(TILE_SIZE);
     let tiles_y = height.div_ceil(TILE_SIZE);
     // Tile range of each Gaussian's 3-sigma box of pixel centres.
     let span = |i: usize| -> Option<[usize; 4]> {
         let r = T::of(EXTENT_SIGMAS) * g.scale[i][0].max(g.scale[i][1]);
         let lo_x = (g.mean[i][0] - r - T::of(0.5)).to64().ceil().max(0.0);
-        let hi_x = (g.mean[i][0] + r - T::of(0.5)).to64().floor().min(width as f64 - 1.0);
+        let hi_x = (g.mean[i][0] + r - T::of(0.5))
+            .to64()
+            .floor()
+            .min(width as f64 - 1.0);
         let lo_y = (g.mean[i][1] - r - T::of(0.5)).to64().ceil().max(0.0);
-        let hi_y = (g.mean[i][1] + r - T::of(0.5)).to64().floor().min(height as f64 - 1.0);
+        let hi_y = (g.mean[i][1] + r - T::of(0.5))
+            .to64()
+            .floor()
+            .min(height as f64 - 1.0);
         if lo_x > hi_x || lo_y > hi_y {
             return None;
         }
-        Some([lo_x as usize / TILE_SIZE, hi_x as usize / TILE_SIZE, lo_y as usize / TILE_SIZE, hi_y as usize / TILE_SIZE])
+        Some([
+            lo_x as usize / TILE_SIZE,
+            hi_x as usize / TILE_SIZE,
+            lo_y as usize / TILE_SIZE,
+            hi_y as usize / TILE_SIZE,
+        ])
     };
     let spans: Vec<Option<[usize; 4]>> = (0..n).map(span).collect();
     let mut tile_start = vec![0u32; tiles_x * tiles_y + 1];
@@ -208,8 +245,8 @@ pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Re
                         if next_t < T::of(T_MIN) {
                             break;
                         }
-                        for c in 0..3 {
-                            acc[c] += g.colour[gi as usize][c] * a * t;
+                        for (acc_c, &col_c) in acc.iter_mut().zip(&g.colour[gi as usize]) {
+                            *acc_c += col_c * a * t;
                         }
                         t = next_t;
                         used = j as u32 + 1;
@@ -222,14 +259,28 @@ pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Re
                 }
             }
         });
-    Ok(Splat { width, height, colour, alpha, final_transmittance: final_t, consumed, tile_start, tile_list })
+    Ok(Splat {
+        width,
+        height,
+        colour,
+        alpha,
+        final_transmittance: final_t,
+        consumed,
+        tile_start,
+        tile_list,
+    })
 }
 
 /// Backward of [`splat`]: gradients of every Gaussian attribute from the
 /// gradients of the colour image (`width * height * 3`) and of the alpha
 /// image (`width * height`). Tiles are differentiated in parallel into
 /// tile-local buffers and merged in tile order (deterministic).
-pub fn splat_backward<T: Real>(g: &ScreenGaussians<T>, out: &Splat<T>, d_colour: &[T], d_alpha: &[T]) -> Result<GaussianGradients<T>> {
+pub fn splat_backward<T: Real>(
+    g: &ScreenGaussians<T>,
+    out: &Splat<T>,
+    d_colour: &[T],
+    d_alpha: &[T],
+) -> Result<GaussianGradients<T>> {
     let n = g.validate()?;
     let np = out.width * out.height;
     if d_colour.len() != np * 3 || d_alpha.len() != np {
@@ -241,7 +292,9 @@ pub fn splat_backward<T: Real>(g: &ScreenGaussians<T>, out: &Splat<T>, d_colour:
         )));
     }
     if let Some(&i) = out.tile_list.iter().find(|&&i| i as usize >= n) {
-        return Err(Error::input(format!("splat refers to Gaussian {i} but only {n} were given; splat these Gaussians")));
+        return Err(Error::input(format!(
+            "splat refers to Gaussian {i} but only {n} were given; splat these Gaussians"
+        )));
     }
     let tiles_x = out.width.div_ceil(TILE_SIZE);
     let tiles_y = out.height.div_ceil(TILE_SIZE);
@@ -249,7 +302,8 @@ pub fn splat_backward<T: Real>(g: &ScreenGaussians<T>, out: &Splat<T>, d_colour:
     let local: Vec<Vec<T>> = (0..tiles_x * tiles_y)
         .into_par_iter()
         .map(|tile| {
-            let list = &out.tile_list[out.tile_start[tile] as usize..out.tile_start[tile + 1] as usize];
+            let list =
+                &out.tile_list[out.tile_start[tile] as usize..out.tile_start[tile + 1] as usize];
             let mut acc = vec![T::zero(); list.len() * K];
             let (tx, ty) = (tile % tiles_x, tile / tiles_x);
             for iy in ty * TILE_SIZE..((ty + 1) * TILE_SIZE).min(out.height) {
@@ -325,6 +379,92 @@ pub fn splat_backward<T: Real>(g: &ScreenGaussians<T>, out: &Splat<T>, d_colour:
     Ok(grads)
 }
 
+/// Screen means, depths and scales of projected Gaussians.
+pub type ProjectedGaussians<T> = (Vec<[T; 2]>, Vec<T>, Vec<[T; 2]>);
+
+/// Screen means, depths and isotropic scales of surface-attached Gaussians
+/// (RfM supplement A: centres on the mesh, one world radius each), from
+/// the projection of their centres: `s = r * px_per_unit / depth` under
+/// perspective, `s = r * px_per_unit` orthographic.
+pub fn project_isotropic<T: Real>(
+    view: &CameraView,
+    proj: &Projection<T>,
+    radius_world: &[T],
+) -> Result<ProjectedGaussians<T>> {
+    let xyz = &proj.screen.xyz;
+    if radius_world.len() != xyz.len() {
+        return Err(Error::input(format!(
+            "{} radii for {} projected centres; give one radius per Gaussian",
+            radius_world.len(),
+            xyz.len()
+        )));
+    }
+    if let Some(i) = radius_world
+        .iter()
+        .position(|r| !(r.is_finite() && *r > T::zero()))
+    {
+        return Err(Error::input(format!(
+            "Gaussian {i} has radius {:?}; radii must be positive",
+            radius_world[i]
+        )));
+    }
+    if let Some(i) = xyz.iter().position(|v| v[2] <= proj.screen.near) {
+        return Err(Error::input(format!(
+            "Gaussian centre {i} is behind the camera's clip_start; move it in front of the camera"
+        )));
+    }
+    let k = T::of(view.px_per_unit);
+    let scale = xyz
+        .iter()
+        .zip(radius_world)
+        .map(|(v, &r)| {
+            let s = if view.perspective {
+                r * k / v[2]
+            } else {
+                r * k
+            };
+            [s, s]
+        })
+        .collect();
+    Ok((
+        xyz.iter().map(|v| [v[0], v[1]]).collect(),
+        xyz.iter().map(|v| v[2]).collect(),
+        scale,
+    ))
+}
+
+/// Backward of [`project_isotropic`] followed by the projection: maps the
+/// gradients of the screen means and scales to the world centres.
+pub fn project_isotropic_backward<T: Real>(
+    view: &CameraView,
+    proj: &Projection<T>,
+    radius_world: &[T],
+    d_mean: &[[T; 2]],
+    d_scale: &[[T; 2]],
+) -> Result<Vec<[T; 3]>> {
+    let (_, _, scale) = project_isotropic(view, proj, radius_world)?;
+    if d_mean.len() != scale.len() || d_scale.len() != scale.len() {
+        return Err(Error::input(format!(
+            "gradients for {} and {} Gaussians; expected {}",
+            d_mean.len(),
+            d_scale.len(),
+            scale.len()
+        )));
+    }
+    let d_screen: Vec<[T; 3]> = (0..scale.len())
+        .map(|i| {
+            // ds/dz = -s / z under perspective; the scale's two axes share s.
+            let d_depth = if view.perspective {
+                -(d_scale[i][0] + d_scale[i][1]) * scale[i][0] / proj.screen.xyz[i][2]
+            } else {
+                T::zero()
+            };
+            [d_mean[i][0], d_mean[i][1], d_depth]
+        })
+        .collect();
+    view.project_backward(proj, &d_screen)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -335,11 +475,17 @@ mod tests {
     fn random_gaussians(n: usize, w: f64, h: f64, seed: u64) -> ScreenGaussians<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         ScreenGaussians {
-            mean: (0..n).map(|_| [rng.random_range(0.0..w), rng.random_range(0.0..h)]).collect(),
+            mean: (0..n)
+                .map(|_| [rng.random_range(0.0..w), rng.random_range(0.0..h)])
+                .collect(),
             depth: (0..n).map(|_| rng.random_range(1.0..3.0)).collect(),
-            scale: (0..n).map(|_| [rng.random_range(1.5..4.0), rng.random_range(1.5..4.0)]).collect(),
+            scale: (0..n)
+                .map(|_| [rng.random_range(1.5..4.0), rng.random_range(1.5..4.0)])
+                .collect(),
             rotation: (0..n).map(|_| rng.random_range(-3.0..3.0)).collect(),
-            colour: (0..n).map(|_| [rng.random(), rng.random(), rng.random()]).collect(),
+            colour: (0..n)
+                .map(|_| [rng.random(), rng.random(), rng.random()])
+                .collect(),
             opacity: (0..n).map(|_| rng.random_range(0.2..0.8)).collect(),
         }
     }
@@ -395,13 +541,16 @@ mod tests {
         let (w, h) = (20usize, 18usize);
         let g = random_gaussians(6, w as f64, h as f64, 3);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
-        let wc: Vec<f64> = (0..w * h * 3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let wc: Vec<f64> = (0..w * h * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let wa: Vec<f64> = (0..w * h).map(|_| rng.random_range(-1.0..1.0)).collect();
         let s = splat(&g, w, h).unwrap();
         let grads = splat_backward(&g, &s, &wc, &wa).unwrap();
         let loss = |x: &[f64]| {
             let s = splat(&unpack(x, &g), w, h).unwrap();
-            s.colour.iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>() + s.alpha.iter().zip(&wa).map(|(a, b)| a * b).sum::<f64>()
+            s.colour.iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>()
+                + s.alpha.iter().zip(&wa).map(|(a, b)| a * b).sum::<f64>()
         };
         let numeric = numeric_gradient(&mut |x| loss(x), &pack(&g), 1e-6);
         let mut analytic = Vec::new();
@@ -419,16 +568,66 @@ mod tests {
     }
 
     #[test]
+    fn surface_gaussians_backward_reaches_world_centres() {
+        use super::super::camera::Camera;
+        let view = Camera::model_sheet(30.0, [0.0, 0.0, 1.0], 4.0, 2.0, [24, 20])
+            .view()
+            .unwrap();
+        let mut persp = Camera::model_sheet(30.0, [0.0, 0.0, 1.0], 4.0, 2.0, [24, 20]);
+        persp.kind = super::super::camera::CameraKind::Perspective;
+        let persp = persp.view().unwrap();
+        let centres = [[0.1, 0.0, 1.1], [-0.2, 0.1, 0.9], [0.0, -0.1, 1.3]];
+        let radius = [0.08, 0.1, 0.12];
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let wc: Vec<f64> = (0..24 * 20 * 3)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        for v in [&view, &persp] {
+            let loss = |x: &[f64]| {
+                let c: Vec<[f64; 3]> = x.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+                let proj = v.project(&c).unwrap();
+                let (mean, depth, scale) = project_isotropic(v, &proj, &radius).unwrap();
+                let g = ScreenGaussians {
+                    mean,
+                    depth,
+                    scale,
+                    rotation: vec![0.0; 3],
+                    colour: vec![[0.2, 0.5, 0.9]; 3],
+                    opacity: vec![0.7; 3],
+                };
+                let s = splat(&g, 24, 20).unwrap();
+                (
+                    s.colour.iter().zip(&wc).map(|(a, b)| a * b).sum::<f64>(),
+                    g,
+                    s,
+                    proj,
+                )
+            };
+            let x0: Vec<f64> = centres.iter().flatten().copied().collect();
+            let (_, g, s, proj) = loss(&x0);
+            let gr = splat_backward(&g, &s, &wc, &vec![0.0; 24 * 20]).unwrap();
+            let d_c = project_isotropic_backward(v, &proj, &radius, &gr.mean, &gr.scale).unwrap();
+            let num = numeric_gradient(&mut |x| loss(x).0, &x0, 1e-6);
+            let flat: Vec<f64> = d_c.into_iter().flatten().collect();
+            assert!(max_relative_error(&flat, &num) < 1e-4, "{flat:?} {num:?}");
+        }
+    }
+
+    #[test]
     fn deterministic_across_thread_counts() {
         let g = random_gaussians(300, 70.0, 50.0, 5);
         let wc = vec![0.3; 70 * 50 * 3];
         let wa = vec![-0.2; 70 * 50];
         let run = |n| {
-            rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap().install(|| {
-                let s = splat(&g, 70, 50).unwrap();
-                let gr = splat_backward(&g, &s, &wc, &wa).unwrap();
-                (s, gr)
-            })
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let s = splat(&g, 70, 50).unwrap();
+                    let gr = splat_backward(&g, &s, &wc, &wa).unwrap();
+                    (s, gr)
+                })
         };
         assert_eq!(run(1), run(2));
     }
@@ -437,7 +636,10 @@ mod tests {
     fn rejects_bad_gaussians() {
         let mut g = random_gaussians(3, 10.0, 10.0, 1);
         g.scale[1][0] = 0.0;
-        assert!(splat(&g, 10, 10).unwrap_err().to_string().contains("Gaussian 1"));
+        assert!(splat(&g, 10, 10)
+            .unwrap_err()
+            .to_string()
+            .contains("Gaussian 1"));
         let mut g = random_gaussians(3, 10.0, 10.0, 1);
         g.opacity.pop();
         assert!(splat(&g, 10, 10).is_err());

@@ -23,7 +23,9 @@ impl<T: Real> Texture<T> {
     /// Validates sizes and values.
     pub fn new(width: usize, height: usize, channels: usize, data: Vec<T>) -> Result<Self> {
         if width == 0 || height == 0 || channels == 0 {
-            return Err(Error::input(format!("texture is {width}x{height}x{channels}; every size must be at least 1")));
+            return Err(Error::input(format!(
+                "texture is {width}x{height}x{channels}; every size must be at least 1"
+            )));
         }
         if data.len() != width * height * channels {
             return Err(Error::input(format!(
@@ -33,9 +35,16 @@ impl<T: Real> Texture<T> {
             )));
         }
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
-            return Err(Error::input(format!("texture value {i} is NaN or infinite")));
+            return Err(Error::input(format!(
+                "texture value {i} is NaN or infinite"
+            )));
         }
-        Ok(Self { width, height, channels, data })
+        Ok(Self {
+            width,
+            height,
+            channels,
+            data,
+        })
     }
 }
 
@@ -57,7 +66,11 @@ fn taps<T: Real>(tex: &Texture<T>, uv: [T; 2]) -> Taps<T> {
     let (xa, xb) = (clamp(x0, tex.width), clamp(x0 + T::one(), tex.width));
     let (ya, yb) = (clamp(y0, tex.height), clamp(y0 + T::one(), tex.height));
     let w = tex.width;
-    Taps { idx: [ya * w + xa, ya * w + xb, yb * w + xa, yb * w + xb], fx, fy }
+    Taps {
+        idx: [ya * w + xa, ya * w + xb, yb * w + xa, yb * w + xb],
+        fx,
+        fy,
+    }
 }
 
 fn check_uv<T: Real>(uv: &[[T; 2]]) -> Result<()> {
@@ -72,19 +85,31 @@ pub fn sample_bilinear<T: Real>(tex: &Texture<T>, uv: &[[T; 2]]) -> Result<Vec<T
     check_uv(uv)?;
     let ch = tex.channels;
     let mut out = vec![T::zero(); uv.len() * ch];
-    out.par_chunks_mut(ch).zip(uv.par_iter()).with_min_len(256).for_each(|(o, &p)| {
-        let t = taps(tex, p);
-        let w = [(T::one() - t.fx) * (T::one() - t.fy), t.fx * (T::one() - t.fy), (T::one() - t.fx) * t.fy, t.fx * t.fy];
-        for (c, v) in o.iter_mut().enumerate() {
-            *v = (0..4).fold(T::zero(), |s, i| s + w[i] * tex.data[t.idx[i] * ch + c]);
-        }
-    });
+    out.par_chunks_mut(ch)
+        .zip(uv.par_iter())
+        .with_min_len(256)
+        .for_each(|(o, &p)| {
+            let t = taps(tex, p);
+            let w = [
+                (T::one() - t.fx) * (T::one() - t.fy),
+                t.fx * (T::one() - t.fy),
+                (T::one() - t.fx) * t.fy,
+                t.fx * t.fy,
+            ];
+            for (c, v) in o.iter_mut().enumerate() {
+                *v = (0..4).fold(T::zero(), |s, i| s + w[i] * tex.data[t.idx[i] * ch + c]);
+            }
+        });
     Ok(out)
 }
 
 /// Backward of [`sample_bilinear`]: `(d_texture, d_uv)`. The texture
 /// gradient is accumulated in sample order (deterministic).
-pub fn sample_bilinear_backward<T: Real>(tex: &Texture<T>, uv: &[[T; 2]], d_out: &[T]) -> Result<(Vec<T>, Vec<[T; 2]>)> {
+pub fn sample_bilinear_backward<T: Real>(
+    tex: &Texture<T>,
+    uv: &[[T; 2]],
+    d_out: &[T],
+) -> Result<(Vec<T>, Vec<[T; 2]>)> {
     check_uv(uv)?;
     let ch = tex.channels;
     if d_out.len() != uv.len() * ch {
@@ -114,7 +139,12 @@ pub fn sample_bilinear_backward<T: Real>(tex: &Texture<T>, uv: &[[T; 2]], d_out:
     let mut d_tex = vec![T::zero(); tex.data.len()];
     for (&p, g) in uv.iter().zip(d_out.chunks(ch)) {
         let t = taps(tex, p);
-        let w = [(T::one() - t.fx) * (T::one() - t.fy), t.fx * (T::one() - t.fy), (T::one() - t.fx) * t.fy, t.fx * t.fy];
+        let w = [
+            (T::one() - t.fx) * (T::one() - t.fy),
+            t.fx * (T::one() - t.fy),
+            (T::one() - t.fx) * t.fy,
+            t.fx * t.fy,
+        ];
         for i in 0..4 {
             for (c, &gc) in g.iter().enumerate() {
                 d_tex[t.idx[i] * ch + c] += w[i] * gc;
@@ -135,25 +165,50 @@ mod tests {
     fn texel_centres_reproduce_texels() {
         let tex = Texture::new(3, 2, 1, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]).unwrap();
         // Texel (2, 0) (top row, right) at u = 2.5/3, v = 1 - 0.5/2.
-        let s = sample_bilinear(&tex, &[[2.5 / 3.0, 0.75], [0.5 / 3.0, 0.25], [0.5, 0.5], [-1.0, 2.0]]).unwrap();
+        let s = sample_bilinear(
+            &tex,
+            &[
+                [2.5 / 3.0, 0.75],
+                [0.5 / 3.0, 0.25],
+                [0.5, 0.5],
+                [-1.0, 2.0],
+            ],
+        )
+        .unwrap();
         assert!((s[0] - 3.0f64).abs() < 1e-12 && (s[1] - 4.0f64).abs() < 1e-12);
         assert!((s[2] - 3.5f64).abs() < 1e-12, "{}", s[2]);
-        assert!((s[3] - 1.0f64).abs() < 1e-12, "clamped to the top-left texel");
+        assert!(
+            (s[3] - 1.0f64).abs() < 1e-12,
+            "clamped to the top-left texel"
+        );
     }
 
     #[test]
     fn backward_matches_central_differences() {
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let (w, h, ch) = (5, 4, 2);
-        let data: Vec<f64> = (0..w * h * ch).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let data: Vec<f64> = (0..w * h * ch)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
         let tex = Texture::new(w, h, ch, data.clone()).unwrap();
-        let uv: Vec<[f64; 2]> = (0..12).map(|_| [rng.random_range(-0.1..1.1), rng.random_range(-0.1..1.1)]).collect();
+        let uv: Vec<[f64; 2]> = (0..12)
+            .map(|_| [rng.random_range(-0.1..1.1), rng.random_range(-0.1..1.1)])
+            .collect();
         let g: Vec<f64> = (0..12 * ch).map(|_| rng.random_range(-1.0..1.0)).collect();
         let (d_tex, d_uv) = sample_bilinear_backward(&tex, &uv, &g).unwrap();
         let loss = |t: &Texture<f64>, u: &[[f64; 2]]| -> f64 {
-            sample_bilinear(t, u).unwrap().iter().zip(&g).map(|(a, b)| a * b).sum()
+            sample_bilinear(t, u)
+                .unwrap()
+                .iter()
+                .zip(&g)
+                .map(|(a, b)| a * b)
+                .sum()
         };
-        let num_t = numeric_gradient(&mut |d| loss(&Texture::new(w, h, ch, d.to_vec()).unwrap(), &uv), &data, 1e-6);
+        let num_t = numeric_gradient(
+            &mut |d| loss(&Texture::new(w, h, ch, d.to_vec()).unwrap(), &uv),
+            &data,
+            1e-6,
+        );
         assert!(max_relative_error(&d_tex, &num_t) < 1e-8);
         let flat: Vec<f64> = uv.iter().flatten().copied().collect();
         let num_u = numeric_gradient(

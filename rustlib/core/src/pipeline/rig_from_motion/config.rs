@@ -123,7 +123,7 @@ impl Default for Config {
             w_gravity: 1e2,
             w_crossing: 1e5,
             w_sparse: 5.0,
-            w_data: 1e4,
+            w_data: 10.0,
             warmup_steps_per_motion: 2000,
             refine_steps: 3000,
             lr_kinematics_start: 1e-3,

@@ -32,9 +32,14 @@ impl NormalisedFrame {
         let (lo, hi) = mesh.bounds();
         let side = (hi - lo).max_element();
         if !(side > 0.0 && side.is_finite()) {
-            return Err(Error::input("the mesh has zero size: all vertices coincide"));
+            return Err(Error::input(
+                "the mesh has zero size: all vertices coincide",
+            ));
         }
-        Ok(Self { centre: (lo + hi) * 0.5, scale: 2.0 / side })
+        Ok(Self {
+            centre: (lo + hi) * 0.5,
+            scale: 2.0 / side,
+        })
     }
     /// Object space to normalised units.
     pub fn to_norm(&self, p: Vec3) -> Vec3 {
@@ -78,7 +83,11 @@ pub fn build(mesh_norm: &TriMesh, config: &Config, job: &Job) -> Result<DenseSke
     };
     job.checkpoint()?;
     job.stage("dense skeleton: smoothing");
-    let gauss = GaussianConfig { sigma_voxels: sigma, threshold: config.binarize_threshold, ..GaussianConfig::default() };
+    let gauss = GaussianConfig {
+        sigma_voxels: sigma,
+        threshold: config.binarize_threshold,
+        ..GaussianConfig::default()
+    };
     let closed = smooth_and_binarize(&grid, &gauss, job)?;
     if closed.count_set() == 0 {
         return Err(Error::input(format!(
@@ -104,11 +113,18 @@ pub fn build(mesh_norm: &TriMesh, config: &Config, job: &Job) -> Result<DenseSke
     let root = points
         .iter()
         .enumerate()
-        .min_by(|a, b| (*a.1 - centre_of_mass).length_squared().total_cmp(&(*b.1 - centre_of_mass).length_squared()))
+        .min_by(|a, b| {
+            (*a.1 - centre_of_mass)
+                .length_squared()
+                .total_cmp(&(*b.1 - centre_of_mass).length_squared())
+        })
         .map(|(i, _)| i)
         .unwrap_or(0);
     let tree = if points.len() == 1 {
-        JointTree { positions: points.clone(), parents: vec![None] }
+        JointTree {
+            positions: points.clone(),
+            parents: vec![None],
+        }
     } else {
         let edges = mst_points(&points)?;
         let rooted = root_tree(points.len(), &edges, root)?;
@@ -116,7 +132,12 @@ pub fn build(mesh_norm: &TriMesh, config: &Config, job: &Job) -> Result<DenseSke
     };
     job.checkpoint()?;
     let (tree, _) = resample_chains(&tree, config.d_min);
-    Ok(DenseSkeleton { tree, occupied_voxels, skeleton_voxels: points.len(), centre_of_mass })
+    Ok(DenseSkeleton {
+        tree,
+        occupied_voxels,
+        skeleton_voxels: points.len(),
+        centre_of_mass,
+    })
 }
 
 /// Reorders a rooted tree (`parents[i]` any order) breadth-first from the
@@ -139,6 +160,9 @@ pub fn reorder_parents_first(points: &[Vec3], parents: &[Option<usize>], root: u
     }
     JointTree {
         positions: order.iter().map(|&v| points[v]).collect(),
-        parents: order.iter().map(|&v| parents[v].map(|p| new_index[p])).collect(),
+        parents: order
+            .iter()
+            .map(|&v| parents[v].map(|p| new_index[p]))
+            .collect(),
     }
 }

@@ -2,14 +2,15 @@
 //! refinement.
 
 use glam::{Mat3, Quat, Vec3};
+use rayon::prelude::*;
 
 use super::model::{Batch, Breakdown, DataTarget, GateMode, Model, Weights};
 use super::rigid_fit::fit_rigid;
 use crate::error::{Error, Result};
 use crate::job::Job;
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
-use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
 use crate::skel::rbf::rbf_weights_forward;
+use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
 use crate::skel::{Affine, V3};
 
 fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
@@ -30,9 +31,13 @@ pub fn set_from_world(model: &mut Model, target: &[Affine<f32>]) -> Result<()> {
     let nb = model.bone_count;
     let samples = model.sample_count();
     if target.len() != nb * samples {
-        return Err(Error::input("world transforms do not match bones x samples"));
+        return Err(Error::input(
+            "world transforms do not match bones x samples",
+        ));
     }
-    let root_bone = (0..nb).find(|&b| model.rig.parents[b].is_none()).unwrap_or(0);
+    let root_bone = (0..nb)
+        .find(|&b| model.rig.parents[b].is_none())
+        .unwrap_or(0);
     for s in 0..samples {
         let tgt = &target[s * nb..(s + 1) * nb];
         // T0 = the root bone's world skinning (its own rotation is identity,
@@ -53,8 +58,16 @@ pub fn set_from_world(model: &mut Model, target: &[Affine<f32>]) -> Result<()> {
                 None => [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
                 Some(p) => mtm(&mm(&g_m[p], &rest_rel), &want),
             };
-            let r = if model.rig.parents[b].is_none() { r } else { orthonormalise(&r) };
-            let aa = if model.rig.parents[b].is_none() { [0.0; 3] } else { matrix_to_axis_angle(&r) };
+            let r = if model.rig.parents[b].is_none() {
+                r
+            } else {
+                orthonormalise(&r)
+            };
+            let aa = if model.rig.parents[b].is_none() {
+                [0.0; 3]
+            } else {
+                matrix_to_axis_angle(&r)
+            };
             model.rotations[(s * nb + b) * 3..(s * nb + b) * 3 + 3].copy_from_slice(&aa);
             let (rm, _) = crate::skel::rot::axis_angle_to_matrix(aa);
             g_m[b] = match model.rig.parents[b] {
@@ -84,56 +97,64 @@ fn orthonormalise(m: &M3<f32>) -> M3<f32> {
     std::array::from_fn(|row| std::array::from_fn(|c| r.col(c)[row]))
 }
 
-/// Initialises an example-motion model by rigid fits: every dense node's
-/// motion is the weighted least-squares rigid transform of the vertices its
-/// RBF kernel covers (Horn's method), nodes without enough support inherit
-/// their parent's. Then [`set_from_world`] turns those into rotations.
-/// (The paper optimises from rest under SDS; with an example motion the
-/// data term is known, and starting near its optimum saves most of the
-/// warm-up.)
-pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>], node_parents: &[Option<usize>]) -> Result<()> {
-    let nn = model.nodes.len();
+/// Initialises an example-motion model by rigid fits: every bone's motion
+/// is the weighted least-squares rigid transform (Horn's method) of the
+/// vertices its nodes' RBF kernels cover, weighted by the summed skin
+/// weight; bones without enough support inherit their parent's. Then
+/// [`set_from_world`] turns those into rotations. (The paper optimises from
+/// rest under SDS; with an example motion the data term is known, and
+/// starting near its optimum saves most of the optimisation.)
+pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>]) -> Result<()> {
+    let nb = model.bone_count;
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let rbf = rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
     let k = model.rbf_k;
-    let mut support: Vec<Vec<(usize, f32)>> = vec![Vec::new(); nn];
+    let mut support: Vec<Vec<(usize, f32)>> = vec![Vec::new(); nb];
     for v in 0..rest.len() {
+        let mut per_bone: Vec<(usize, f32)> = Vec::with_capacity(k);
         for slot in 0..k {
+            let b = model.node_bone[rbf.weights.indices[v * k + slot] as usize] as usize;
             let w = rbf.weights.values[v * k + slot];
+            match per_bone.iter_mut().find(|e| e.0 == b) {
+                Some(e) => e.1 += w,
+                None => per_bone.push((b, w)),
+            }
+        }
+        for (b, w) in per_bone {
             if w > 1e-3 {
-                support[rbf.weights.indices[v * k + slot] as usize].push((v, w));
+                support[b].push((v, w));
             }
         }
     }
     let samples = model.sample_count();
-    let nb = model.bone_count;
-    let mut world = vec![Affine::<f32>::identity(); samples * nb];
-    for s in 0..samples {
-        let frame = &frames[s];
-        let mut node_world = vec![Affine::<f32>::identity(); nn];
-        for n in 0..nn {
-            let sup = &support[n];
-            let total: f32 = sup.iter().map(|x| x.1).sum();
-            let fitted = if sup.len() >= 4 && total > 0.5 {
-                let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
-                let b: Vec<Vec3> = sup.iter().map(|&(v, _)| frame[v]).collect();
-                let w: Vec<f32> = sup.iter().map(|x| x.1).collect();
-                fit_rigid(&a, &b, &w)
-            } else {
-                None
-            };
-            node_world[n] = match (fitted, node_parents[n]) {
-                (Some((q, t)), _) => affine_from(q, t),
-                (None, Some(p)) => node_world[p],
-                (None, None) => Affine::identity(),
-            };
-        }
-        // Bone b of the dense model is the bone of the node it moves.
-        for n in 0..nn {
-            world[s * nb + model.node_bone[n] as usize] = node_world[n];
-        }
-    }
-    set_from_world(model, &world)
+    let parents = model.rig.parents.clone();
+    let world: Vec<Vec<Affine<f32>>> = (0..samples)
+        .into_par_iter()
+        .map(|s| {
+            let frame = &frames[s];
+            let mut bone_world = vec![Affine::<f32>::identity(); nb];
+            for b in 0..nb {
+                let sup = &support[b];
+                let total: f32 = sup.iter().map(|x| x.1).sum();
+                let fitted = if sup.len() >= 4 && total > 0.5 {
+                    let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
+                    let q: Vec<Vec3> = sup.iter().map(|&(v, _)| frame[v]).collect();
+                    let w: Vec<f32> = sup.iter().map(|x| x.1).collect();
+                    fit_rigid(&a, &q, &w)
+                } else {
+                    None
+                };
+                bone_world[b] = match (fitted, parents[b]) {
+                    (Some((q, t)), _) => affine_from(q, t),
+                    (None, Some(p)) => bone_world[p],
+                    (None, None) => Affine::identity(),
+                };
+            }
+            bone_world
+        })
+        .collect();
+    let flat: Vec<Affine<f32>> = world.into_iter().flatten().collect();
+    set_from_world(model, &flat)
 }
 
 /// One optimisation stage's settings.
@@ -160,26 +181,49 @@ pub struct StageLog {
 
 /// Runs Adam on the model (groups: rotations, root, radii, logits) for a
 /// stage, reporting progress and honouring cancellation.
-pub fn optimise(model: &mut Model, rest: &[Vec3], target: &DataTarget<'_>, stage: &Stage, job: &Job) -> Result<StageLog> {
+pub fn optimise(
+    model: &mut Model,
+    rest: &[Vec3],
+    target: &DataTarget<'_>,
+    stage: &Stage,
+    job: &Job,
+) -> Result<StageLog> {
     job.stage(stage.name);
-    let kin = ParamGroupConfig::new("rotations", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
-    let root = ParamGroupConfig::new("root", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
-    let radii = ParamGroupConfig::new("radii", stage.lr_kinematics).with_schedule(stage.lr_kinematics_schedule);
+    let kin = ParamGroupConfig::new("rotations", stage.lr_kinematics)
+        .with_schedule(stage.lr_kinematics_schedule);
+    let root = ParamGroupConfig::new("root", stage.lr_kinematics)
+        .with_schedule(stage.lr_kinematics_schedule);
+    let radii = ParamGroupConfig::new("radii", stage.lr_kinematics)
+        .with_schedule(stage.lr_kinematics_schedule);
     let logits = ParamGroupConfig::new("logits", stage.lr_logits);
     let mut adam = Adam::new(vec![kin, root, radii, logits])?;
-    let mut log = StageLog { steps: stage.steps, ..StageLog::default() };
+    let mut log = StageLog {
+        steps: stage.steps,
+        ..StageLog::default()
+    };
     let samples = model.sample_count();
     let gated = model.gate_of.is_some();
     for step in 0..stage.steps {
-        let step_seed = stage.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15).wrapping_add(step as u64);
+        let step_seed = stage
+            .seed
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(step as u64);
         let batch = Batch::draw(rest.len(), stage.batch_size, step_seed);
         let crossing: Vec<usize> = (0..stage.crossing_samples_per_step.min(samples))
             .map(|i| ((step_seed as usize).wrapping_add(i * 7919)) % samples.max(1))
             .collect();
-        let gates = if gated { GateMode::Sampled(step_seed ^ 0xA5A5) } else { GateMode::Deterministic };
-        let (loss, grads) = model.evaluate(rest, target, &batch, &stage.weights, gates, &crossing)?;
+        let gates = if gated {
+            GateMode::Sampled(step_seed ^ 0xA5A5)
+        } else {
+            GateMode::Deterministic
+        };
+        let (loss, grads) =
+            model.evaluate(rest, target, &batch, &stage.weights, gates, &crossing)?;
         if !loss.total.is_finite() {
-            return Err(Error::numerical(format!("{}: the loss became non-finite at step {step}", stage.name)));
+            return Err(Error::numerical(format!(
+                "{}: the loss became non-finite at step {step}",
+                stage.name
+            )));
         }
         if step == 0 {
             log.first = loss;

@@ -27,7 +27,7 @@ use crate::error::{Error, Result};
 use crate::loss::gates::{
     gate_residuals_backward, gate_residuals_forward, mirror_pairs, symmetry_loss, HardConcrete,
 };
-use crate::loss::motion::{ground_penetration, gravity, smooth_second_difference, CrossingBarrier};
+use crate::loss::motion::{gravity, ground_penetration, smooth_second_difference, CrossingBarrier};
 use crate::skel::fk::{pose_backward, pose_forward, skinning_grad_to_bone_grad};
 use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput};
 use crate::skel::rbf::{rbf_weights_backward, rbf_weights_forward};
@@ -138,7 +138,9 @@ impl Batch {
     /// vertices drawn from `seed` (sorted, so evaluation order is fixed).
     pub fn draw(vertex_count: usize, size: usize, seed: u64) -> Self {
         if size == 0 || vertex_count <= size {
-            return Self { vertex_ids: (0..vertex_count).collect() };
+            return Self {
+                vertex_ids: (0..vertex_count).collect(),
+            };
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut ids: Vec<usize> = (0..vertex_count).collect();
@@ -162,7 +164,10 @@ fn v3(p: Vec3) -> V3<f32> {
 /// with the axes.
 pub fn axis_aligned_skeleton(heads: &[Vec3], parents: &[Option<usize>]) -> Result<Skeleton> {
     let names = (0..heads.len()).map(|i| format!("b{i}")).collect();
-    let rest = heads.iter().map(|&h| glam::Mat4::from_translation(h)).collect();
+    let rest = heads
+        .iter()
+        .map(|&h| glam::Mat4::from_translation(h))
+        .collect();
     Skeleton::new(names, parents.to_vec(), rest)
 }
 
@@ -173,7 +178,10 @@ impl Model {
     }
 
     fn rotation_slices(&self) -> Vec<V3<f32>> {
-        self.rotations.chunks(3).map(|c| [c[0], c[1], c[2]]).collect()
+        self.rotations
+            .chunks(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect()
     }
 
     /// Evaluates the objective on `batch` and returns its value and gradient.
@@ -201,8 +209,12 @@ impl Model {
         // --- Gates and gated rotations (Eq. 2-3, 10).
         let rot_raw = self.rotation_slices();
         let gate = match (&self.gate_of, gates) {
-            (Some(_), GateMode::Sampled(seed)) => Some(self.hard_concrete.sample::<f32>(&self.logits, seed)?),
-            (Some(_), GateMode::Deterministic) => Some(self.hard_concrete.test_gate::<f32>(&self.logits)?),
+            (Some(_), GateMode::Sampled(seed)) => {
+                Some(self.hard_concrete.sample::<f32>(&self.logits, seed)?)
+            }
+            (Some(_), GateMode::Deterministic) => {
+                Some(self.hard_concrete.test_gate::<f32>(&self.logits)?)
+            }
             (None, _) => None,
         };
         let rot_used = match (&self.gate_of, &gate) {
@@ -214,7 +226,12 @@ impl Model {
         let batch_rest: Vec<V3<f32>> = batch.vertex_ids.iter().map(|&i| v3(rest[i])).collect();
         let rbf = rbf_weights_forward(&batch_rest, &self.nodes, &self.radii, self.rbf_k)?;
         let k = self.rbf_k;
-        let mut indices: Vec<u32> = rbf.weights.indices.iter().map(|&n| self.node_bone[n as usize]).collect();
+        let mut indices: Vec<u32> = rbf
+            .weights
+            .indices
+            .iter()
+            .map(|&n| self.node_bone[n as usize])
+            .collect();
         let mut values = rbf.weights.values.clone();
         for n in 0..nn {
             for slot in 0..k {
@@ -241,7 +258,12 @@ impl Model {
             })
             .collect::<Result<Vec<_>>>()?;
         let (skinning, world_from_root) = crate::skel::lbs::stack_frames(&tapes);
-        let input = LbsInput { rest: &lbs_rest, weights: &skin, skinning: &skinning, world_from_root: &world_from_root };
+        let input = LbsInput {
+            rest: &lbs_rest,
+            weights: &skin,
+            skinning: &skinning,
+            world_from_root: &world_from_root,
+        };
         let posed = lbs_forward(&input)?;
 
         // --- Loss terms on posed positions.
@@ -313,7 +335,11 @@ impl Model {
             }
         }
         if let (Some(barrier), true) = (&self.crossing, weights.crossing > 0.0) {
-            let frames: Vec<usize> = crossing_samples.iter().copied().filter(|&s| s < s_count).collect();
+            let frames: Vec<usize> = crossing_samples
+                .iter()
+                .copied()
+                .filter(|&s| s < s_count)
+                .collect();
             if !frames.is_empty() {
                 let inv = 1.0 / frames.len() as f32;
                 for &s in &frames {
@@ -377,7 +403,11 @@ impl Model {
         let mut d_logits = d_logits;
         if self.gate_of.is_some() {
             if weights.sparse > 0.0 {
-                let (v, dx, _) = self.hard_concrete.sparse_loss(&self.logits, &self.nodes, self.sparsity_radius)?;
+                let (v, dx, _) = self.hard_concrete.sparse_loss(
+                    &self.logits,
+                    &self.nodes,
+                    self.sparsity_radius,
+                )?;
                 out.sparse = v as f64;
                 for (d, g) in d_logits.iter_mut().zip(dx) {
                     *d += weights.sparse * g;
@@ -398,7 +428,15 @@ impl Model {
             + weights.crossing as f64 * out.crossing
             + weights.sparse as f64 * out.sparse
             + weights.sym as f64 * out.sym;
-        Ok((out, Grads { rotations: d_rotations, root: d_root, radii: rg.radii, logits: d_logits }))
+        Ok((
+            out,
+            Grads {
+                rotations: d_rotations,
+                root: d_root,
+                radii: rg.radii,
+                logits: d_logits,
+            },
+        ))
     }
 
     /// Skinning matrices of every bone for every sample (world from rest,
@@ -409,7 +447,9 @@ impl Model {
         let rot_used = match &self.gate_of {
             Some(gate_of) => {
                 let g = match gates {
-                    GateMode::Sampled(seed) => self.hard_concrete.sample::<f32>(&self.logits, seed)?,
+                    GateMode::Sampled(seed) => {
+                        self.hard_concrete.sample::<f32>(&self.logits, seed)?
+                    }
                     GateMode::Deterministic => self.hard_concrete.test_gate::<f32>(&self.logits)?,
                 };
                 gate_residuals_forward(&rot_raw, gate_of, &g.z)?
@@ -452,7 +492,8 @@ impl Model {
                         let mut acc = [0.0f32; 3];
                         for slot in 0..k {
                             let w = rbf.weights.values[i * k + slot];
-                            let b = self.node_bone[rbf.weights.indices[i * k + slot] as usize] as usize;
+                            let b =
+                                self.node_bone[rbf.weights.indices[i * k + slot] as usize] as usize;
                             let q = mats[b].apply(p);
                             for c in 0..3 {
                                 acc[c] += w * q[c];

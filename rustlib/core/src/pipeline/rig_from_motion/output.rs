@@ -22,7 +22,11 @@ pub fn bone_rotation(dir: Vec3, roll: f32) -> Mat3 {
         )
     } else {
         // Pointing along -Y: a half turn about Z.
-        Mat3::from_cols(Vec3::new(-1.0, 0.0, 0.0), Vec3::new(0.0, -1.0, 0.0), Vec3::Z)
+        Mat3::from_cols(
+            Vec3::new(-1.0, 0.0, 0.0),
+            Vec3::new(0.0, -1.0, 0.0),
+            Vec3::Z,
+        )
     };
     base * Mat3::from_rotation_y(roll)
 }
@@ -34,7 +38,11 @@ pub fn bone_rotation(dir: Vec3, roll: f32) -> Mat3 {
 /// orientation; this is Blender's "Recalculate Roll" to +Z / -Y.
 pub fn sensible_roll(dir: Vec3) -> f32 {
     let n = dir.normalize_or(Vec3::Y);
-    let reference = if n.z.abs() > 0.7 { Vec3::NEG_Y } else { Vec3::Z };
+    let reference = if n.z.abs() > 0.7 {
+        Vec3::NEG_Y
+    } else {
+        Vec3::Z
+    };
     let target = (reference - n * reference.dot(n)).normalize_or_zero();
     if target == Vec3::ZERO {
         return 0.0;
@@ -69,14 +77,23 @@ pub fn mat4_of(a: &Affine<f32>) -> Mat4 {
 /// skinning matrix `skinning[b]` (posed point = skinning * rest point), in
 /// the same (armature) space: pose matrix `P_b = S_b A_b`, basis
 /// `(A_p^-1 A_b)^-1 (P_p^-1 P_b)` (roots: `A_b^-1 P_b`).
-pub fn pose_basis(armature_from_bone_rest: &[Mat4], parents: &[Option<usize>], skinning: &[Mat4]) -> Vec<(Quat, Vec3)> {
-    let pose: Vec<Mat4> = skinning.iter().zip(armature_from_bone_rest).map(|(s, a)| *s * *a).collect();
+pub fn pose_basis(
+    armature_from_bone_rest: &[Mat4],
+    parents: &[Option<usize>],
+    skinning: &[Mat4],
+) -> Vec<(Quat, Vec3)> {
+    let pose: Vec<Mat4> = skinning
+        .iter()
+        .zip(armature_from_bone_rest)
+        .map(|(s, a)| *s * *a)
+        .collect();
     (0..parents.len())
         .map(|b| {
             let basis = match parents[b] {
                 None => armature_from_bone_rest[b].inverse() * pose[b],
                 Some(p) => {
-                    let rest_rel = armature_from_bone_rest[p].inverse() * armature_from_bone_rest[b];
+                    let rest_rel =
+                        armature_from_bone_rest[p].inverse() * armature_from_bone_rest[b];
                     rest_rel.inverse() * (pose[p].inverse() * pose[b])
                 }
             };
@@ -92,10 +109,20 @@ mod tests {
 
     #[test]
     fn bone_rotation_points_y_along_the_bone() {
-        for dir in [Vec3::X, Vec3::Z, Vec3::NEG_Z, Vec3::new(0.3, -0.5, 0.8), Vec3::NEG_Y, Vec3::Y] {
+        for dir in [
+            Vec3::X,
+            Vec3::Z,
+            Vec3::NEG_Z,
+            Vec3::new(0.3, -0.5, 0.8),
+            Vec3::NEG_Y,
+            Vec3::Y,
+        ] {
             for roll in [0.0f32, 0.7, -2.0] {
                 let m = bone_rotation(dir, roll);
-                assert!((m.col(1) - dir.normalize()).length() < 1e-5, "{dir:?} {roll}");
+                assert!(
+                    (m.col(1) - dir.normalize()).length() < 1e-5,
+                    "{dir:?} {roll}"
+                );
                 assert!((m.determinant() - 1.0).abs() < 1e-5);
                 assert!((m.transpose() * m - Mat3::IDENTITY).abs_diff_eq(Mat3::ZERO, 1e-5));
             }
@@ -125,16 +152,24 @@ mod tests {
 
     #[test]
     fn pose_basis_of_rest_is_identity_and_recovers_a_rotation() {
-        let rest = vec![Mat4::from_translation(Vec3::ZERO), Mat4::from_rotation_translation(bone_rotation(Vec3::X, 0.3), Vec3::Z)];
+        let rest = vec![
+            Mat4::from_translation(Vec3::ZERO),
+            Mat4::from_rotation_translation(Quat::from_mat3(&bone_rotation(Vec3::X, 0.3)), Vec3::Z),
+        ];
         let parents = vec![None, Some(0)];
         let basis = pose_basis(&rest, &parents, &[Mat4::IDENTITY, Mat4::IDENTITY]);
         for (q, t) in &basis {
             assert!(q.angle_between(Quat::IDENTITY) < 1e-5 && t.length() < 1e-5);
         }
         // Rotate the child's subtree by 0.5 rad about world Z around its head.
-        let r = Mat4::from_translation(Vec3::Z) * Mat4::from_rotation_z(0.5) * Mat4::from_translation(-Vec3::Z);
+        let r = Mat4::from_translation(Vec3::Z)
+            * Mat4::from_rotation_z(0.5)
+            * Mat4::from_translation(-Vec3::Z);
         let basis = pose_basis(&rest, &parents, &[Mat4::IDENTITY, r]);
         assert!((basis[1].0.to_axis_angle().1 - 0.5).abs() < 1e-5);
-        assert!(basis[1].1.length() < 1e-5, "a rotation about the head has no location");
+        assert!(
+            basis[1].1.length() < 1e-5,
+            "a rotation about the head has no location"
+        );
     }
 }

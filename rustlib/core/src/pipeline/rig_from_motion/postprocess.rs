@@ -54,7 +54,11 @@ fn region(children: &[Vec<usize>], kept: &[bool], head: usize, first: usize) -> 
     }
     members.sort_unstable();
     boundary.sort_unstable();
-    Region { head, members, kept_boundary: boundary }
+    Region {
+        head,
+        members,
+        kept_boundary: boundary,
+    }
 }
 
 fn depth_of(parents: &[Option<usize>]) -> Vec<usize> {
@@ -97,7 +101,10 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
     let mut pos = tree.positions.clone();
     // 1. Prune: a joint articulates its children, so leaves carry no gate.
     let mut kept: Vec<bool> = (0..n)
-        .map(|i| tree.parents[i].is_none() || (logits[i] >= config.prune_logit && !children[i].is_empty()))
+        .map(|i| {
+            tree.parents[i].is_none()
+                || (logits[i] >= config.prune_logit && !children[i].is_empty())
+        })
         .collect();
     let active_after_pruning = kept.iter().filter(|&&k| k).count();
 
@@ -105,8 +112,10 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
     // member, moved to the cluster's mean.
     let kept_ids: Vec<usize> = (0..n).filter(|&i| kept[i]).collect();
     if kept_ids.len() > 1 && config.dbscan_eps > 0.0 {
-        let flat: Vec<f64> =
-            kept_ids.iter().flat_map(|&i| [pos[i].x as f64, pos[i].y as f64, pos[i].z as f64]).collect();
+        let flat: Vec<f64> = kept_ids
+            .iter()
+            .flat_map(|&i| [pos[i].x as f64, pos[i].y as f64, pos[i].z as f64])
+            .collect();
         let labels = dbscan(&flat, 3, config.dbscan_eps as f64, 1)?;
         let mut clusters: std::collections::BTreeMap<i32, Vec<usize>> = Default::default();
         for (k, &l) in labels.iter().enumerate() {
@@ -115,14 +124,24 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
             }
         }
         for members in clusters.values().filter(|m| m.len() > 1) {
-            let rep = *members.iter().min_by_key(|&&m| (depth[m], m)).unwrap_or(&members[0]);
-            let mean = members.iter().fold(Vec3::ZERO, |a, &m| a + tree.positions[m]) / members.len() as f32;
+            let rep = *members
+                .iter()
+                .min_by_key(|&&m| (depth[m], m))
+                .unwrap_or(&members[0]);
+            let mean = members
+                .iter()
+                .fold(Vec3::ZERO, |a, &m| a + tree.positions[m])
+                / members.len() as f32;
             for &m in members {
                 if m != rep && tree.parents[m].is_some() {
                     kept[m] = false;
                 }
             }
-            pos[rep] = if tree.parents[rep].is_none() { tree.positions[rep] } else { mean };
+            pos[rep] = if tree.parents[rep].is_none() {
+                tree.positions[rep]
+            } else {
+                mean
+            };
         }
     }
 
@@ -175,7 +194,11 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
         let owner = bone_of_kept[k];
         for &first in &children[k] {
             let r = region(&children, &kept, k, first);
-            let extent = r.members.iter().map(|&m| (pos[m] - pos[r.head]).length()).fold(0.0f32, f32::max);
+            let extent = r
+                .members
+                .iter()
+                .map(|&m| (pos[m] - pos[r.head]).length())
+                .fold(0.0f32, f32::max);
             if r.kept_boundary.is_empty() && extent < tiny {
                 // A short rigid spur: it moves with the joint it hangs from.
                 for &m in &r.members {
@@ -188,7 +211,10 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
                     .members
                     .iter()
                     .max_by(|&&a, &&b| {
-                        (pos[a] - pos[k]).length().total_cmp(&(pos[b] - pos[k]).length()).then(b.cmp(&a))
+                        (pos[a] - pos[k])
+                            .length()
+                            .total_cmp(&(pos[b] - pos[k]).length())
+                            .then(b.cmp(&a))
                     })
                     .unwrap_or(&first),
                 1 => r.kept_boundary[0],
@@ -213,7 +239,14 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
         }
     }
     node_bone[root] = 0;
-    Ok(FinalSkeleton { heads, tails, parents, node_bone, representative, active_after_pruning })
+    Ok(FinalSkeleton {
+        heads,
+        tails,
+        parents,
+        node_bone,
+        representative,
+        active_after_pruning,
+    })
 }
 
 #[cfg(test)]
@@ -241,7 +274,10 @@ mod tests {
         let tree = elbow();
         let mut logits = vec![-3.0f32; tree.positions.len()];
         logits[10] = 4.0; // the corner at (0, 0, 1)
-        let cfg = Config { dbscan_eps: 0.0, ..Config::default() };
+        let cfg = Config {
+            dbscan_eps: 0.0,
+            ..Config::default()
+        };
         let fin = finalise(&tree, &logits, &cfg).unwrap();
         // root bone, the vertical chain, the horizontal chain.
         assert_eq!(fin.heads.len(), 3, "{fin:?}");
@@ -261,9 +297,20 @@ mod tests {
         let mut logits = vec![-3.0f32; tree.positions.len()];
         logits[9] = 4.0;
         logits[10] = 4.0;
-        let cfg = Config { dbscan_eps: 0.15, ..Config::default() };
+        let cfg = Config {
+            dbscan_eps: 0.15,
+            ..Config::default()
+        };
         let fin = finalise(&tree, &logits, &cfg).unwrap();
-        assert_eq!(fin.heads.len(), 3, "two neighbours 0.1 apart are one joint: {fin:?}");
-        assert!((fin.heads[2] - Vec3::new(0.0, 0.0, 0.95)).length() < 1e-5, "{:?}", fin.heads);
+        assert_eq!(
+            fin.heads.len(),
+            3,
+            "two neighbours 0.1 apart are one joint: {fin:?}"
+        );
+        assert!(
+            (fin.heads[2] - Vec3::new(0.0, 0.0, 0.95)).length() < 1e-5,
+            "{:?}",
+            fin.heads
+        );
     }
 }

@@ -84,7 +84,9 @@ mod tests {
     fn dense_line_is_thinned_to_d_min_spacing() {
         // Root at z=0, a straight chain of 101 joints spaced 0.005.
         let positions: Vec<Vec3> = (0..101).map(|k| Vec3::Z * 0.005 * k as f32).collect();
-        let parents = (0..101).map(|k| if k == 0 { None } else { Some(k - 1) }).collect();
+        let parents = (0..101)
+            .map(|k| if k == 0 { None } else { Some(k - 1) })
+            .collect();
         let (out, kept) = resample_chains(&JointTree { positions, parents }, 0.02);
         assert_eq!(kept.first(), Some(&0));
         assert_eq!(kept.last(), Some(&100));
@@ -95,7 +97,11 @@ mod tests {
                 assert!(d <= 0.03, "gap {d} too large for a uniform chain");
             }
         }
-        assert!(out.parents.iter().enumerate().all(|(i, p)| p.map_or(true, |p| p < i)));
+        assert!(out
+            .parents
+            .iter()
+            .enumerate()
+            .all(|(i, p)| p.map_or(true, |p| p < i)));
     }
 
     #[test]

@@ -1,0 +1,54 @@
+"""Type stubs of `limber_core`, the native core of the Limber extension.
+
+Arrays are numpy, C-contiguous, of the dtype named (never cast silently);
+matrices are 4x4 rows first; quaternions (w, x, y, z); Blender space.
+"""
+
+from os import PathLike
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+
+class LimberError(Exception): ...
+class InputError(LimberError, ValueError): ...
+class FormatError(LimberError, ValueError): ...
+class IoError(LimberError, OSError): ...
+class Cancelled(LimberError): ...
+class NumericalError(LimberError, ArithmeticError): ...
+class ProviderError(LimberError): ...
+
+class Job:
+    """Progress, warnings and cancellation of one long call; thread-safe."""
+
+    def __init__(self) -> None: ...
+    def cancel(self) -> None: ...
+    @property
+    def cancelled(self) -> bool: ...
+    def progress(self) -> tuple[str, float]: ...
+    def warnings(self) -> list[str]: ...
+
+def roundtrip(
+    *,
+    positions: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.uint32] | npt.NDArray[np.int32],
+    world_from_object: npt.NDArray[np.float32] | None = None,
+    armature: Mapping[str, Any] | None = None,
+    skin: Mapping[str, Any] | None = None,
+    actions: Sequence[Mapping[str, Any]] | None = None,
+    shape_keys: Mapping[str, Any] | None = None,
+    vertex_animation: Mapping[str, Any] | None = None,
+    config: str | Mapping[str, Any] | None = None,
+    job: Job | None = None,
+    gltf_path: str | PathLike[str] | None = None,
+    name: str = "character",
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Rebuilds a character in the core; returns (payload for
+    scene_write.write_character, report). Releases the GIL."""
+
+def roundtrip_defaults() -> dict[str, Any]: ...
+def read_gltf(path: str | PathLike[str]) -> dict[str, Any]: ...
+def write_gltf(path: str | PathLike[str], scene: Mapping[str, Any]) -> None: ...
+def _panic_for_test(*, message: str = "self-test") -> None: ...
