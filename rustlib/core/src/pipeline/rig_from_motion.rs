@@ -585,7 +585,12 @@ mod tests {
         let frame = metrics::MetricFrame::from_bounds(lo, hi);
         let truth =
             metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
-        let pred = metrics::SkeletonGeometry::from_parents(out.heads.clone(), &out.parents);
+        let mut joints = out.heads.clone();
+        joints.extend(out.tails.iter().copied());
+        let bones = (0..out.heads.len())
+            .map(|b| (b, out.heads.len() + b))
+            .collect();
+        let pred = metrics::SkeletonGeometry { joints, bones };
         let s = metrics::skeleton_scores(&frame.apply(&pred), &frame.apply(&truth));
         assert!(s.j2b < 5.0, "{s:?}");
         // Output is well formed: weights sum to one, one clip, rest matrices rigid.
