@@ -19,6 +19,7 @@ class LIMBER_PT_main(bpy.types.Panel):
         if obj is None or obj.type != "MESH":
             col.label(text="Select a mesh character", icon="INFO")
         col.operator("limber.roundtrip", icon="ARMATURE_DATA")
+        col.operator("limber.rig_from_motion", icon="BONE_DATA")
 
 
 class LIMBER_PT_last_run(bpy.types.Panel):
@@ -41,7 +42,10 @@ class LIMBER_PT_last_run(bpy.types.Panel):
         layout.label(text=f"Result: {last.get('object', '?')}")
         for key in ("vertices", "bones", "actions", "shape_keys", "surface_points"):
             layout.label(text=f"{key.replace('_', ' ').title()}: {report.get(key, 0)}")
-        total = sum(t.get("ms", 0.0) for t in report.get("timings", []))
+        total = sum(
+            t.get("ms", 0.0) if isinstance(t, dict) else 1000.0 * float(t[1])
+            for t in report.get("timings", [])
+        )
         layout.label(text=f"Core time: {total:.1f} ms")
 
 

@@ -38,8 +38,12 @@ def test_help_lists_the_commands():
     [
         ((), "no command given"),
         (("frobnicate",), "unknown command 'frobnicate'"),
-        # Pipeline subcommands do not exist until their pipelines land.
-        (("rig", "a.glb", "-o", "b.glb"), "unknown command 'rig'"),
+        # Pipeline subcommands that have not landed do not exist.
+        (("batch", "rig", "in", "-o", "out"), "unknown command 'batch'"),
+        (("rig", "a.glb"), "rig needs -o"),
+        (("rig", "-o", "b.glb"), "rig needs an input"),
+        (("rig", "a.glb", "-o", "b.glb", "--seed", "x"), "--seed needs a non-negative integer"),
+        (("rig", "a.glb", "-o", "a.glb"), "never overwrites its input"),
         (("info",), "info needs a FILE.glb"),
         (("info", "a.glb", "b.glb"), "exactly one file"),
         (("info", "--bogus", "a.glb"), "unknown option '--bogus'"),
@@ -157,3 +161,41 @@ def test_convert_never_overwrites_its_input_or_leaves_partial_files(tmp_path):
     assert r.returncode == 4
     assert not out.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.glb", "bad.glb"]
+
+
+def test_rig_discovers_a_skin_and_keeps_the_mesh(tmp_path):
+    out = tmp_path / "rigged.glb"
+    report = tmp_path / "report.json"
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", out, "--report", report,
+               "--config", FIXTURES / "rig_quick.json", "--seed", "3")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert rep["joints"]["dense"] > rep["joints"]["bones"] >= 2
+    assert rep["config"]["seed"] == 3
+    assert len(rep["fit_rmse_percent_diagonal"]) == 1 and rep["fit_rmse_percent_diagonal"][0] < 5.0
+    assert [t[0] for t in rep["timings_s"]] == ["dense skeleton", "warm-up", "refinement", "output"]
+    info = json.loads(limber("info", out).stdout)
+    src = json.loads(limber("info", FIXTURES / "CesiumMan.glb").stdout)
+    assert info["meshes"][0]["vertices"] == src["meshes"][0]["vertices"]
+    assert info["skins"][0]["joints"] == rep["joints"]["bones"]
+    assert [c["name"] for c in info["clips"]] == [c["name"] for c in src["clips"]]
+
+
+def test_rig_refuses_a_file_without_motion(tmp_path):
+    still = tmp_path / "still.gltf"
+    doc = json.loads((FIXTURES / "every_kind.gltf").read_text())
+    doc.pop("animations", None)
+    still.write_text(json.dumps(doc))
+    out = tmp_path / "out.glb"
+    r = limber("rig", still, "-o", out)
+    assert r.returncode == 2, r.stderr
+    assert "no mesh in this file is animated" in r.stderr
+    assert not out.exists()
+
+
+def test_rig_rejects_a_bad_config(tmp_path):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text('{"voxel_resolutoin": 64}')
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", tmp_path / "o.glb", "--config", cfg)
+    assert r.returncode == 2, r.stderr
+    assert "voxel_resolutoin" in r.stderr

@@ -45,6 +45,11 @@ def written(tmp_path_factory):
         r = subprocess.run([str(LIMBER), "convert", str(FIXTURES / name), "-o", str(target)], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         files.append(target)
+    rigged = out / "CesiumMan_rigged.glb"
+    r = subprocess.run([str(LIMBER), "rig", str(FIXTURES / "CesiumMan.glb"), "-o", str(rigged),
+                        "--config", str(FIXTURES / "rig_quick.json")], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    files.append(rigged)
     return files
 
 

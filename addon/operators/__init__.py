@@ -2,9 +2,9 @@
 
 import bpy
 
-from . import roundtrip
+from . import rig_from_motion, roundtrip
 
-_modules = (roundtrip,)
+_modules = (roundtrip, rig_from_motion)
 
 
 def classes():

@@ -49,6 +49,22 @@ def roundtrip(
     scene_write.write_character, report). Releases the GIL."""
 
 def roundtrip_defaults() -> dict[str, Any]: ...
+def rig_from_motion(
+    *,
+    positions: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.uint32] | npt.NDArray[np.int32],
+    frames: npt.NDArray[np.float32],
+    fps: float = 24.0,
+    name: str = "motion",
+    grounded: bool = True,
+    config: str | Mapping[str, Any] | None = None,
+    job: Job | None = None,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Discovers a rig (armature, skin weights, one action) from a mesh's
+    animation `frames` f32[F,V,3] (F >= 2); returns (payload for
+    scene_write.write_character, report). Releases the GIL."""
+
+def rig_from_motion_defaults() -> dict[str, Any]: ...
 def read_gltf(path: str | PathLike[str]) -> dict[str, Any]: ...
 def write_gltf(path: str | PathLike[str], scene: Mapping[str, Any]) -> None: ...
 def _panic_for_test(*, message: str = "self-test") -> None: ...

@@ -22,6 +22,11 @@ commands:
   info FILE.glb               print a JSON summary of a glTF file
   convert IN.glb -o OUT.glb   read and re-write a glTF file through Limber's core
                               (.gltf output embeds its buffer)
+  rig IN.glb -o OUT.glb [--report REPORT.json] [--config CONFIG.json] [--seed N]
+                              discover a skeleton and skin weights from the first
+                              animated mesh's clips (rig from motion); OUT keeps
+                              the mesh's vertices and gets the skin and one
+                              skeletal clip per input clip
 
 options:
   -h, --help                  show this help
@@ -36,6 +41,17 @@ enum Command {
     Version,
     Info { input: PathBuf },
     Convert { input: PathBuf, output: PathBuf },
+    Rig(RigArgs),
+}
+
+/// Arguments of `limber rig`.
+#[derive(Debug, PartialEq)]
+struct RigArgs {
+    input: PathBuf,
+    output: PathBuf,
+    report: Option<PathBuf>,
+    config: Option<PathBuf>,
+    seed: Option<u64>,
 }
 
 /// A failure with the exit status it maps to.
@@ -99,6 +115,37 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                 }),
                 [] => Err(usage_error("convert needs an input IN.glb")),
                 _ => Err(usage_error("convert takes exactly one input file")),
+            }
+        }
+        "rig" => {
+            let (positional, options) =
+                split_options(rest, &["-o", "--output", "--report", "--config", "--seed"])?;
+            let get = |names: &[&str]| {
+                options
+                    .iter()
+                    .rev()
+                    .find(|(k, _)| names.contains(&k.as_str()))
+                    .map(|(_, v)| v.clone())
+            };
+            let output = get(&["-o", "--output"])
+                .map(PathBuf::from)
+                .ok_or_else(|| usage_error("rig needs -o OUT.glb"))?;
+            let seed = match get(&["--seed"]) {
+                Some(s) => Some(s.parse::<u64>().map_err(|_| {
+                    usage_error(format!("--seed needs a non-negative integer, got '{s}'"))
+                })?),
+                None => None,
+            };
+            match positional.as_slice() {
+                [input] => Ok(Command::Rig(RigArgs {
+                    input: input.into(),
+                    output,
+                    report: get(&["--report"]).map(PathBuf::from),
+                    config: get(&["--config"]).map(PathBuf::from),
+                    seed,
+                })),
+                [] => Err(usage_error("rig needs an input IN.glb")),
+                _ => Err(usage_error("rig takes exactly one input file")),
             }
         }
         other => Err(usage_error(format!("unknown command '{other}'"))),
@@ -211,6 +258,64 @@ fn run(command: Command) -> Result<(), Failure> {
             let scene = gltf::read_path(&input)?;
             gltf::write_path(&output, &scene)?;
         }
+        Command::Rig(args) => rig(args)?,
+    }
+    Ok(())
+}
+
+/// Frames sampled per clip at most (evenly spaced over the clip's keys).
+const RIG_MAX_FRAMES: usize = 60;
+
+fn rig(args: RigArgs) -> Result<(), Failure> {
+    use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
+    for other in [Some(&args.output), args.report.as_ref()]
+        .into_iter()
+        .flatten()
+    {
+        if *other == args.input {
+            return Err(usage_error(
+                "rig never overwrites its input; give different output paths",
+            ));
+        }
+    }
+    let mut config: rfm::Config = match &args.config {
+        // A config that does not parse is the user's input at fault (exit 2).
+        Some(path) => limber_core::io::read_json(path).map_err(|e| match e {
+            Error::Format(m) => Error::Input(format!("bad --config: {m}")),
+            other => other,
+        })?,
+        None => rfm::Config::default(),
+    };
+    if let Some(seed) = args.seed {
+        config.seed = seed;
+    }
+    let scene = gltf::read_path(&args.input)?;
+    let found = gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES)?;
+    let job = limber_core::Job::new();
+    let (out, report) = rfm::run(&found.input, &config, &job)?;
+    let result = gltf_io::output_scene(&scene, &found, &out)?;
+    gltf::write_path(&args.output, &result)?;
+    for w in &report.warnings {
+        eprintln!("limber: warning: {w}");
+    }
+    if let Some(path) = &args.report {
+        let value = serde_json::json!({
+            "input": args.input.display().to_string(),
+            "output": args.output.display().to_string(),
+            "joints": {
+                "dense": report.dense_joints,
+                "active_after_pruning": report.active_joints_after_pruning,
+                "bones": report.bones,
+            },
+            "bone_names": out.bone_names,
+            "clips": out.clips.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+            "fit_rmse_percent_diagonal": report.fit_rmse_percent_diagonal,
+            "fit_mae_percent_diagonal": report.fit_mae_percent_diagonal,
+            "timings_s": report.timings,
+            "config": config,
+            "report": report,
+        });
+        limber_core::io::write_json(path, &value)?;
     }
     Ok(())
 }

@@ -55,20 +55,31 @@ impl Job {
 
     /// Sets the fraction of the current stage done, clamped to [0, 1].
     pub fn set_fraction(&self, fraction: f32) {
-        let f = if fraction.is_finite() { fraction.clamp(0.0, 1.0) } else { 0.0 };
+        let f = if fraction.is_finite() {
+            fraction.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         self.fraction_bits.store(f.to_bits(), Ordering::Relaxed);
     }
 
     /// Sets progress as `done` of `total` steps and checks for cancellation.
     pub fn step(&self, done: usize, total: usize) -> Result<()> {
-        self.set_fraction(if total == 0 { 1.0 } else { done as f32 / total as f32 });
+        self.set_fraction(if total == 0 {
+            1.0
+        } else {
+            done as f32 / total as f32
+        });
         self.checkpoint()
     }
 
     /// The current (stage, fraction).
     pub fn progress(&self) -> (String, f32) {
         let stage = self.stage.lock().map(|s| s.clone()).unwrap_or_default();
-        (stage, f32::from_bits(self.fraction_bits.load(Ordering::Relaxed)))
+        (
+            stage,
+            f32::from_bits(self.fraction_bits.load(Ordering::Relaxed)),
+        )
     }
 
     /// Records a warning for the user (replayed by Blender's `self.report`).

@@ -19,6 +19,7 @@ mod arrays;
 mod errors;
 mod gltf;
 mod job;
+mod rig;
 mod roundtrip;
 
 use pyo3::prelude::*;
@@ -44,6 +45,8 @@ fn limber_core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<job::PyJob>()?;
     m.add_function(wrap_pyfunction!(roundtrip::roundtrip, m)?)?;
     m.add_function(wrap_pyfunction!(roundtrip::roundtrip_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(rig::rig_from_motion, m)?)?;
+    m.add_function(wrap_pyfunction!(rig::rig_from_motion_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::read_gltf, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::write_gltf, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;

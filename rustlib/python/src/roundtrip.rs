@@ -57,7 +57,7 @@ pub fn owned<'py, T: numpy::Element>(
         .into_any())
 }
 
-fn job_of(job: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<Job>> {
+pub fn job_of(job: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<Job>> {
     match job {
         None => Ok(Arc::new(Job::new())),
         Some(j) if j.is_none() => Ok(Arc::new(Job::new())),

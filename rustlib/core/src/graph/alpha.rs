@@ -390,7 +390,13 @@ mod tests {
             "alpha-expansion leaves {} wrong",
             wrong(&r.labels)
         );
-        assert!(wrong(&r.labels) < wrong(&icm_labels), "{} {} {}", wrong(&noisy), wrong(&r.labels), wrong(&icm_labels));
+        assert!(
+            wrong(&r.labels) < wrong(&icm_labels),
+            "{} {} {}",
+            wrong(&noisy),
+            wrong(&r.labels),
+            wrong(&icm_labels)
+        );
     }
 
     #[test]

@@ -285,7 +285,12 @@ impl<T: Real> Mlp<T> {
             .iter()
             .map(|s| vec![T::zero(); n * s.fan_out])
             .collect();
-        let max_w = self.layers.iter().map(|s| s.fan_in.max(s.fan_out)).max().unwrap_or(0);
+        let max_w = self
+            .layers
+            .iter()
+            .map(|s| s.fan_in.max(s.fan_out))
+            .max()
+            .unwrap_or(0);
         let mut input = vec![T::zero(); max_w];
         let mut out = vec![T::zero(); n * self.spec.output_dim];
         for r in 0..n {
@@ -556,8 +561,17 @@ mod tests {
             1e-6,
         );
         let nx = numeric_gradient(&mut |x| loss(&mlp, x), &x, 1e-6);
-        let bad: Vec<_> = g.params.iter().zip(&np).enumerate().filter(|(_, (a, b))| (*a - *b).abs() > 1e-6).collect();
-        assert!(max_relative_error(&g.params, &np) < 1e-6, "{act:?} params {bad:?}");
+        let bad: Vec<_> = g
+            .params
+            .iter()
+            .zip(&np)
+            .enumerate()
+            .filter(|(_, (a, b))| (*a - *b).abs() > 1e-6)
+            .collect();
+        assert!(
+            max_relative_error(&g.params, &np) < 1e-6,
+            "{act:?} params {bad:?}"
+        );
         assert!(max_relative_error(&g.inputs, &nx) < 1e-6, "{act:?} inputs");
     }
 

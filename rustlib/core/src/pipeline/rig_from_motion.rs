@@ -15,6 +15,7 @@ pub mod bones;
 pub mod config;
 pub mod dense;
 pub mod fit;
+pub mod gltf_io;
 pub mod metrics;
 pub mod model;
 pub mod output;

@@ -1,0 +1,319 @@
+//! glTF scenes in and out of the rig-from-motion pipeline (the CLI's
+//! `limber rig`): the first animated mesh's clips become example motions
+//! (morph-target clips, or skinned clips sampled to vertex positions whose
+//! skin is then ignored), and the discovered rig is written back onto the
+//! same mesh with the vertices in the same count and order.
+
+use glam::{Mat4, Quat, Vec3};
+
+use super::{Ground, Input, Motion, Output};
+use crate::error::{Error, Result};
+use crate::io::scene::{Channel, Clip, MeshData, Scene, SkeletonData, SkinBinding, Trs};
+use crate::mesh::TriMesh;
+
+/// The motions found in a scene and the mesh they animate.
+#[derive(Debug, Clone)]
+pub struct SceneMotion {
+    pub input: Input,
+    pub mesh_index: usize,
+    /// Key times (seconds) of each motion's frames.
+    pub times: Vec<Vec<f32>>,
+}
+
+fn clip_animates(mesh_index: usize, mesh: &MeshData, clip: &Clip) -> bool {
+    clip.channels.iter().any(|c| match c {
+        Channel::MorphWeights { mesh: m, .. } => *m == mesh_index && !mesh.morph_targets.is_empty(),
+        Channel::Translation { skeleton, .. }
+        | Channel::Rotation { skeleton, .. }
+        | Channel::Scale { skeleton, .. } => {
+            mesh.skin.as_ref().is_some_and(|s| s.skeleton == *skeleton)
+        }
+    })
+}
+
+/// Even subsample of `0..n` to at most `max` indices, first and last kept.
+fn frame_indices(n: usize, max: usize) -> Vec<usize> {
+    if n <= max || max < 2 {
+        return (0..n).collect();
+    }
+    (0..max)
+        .map(|i| ((i as f64) * (n - 1) as f64 / (max - 1) as f64).round() as usize)
+        .collect()
+}
+
+/// Vertex positions of `mesh` (mesh space) at key `k` of `clip`.
+fn sample_frame(scene: &Scene, mesh_index: usize, clip: &Clip, k: usize) -> Result<Vec<Vec3>> {
+    let mesh = &scene.meshes[mesh_index];
+    let mut positions = mesh.positions.clone();
+    // Morph targets: default weights overridden by the clip's channel.
+    let mut weights = mesh.morph_weights.clone();
+    weights.resize(mesh.morph_targets.len(), 0.0);
+    for c in &clip.channels {
+        if let Channel::MorphWeights { mesh: m, values } = c {
+            if *m == mesh_index {
+                if let Some(w) = values.get(k) {
+                    for (dst, src) in weights.iter_mut().zip(w) {
+                        *dst = *src;
+                    }
+                }
+            }
+        }
+    }
+    for (t, w) in mesh.morph_targets.iter().zip(&weights) {
+        if *w != 0.0 {
+            for (p, d) in positions.iter_mut().zip(&t.position_deltas) {
+                *p += *d * *w;
+            }
+        }
+    }
+    let Some(skin) = &mesh.skin else {
+        return Ok(positions);
+    };
+    let sk = scene.skeletons.get(skin.skeleton).ok_or_else(|| {
+        Error::input(format!(
+            "mesh {:?} is skinned to a missing skeleton",
+            mesh.name
+        ))
+    })?;
+    let nj = sk.joint_names.len();
+    let mut local: Vec<Trs> = sk.rest_local.clone();
+    for c in &clip.channels {
+        match c {
+            Channel::Translation {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == skin.skeleton && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].translation = *v;
+                }
+            }
+            Channel::Rotation {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == skin.skeleton && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].rotation = *v;
+                }
+            }
+            Channel::Scale {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == skin.skeleton && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].scale = *v;
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut world = vec![Mat4::IDENTITY; nj];
+    for j in 0..nj {
+        let l = local[j].matrix();
+        world[j] = match sk.parents[j] {
+            Some(p) if p < j => world[p] * l,
+            _ => l,
+        };
+    }
+    let skinning: Vec<Mat4> = world
+        .iter()
+        .zip(&sk.bind_from_world)
+        .map(|(w, b)| *w * *b)
+        .collect();
+    Ok(positions
+        .iter()
+        .enumerate()
+        .map(|(v, &p)| {
+            let mut acc = Vec3::ZERO;
+            for i in 0..4 {
+                let w = skin.weights[v][i];
+                if w > 0.0 {
+                    acc += skinning[skin.joints[v][i] as usize].transform_point3(p) * w;
+                }
+            }
+            acc
+        })
+        .collect())
+}
+
+/// Finds the first mesh that a clip animates and samples every clip that
+/// animates it (at its key times, evenly subsampled to `max_frames`).
+pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion> {
+    let found = scene
+        .meshes
+        .iter()
+        .enumerate()
+        .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c)));
+    let Some((mesh_index, mesh)) = found else {
+        return Err(Error::input(
+            "no mesh in this file is animated (no morph-target or skinned clip): rig from motion needs an example motion",
+        ));
+    };
+    let mut motions = Vec::new();
+    let mut times = Vec::new();
+    for clip in scene
+        .clips
+        .iter()
+        .filter(|c| clip_animates(mesh_index, mesh, c))
+    {
+        let idx = frame_indices(clip.times.len(), max_frames);
+        let frames = idx
+            .iter()
+            .map(|&k| sample_frame(scene, mesh_index, clip, k))
+            .collect::<Result<Vec<_>>>()?;
+        let t: Vec<f32> = idx.iter().map(|&k| clip.times[k]).collect();
+        let duration = t.last().copied().unwrap_or(0.0) - t.first().copied().unwrap_or(0.0);
+        let fps = if t.len() > 1 && duration > 0.0 {
+            (t.len() - 1) as f32 / duration
+        } else {
+            30.0
+        };
+        motions.push(Motion {
+            name: clip.name.clone(),
+            fps,
+            ground: Ground::Grounded,
+            frames,
+        });
+        times.push(t);
+    }
+    // The rest shape is the mesh as its file poses it without animation: for
+    // a skinned mesh that is the skinned rest pose (glTF positions are in
+    // bind space, which inverse bind matrices may rotate or scale).
+    let empty = Clip::default();
+    let rest_positions = sample_frame(scene, mesh_index, &empty, 0)?;
+    let rest = TriMesh::new(rest_positions, mesh.triangles.clone())?;
+    Ok(SceneMotion {
+        input: Input {
+            mesh: rest,
+            motions,
+        },
+        mesh_index,
+        times,
+    })
+}
+
+fn trs_of(m: Mat4) -> Trs {
+    let (scale, rotation, translation) = m.to_scale_rotation_translation();
+    Trs {
+        translation,
+        rotation: rotation.normalize(),
+        scale,
+    }
+}
+
+/// The output scene: the animated mesh (same vertices, its old skin
+/// replaced by the discovered one, morph targets kept), the discovered
+/// skeleton, and one skeletal clip per motion, named after it.
+pub fn output_scene(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<Scene> {
+    if out.influences > 4 {
+        return Err(Error::input(format!(
+            "glTF stores at most 4 influences per vertex here; set max_influences to 4 or fewer (got {})",
+            out.influences
+        )));
+    }
+    let mut mesh = scene.meshes[found.mesh_index].clone();
+    let w_from_mesh = mesh.world_from_mesh;
+    if mesh.skin.is_some() {
+        // The old skin's rest pose becomes the bind shape of the new skin, so
+        // the mesh looks the same at rest. Its normals and morph deltas were
+        // in the old bind space: normals are dropped (importers recompute
+        // them) and so are morph targets, which the old rig drove.
+        mesh.positions = found.input.mesh.positions.clone();
+        mesh.normals = None;
+        mesh.morph_targets.clear();
+        mesh.morph_weights.clear();
+    }
+    let nb = out.bone_names.len();
+    let nv = mesh.positions.len();
+    let k = out.influences;
+    let joints: Vec<[u16; 4]> = (0..nv)
+        .map(|v| {
+            std::array::from_fn(|i| {
+                if i < k {
+                    out.weight_indices[v * k + i] as u16
+                } else {
+                    0
+                }
+            })
+        })
+        .collect();
+    let weights: Vec<[f32; 4]> = (0..nv)
+        .map(|v| {
+            std::array::from_fn(|i| {
+                if i < k {
+                    out.weight_values[v * k + i]
+                } else {
+                    0.0
+                }
+            })
+        })
+        .collect();
+    mesh.skin = Some(SkinBinding {
+        skeleton: 0,
+        joints,
+        weights,
+    });
+    let a = &out.armature_from_bone_rest;
+    let rest_rel: Vec<Mat4> = (0..nb)
+        .map(|b| match out.parents[b] {
+            None => w_from_mesh * a[b],
+            Some(p) => a[p].inverse() * a[b],
+        })
+        .collect();
+    let skeleton = SkeletonData {
+        name: "limber_rig".into(),
+        joint_names: out.bone_names.clone(),
+        parents: out.parents.clone(),
+        rest_local: rest_rel.iter().map(|&m| trs_of(m)).collect(),
+        bind_from_world: (0..nb).map(|b| (w_from_mesh * a[b]).inverse()).collect(),
+    };
+    let mut clips = Vec::new();
+    for (m, clip) in out.clips.iter().enumerate() {
+        let times = found
+            .times
+            .get(m)
+            .cloned()
+            .unwrap_or_else(|| (0..clip.frames).map(|f| f as f32 / clip.fps).collect());
+        let mut translations = vec![Vec::with_capacity(clip.frames); nb];
+        let mut rotations = vec![Vec::with_capacity(clip.frames); nb];
+        for f in 0..clip.frames {
+            for b in 0..nb {
+                let q = clip.rotations_wxyz[f * nb + b];
+                let t = clip.locations[f * nb + b];
+                let basis = Mat4::from_rotation_translation(
+                    Quat::from_xyzw(q[1], q[2], q[3], q[0]).normalize(),
+                    Vec3::from(t),
+                );
+                let local = trs_of(rest_rel[b] * basis);
+                translations[b].push(local.translation);
+                rotations[b].push(local.rotation);
+            }
+        }
+        let mut channels = Vec::with_capacity(2 * nb);
+        for (b, (t, r)) in translations.into_iter().zip(rotations).enumerate() {
+            channels.push(Channel::Translation {
+                skeleton: 0,
+                joint: b,
+                values: t,
+            });
+            channels.push(Channel::Rotation {
+                skeleton: 0,
+                joint: b,
+                values: r,
+            });
+        }
+        clips.push(Clip {
+            name: clip.name.clone(),
+            times,
+            channels,
+        });
+    }
+    Ok(Scene {
+        meshes: vec![mesh],
+        skeletons: vec![skeleton],
+        clips,
+        point_sets: Vec::new(),
+    })
+}

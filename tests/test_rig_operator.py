@@ -1,0 +1,179 @@
+"""Rig from motion through the binding and the operator: a bent tube made in
+numpy goes through ``limber_core.rig_from_motion`` (payload shapes, weights
+summing to one, input errors), then through ``bpy.ops.limber.rig_from_motion``
+in background Blender, which writes an armature, vertex groups, an Armature
+modifier and an action onto a copy of the mesh."""
+
+import json
+
+import bpy
+import numpy as np
+import pytest
+
+import limber_core
+
+FRAMES = 12
+FAST = {
+    "voxel_resolution": 64,
+    "smoothing_sigma": 1.5,
+    "warmup_steps_per_motion": 100,
+    "refine_steps": 100,
+    "batch_vertices": 256,
+}
+
+
+def tube(rings=25, segments=20, radius=0.2, height=2.0):
+    """A closed cylinder along z: f32[V,3] (V = rings*segments + 2), u32[T,3]."""
+    z = np.linspace(0.0, height, rings)
+    a = np.linspace(0.0, 2 * np.pi, segments, endpoint=False)
+    ring = np.stack([radius * np.cos(a), radius * np.sin(a)], axis=1)
+    side = np.concatenate(
+        [np.column_stack([ring, np.full(segments, zi)]) for zi in z]
+    )
+    positions = np.vstack([side, [[0, 0, 0], [0, 0, height]]]).astype(np.float32)
+    bottom, top = len(side), len(side) + 1
+    tris = []
+    for r in range(rings - 1):
+        for s in range(segments):
+            i0 = r * segments + s
+            i1 = r * segments + (s + 1) % segments
+            j0, j1 = i0 + segments, i1 + segments
+            tris += [(i0, i1, j1), (i0, j1, j0)]
+    last = (rings - 1) * segments
+    for s in range(segments):
+        tris.append((bottom, (s + 1) % segments, s))
+        tris.append((top, last + s, last + (s + 1) % segments))
+    return positions, np.array(tris, dtype=np.uint32)
+
+
+def bend(positions, angle, pivot_z=1.0):
+    """Rotates the upper half of the tube about the x axis through z = pivot_z."""
+    out = positions.copy()
+    upper = positions[:, 2] > pivot_z
+    c, s = np.cos(angle), np.sin(angle)
+    y, z = positions[upper, 1], positions[upper, 2] - pivot_z
+    out[upper, 1] = c * y - s * z
+    out[upper, 2] = s * y + c * z + pivot_z
+    return out
+
+
+def animation(positions, frames=FRAMES, max_angle=np.radians(60)):
+    return np.stack(
+        [bend(positions, max_angle * f / (frames - 1)) for f in range(frames)]
+    ).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def motion():
+    positions, triangles = tube()
+    return positions, triangles, animation(positions)
+
+
+def test_binding_rigs_a_bending_tube(motion):
+    positions, triangles, frames = motion
+    payload, report = limber_core.rig_from_motion(
+        positions=positions, triangles=triangles, frames=frames, fps=24.0, name="tube",
+        config=FAST,
+    )
+    arm = payload["armature"]
+    b = len(arm["bone_names"])
+    assert b >= 2 and report["bones"] == b
+    assert arm["parents"].dtype == np.int32 and arm["parents"].shape == (b,)
+    assert arm["parents"][0] == -1 and (arm["parents"][1:] < np.arange(1, b)).all()
+    assert arm["heads"].shape == (b, 3) and arm["tails"].shape == (b, 3)
+    assert arm["rolls"].shape == (b,) and arm["deform"].dtype == bool and arm["deform"].all()
+    skin = payload["skin"]
+    v = positions.shape[0]
+    assert skin["indices"].shape == skin["weights"].shape and skin["weights"].shape[0] == v
+    assert skin["indices"].dtype == np.uint32 and (skin["indices"] < b).all()
+    np.testing.assert_allclose(skin["weights"].sum(axis=1), 1.0, atol=1e-4)
+    (action,) = payload["actions"]
+    assert action["rotation_quaternion"].shape == (FRAMES, b, 4)
+    assert action["location"].shape == (FRAMES, b, 3)
+    assert action["fps"] == 24.0 and action["frame_start"] == 1
+    q = action["rotation_quaternion"]
+    np.testing.assert_allclose(np.linalg.norm(q, axis=2), 1.0, atol=1e-3)
+    assert report["vertices"] == v and report["frames"] == FRAMES
+    json.dumps(report)  # plain JSON types only
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["nan", "vertex_count", "single_frame", "unknown_config", "wrong_dtype"],
+)
+def test_binding_refuses_bad_input(motion, case):
+    positions, triangles, frames = motion
+    kwargs = dict(positions=positions, triangles=triangles, frames=frames, config=FAST)
+    if case == "nan":
+        bad = frames.copy()
+        bad[3, 7, 1] = np.nan
+        kwargs["frames"] = bad
+    elif case == "vertex_count":
+        kwargs["frames"] = np.ascontiguousarray(frames[:, :-1])
+    elif case == "single_frame":
+        kwargs["frames"] = np.ascontiguousarray(frames[:1])
+    elif case == "unknown_config":
+        kwargs["config"] = {**FAST, "no_such_setting": 1}
+    elif case == "wrong_dtype":
+        kwargs["frames"] = frames.astype(np.float64)
+    with pytest.raises(limber_core.InputError):
+        limber_core.rig_from_motion(**kwargs)
+
+
+def test_defaults_accept_their_own_keys():
+    defaults = limber_core.rig_from_motion_defaults()
+    assert "voxel_resolution" in defaults and "refine_steps" in defaults
+
+
+def _shape_key_tube(context):
+    """The tube as a Blender mesh bending through one shape key keyed 0 -> 1
+    over frames 1..12."""
+    positions, triangles = tube()
+    mesh = bpy.data.meshes.new("tube")
+    mesh.from_pydata(positions.tolist(), [], triangles.tolist())
+    mesh.update()
+    obj = bpy.data.objects.new("tube", mesh)
+    context.scene.collection.objects.link(obj)
+    obj.shape_key_add(name="Basis")
+    key = obj.shape_key_add(name="bend", from_mix=False)
+    key.data.foreach_set("co", bend(positions, np.radians(60)).reshape(-1))
+    key.value = 0.0
+    key.keyframe_insert("value", frame=1)
+    key.value = 1.0
+    key.keyframe_insert("value", frame=FRAMES)
+    context.scene.frame_start, context.scene.frame_end = 1, FRAMES
+    context.view_layer.objects.active = obj
+    obj.select_set(True)
+    return obj
+
+
+def test_operator_writes_a_rig(addon):
+    context = bpy.context
+    source = _shape_key_tube(context)
+    result = bpy.ops.limber.rig_from_motion(
+        frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
+        config_json=json.dumps(FAST),
+    )
+    assert result == {"FINISHED"}
+    target = context.view_layer.objects.active
+    assert target is not None and target != source and target.type == "MESH"
+    arm_obj = target.parent
+    assert arm_obj is not None and arm_obj.type == "ARMATURE"
+    bones = [b.name for b in arm_obj.data.bones]
+    assert len(bones) >= 2
+    assert sorted(g.name for g in target.vertex_groups) == sorted(bones)
+    assert target.modifiers[0].type == "ARMATURE" and target.modifiers[0].object == arm_obj
+    action = arm_obj.animation_data.action
+    assert action is not None
+    start, end = action.frame_range
+    assert round(start) == 1 and round(end) == FRAMES
+    last = json.loads(context.window_manager["limber_last_report"])
+    assert last["source"] == source.name and last["report"]["bones"] == len(bones)
+    # The source is untouched: still its shape-key animation, no rig.
+    assert source.parent is None and len(source.modifiers) == 0
+
+
+def test_operator_refuses_a_single_frame(addon):
+    _shape_key_tube(bpy.context)
+    with pytest.raises(RuntimeError, match="at least 2"):
+        bpy.ops.limber.rig_from_motion(frame_start=3, frame_end=3)
