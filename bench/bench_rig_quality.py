@@ -57,8 +57,8 @@ def main():
         "|---|---:|---:|---:|---:|---:|---:|---:|",
         *rows,
         "",
-        "Not measured yet: Blender's automatic weights on the true skeleton as a peer, CesiumMan's walk "
-        "against Dem Bones' 0.15 %.",
+        "Peer: Blender's automatic weights on the true skeleton, next section "
+        "(`bench/bench_blender_autoweights.py`). Not measured yet: Dem Bones on CesiumMan's walk.",
         "",
     ])
     path = ROOT / "bench" / "RESULTS.md"

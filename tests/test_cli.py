@@ -38,8 +38,7 @@ def test_help_lists_the_commands():
     [
         ((), "no command given"),
         (("frobnicate",), "unknown command 'frobnicate'"),
-        # Pipeline subcommands that have not landed do not exist.
-        (("batch", "rig", "in", "-o", "out"), "unknown command 'batch'"),
+        (("batch", "frob", "in", "-o", "out"), "unknown batch command 'frob'"),
         (("rig", "a.glb"), "rig needs -o"),
         (("rig", "-o", "b.glb"), "rig needs an input"),
         (("rig", "a.glb", "-o", "b.glb", "--seed", "x"), "--seed needs a non-negative integer"),

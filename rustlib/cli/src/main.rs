@@ -3,12 +3,15 @@
 //! Arguments are parsed with the standard library (no `clap`): the grammar is
 //! small, and every subcommand is one variant of [`Command`], so the pipeline
 //! subcommands (`rig`, `batch rig`, `sheet`) slot in as new variants with
-//! their own `parse_*` function when their pipelines land.
+//! their own `parse_*` function when their pipelines land. `batch rig` lives
+//! in [`batch`] and reuses [`rig_one`], the body of `limber rig`.
 //!
 //! Exit status: 0 ok, 2 bad input or usage, 3 I/O error, 4 malformed file,
 //! 130 cancelled, 1 any other failure.
 
-use std::path::PathBuf;
+mod batch;
+
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use limber_core::io::gltf;
@@ -27,6 +30,19 @@ commands:
                               animated mesh's clips (rig from motion); OUT keeps
                               the mesh's vertices and gets the skin and one
                               skeletal clip per input clip
+  batch rig IN_DIR -o OUT_DIR [--config CONFIG.json] [--seed N] [--jobs N]
+                              rig every .glb/.gltf under IN_DIR (recursive,
+                              sorted) to OUT_DIR/<relative path>.glb plus
+                              OUT_DIR/<relative path>.report.json; inputs are
+                              never modified, outputs are written atomically;
+                              OUT_DIR/manifest.json records each asset (done or
+                              failed, with its error) so a re-run skips assets
+                              done with an unchanged input and config and
+                              retries failed ones; --jobs N rigs N assets at
+                              once (default 1; they share one rayon pool, so
+                              more jobs mainly overlap the serial stages and
+                              cost N times the memory); OUT_DIR must not be
+                              IN_DIR or inside it; exit 1 if any asset failed
 
 options:
   -h, --help                  show this help
@@ -42,6 +58,7 @@ enum Command {
     Info { input: PathBuf },
     Convert { input: PathBuf, output: PathBuf },
     Rig(RigArgs),
+    BatchRig(batch::BatchArgs),
 }
 
 /// Arguments of `limber rig`.
@@ -130,12 +147,7 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
             let output = get(&["-o", "--output"])
                 .map(PathBuf::from)
                 .ok_or_else(|| usage_error("rig needs -o OUT.glb"))?;
-            let seed = match get(&["--seed"]) {
-                Some(s) => Some(s.parse::<u64>().map_err(|_| {
-                    usage_error(format!("--seed needs a non-negative integer, got '{s}'"))
-                })?),
-                None => None,
-            };
+            let seed = parse_seed(get(&["--seed"]))?;
             match positional.as_slice() {
                 [input] => Ok(Command::Rig(RigArgs {
                     input: input.into(),
@@ -148,7 +160,24 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                 _ => Err(usage_error("rig takes exactly one input file")),
             }
         }
+        "batch" => match rest.first().map(String::as_str) {
+            Some("rig") => batch::parse(&rest[1..]).map(Command::BatchRig),
+            Some(other) => Err(usage_error(format!("unknown batch command '{other}'"))),
+            None => Err(usage_error(
+                "batch needs a command: batch rig IN_DIR -o OUT_DIR",
+            )),
+        },
         other => Err(usage_error(format!("unknown command '{other}'"))),
+    }
+}
+
+/// Parses `--seed N`.
+fn parse_seed(value: Option<String>) -> Result<Option<u64>, Failure> {
+    match value {
+        Some(s) => Ok(Some(s.parse::<u64>().map_err(|_| {
+            usage_error(format!("--seed needs a non-negative integer, got '{s}'"))
+        })?)),
+        None => Ok(None),
     }
 }
 
@@ -259,6 +288,7 @@ fn run(command: Command) -> Result<(), Failure> {
             gltf::write_path(&output, &scene)?;
         }
         Command::Rig(args) => rig(args)?,
+        Command::BatchRig(args) => batch::run(args)?,
     }
     Ok(())
 }
@@ -267,7 +297,6 @@ fn run(command: Command) -> Result<(), Failure> {
 const RIG_MAX_FRAMES: usize = 60;
 
 fn rig(args: RigArgs) -> Result<(), Failure> {
-    use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
     for other in [Some(&args.output), args.report.as_ref()]
         .into_iter()
         .flatten()
@@ -278,30 +307,56 @@ fn rig(args: RigArgs) -> Result<(), Failure> {
             ));
         }
     }
-    let mut config: rfm::Config = match &args.config {
-        // A config that does not parse is the user's input at fault (exit 2).
+    let config = load_rig_config(args.config.as_deref(), args.seed)?;
+    let warnings = rig_one(&args.input, &args.output, args.report.as_deref(), &config)?;
+    for w in &warnings {
+        eprintln!("limber: warning: {w}");
+    }
+    Ok(())
+}
+
+/// The rig-from-motion settings: `--config` (or the defaults) with `--seed`
+/// on top. A config that does not parse is the user's input at fault (exit 2).
+fn load_rig_config(
+    path: Option<&Path>,
+    seed: Option<u64>,
+) -> Result<limber_core::pipeline::rig_from_motion::Config, Error> {
+    use limber_core::pipeline::rig_from_motion as rfm;
+    let mut config: rfm::Config = match path {
         Some(path) => limber_core::io::read_json(path).map_err(|e| match e {
             Error::Format(m) => Error::Input(format!("bad --config: {m}")),
             other => other,
         })?,
         None => rfm::Config::default(),
     };
-    if let Some(seed) = args.seed {
+    if let Some(seed) = seed {
         config.seed = seed;
     }
-    let scene = gltf::read_path(&args.input)?;
+    Ok(config)
+}
+
+/// Rigs one asset: reads `input`, discovers the skin from its first animated
+/// mesh, writes `output` (and `report`, if given) atomically, and returns the
+/// pipeline's warnings. Used by `limber rig` and by each asset of
+/// `limber batch rig`.
+fn rig_one(
+    input: &Path,
+    output: &Path,
+    report_path: Option<&Path>,
+    config: &limber_core::pipeline::rig_from_motion::Config,
+) -> Result<Vec<String>, Error> {
+    use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
+    let scene = gltf::read_path(input)?;
     let found = gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES)?;
     let job = limber_core::Job::new();
-    let (out, report) = rfm::run(&found.input, &config, &job)?;
+    let (out, report) = rfm::run(&found.input, config, &job)?;
     let result = gltf_io::output_scene(&scene, &found, &out)?;
-    gltf::write_path(&args.output, &result)?;
-    for w in &report.warnings {
-        eprintln!("limber: warning: {w}");
-    }
-    if let Some(path) = &args.report {
+    gltf::write_path(output, &result)?;
+    let warnings = report.warnings.clone();
+    if let Some(path) = report_path {
         let value = serde_json::json!({
-            "input": args.input.display().to_string(),
-            "output": args.output.display().to_string(),
+            "input": input.display().to_string(),
+            "output": output.display().to_string(),
             "joints": {
                 "dense": report.dense_joints,
                 "active_after_pruning": report.active_joints_after_pruning,
@@ -317,7 +372,7 @@ fn rig(args: RigArgs) -> Result<(), Failure> {
         });
         limber_core::io::write_json(path, &value)?;
     }
-    Ok(())
+    Ok(warnings)
 }
 
 fn main() -> ExitCode {
@@ -370,6 +425,13 @@ mod tests {
             "convert a.glb",
             "convert a.glb -o",
             "info --frobnicate a",
+            "batch",
+            "batch frob in -o out",
+            "batch rig in",
+            "batch rig -o out",
+            "batch rig in -o out --jobs 0",
+            "batch rig in -o out --jobs x",
+            "batch rig in -o out --seed -1",
         ] {
             match parse(&args(bad)) {
                 Err(f) => assert_eq!(f.code, 2, "{bad}"),

@@ -1,127 +1,25 @@
-//! `camera.json`: a camera crossing files in Blender's own terms
-//! (DESIGN.md section 3). The render module owns the camera model; this is
-//! the plain file form, validated on read and write.
+//! `camera.json` files (DESIGN.md section 3). The camera model and its
+//! serde form live in [`crate::render::Camera`]; this module only moves it
+//! to and from disk, validated both ways.
 
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
-
 use crate::error::{Error, Result};
+use crate::render::Camera;
 
-/// Blender camera type.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum CameraType {
-    #[serde(rename = "PERSP")]
-    Perspective,
-    #[serde(rename = "ORTHO")]
-    Orthographic,
-}
-
-/// Blender's `sensor_fit`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-pub enum SensorFit {
-    #[default]
-    #[serde(rename = "AUTO")]
-    Auto,
-    #[serde(rename = "HORIZONTAL")]
-    Horizontal,
-    #[serde(rename = "VERTICAL")]
-    Vertical,
-}
-
-/// The contents of `camera.json`. `world_from_camera` is the camera object's
-/// `matrix_world`, rows first, in Blender's Z-up world; the camera looks down
-/// its own -Z with +Y up. Pixel centres sit at i + 0.5; image row 0 is the top.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CameraFile {
-    #[serde(rename = "type")]
-    pub camera_type: CameraType,
-    #[serde(default = "default_lens")]
-    pub lens_mm: f64,
-    #[serde(default = "default_sensor")]
-    pub sensor_width_mm: f64,
-    #[serde(default)]
-    pub sensor_fit: SensorFit,
-    /// Width of the view in metres; required for ORTHO.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub ortho_scale: Option<f64>,
-    /// Image size in pixels, [width, height].
-    pub resolution: [u32; 2],
-    pub world_from_camera: [[f64; 4]; 4],
-    /// Frame rate of a video; frame k is time k / fps.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub fps: Option<f64>,
-}
-
-fn default_lens() -> f64 {
-    50.0
-}
-
-fn default_sensor() -> f64 {
-    36.0
-}
-
-impl CameraFile {
-    /// Checks the values make a usable camera; [`Error::Input`] otherwise.
-    pub fn validate(&self) -> Result<()> {
-        if self.resolution[0] == 0 || self.resolution[1] == 0 {
-            return Err(Error::input(format!(
-                "camera resolution {:?} has a zero side",
-                self.resolution
-            )));
-        }
-        if !(self.lens_mm.is_finite()
-            && self.lens_mm > 0.0
-            && self.sensor_width_mm.is_finite()
-            && self.sensor_width_mm > 0.0)
-        {
-            return Err(Error::input(
-                "camera lens_mm and sensor_width_mm must be positive numbers",
-            ));
-        }
-        if self.camera_type == CameraType::Orthographic {
-            match self.ortho_scale {
-                Some(s) if s.is_finite() && s > 0.0 => {}
-                _ => {
-                    return Err(Error::input(
-                        "an ORTHO camera needs a positive ortho_scale (view width in metres)",
-                    ))
-                }
-            }
-        }
-        if let Some(fps) = self.fps {
-            if !(fps.is_finite() && fps > 0.0) {
-                return Err(Error::input(format!("camera fps {fps} must be positive")));
-            }
-        }
-        let m = &self.world_from_camera;
-        if m.iter().flatten().any(|x| !x.is_finite()) {
-            return Err(Error::input(
-                "camera world_from_camera holds NaN or infinite values",
-            ));
-        }
-        if m[3] != [0.0, 0.0, 0.0, 1.0] {
-            return Err(Error::input(format!(
-                "camera world_from_camera's last row is {:?}; it must be [0, 0, 0, 1] (rows first)",
-                m[3]
-            )));
-        }
-        Ok(())
-    }
-}
-
-/// Reads and validates a `camera.json`. Io / Format / Input errors name the file.
-pub fn read_camera(path: &Path) -> Result<CameraFile> {
-    let cam: CameraFile = super::read_json(path)?;
-    cam.validate()
-        .map_err(|e| Error::input(format!("{}: {e}", path.display())))?;
-    Ok(cam)
+/// Reads and validates a `camera.json`. Errors name the file.
+pub fn read_camera(path: &Path) -> Result<Camera> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    Camera::from_json(&text).map_err(|e| match e {
+        Error::Format(m) => Error::Format(format!("{}: {m}", path.display())),
+        Error::Input(m) => Error::Input(format!("{}: {m}", path.display())),
+        other => other,
+    })
 }
 
 /// Validates and writes a `camera.json` atomically.
-pub fn write_camera(path: &Path, camera: &CameraFile) -> Result<()> {
-    camera.validate()?;
+pub fn write_camera(path: &Path, camera: &Camera) -> Result<()> {
+    camera.view()?;
     super::write_json(path, camera)
 }
 
@@ -129,60 +27,24 @@ pub fn write_camera(path: &Path, camera: &CameraFile) -> Result<()> {
 mod tests {
     use super::*;
 
-    fn cam() -> CameraFile {
-        CameraFile {
-            camera_type: CameraType::Orthographic,
-            lens_mm: 50.0,
-            sensor_width_mm: 36.0,
-            sensor_fit: SensorFit::Auto,
-            ortho_scale: Some(2.5),
-            resolution: [512, 256],
-            world_from_camera: [
-                [1.0, 0.0, 0.0, 0.0],
-                [0.0, 0.0, -1.0, -5.0],
-                [0.0, 1.0, 0.0, 1.0],
-                [0.0, 0.0, 0.0, 1.0],
-            ],
-            fps: Some(24.0),
-        }
-    }
-
     #[test]
-    fn camera_json_round_trips_with_blender_names() {
-        let dir = std::env::temp_dir().join(format!("limber-cam-{}", std::process::id()));
+    fn camera_files_round_trip_and_bad_files_are_named() {
+        let dir = std::env::temp_dir().join(format!("limber_cam_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
+        let cam = Camera::model_sheet(90.0, [0.0, 0.0, 1.0], 5.0, 2.5, [256, 256]);
         let path = dir.join("camera.json");
-        write_camera(&path, &cam()).unwrap();
-        let text = std::fs::read_to_string(&path).unwrap();
+        write_camera(&path, &cam).unwrap();
+        assert_eq!(read_camera(&path).unwrap(), cam);
+        std::fs::write(&path, "{\"type\": \"PERSP\"").unwrap();
+        let e = read_camera(&path).unwrap_err();
         assert!(
-            text.contains("\"type\": \"ORTHO\"") && text.contains("\"sensor_fit\": \"AUTO\""),
-            "{text}"
+            matches!(&e, Error::Format(m) if m.contains("camera.json")),
+            "{e}"
         );
-        assert_eq!(read_camera(&path).unwrap(), cam());
-        std::fs::write(
-            &path,
-            r#"{"type": "PERSP", "resolution": [640, 480],
-            "world_from_camera": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#,
-        )
-        .unwrap();
-        let p = read_camera(&path).unwrap();
-        assert_eq!(
-            (p.lens_mm, p.sensor_width_mm, p.ortho_scale),
-            (50.0, 36.0, None)
-        );
+        assert!(matches!(
+            read_camera(&dir.join("missing.json")),
+            Err(Error::Io(_))
+        ));
         std::fs::remove_dir_all(&dir).unwrap();
-    }
-
-    #[test]
-    fn bad_cameras_are_rejected() {
-        let mut c = cam();
-        c.ortho_scale = None;
-        assert!(matches!(c.validate(), Err(Error::Input(m)) if m.contains("ortho_scale")));
-        let mut c = cam();
-        c.resolution = [0, 10];
-        assert!(c.validate().is_err());
-        let mut c = cam();
-        c.world_from_camera[3] = [0.0, 0.0, 1.0, 1.0];
-        assert!(matches!(c.validate(), Err(Error::Input(m)) if m.contains("last row")));
     }
 }
