@@ -16,6 +16,12 @@ Commands:
 ``roundtrip --input FILE.glb --out DIR [--render]``
     The same job on any glTF character, writing ``DIR/<stem>.blend`` and
     ``DIR/<stem>.glb`` (and ``<stem>.png`` with ``--render``).
+
+``rig IN_DIR --out OUT_DIR [--config JSON] [--seed N] [--frame-start S --frame-end E]``
+    Rigs every animated mesh of every ``.blend`` under IN_DIR with
+    ``limber.rig_from_motion`` into ``OUT_DIR/<relative>.blend``, resumable
+    from ``OUT_DIR/manifest.json`` like ``limber batch rig`` (batch_rig.py
+    has the contract). Exit status 1 when some asset failed, 2 on bad usage.
 """
 
 import argparse
@@ -210,6 +216,24 @@ def cmd_roundtrip(args):
     return 0
 
 
+def _batch_rig():
+    if __package__:
+        from . import batch_rig
+    else:  # run as a script next to batch_rig.py
+        sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+        import batch_rig
+    return batch_rig
+
+
+def cmd_rig(args):
+    batch_rig = _batch_rig()
+    try:
+        return batch_rig.run(args)
+    except batch_rig.UsageError as error:
+        print(f"limber batch rig: {error}", file=sys.stderr)
+        return 2
+
+
 def parser():
     p = argparse.ArgumentParser(prog="limber batch", description="Limber background commands")
     sub = p.add_subparsers(dest="command", required=True)
@@ -226,6 +250,15 @@ def parser():
     rt.add_argument("--out", required=True)
     rt.add_argument("--render", action="store_true")
     rt.set_defaults(func=cmd_roundtrip)
+    rig = sub.add_parser("rig", help="rig every animated mesh of a .blend library (resumable)")
+    rig.add_argument("in_dir", metavar="IN_DIR", help="folder of .blend files (read only)")
+    rig.add_argument("--out", required=True, metavar="OUT_DIR",
+                     help="output folder (not inside IN_DIR); keeps manifest.json")
+    rig.add_argument("--config", metavar="JSON_FILE", help="rig-from-motion settings (JSON object)")
+    rig.add_argument("--seed", type=int, help="random seed of the fit (overrides --config)")
+    rig.add_argument("--frame-start", type=int, help="first frame (default: each scene's)")
+    rig.add_argument("--frame-end", type=int, help="last frame (default: each scene's)")
+    rig.set_defaults(func=cmd_rig)
     return p
 
 

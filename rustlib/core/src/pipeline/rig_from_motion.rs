@@ -273,6 +273,8 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         config.crossing_min_tree_distance,
     )?;
     let ground_z = rest.iter().map(|p| p.z).fold(f32::INFINITY, f32::min);
+    let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let neighbours = crate::skel::rbf::rbf_neighbours(&rest3, &nodes, rbf_k)?;
     let mut warm = Model {
         rig,
         bone_count: node_count,
@@ -294,6 +296,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         crossing: Some(crossing),
         ground_z,
         sparsity_radius: config.sparsity_radius as f64,
+        neighbours: neighbours.clone(),
     };
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
@@ -352,6 +355,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         crossing: None,
         ground_z,
         sparsity_radius: config.sparsity_radius as f64,
+        neighbours,
     };
     // The pruned rig starts from rigid fits of its own bones (summed dense
     // weights), which is where the dense model's motion would put it if the

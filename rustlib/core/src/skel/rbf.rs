@@ -90,6 +90,80 @@ fn nearest<T: Real>(v: V3<T>, joints: &[V3<T>], k: usize, out: &mut Vec<(T, u32)
     }
 }
 
+/// The `k` nearest joints of every vertex (row-major, nearest first, ties
+/// to the lower index): the neighbour sets `N_K(i)` of Eq. 6. They depend
+/// only on positions, so an optimisation that keeps joints fixed computes
+/// them once and passes them to [`rbf_weights_with_neighbours`].
+pub fn rbf_neighbours<T: Real>(vertices: &[V3<T>], joints: &[V3<T>], k: usize) -> Result<Vec<u32>> {
+    if vertices.is_empty() || joints.is_empty() || k == 0 || k > joints.len() {
+        return Err(Error::input(format!(
+            "RBF neighbours: {} vertices, {} joints, K = {k}; need K in 1..=joints",
+            vertices.len(),
+            joints.len()
+        )));
+    }
+    let rows: Vec<Vec<u32>> = vertices
+        .par_chunks(1024)
+        .flat_map_iter(|chunk| {
+            let mut near = Vec::with_capacity(k + 1);
+            chunk
+                .iter()
+                .map(|&v| {
+                    nearest(v, joints, k, &mut near);
+                    near.iter().map(|&(_, n)| n).collect::<Vec<u32>>()
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    Ok(rows.into_iter().flatten().collect())
+}
+
+/// RfM Eq. 6 forward over given neighbour sets (`neighbours[i * k + m]`,
+/// as [`rbf_neighbours`] returns): the normalised Gaussian weights
+/// `exp(−d²/r_n²) / Σ_{m ∈ N_K(i)} exp(−d²/r_m²)`.
+pub fn rbf_weights_with_neighbours<T: Real>(
+    vertices: &[V3<T>],
+    joints: &[V3<T>],
+    radii: &[T],
+    k: usize,
+    neighbours: &[u32],
+) -> Result<RbfTape<T>> {
+    validate(vertices, joints, radii, k)?;
+    if neighbours.len() != vertices.len() * k
+        || neighbours.iter().any(|&n| n as usize >= joints.len())
+    {
+        return Err(Error::input(
+            "RBF neighbour sets do not match the vertices, K and joints",
+        ));
+    }
+    let values: Vec<T> = vertices
+        .par_chunks(1024)
+        .zip(neighbours.par_chunks(1024 * k))
+        .flat_map_iter(|(chunk, near)| {
+            chunk
+                .iter()
+                .zip(near.chunks(k))
+                .flat_map(|(&v, row)| {
+                    let a: Vec<T> = row
+                        .iter()
+                        .map(|&n| {
+                            -sq_dist(v, joints[n as usize])
+                                / (radii[n as usize] * radii[n as usize])
+                        })
+                        .collect();
+                    let amax = a.iter().fold(T::neg_infinity(), |m, &x| m.max(x));
+                    let e: Vec<T> = a.iter().map(|&x| (x - amax).exp()).collect();
+                    let s = e.iter().fold(T::zero(), |acc, &x| acc + x);
+                    e.into_iter().map(move |x| x / s)
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    Ok(RbfTape {
+        weights: SparseWeights::new(k, joints.len(), neighbours.to_vec(), values)?,
+    })
+}
+
 /// RfM Eq. 6 forward: per vertex, the `k` nearest joints and their
 /// normalised Gaussian weights `exp(−d²/r_n²) / Σ exp(−d²/r_m²)`.
 pub fn rbf_weights_forward<T: Real>(
@@ -99,38 +173,8 @@ pub fn rbf_weights_forward<T: Real>(
     k: usize,
 ) -> Result<RbfTape<T>> {
     validate(vertices, joints, radii, k)?;
-    let rows: Vec<(Vec<u32>, Vec<T>)> = vertices
-        .par_chunks(1024)
-        .flat_map_iter(|chunk| {
-            let mut near = Vec::with_capacity(k + 1);
-            chunk
-                .iter()
-                .map(|&v| {
-                    nearest(v, joints, k, &mut near);
-                    let a: Vec<T> = near
-                        .iter()
-                        .map(|&(d, n)| -d / (radii[n as usize] * radii[n as usize]))
-                        .collect();
-                    let amax = a.iter().fold(T::neg_infinity(), |m, &x| m.max(x));
-                    let e: Vec<T> = a.iter().map(|&x| (x - amax).exp()).collect();
-                    let s = e.iter().fold(T::zero(), |acc, &x| acc + x);
-                    (
-                        near.iter().map(|&(_, n)| n).collect(),
-                        e.iter().map(|&x| x / s).collect(),
-                    )
-                })
-                .collect::<Vec<_>>()
-        })
-        .collect();
-    let mut indices = Vec::with_capacity(vertices.len() * k);
-    let mut values = Vec::with_capacity(vertices.len() * k);
-    for (i, w) in rows {
-        indices.extend(i);
-        values.extend(w);
-    }
-    Ok(RbfTape {
-        weights: SparseWeights::new(k, joints.len(), indices, values)?,
-    })
+    let neighbours = rbf_neighbours(vertices, joints, k)?;
+    rbf_weights_with_neighbours(vertices, joints, radii, k, &neighbours)
 }
 
 /// RfM Eq. 6 backward: from `dL/dw` (layout of `tape.weights.values`) to

@@ -30,7 +30,7 @@ use crate::loss::gates::{
 use crate::loss::motion::{gravity, ground_penetration, smooth_second_difference, CrossingBarrier};
 use crate::skel::fk::{pose_backward, pose_forward, skinning_grad_to_bone_grad};
 use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput};
-use crate::skel::rbf::{rbf_weights_backward, rbf_weights_forward};
+use crate::skel::rbf::{rbf_weights_backward, rbf_weights_forward, rbf_weights_with_neighbours};
 use crate::skel::{Affine, FkRig, Pose, Rotations, Skeleton, SparseWeights, V3};
 
 /// One motion's frames inside the model.
@@ -103,6 +103,9 @@ pub struct Model {
     pub ground_z: f32,
     /// Spatial sparsity radius r of Eq. 12-13 (normalised units).
     pub sparsity_radius: f64,
+    /// Eq. 6's K nearest nodes of every rest vertex (`v * rbf_k + m`): nodes
+    /// do not move during optimisation, so the sets are computed once.
+    pub neighbours: Vec<u32>,
 }
 
 /// Loss values of one evaluation (unweighted terms and the weighted total).
@@ -224,8 +227,19 @@ impl Model {
 
         // --- Skin weights of the batch (Eq. 6) plus one-hot node rows.
         let batch_rest: Vec<V3<f32>> = batch.vertex_ids.iter().map(|&i| v3(rest[i])).collect();
-        let rbf = rbf_weights_forward(&batch_rest, &self.nodes, &self.radii, self.rbf_k)?;
         let k = self.rbf_k;
+        let batch_neighbours: Vec<u32> = batch
+            .vertex_ids
+            .iter()
+            .flat_map(|&i| self.neighbours[i * k..(i + 1) * k].iter().copied())
+            .collect();
+        let rbf = rbf_weights_with_neighbours(
+            &batch_rest,
+            &self.nodes,
+            &self.radii,
+            k,
+            &batch_neighbours,
+        )?;
         let mut indices: Vec<u32> = rbf
             .weights
             .indices
