@@ -357,10 +357,49 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sparsity_radius: config.sparsity_radius as f64,
         neighbours,
     };
-    // The pruned rig starts from rigid fits of its own bones (summed dense
-    // weights), which is where the dense model's motion would put it if the
-    // pruned joints had been rigid all along.
-    fit::init_from_example(&mut refined, &rest, &targets)?;
+    // The pruned rig starts from whichever fits the example better: the
+    // warm-up's own motion (each bone moving as a dense node of its chain,
+    // under the deterministic gates) or fresh rigid fits of the pruned bones
+    // (their summed dense weights). Both are cheap; neither always wins
+    // (long rigid chains fit poorly as one rigid body, while merged joints
+    // move the pivots the warm-up's motion was fitted about).
+    let dense_world = warm.world_skinning(GateMode::Deterministic)?;
+    let seed_world: Vec<_> = (0..samples)
+        .flat_map(|s| fin.representative.iter().map(move |&n| (s, n)))
+        .map(|(s, n)| dense_world[s * node_count + n])
+        .collect();
+    let probe = model::Batch::draw(rest.len(), 4096, config.seed ^ 0x0B5E);
+    let data_only = Weights {
+        data: 1.0,
+        smooth: 0.0,
+        ground: 0.0,
+        gravity: 0.0,
+        crossing: 0.0,
+        sparse: 0.0,
+        sym: 0.0,
+    };
+    fit::set_from_world(&mut refined, &seed_world)?;
+    let (from_warmup, _) = refined.evaluate(
+        &rest,
+        &DataTarget::Vertices(&targets),
+        &probe,
+        &data_only,
+        GateMode::Deterministic,
+        &[],
+    )?;
+    let mut rigid = refined.clone();
+    fit::init_from_example(&mut rigid, &rest, &targets)?;
+    let (from_rigid, _) = rigid.evaluate(
+        &rest,
+        &DataTarget::Vertices(&targets),
+        &probe,
+        &data_only,
+        GateMode::Deterministic,
+        &[],
+    )?;
+    if from_rigid.data < from_warmup.data {
+        refined = rigid;
+    }
     let refine_stage = fit::Stage {
         name: "refinement",
         steps: config.refine_steps,

@@ -53,8 +53,12 @@ pub struct Config {
     pub hc_gamma: f32,
     /// Hard Concrete upper stretch zeta (Table S3: 1.1).
     pub hc_zeta: f32,
-    /// Initial gate logit x_n (the paper leaves it open; a positive start
-    /// keeps every joint's motion available while kinematics form).
+    /// Initial gate logit x_n. The paper leaves it open; 0 is Louizos et
+    /// al.'s (2018) default (log alpha = 0, drop rate 0.5 before stretching),
+    /// where the Hard Concrete sample is most sensitive to the logit. A
+    /// large start saturates Eq. 4's sigmoid (P(z != 0) near 1), so the
+    /// sparsity gradient (proportional to 1 - P) vanishes and nothing is
+    /// ever pruned.
     pub initial_logit: f32,
     /// Spatial sparsity radius r (Eq. 12-13; Table S3: 0.1, normalised units).
     pub sparsity_radius: f32,
@@ -66,9 +70,12 @@ pub struct Config {
     pub w_gravity: f32,
     pub w_crossing: f32,
     pub w_sparse: f32,
-    /// Weight of the data term (vertex error for example motion, rendering
-    /// losses for video). The SDS term of Eq. 15 has weight 1; the data terms
-    /// that replace it for the other sources take this weight.
+    /// Weight of the data term (mean squared vertex error in normalised
+    /// units for example motion). It stands where Eq. 15's SDS term stands,
+    /// whose scale has no counterpart here, so its value is ours: it sets
+    /// how much fit a joint must buy to survive the sparsity terms. Higher
+    /// keeps more joints and fits tighter (bench/RESULTS.md: biped 31 bones
+    /// at 100, 54 at 1000).
     pub w_data: f32,
 
     // --- Schedule (supplement G) ---
@@ -115,7 +122,7 @@ impl Default for Config {
             hc_temperature: 1.0,
             hc_gamma: -0.1,
             hc_zeta: 1.1,
-            initial_logit: 2.0,
+            initial_logit: 0.0,
             sparsity_radius: 0.1,
             w_smooth: 1e4,
             w_sym: 1e4,
@@ -123,7 +130,7 @@ impl Default for Config {
             w_gravity: 1e2,
             w_crossing: 1e5,
             w_sparse: 5.0,
-            w_data: 10.0,
+            w_data: 100.0,
             warmup_steps_per_motion: 2000,
             refine_steps: 3000,
             lr_kinematics_start: 1e-3,
