@@ -67,7 +67,16 @@ fn main() {
             let scores = metrics::skeleton_scores(&frame.apply(&pred), &frame.apply(&truth));
             println!(
                 "{}",
-                serde_json::json!({"character": which, "seconds": t.elapsed().as_secs_f64(), "scores": scores, "bones": out.bone_names, "report": report})
+                serde_json::json!({
+                    "character": which,
+                    "seconds": t.elapsed().as_secs_f64(),
+                    "scores": scores,
+                    "bones": out.bone_names,
+                    "heads": out.heads.iter().map(|p| p.to_array()).collect::<Vec<_>>(),
+                    "tails": out.tails.iter().map(|p| p.to_array()).collect::<Vec<_>>(),
+                    "true_joints": ch.skeleton.names.iter().zip(ch.skeleton.rest_heads()).map(|(n, p)| (n.clone(), p.to_array())).collect::<Vec<_>>(),
+                    "report": report
+                })
             );
         }
         Err(e) => {

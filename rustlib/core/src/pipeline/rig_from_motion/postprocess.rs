@@ -145,28 +145,48 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
         }
     }
 
-    // 3. Junction merging: a kept joint with several outgoing bones merges
-    // into its nearest kept ancestor junction when within d_junction.
+    // 3. Junction merging: a kept branch joint within d_junction of its
+    // nearest kept ancestor junction merges into it: both move to their mean
+    // and the short run between them becomes rigid with the ancestor's
+    // bone, while the merged joint keeps articulating its own branches (the
+    // hip or shoulder articulation of a limb sits at its branch joint).
+    let mut alias: Vec<Option<usize>> = vec![None; n];
+    let resolve = |alias: &[Option<usize>], mut x: usize| {
+        while let Some(a) = alias[x] {
+            x = a;
+        }
+        x
+    };
     loop {
         let outgoing = |k: usize| children[k].len();
         let mut merged = false;
         for b in 0..n {
-            if !kept[b] || tree.parents[b].is_none() || outgoing(b) < 2 {
+            if !kept[b] || alias[b].is_some() || tree.parents[b].is_none() || outgoing(b) < 2 {
                 continue;
             }
-            let mut a = tree.parents[b];
-            while let Some(x) = a {
+            let mut up = tree.parents[b];
+            while let Some(x) = up {
                 if kept[x] {
                     break;
                 }
-                a = tree.parents[x];
+                up = tree.parents[x];
             }
-            let Some(a) = a else { continue };
+            let Some(a) = up.map(|x| resolve(&alias, x)) else {
+                continue;
+            };
             let a_is_junction = outgoing(a) >= 2 || tree.parents[a].is_none();
             if a_is_junction && (pos[a] - pos[b]).length() < config.d_junction {
-                kept[b] = false;
-                if tree.parents[a].is_some() {
-                    pos[a] = (pos[a] + pos[b]) * 0.5;
+                alias[b] = Some(a);
+                let mean = if tree.parents[a].is_some() {
+                    (pos[a] + pos[b]) * 0.5
+                } else {
+                    pos[a]
+                };
+                pos[a] = mean;
+                for x in 0..n {
+                    if resolve(&alias, x) == a {
+                        pos[x] = mean;
+                    }
                 }
                 merged = true;
                 break;
@@ -194,6 +214,22 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
         let owner = bone_of_kept[k];
         for &first in &children[k] {
             let r = region(&children, &kept, k, first);
+            if !r.kept_boundary.is_empty()
+                && r.kept_boundary
+                    .iter()
+                    .all(|&b| resolve(&alias, b) == resolve(&alias, k))
+            {
+                // The run to joints merged into `k`: rigid with `k`'s own bone;
+                // the merged joints' branches leave from `k`'s position.
+                for &m in &r.members {
+                    node_bone[m] = owner as u32;
+                }
+                for &b in &r.kept_boundary {
+                    bone_of_kept[b] = owner;
+                    queue.push_back(b);
+                }
+                continue;
+            }
             let extent = r
                 .members
                 .iter()
