@@ -44,6 +44,22 @@ def main():
             f"{rep['fit_rmse_percent_diagonal'][0]:.3f} | {rep['fit_mae_percent_diagonal'][0]:.3f} | "
             f"{rep['dense_joints']} -> {rep['bones']} | {d['seconds']:.1f} |"
         )
+    # A real asset: CesiumMan's walk through the CLI (no true skeleton
+    # score: its artist rig is a reference, not ground truth).
+    import tempfile, time
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "report.json"
+        t0 = time.time()
+        r = subprocess.run([str(ROOT / "target" / "release" / "limber"), "rig", str(ROOT / "tests" / "fixtures" / "CesiumMan.glb"),
+                            "-o", str(Path(tmp) / "out.glb"), "--report", str(report)], capture_output=True, text=True, timeout=1800)
+        if r.returncode == 0:
+            rep = json.loads(report.read_text())
+            rows.append(
+                f"| CesiumMan walk (`limber rig`) | - | - | - | {rep['fit_rmse_percent_diagonal'][0]:.3f} | "
+                f"{rep['fit_mae_percent_diagonal'][0]:.3f} | {rep['joints']['dense']} -> {rep['joints']['bones']} | {time.time() - t0:.1f} |"
+            )
+        else:
+            rows.append(f"| CesiumMan walk | error: {r.stderr.strip()[:80]} | | | | | | |")
     section = "\n".join([
         "## Rig from motion quality (issue 4)",
         "",
