@@ -28,9 +28,9 @@ import make_fixtures as mf  # noqa: E402
 
 scene_read = mf.load_addon_module("scene_read")
 scene_write = mf.load_addon_module("scene_write")
-limber_core = pytest.importorskip(
-    "limber_core", reason="the limber_core binding is not importable; build it (make wheel)"
-)
+# The binding must be importable (tests/conftest.py installs the built
+# extension first); a missing binding is a failure, not a skip.
+import limber_core  # noqa: E402
 
 FRAMES = 8
 BONES = 4

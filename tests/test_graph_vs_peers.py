@@ -13,7 +13,7 @@ import subprocess
 import numpy as np
 import pytest
 
-sklearn_cluster = pytest.importorskip("sklearn.cluster")
+import sklearn.cluster as sklearn_cluster  # noqa: E402  (requirements-dev.txt)
 import scipy.sparse as sp  # noqa: E402
 from scipy.sparse.csgraph import maximum_flow, minimum_spanning_tree  # noqa: E402
 from scipy.sparse.linalg import spsolve  # noqa: E402
