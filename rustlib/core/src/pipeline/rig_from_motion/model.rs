@@ -30,7 +30,7 @@ use crate::loss::gates::{
 use crate::loss::motion::{gravity, ground_penetration, smooth_second_difference, CrossingBarrier};
 use crate::skel::fk::{pose_backward, pose_forward, skinning_grad_to_bone_grad};
 use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput};
-use crate::skel::rbf::{rbf_weights_backward, rbf_weights_forward, rbf_weights_with_neighbours};
+use crate::skel::rbf::{rbf_weights_backward, rbf_weights_with_neighbours};
 use crate::skel::{Affine, FkRig, Pose, Rotations, Skeleton, SparseWeights, V3};
 
 /// One motion's frames inside the model.
@@ -485,39 +485,6 @@ impl Model {
             }
         }
         Ok(out)
-    }
-
-    /// Posed positions of `rest` vertices for every sample (normalised
-    /// units), with the model's current skin and the given gates.
-    pub fn pose_vertices(&self, rest: &[Vec3], gates: GateMode) -> Result<Vec<Vec<Vec3>>> {
-        let world = self.world_skinning(gates)?;
-        let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
-        let rbf = rbf_weights_forward(&rest3, &self.nodes, &self.radii, self.rbf_k)?;
-        let k = self.rbf_k;
-        let nb = self.bone_count;
-        Ok((0..self.sample_count())
-            .into_par_iter()
-            .map(|s| {
-                let mats = &world[s * nb..(s + 1) * nb];
-                rest3
-                    .iter()
-                    .enumerate()
-                    .map(|(i, &p)| {
-                        let mut acc = [0.0f32; 3];
-                        for slot in 0..k {
-                            let w = rbf.weights.values[i * k + slot];
-                            let b =
-                                self.node_bone[rbf.weights.indices[i * k + slot] as usize] as usize;
-                            let q = mats[b].apply(p);
-                            for c in 0..3 {
-                                acc[c] += w * q[c];
-                            }
-                        }
-                        Vec3::from(acc)
-                    })
-                    .collect()
-            })
-            .collect())
     }
 
     /// Mirror partners from the node positions (Eq. 14).
