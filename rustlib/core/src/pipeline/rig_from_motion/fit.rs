@@ -217,8 +217,21 @@ pub fn optimise(
         } else {
             GateMode::Deterministic
         };
-        let (loss, grads) =
-            model.evaluate(rest, target, &batch, &stage.weights, gates, &crossing)?;
+        // Eq. 14 at Table S3's weight (1e4) is a near-hard constraint: as a
+        // gradient term its oscillation around equal logits swamps Adam's
+        // second moments, so the consistent sparsity bias alone drives the
+        // logits and whole limbs get pruned (measured: quadruped legs). It
+        // is applied instead as its limit, a projection of mutual mirror
+        // pairs onto equal logits after each step; its value is logged.
+        let weights = Weights {
+            sym: 0.0,
+            ..stage.weights
+        };
+        let (mut loss, grads) = model.evaluate(rest, target, &batch, &weights, gates, &crossing)?;
+        if gated && stage.weights.sym > 0.0 {
+            let (v, _) = crate::loss::gates::symmetry_loss(&model.logits, &model.mirror)?;
+            loss.sym = v as f64;
+        }
         if !loss.total.is_finite() {
             return Err(Error::numerical(format!(
                 "{}: the loss became non-finite at step {step}",
@@ -238,8 +251,42 @@ pub fn optimise(
         }
         if gated {
             adam.step(3, &mut model.logits, &grads.logits)?;
+            if stage.weights.sym > 0.0 {
+                project_mirror_pairs(&mut model.logits, &model.mirror);
+            }
         }
         job.step(step + 1, stage.steps)?;
     }
     Ok(log)
+}
+
+/// Sets the logits of every mutual mirror pair (`M(M(n)) = n`, Eq. 14's
+/// pairs) to their mean: the minimiser of `L_sym` over each pair with the
+/// pair's sum fixed. Joints whose mirror is not mutual are left alone.
+pub fn project_mirror_pairs(logits: &mut [f32], mirror: &[usize]) {
+    for n in 0..logits.len() {
+        let m = mirror[n];
+        if m > n && m < logits.len() && mirror[m] == n {
+            let mean = 0.5 * (logits[n] + logits[m]);
+            logits[n] = mean;
+            logits[m] = mean;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirror_projection_equalises_mutual_pairs_only() {
+        // 0 <-> 1 mutual, 2 -> 1 one-way, 3 on the plane (its own mirror).
+        let mirror = vec![1, 0, 1, 3];
+        let mut logits = vec![1.0f32, 3.0, -5.0, 7.0];
+        project_mirror_pairs(&mut logits, &mirror);
+        assert_eq!(logits, vec![2.0, 2.0, -5.0, 7.0]);
+        // Eq. 14 over the mutual pair is now zero; the pair's sum is kept.
+        let (v, _) = crate::loss::gates::symmetry_loss(&logits[..2], &[1, 0]).unwrap();
+        assert_eq!(v, 0.0);
+    }
 }
