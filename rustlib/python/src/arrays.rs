@@ -282,3 +282,28 @@ pub fn scalar<'py, T: pyo3::conversion::FromPyObjectOwned<'py>>(
     obj.extract::<T>()
         .map_err(|_| input(obj.py(), format!("{name} must be {what}")))
 }
+
+/// A mesh's bulk arrays, validated: `positions` f32[V, 3] with V >= 1 and
+/// `triangles` [T, 3] (uint32 or int32) with T >= 1, every index < V.
+/// Returns the flat positions, the flat indices and V.
+pub fn mesh(
+    py: Python<'_>,
+    positions: &Bound<'_, PyAny>,
+    triangles: &Bound<'_, PyAny>,
+) -> PyResult<(Vec<f32>, Vec<u32>, usize)> {
+    let (p, _) = f32s(positions, "positions", &[Dim::Any, Dim::Is(3)])?;
+    let v = p.len() / 3;
+    if v == 0 {
+        return Err(input(py, "positions is empty: the mesh has no vertices"));
+    }
+    let (t, _) = indices(
+        triangles,
+        "triangles",
+        &[Dim::Any, Dim::Is(3)],
+        Some((v, "vertices")),
+    )?;
+    if t.is_empty() {
+        return Err(input(py, "triangles is empty: the mesh has no faces"));
+    }
+    Ok((p, t, v))
+}

@@ -114,20 +114,7 @@ pub fn rig_from_motion<'py>(
     job: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
-        let (p, _) = arrays::f32s(positions, "positions", &[Dim::Any, Dim::Is(3)])?;
-        let v = p.len() / 3;
-        if v == 0 {
-            return Err(input(py, "positions is empty: the mesh has no vertices"));
-        }
-        let (t, _) = arrays::indices(
-            triangles,
-            "triangles",
-            &[Dim::Any, Dim::Is(3)],
-            Some((v, "vertices")),
-        )?;
-        if t.is_empty() {
-            return Err(input(py, "triangles is empty: the mesh has no faces"));
-        }
+        let (p, t, v) = arrays::mesh(py, positions, triangles)?;
         let (fr, shape) = arrays::f32s(frames, "frames", &[Dim::Any, Dim::Is(v), Dim::Is(3)])?;
         let frame_list: Vec<_> = (0..shape[0])
             .map(|f| arrays::vec3s(&fr[f * v * 3..(f + 1) * v * 3]))

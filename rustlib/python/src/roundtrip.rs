@@ -412,20 +412,7 @@ pub fn roundtrip<'py>(
     name: &str,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
-        let (p, _) = arrays::f32s(positions, "positions", &[Dim::Any, Dim::Is(3)])?;
-        let v = p.len() / 3;
-        if v == 0 {
-            return Err(input(py, "positions is empty: the mesh has no vertices"));
-        }
-        let (t, _) = arrays::indices(
-            triangles,
-            "triangles",
-            &[Dim::Any, Dim::Is(3)],
-            Some((v, "vertices")),
-        )?;
-        if t.is_empty() {
-            return Err(input(py, "triangles is empty: the mesh has no faces"));
-        }
+        let (p, t, v) = arrays::mesh(py, positions, triangles)?;
         let world = match world_from_object.filter(|w| !w.is_none()) {
             Some(w) => {
                 arrays::mat4s(&arrays::f32s(w, "world_from_object", &[Dim::Is(4), Dim::Is(4)])?.0)
