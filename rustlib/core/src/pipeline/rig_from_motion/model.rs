@@ -492,3 +492,141 @@ impl Model {
         self.mirror = mirror_pairs(&self.nodes);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A three-node chain with a gated dense model, 12 vertices, 4 frames.
+    fn tiny() -> (Model, Vec<Vec3>, Vec<Vec<Vec3>>) {
+        let heads = vec![Vec3::ZERO, Vec3::ZERO, Vec3::Z * 0.3];
+        let parents = vec![None, Some(0), Some(1)];
+        let skeleton = axis_aligned_skeleton(&heads, &parents).unwrap();
+        let nodes: Vec<V3<f32>> = vec![[0.0, 0.0, 0.0], [0.0, 0.0, 0.3], [0.0, 0.0, 0.6]];
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let rest: Vec<Vec3> = (0..12)
+            .map(|i| {
+                Vec3::new(
+                    rng.random_range(-0.1..0.1),
+                    rng.random_range(-0.1..0.1),
+                    0.05 * i as f32,
+                )
+            })
+            .collect();
+        let frames: Vec<Vec<Vec3>> = (0..4)
+            .map(|_| {
+                rest.iter()
+                    .map(|p| *p + Vec3::new(rng.random_range(-0.05..0.05), 0.02, 0.0))
+                    .collect()
+            })
+            .collect();
+        let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let neighbours = crate::skel::rbf::rbf_neighbours(&rest3, &nodes, 2).unwrap();
+        let model = Model {
+            rig: FkRig::new(&skeleton).unwrap(),
+            bone_count: 3,
+            nodes: nodes.clone(),
+            node_bone: vec![0, 1, 2],
+            gate_of: Some(vec![0, 0, 1]),
+            hard_concrete: HardConcrete::default(),
+            motions: vec![MotionSlot {
+                first: 0,
+                frames: 4,
+                physics: true,
+            }],
+            rbf_k: 2,
+            rotations: (0..4 * 3 * 3)
+                .map(|_| rng.random_range(-0.3..0.3))
+                .collect(),
+            root: (0..4 * 6).map(|_| rng.random_range(-0.1..0.1)).collect(),
+            radii: vec![0.2, 0.25, 0.3],
+            logits: vec![0.3, -0.2, 0.1],
+            mirror: vec![0, 1, 2],
+            crossing: None,
+            ground_z: -1.0,
+            sparsity_radius: 0.1,
+            neighbours,
+        };
+        (model, rest, frames)
+    }
+
+    /// The composed objective's hand-chained gradient (LBS, FK, gates, RBF,
+    /// smoothness, gravity, sparsity) against central differences in f32.
+    #[test]
+    fn evaluate_gradient_matches_central_differences() {
+        let (model, rest, frames) = tiny();
+        let batch = Batch {
+            vertex_ids: (0..rest.len()).collect(),
+        };
+        let w = Weights {
+            data: 1.0,
+            smooth: 0.1,
+            ground: 0.0,
+            gravity: 0.05,
+            crossing: 0.0,
+            sparse: 0.5,
+            sym: 0.0,
+        };
+        let target = DataTarget::Vertices(&frames);
+        let value = |m: &Model| {
+            m.evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+                .unwrap()
+                .0
+                .total
+        };
+        let (_, g) = model
+            .evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+            .unwrap();
+        // The checks below must not pass vacuously.
+        for (what, v) in [
+            ("rotations", &g.rotations),
+            ("root", &g.root),
+            ("radii", &g.radii),
+            ("logits", &g.logits),
+        ] {
+            let peak = v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+            assert!(
+                peak > 1e-3,
+                "{what} gradient is ~0 ({peak}); the test would prove nothing"
+            );
+        }
+        let h = 2e-3f32;
+        let check = |analytic: f32, plus: f64, minus: f64, what: &str| {
+            let numeric = ((plus - minus) / (2.0 * h as f64)) as f32;
+            let tol = 0.03 * analytic.abs().max(numeric.abs()) + 2e-4;
+            assert!(
+                (analytic - numeric).abs() <= tol,
+                "{what}: analytic {analytic} numeric {numeric}"
+            );
+        };
+        // Non-root rotations (the root bone's own rotation is fixed, grad 0).
+        for i in [3 * 3 + 3 + 1, 2 * 9 + 6 + 2, 3 * 9 + 3] {
+            let (mut a, mut b) = (model.clone(), model.clone());
+            a.rotations[i] += h;
+            b.rotations[i] -= h;
+            check(
+                g.rotations[i],
+                value(&a),
+                value(&b),
+                &format!("rotation {i}"),
+            );
+        }
+        assert_eq!(&g.rotations[0..3], &[0.0, 0.0, 0.0]);
+        for i in [0, 4, 11, 23] {
+            let (mut a, mut b) = (model.clone(), model.clone());
+            a.root[i] += h;
+            b.root[i] -= h;
+            check(g.root[i], value(&a), value(&b), &format!("root {i}"));
+        }
+        for i in 0..3 {
+            let (mut a, mut b) = (model.clone(), model.clone());
+            a.radii[i] += h;
+            b.radii[i] -= h;
+            check(g.radii[i], value(&a), value(&b), &format!("radius {i}"));
+            let (mut a, mut b) = (model.clone(), model.clone());
+            a.logits[i] += h;
+            b.logits[i] -= h;
+            check(g.logits[i], value(&a), value(&b), &format!("logit {i}"));
+        }
+    }
+}
