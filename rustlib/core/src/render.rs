@@ -27,6 +27,7 @@
 //! number of threads.
 
 pub mod antialias;
+pub mod bins;
 pub mod camera;
 pub mod interp;
 pub mod raster;

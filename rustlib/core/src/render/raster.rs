@@ -219,32 +219,21 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
         .with_min_len(1024)
         .map(|&t| setup(screen, t))
         .collect();
-    // Counting sort of (tile, triangle) pairs: bins hold triangle ids in
-    // increasing order, which fixes the depth-tie rule.
-    let mut counts = vec![0u32; tiles_x * tiles_y + 1];
-    for s in setups.iter().flatten() {
-        for ty in s.y0 / TILE_SIZE..=s.y1 / TILE_SIZE {
-            for tx in s.x0 / TILE_SIZE..=s.x1 / TILE_SIZE {
-                counts[ty * tiles_x + tx + 1] += 1;
-            }
-        }
-    }
-    for i in 1..counts.len() {
-        counts[i] += counts[i - 1];
-    }
-    let mut fill = counts.clone();
-    let mut bins = vec![0u32; counts[tiles_x * tiles_y] as usize];
-    for (t, s) in setups.iter().enumerate() {
-        if let Some(s) = s {
-            for ty in s.y0 / TILE_SIZE..=s.y1 / TILE_SIZE {
-                for tx in s.x0 / TILE_SIZE..=s.x1 / TILE_SIZE {
-                    let slot = &mut fill[ty * tiles_x + tx];
-                    bins[*slot as usize] = t as u32;
-                    *slot += 1;
-                }
-            }
-        }
-    }
+    // Triangles are binned in index order, which fixes the depth-tie rule.
+    let spans: Vec<Option<[usize; 4]>> = setups
+        .iter()
+        .map(|s| {
+            s.as_ref().map(|s| {
+                [
+                    s.x0 / TILE_SIZE,
+                    s.x1 / TILE_SIZE,
+                    s.y0 / TILE_SIZE,
+                    s.y1 / TILE_SIZE,
+                ]
+            })
+        })
+        .collect();
+    let bins = super::bins::TileBins::build(&spans, 0..setups.len(), tiles_x, tiles_y);
     let mut out = empty_raster(screen);
     let band = TILE_SIZE * w;
     out.triangle
@@ -258,7 +247,7 @@ pub fn rasterize<T: Real>(screen: &ScreenVertices<T>, triangles: &[[u32; 3]]) ->
                 let (tile_x0, tile_y0) = (tx * TILE_SIZE, ty * TILE_SIZE);
                 let tile_x1 = (tile_x0 + TILE_SIZE).min(w) - 1;
                 let tile_y1 = (tile_y0 + TILE_SIZE).min(h) - 1;
-                for &t in &bins[counts[tile] as usize..counts[tile + 1] as usize] {
+                for &t in bins.items(tile) {
                     let Some(s) = setups[t as usize] else {
                         continue;
                     };

@@ -32,8 +32,7 @@ pub struct SoftSilhouette<T> {
     pub sigma: T,
     /// `S` per pixel, row-major.
     pub image: Vec<T>,
-    tile_start: Vec<u32>,
-    tile_list: Vec<u32>,
+    bins: super::bins::TileBins,
 }
 
 /// Squared distance from `p` to segment `(a, b)` and the segment parameter
@@ -132,30 +131,7 @@ pub fn soft_silhouette<T: Real>(
             ])
         })
         .collect();
-    let mut tile_start = vec![0u32; tiles_x * tiles_y + 1];
-    for s in spans.iter().flatten() {
-        for ty in s[2]..=s[3] {
-            for tx in s[0]..=s[1] {
-                tile_start[ty * tiles_x + tx + 1] += 1;
-            }
-        }
-    }
-    for i in 1..tile_start.len() {
-        tile_start[i] += tile_start[i - 1];
-    }
-    let mut fill = tile_start.clone();
-    let mut tile_list = vec![0u32; tile_start[tiles_x * tiles_y] as usize];
-    for (t, s) in spans.iter().enumerate() {
-        if let Some(s) = s {
-            for ty in s[2]..=s[3] {
-                for tx in s[0]..=s[1] {
-                    let slot = &mut fill[ty * tiles_x + tx];
-                    tile_list[*slot as usize] = t as u32;
-                    *slot += 1;
-                }
-            }
-        }
-    }
+    let bins = super::bins::TileBins::build(&spans, 0..spans.len(), tiles_x, tiles_y);
     let mut image = vec![T::zero(); w * h];
     image.par_chunks_mut(w).enumerate().for_each(|(iy, row)| {
         let py = T::of(iy as f64 + 0.5);
@@ -163,7 +139,7 @@ pub fn soft_silhouette<T: Real>(
             let tile = (iy / TILE_SIZE) * tiles_x + ix / TILE_SIZE;
             let px = T::of(ix as f64 + 0.5);
             let mut keep = T::one();
-            for &t in &tile_list[tile_start[tile] as usize..tile_start[tile + 1] as usize] {
+            for &t in bins.items(tile) {
                 let v = triangles[t as usize].map(|i| screen.xyz[i as usize]);
                 keep *= T::one() - probability(&v, px, py, sigma).0;
             }
@@ -175,8 +151,7 @@ pub fn soft_silhouette<T: Real>(
         height: h,
         sigma,
         image,
-        tile_start,
-        tile_list,
+        bins,
     })
 }
 
@@ -202,7 +177,8 @@ pub fn soft_silhouette_backward<T: Real>(
         )));
     }
     if let Some(&t) = soft
-        .tile_list
+        .bins
+        .list
         .iter()
         .find(|&&t| t as usize >= triangles.len())
     {
@@ -217,8 +193,7 @@ pub fn soft_silhouette_backward<T: Real>(
     let local: Vec<Vec<T>> = (0..tiles_x * tiles_y)
         .into_par_iter()
         .map(|tile| {
-            let list =
-                &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
+            let list = soft.bins.items(tile);
             let mut acc = vec![T::zero(); list.len() * 6];
             let mut probs: Vec<(T, T, usize, T)> = Vec::with_capacity(list.len());
             let mut suffix: Vec<T> = Vec::with_capacity(list.len() + 1);
@@ -270,8 +245,7 @@ pub fn soft_silhouette_backward<T: Real>(
         .collect();
     let mut d_screen = vec![[T::zero(); 3]; screen.xyz.len()];
     for (tile, acc) in local.iter().enumerate() {
-        let list =
-            &soft.tile_list[soft.tile_start[tile] as usize..soft.tile_start[tile + 1] as usize];
+        let list = soft.bins.items(tile);
         for (j, &t) in list.iter().enumerate() {
             for (c, &vi) in triangles[t as usize].iter().enumerate() {
                 d_screen[vi as usize][0] += acc[j * 6 + c * 2];

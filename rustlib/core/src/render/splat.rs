@@ -122,8 +122,7 @@ pub struct Splat<T> {
     final_transmittance: Vec<T>,
     /// Per pixel, how many entries of its tile's list were consumed.
     consumed: Vec<u32>,
-    tile_start: Vec<u32>,
-    tile_list: Vec<u32>,
+    bins: super::bins::TileBins,
 }
 
 /// `(alpha, clamped, G, u1, u2)` of Gaussian `i` at pixel centre `(px, py)`.
@@ -188,30 +187,8 @@ pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Re
         ])
     };
     let spans: Vec<Option<[usize; 4]>> = (0..n).map(span).collect();
-    let mut tile_start = vec![0u32; tiles_x * tiles_y + 1];
-    for s in spans.iter().flatten() {
-        for ty in s[2]..=s[3] {
-            for tx in s[0]..=s[1] {
-                tile_start[ty * tiles_x + tx + 1] += 1;
-            }
-        }
-    }
-    for i in 1..tile_start.len() {
-        tile_start[i] += tile_start[i - 1];
-    }
-    let mut fill = tile_start.clone();
-    let mut tile_list = vec![0u32; tile_start[tiles_x * tiles_y] as usize];
-    for &i in &order {
-        if let Some(s) = spans[i as usize] {
-            for ty in s[2]..=s[3] {
-                for tx in s[0]..=s[1] {
-                    let slot = &mut fill[ty * tiles_x + tx];
-                    tile_list[*slot as usize] = i;
-                    *slot += 1;
-                }
-            }
-        }
-    }
+    let bins =
+        super::bins::TileBins::build(&spans, order.iter().map(|&i| i as usize), tiles_x, tiles_y);
     let np = width * height;
     let mut colour = vec![T::zero(); np * 3];
     let mut alpha = vec![T::zero(); np];
@@ -230,7 +207,7 @@ pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Re
                 let iy = ty * TILE_SIZE + ly;
                 for ix in 0..width {
                     let tile = ty * tiles_x + ix / TILE_SIZE;
-                    let list = &tile_list[tile_start[tile] as usize..tile_start[tile + 1] as usize];
+                    let list = bins.items(tile);
                     let (px, py) = (T::of(ix as f64 + 0.5), T::of(iy as f64 + 0.5));
                     let mut t = T::one();
                     let mut acc = [T::zero(); 3];
@@ -266,8 +243,7 @@ pub fn splat<T: Real>(g: &ScreenGaussians<T>, width: usize, height: usize) -> Re
         alpha,
         final_transmittance: final_t,
         consumed,
-        tile_start,
-        tile_list,
+        bins,
     })
 }
 
@@ -291,7 +267,7 @@ pub fn splat_backward<T: Real>(
             np * 3
         )));
     }
-    if let Some(&i) = out.tile_list.iter().find(|&&i| i as usize >= n) {
+    if let Some(&i) = out.bins.list.iter().find(|&&i| i as usize >= n) {
         return Err(Error::input(format!(
             "splat refers to Gaussian {i} but only {n} were given; splat these Gaussians"
         )));
@@ -302,8 +278,7 @@ pub fn splat_backward<T: Real>(
     let local: Vec<Vec<T>> = (0..tiles_x * tiles_y)
         .into_par_iter()
         .map(|tile| {
-            let list =
-                &out.tile_list[out.tile_start[tile] as usize..out.tile_start[tile + 1] as usize];
+            let list = out.bins.items(tile);
             let mut acc = vec![T::zero(); list.len() * K];
             let (tx, ty) = (tile % tiles_x, tile / tiles_x);
             for iy in ty * TILE_SIZE..((ty + 1) * TILE_SIZE).min(out.height) {
@@ -361,7 +336,7 @@ pub fn splat_backward<T: Real>(
         opacity: vec![T::zero(); n],
     };
     for (tile, acc) in local.iter().enumerate() {
-        let list = &out.tile_list[out.tile_start[tile] as usize..out.tile_start[tile + 1] as usize];
+        let list = out.bins.items(tile);
         for (j, &gi) in list.iter().enumerate() {
             let s = &acc[j * K..(j + 1) * K];
             let gi = gi as usize;
