@@ -15,6 +15,7 @@
 #![allow(clippy::needless_range_loop)]
 
 pub mod build;
+pub mod model_sheet;
 
 use glam::Vec3;
 use rand::{Rng, SeedableRng};

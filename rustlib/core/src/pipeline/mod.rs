@@ -1,4 +1,5 @@
 //! The pipelines: each exposes `Input`, `Config` (serde, paper defaults),
 //! `Output`, `Report` and `run(&Input, &Config, &Job)`.
+pub mod model_sheet;
 pub mod rig_from_motion;
 pub mod roundtrip;

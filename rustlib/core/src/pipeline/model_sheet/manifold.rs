@@ -1,0 +1,1 @@
+//! Placeholder: two-manifold repair of the base mesh (filled in by its implementation).

@@ -1,0 +1,1 @@
+//! Placeholder: the classical line extractor (filled in by its implementation).

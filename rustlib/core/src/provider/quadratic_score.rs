@@ -1,0 +1,1 @@
+//! Placeholder: the closed-form test score provider (filled in by its implementation).

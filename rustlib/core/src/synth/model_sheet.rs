@@ -1,0 +1,1 @@
+//! Placeholder: synthetic model sheets with known answers (filled in by its implementation).
