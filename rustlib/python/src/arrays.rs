@@ -217,6 +217,44 @@ pub fn bools(obj: &Bound<'_, PyAny>, name: &str, count: usize) -> PyResult<Vec<b
         .to_vec())
 }
 
+/// A mask array: uint8 (values 0 or 1) or bool, C-contiguous, any shape
+/// matching `dims`. Returns the values as 0/1 bytes and the shape.
+pub fn mask_u8s(obj: &Bound<'_, PyAny>, name: &str, dims: &[Dim]) -> PyResult<(Vec<u8>, Vec<usize>)> {
+    let py = obj.py();
+    let (arr, shape) = checked(obj, name, dims, "uint8 or bool")?;
+    let data: Vec<u8> = if arr.dtype().is_equiv_to(&dtype::<u8>(py)) {
+        let t = arr.cast::<PyArrayDyn<u8>>()?.readonly();
+        t.as_slice()
+            .map_err(|e| input(py, format!("{name}: {e}")))?
+            .to_vec()
+    } else if arr.dtype().is_equiv_to(&dtype::<bool>(py)) {
+        let t = arr.cast::<PyArrayDyn<bool>>()?.readonly();
+        t.as_slice()
+            .map_err(|e| input(py, format!("{name}: {e}")))?
+            .iter()
+            .map(|&b| b as u8)
+            .collect()
+    } else {
+        return Err(input(
+            py,
+            format!(
+                "{name} has dtype {}, expected uint8 (0 or 1) or bool",
+                dtype_name(&arr)
+            ),
+        ));
+    };
+    if let Some(i) = data.iter().position(|&v| v > 1) {
+        return Err(input(
+            py,
+            format!(
+                "{name} holds {} at flat index {i}; a mask holds 0 or 1 (use mask > 0)",
+                data[i]
+            ),
+        ));
+    }
+    Ok((data, shape))
+}
+
 /// Rows of three floats as points.
 pub fn vec3s(flat: &[f32]) -> Vec<Vec3> {
     flat.chunks_exact(3).map(Vec3::from_slice).collect()
