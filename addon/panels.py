@@ -49,7 +49,71 @@ class LIMBER_PT_last_run(bpy.types.Panel):
         layout.label(text=f"Core time: {total:.1f} ms")
 
 
-classes = (LIMBER_PT_main, LIMBER_PT_last_run)
+class LIMBER_UL_sheet_views(bpy.types.UIList):
+    """Drawings of a model sheet: image and yaw per row."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0):
+        row = layout.row(align=True)
+        row.label(text=f"{index}")
+        row.prop(item, "image", text="")
+        row.prop(item, "yaw", text="Yaw")
+
+
+class LIMBER_UL_sheet_decals(bpy.types.UIList):
+    """Decal masks: mask image and the view it belongs to."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "image", text="")
+        row.prop(item, "view", text="View")
+
+
+class LIMBER_PT_model_sheet(bpy.types.Panel):
+    """Reconstruction from a model sheet (paper 003) and its layered preview."""
+
+    bl_idname = "LIMBER_PT_model_sheet"
+    bl_label = "Model Sheet"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Limber"
+    bl_parent_id = "LIMBER_PT_main"
+
+    def _list(self, layout, list_type, settings, collection, index, which):
+        row = layout.row()
+        row.template_list(list_type, "", settings, collection, settings, index, rows=3)
+        buttons = row.column(align=True)
+        add = buttons.operator("limber.sheet_list_edit", icon="ADD", text="")
+        add.which, add.action = which, "ADD"
+        remove = buttons.operator("limber.sheet_list_edit", icon="REMOVE", text="")
+        remove.which, remove.action = which, "REMOVE"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "limber_sheet", None)
+        if settings is None:
+            layout.label(text="Model-sheet settings are not registered", icon="ERROR")
+            return
+        layout.prop(settings, "source", expand=True)
+        if settings.source == "FOLDER":
+            layout.prop(settings, "folder")
+        else:
+            layout.label(text="Views")
+            self._list(layout, "LIMBER_UL_sheet_views", settings, "views", "active_view", "VIEWS")
+            layout.label(text="Decal masks")
+            self._list(layout, "LIMBER_UL_sheet_decals", settings, "decals", "active_decal", "DECALS")
+        layout.prop(settings, "seed")
+        layout.prop(settings, "config_json")
+        run = layout.operator("limber.reconstruct_from_model_sheet", icon="IMAGE_REFERENCE")
+        run.use_scene_settings = True
+        box = layout.box()
+        box.prop(settings, "line_thickness")
+        box.prop(settings, "preview_path")
+        preview = box.operator("limber.model_sheet_preview", icon="RENDER_STILL")
+        preview.use_scene_settings = True
+
+
+classes = (LIMBER_PT_main, LIMBER_PT_last_run, LIMBER_UL_sheet_views, LIMBER_UL_sheet_decals,
+           LIMBER_PT_model_sheet)
 
 
 def register():

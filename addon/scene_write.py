@@ -268,7 +268,119 @@ def _check_point_clouds(items):
     return checked
 
 
-_KNOWN_KEYS = {"armature", "skin", "actions", "shape_keys", "colors", "int_attributes", "point_clouds"}
+def _check_freestyle_edges(value, mesh):
+    """Vertex pairs -> indices of existing mesh edges (any vertex order)."""
+    pairs = _array(value, np.int64, (None, 2), "freestyle_edges")
+    vertex_count = len(mesh.vertices)
+    if pairs.size and (pairs.min() < 0 or pairs.max() >= vertex_count):
+        raise PayloadError(
+            f"freestyle_edges: vertex indices must lie in [0, {vertex_count}); got "
+            f"[{pairs.min()}, {pairs.max()}]"
+        )
+    existing = mesh.attributes.get(_FREESTYLE_EDGE_ATTRIBUTE)
+    if existing is not None and (existing.domain, existing.data_type) != ("EDGE", "BOOLEAN"):
+        raise PayloadError(
+            f"freestyle_edges: the mesh has an attribute '{_FREESTYLE_EDGE_ATTRIBUTE}' on "
+            f"{existing.domain} of type {existing.data_type}; Blender's edge marks need a "
+            "BOOLEAN EDGE attribute, remove or rename it"
+        )
+    edge_count = len(mesh.edges)
+    edge_vertices = np.empty(edge_count * 2, dtype=np.int32)
+    if edge_count:
+        mesh.edges.foreach_get("vertices", edge_vertices)
+    edge_vertices = edge_vertices.reshape(-1, 2).astype(np.int64)
+    edge_keys = np.minimum(edge_vertices[:, 0], edge_vertices[:, 1]) * vertex_count + np.maximum(
+        edge_vertices[:, 0], edge_vertices[:, 1]
+    )
+    order = np.argsort(edge_keys, kind="stable")
+    sorted_keys = edge_keys[order]
+    keys = np.minimum(pairs[:, 0], pairs[:, 1]) * vertex_count + np.maximum(pairs[:, 0], pairs[:, 1])
+    slots = np.searchsorted(sorted_keys, keys)
+    found = slots < len(sorted_keys)
+    found[found] = sorted_keys[slots[found]] == keys[found]
+    if not np.all(found):
+        first = int(np.argmin(found))
+        raise PayloadError(
+            f"freestyle_edges[{first}] = {pairs[first].tolist()}: the mesh has no edge between "
+            "these vertices; give pairs of vertices joined by an edge"
+        )
+    return np.unique(order[slots]) if keys.size else np.zeros(0, dtype=np.int64)
+
+
+def _check_matrix(value, what):
+    matrix = _array(value, np.float64, (4, 4), what)
+    if not np.allclose(matrix[3], (0.0, 0.0, 0.0, 1.0), atol=1e-6):
+        raise PayloadError(f"{what}: the last row must be [0, 0, 0, 1], got {matrix[3].tolist()}")
+    rotation = matrix[:3, :3]
+    if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-4) or np.linalg.det(rotation) <= 0.0:
+        raise PayloadError(
+            f"{what}: the upper 3x3 must be a rotation (orthonormal, determinant +1); cameras "
+            "carry no scale or mirroring"
+        )
+    return matrix
+
+
+def _check_camera(spec, what):
+    """One camera.json dict (DESIGN.md section 3) in the target's object space."""
+    if not isinstance(spec, dict):
+        raise PayloadError(f"{what}: expected a camera.json dict, got {type(spec).__name__}")
+    kind = spec.get("type")
+    if kind not in ("ORTHO", "PERSP"):
+        raise PayloadError(f"{what}.type: {kind!r}; use 'ORTHO' or 'PERSP'")
+    resolution = spec.get("resolution")
+    if (
+        not isinstance(resolution, (list, tuple))
+        or len(resolution) != 2
+        or not all(isinstance(v, (int, np.integer)) and 0 < v <= 65536 for v in resolution)
+    ):
+        raise PayloadError(f"{what}.resolution: expected [width, height] positive integers, got {resolution!r}")
+    checked = {
+        "type": kind,
+        "resolution": [int(resolution[0]), int(resolution[1])],
+        "object_from_camera": _check_matrix(spec.get("world_from_camera"), f"{what}.world_from_camera"),
+        "sensor_fit": spec.get("sensor_fit", "AUTO"),
+        "sensor_width_mm": float(spec.get("sensor_width_mm", 36.0)),
+    }
+    if checked["sensor_fit"] not in ("AUTO", "HORIZONTAL", "VERTICAL"):
+        raise PayloadError(f"{what}.sensor_fit: {checked['sensor_fit']!r}; use AUTO, HORIZONTAL or VERTICAL")
+    numbers = {"ORTHO": ("ortho_scale",), "PERSP": ("lens_mm",)}[kind] + ("sensor_width_mm",)
+    for field in numbers:
+        value = float(spec.get(field, checked.get(field, float("nan"))))
+        if not np.isfinite(value) or value <= 0.0:
+            raise PayloadError(f"{what}.{field}: must be a positive number for a {kind} camera")
+        checked[field] = value
+    return checked
+
+
+def _check_cameras(spec):
+    if not isinstance(spec, dict):
+        raise PayloadError("cameras: expected {'collection': name, 'items': [...]}")
+    collection = _name(spec.get("collection"), "cameras.collection")
+    if collection in bpy.data.collections:
+        raise PayloadError(f"cameras.collection: a collection named '{collection}' already exists")
+    items = []
+    for position, item in enumerate(spec.get("items") or []):
+        what = f"cameras.items[{position}]"
+        name = _name(item.get("name"), f"{what}.name")
+        properties = item.get("properties") or {}
+        if not isinstance(properties, dict) or not all(isinstance(k, str) for k in properties):
+            raise PayloadError(f"{what}.properties: expected a dict of custom properties by name")
+        items.append(
+            {"name": name, "camera": _check_camera(item.get("camera"), f"{what}.camera"),
+             "properties": dict(properties)}
+        )
+    if not items:
+        raise PayloadError("cameras.items: give at least one camera")
+    _unique_names([i["name"] for i in items], "cameras.items")
+    for item in items:
+        if item["name"] in bpy.data.objects:
+            raise PayloadError(f"cameras.items: an object named '{item['name']}' already exists")
+    return {"collection": collection, "items": items}
+
+
+_KNOWN_KEYS = {"armature", "skin", "actions", "shape_keys", "colors", "int_attributes", "point_clouds",
+               "freestyle_edges", "cameras"}
+_FREESTYLE_EDGE_ATTRIBUTE = "freestyle_edge"  # where Blender 4.x / 5.x keep Mark Freestyle Edge
 
 
 def validate_payload(target_obj, payload):
@@ -318,6 +430,14 @@ def validate_payload(target_obj, payload):
     plan["point_clouds"] = _check_point_clouds(payload.get("point_clouds") or [])
     if plan["point_clouds"] and "POINTCLOUD" not in bpy_compat.convert_targets():
         raise PayloadError("point_clouds: this Blender cannot convert meshes to point clouds")
+    if payload.get("freestyle_edges") is not None:
+        plan["freestyle_edges"] = _check_freestyle_edges(payload["freestyle_edges"], mesh)
+    if payload.get("cameras") is not None:
+        plan["cameras"] = _check_cameras(payload["cameras"])
+        taken = {c["name"] for c in plan["point_clouds"]}
+        clash = [i["name"] for i in plan["cameras"]["items"] if i["name"] in taken]
+        if clash:
+            raise PayloadError(f"cameras.items: '{clash[0]}' is also a point cloud's name")
     return plan
 
 
@@ -814,7 +934,77 @@ def _write_point_cloud(context, target_obj, spec, rollback):
     return obj.name
 
 
-def write_character(context, target_obj, payload, undo_push=False, _weights_path=None):
+def _write_freestyle_edges(target_obj, edge_indices, rollback):
+    """Marks edges for Freestyle's "edge mark" selection (Blender's own
+    BOOLEAN EDGE attribute, the one Mark Freestyle Edge writes); marks
+    already there stay."""
+    mesh = target_obj.data
+    attribute = mesh.attributes.get(_FREESTYLE_EDGE_ATTRIBUTE)
+    marks = np.zeros(len(mesh.edges), dtype=bool)
+    if attribute is None:
+        def remove_marks():
+            found = mesh.attributes.get(_FREESTYLE_EDGE_ATTRIBUTE)
+            if found is not None:
+                mesh.attributes.remove(found)
+
+        rollback.add("remove freestyle edge marks", remove_marks)
+        attribute = mesh.attributes.new(_FREESTYLE_EDGE_ATTRIBUTE, "BOOLEAN", "EDGE")
+    else:
+        attribute.data.foreach_get("value", marks)
+        previous = marks.copy()
+
+        def restore_marks():
+            found = mesh.attributes.get(_FREESTYLE_EDGE_ATTRIBUTE)
+            if found is not None:
+                found.data.foreach_set("value", previous)
+
+        rollback.add("restore freestyle edge marks", restore_marks)
+    marks[edge_indices] = True
+    attribute.data.foreach_set("value", marks)
+    return int(np.count_nonzero(marks))
+
+
+def _write_cameras(context, target_obj, spec, rollback):
+    """Camera objects (world = target world @ object_from_camera) in a new
+    collection under the scene's. Blender renders cameras without their
+    object scale, so a scaled target scales ortho_scale instead (by the
+    cube root of its scale's determinant: exact for uniform scale)."""
+    collection = bpy.data.collections.new(spec["collection"])
+    rollback.remove_id(bpy.data.collections, collection)
+    context.scene.collection.children.link(collection)
+    world_from_object = np.array(target_obj.matrix_world, dtype=np.float64)
+    object_scale = float(abs(np.linalg.det(world_from_object[:3, :3]))) ** (1.0 / 3.0)
+    if not object_scale > 0.0:
+        raise PayloadError(f"cameras: '{target_obj.name}' has a zero scale; cameras cannot be placed")
+    linear = world_from_object[:3, :3] / object_scale
+    names = []
+    for item in spec["items"]:
+        camera = item["camera"]
+        data = bpy.data.cameras.new(item["name"])
+        rollback.remove_id(bpy.data.cameras, data)
+        data.type = camera["type"]
+        data.sensor_fit = camera["sensor_fit"]
+        data.sensor_width = camera["sensor_width_mm"]
+        if camera["type"] == "ORTHO":
+            data.ortho_scale = camera["ortho_scale"] * object_scale
+        else:
+            data.lens = camera["lens_mm"]
+        data["limber_resolution"] = camera["resolution"]
+        obj = bpy.data.objects.new(item["name"], data)
+        rollback.remove_id(bpy.data.objects, obj)
+        collection.objects.link(obj)
+        world_from_camera = np.eye(4)
+        world_from_camera[:3, :3] = linear @ camera["object_from_camera"][:3, :3]
+        world_from_camera[:3, 3] = (world_from_object @ camera["object_from_camera"][:, 3])[:3]
+        obj.matrix_world = Matrix(world_from_camera.tolist())
+        for key, value in item["properties"].items():
+            obj[key] = value
+        names.append(obj.name)
+    return {"collection": collection.name, "objects": names}
+
+
+def write_character(context, target_obj, payload, undo_push=False, _weights_path=None,
+                    extra_writers=()):
     """Write a payload as native Blender data on and around `target_obj`.
 
     `payload` keys (all optional), arrays in the target object's space:
@@ -834,11 +1024,24 @@ def write_character(context, target_obj, payload, undo_push=False, _weights_path
       "colors": [{"name", "domain" POINT|CORNER, "data" f32[N,4]}] (linear);
       "int_attributes": [{"name", "domain" POINT|FACE|CORNER, "data" i32[N]}];
       "point_clouds": [{"name", "positions" f32[P,3], "colors" f32[P,4]}]
-        -> point-cloud objects parented to the target, colour attribute "Color".
+        -> point-cloud objects parented to the target, colour attribute "Color";
+      "freestyle_edges": i64[E,2] vertex pairs, each an existing edge ->
+        Freestyle edge marks (BOOLEAN EDGE attribute "freestyle_edge");
+      "cameras": {"collection": name, "items": [{"name", "camera": camera.json
+        dict (DESIGN.md section 3) whose world_from_camera is in the target's
+        object space, "properties": {custom property: value}}]} -> camera
+        objects in a new collection under the scene's, the resolution kept as
+        the camera data's "limber_resolution".
+
+    `extra_writers`: callables `writer(context, target_obj, created, rollback)
+    -> {name: created names}` run after the built-in writers inside the same
+    all-or-nothing scope (they register their own undo steps on `rollback`,
+    see `_Rollback.add` / `remove_id`); their returned dicts join `created`.
 
     Returns the names of what was created: {"armature_object", "armature",
     "modifier", "vertex_groups", "actions", "shape_keys", "shape_key_action",
-    "colors", "int_attributes", "point_clouds"} (keys only for kinds written).
+    "colors", "int_attributes", "point_clouds", "freestyle_edges" (marked edge
+    count), "cameras" ({"collection", "objects"})} (keys only for kinds written).
     Raises PayloadError before creating anything when the payload is invalid;
     any later error removes everything created and is re-raised.
     `_weights_path` ("add" / "nodes") forces a vertex-weight path for tests.
@@ -897,6 +1100,14 @@ def write_character(context, target_obj, payload, undo_push=False, _weights_path
                 _write_point_cloud(context, target_obj, spec, rollback)
                 for spec in plan["point_clouds"]
             ]
+        if "freestyle_edges" in plan:
+            created["freestyle_edges"] = _write_freestyle_edges(
+                target_obj, plan["freestyle_edges"], rollback
+            )
+        if "cameras" in plan:
+            created["cameras"] = _write_cameras(context, target_obj, plan["cameras"], rollback)
+        for writer in extra_writers:
+            created.update(writer(context, target_obj, created, rollback) or {})
         target_obj.data.update()
     except BaseException as error:
         try:

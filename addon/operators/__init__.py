@@ -2,9 +2,9 @@
 
 import bpy
 
-from . import rig_from_motion, roundtrip
+from . import model_sheet, rig_from_motion, roundtrip
 
-_modules = (roundtrip, rig_from_motion)
+_modules = (roundtrip, rig_from_motion, model_sheet)
 
 
 def classes():
@@ -14,8 +14,10 @@ def classes():
 def register():
     for cls in classes():
         bpy.utils.register_class(cls)
+    model_sheet.register_scene_settings()
 
 
 def unregister():
+    model_sheet.unregister_scene_settings()
     for cls in reversed(classes()):
         bpy.utils.unregister_class(cls)
