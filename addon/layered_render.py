@@ -109,7 +109,8 @@ def emission_material(name, attribute_name, attribute_type="GEOMETRY"):
     lights and shadows, so the render is the albedo-like flat layer of
     Sec. 6.3. Returns the new material (named `name`, or `name.001`...)."""
     material = bpy.data.materials.new(name)
-    material.use_nodes = True  # no-op (and deprecated) in 5.0, needed in 4.5
+    if bpy.app.version < (5, 0, 0):
+        material.use_nodes = True  # always on (and deprecated) from 5.0
     tree = material.node_tree
     tree.nodes.clear()
     attribute = tree.nodes.new("ShaderNodeAttribute")
@@ -167,6 +168,7 @@ class RenderSettings:
         settings = self.view_layer.freestyle_settings
         self._freestyle = (self.view_layer.use_freestyle, settings.mode)
         self._line_sets = [(ls.name, ls.show_render) for ls in settings.linesets]
+        self._line_styles = {style.as_pointer() for style in bpy.data.linestyles}
         self._hidden = [(obj, obj.hide_render) for obj in scene.objects]
         return self
 
@@ -188,11 +190,11 @@ class RenderSettings:
         for line_set in list(settings.linesets):
             if line_set.name in kept:
                 line_set.show_render = kept[line_set.name]
-            else:  # ours: remove it and its line style
-                style = line_set.linestyle
+            else:  # ours
                 settings.linesets.remove(line_set)
-                if style is not None and style.users == 0:
-                    bpy.data.linestyles.remove(style)
+        for style in list(bpy.data.linestyles):
+            if style.as_pointer() not in self._line_styles:  # made during the preview
+                bpy.data.linestyles.remove(style)
         for obj, hidden in self._hidden:
             obj.hide_render = hidden
         return False

@@ -311,7 +311,8 @@ def _sheet_writer(radius):
 
         def restore_slots():
             if appended:
-                mesh.materials.pop(index=0)
+                # clear(), not pop(): pop leaves the object's slot count stale.
+                mesh.materials.clear()
                 return
             for slot, (link, material) in zip(target.material_slots, previous):
                 slot.link = link
@@ -370,14 +371,14 @@ def write_sheet_result(context, target, tri_polygon, result, view_sources,
 
 
 class LIMBER_PG_sheet_view_name(bpy.types.PropertyGroup):
-    """One drawing for the operator (scripts): an Image datablock by name."""
+    """One drawing for the operator (scripts): {"name": Image datablock name, "yaw": degrees}."""
 
-    image: bpy.props.StringProperty(name="Image", description="Name of the drawing's Image datablock")
     yaw: bpy.props.FloatProperty(name="Yaw", description="Turn of the view about +Z in degrees (0: front, 90: the character's left)")
 
 
 class LIMBER_PG_sheet_decal_name(bpy.types.PropertyGroup):
-    image: bpy.props.StringProperty(name="Mask", description="Name of the decal mask's Image datablock")
+    """One decal mask for the operator: {"name": Image datablock name, "view": index}."""
+
     view: bpy.props.IntProperty(name="View", description="Index of the view the decal is drawn in", min=0)
 
 
@@ -456,14 +457,14 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
         images = bpy.data.images
         views = []
         for position, view in enumerate(self.views):
-            if view.image not in images:
-                raise SheetInputError(f"view {position}: no image named '{view.image}'")
-            views.append((images[view.image], view.yaw))
+            if view.name not in images:
+                raise SheetInputError(f"view {position}: no image named '{view.name}'")
+            views.append((images[view.name], view.yaw))
         decals = []
         for position, decal in enumerate(self.decals):
-            if decal.image not in images:
-                raise SheetInputError(f"decal {position}: no image named '{decal.image}'")
-            decals.append((images[decal.image], decal.view))
+            if decal.name not in images:
+                raise SheetInputError(f"decal {position}: no image named '{decal.name}'")
+            decals.append((images[decal.name], decal.view))
         return self.folder, views, decals, self.seed, self.config_json
 
     def prepare(self, context):
