@@ -323,6 +323,52 @@ def test_invalid_results_are_rejected_before_any_change(mods, tmp_path):
     assert fingerprint() == before
 
 
+def test_freestyle_marks_join_existing_ones_and_roll_back(mods, monkeypatch):
+    obj = uv_sphere()
+    mesh = obj.data
+    marks = mesh.attributes.new("freestyle_edge", "BOOLEAN", "EDGE")
+    user_marks = np.zeros(len(mesh.edges), bool)
+    user_marks[[3, 5]] = True
+    marks.data.foreach_set("value", user_marks)
+    pairs = attribute_values(mesh.attributes[".edge_verts"], "value", 2, np.int32)
+    payload = {"freestyle_edges": pairs[[5, 7, 9]][:, ::-1].astype(np.uint32)}  # any vertex order
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("injected failure")
+
+    with pytest.raises(RuntimeError, match="injected failure"):
+        mods["write"].write_character(bpy.context, obj, payload, extra_writers=[broken])
+    got = attribute_values(mesh.attributes["freestyle_edge"], "value", 1, bool)
+    np.testing.assert_array_equal(got, user_marks)
+    created = mods["write"].write_character(bpy.context, obj, payload)
+    got = attribute_values(mesh.attributes["freestyle_edge"], "value", 1, bool)
+    assert np.flatnonzero(got).tolist() == [3, 5, 7, 9] and created["freestyle_edges"] == 4
+    mesh.attributes.remove(mesh.attributes["freestyle_edge"])
+    mesh.attributes.new("freestyle_edge", "FLOAT", "EDGE")
+    with pytest.raises(mods["write"].PayloadError, match="BOOLEAN EDGE"):
+        mods["write"].write_character(bpy.context, obj, payload)
+
+
+def test_vertex_colours_go_to_the_core_as_srgb(mods):
+    obj = uv_sphere()
+    mesh = obj.data
+    rng = np.random.default_rng(4)
+    point = rng.random((len(mesh.vertices), 4)).astype(np.float32)
+    attribute = mesh.color_attributes.new("Col", "FLOAT_COLOR", "POINT")
+    attribute.data.foreach_set("color", point.reshape(-1))
+    mesh.color_attributes.active_color = attribute
+    data = mods["read"].read_mesh(obj, bpy.context.evaluated_depsgraph_get())
+    got = mods["sheet"]._vertex_colours_srgb(mesh, data)
+    np.testing.assert_allclose(got, mods["render"].linear_to_srgb(point[:, :3]), atol=1e-6)
+    corner = mesh.color_attributes.new("CornerCol", "FLOAT_COLOR", "CORNER")
+    corner_verts = data["corner_verts"].astype(np.int64)
+    corner.data.foreach_set("color", point[corner_verts].reshape(-1))
+    mesh.color_attributes.active_color = corner
+    data = mods["read"].read_mesh(obj, bpy.context.evaluated_depsgraph_get())
+    got = mods["sheet"]._vertex_colours_srgb(mesh, data)  # corners of a vertex agree: their mean is it
+    np.testing.assert_allclose(got, mods["render"].linear_to_srgb(point[:, :3]), atol=1e-5)
+
+
 # ---------------------------------------------------------------- the preview
 
 
@@ -466,6 +512,71 @@ def test_panel_and_operators_are_registered(mods):
     assert bpy.context.scene.limber_sheet.seed == 0
 
 
+def test_operator_reads_a_sheet_folder_and_writes_onto_a_copy(mods, tmp_path, monkeypatch):
+    """The operator's whole path (folder -> core inputs -> copy -> write-back
+    -> preview operator) with a stand-in for the core call that checks the
+    contract's inputs and answers with the hand-made result."""
+    source = uv_sphere()
+    yaws = (0.0, 180.0)
+    result, _, polygon_labels = hand_made_result(source, mods, yaws)
+    paths = drawing_files(tmp_path, yaws)
+    decal = np.zeros((RES, RES, 4), np.float32)
+    decal[10:20, 30:40] = 1.0
+    write_png(decal, str(tmp_path / "decal_0.png"))
+    (tmp_path / "sheet.json").write_text(json.dumps({
+        "views": [{"file": os.path.basename(p), "yaw": yaw} for p, yaw in zip(paths, yaws)],
+        "decals": [{"file": "decal_0.png", "view": 1}],
+        "truth": {"ignored": True},
+    }))
+    source_before = fingerprint()[source.name]
+    seen = {}
+
+    def stand_in(*, vertices, triangles, vertex_colours, views, decals, config, job):
+        seen.update(config=config, yaws=[v["yaw"] for v in views])
+        assert vertices.dtype == np.float32 and vertices.shape == (len(source.data.vertices), 3)
+        assert triangles.dtype == np.uint32 and triangles.shape[1] == 3
+        assert vertex_colours is None
+        for view in views:
+            assert view["image"].dtype == np.float32 and view["image"].shape == (RES, RES, 4)
+            assert view["mask"] is None
+        # The drawing's disc colour comes through as sRGB, row 0 on top.
+        np.testing.assert_allclose(views[0]["image"][RES // 2, RES // 2], (0.2, 0.3, 0.9, 1.0), atol=0.003)
+        assert views[0]["image"][0, 0, 3] == 0.0
+        (mask_view,) = decals
+        assert mask_view["view"] == 1 and mask_view["mask"].dtype == np.uint8
+        assert set(np.unique(mask_view["mask"]).tolist()) == {0, 1}
+        assert mask_view["mask"][10:20, 30:40].all() and mask_view["mask"].sum() == 100
+        assert isinstance(job, limber_core.Job)
+        return result
+
+    monkeypatch.setattr(limber_core, "model_sheet", stand_in, raising=False)
+    bpy.context.view_layer.objects.active = source
+    done = bpy.ops.limber.reconstruct_from_model_sheet(
+        folder=str(tmp_path), seed=7, config_json='{"views_iterations": 3}')
+    assert done == {"FINISHED"}
+    assert seen == {"config": {"seed": 7, "views_iterations": 3}, "yaws": [0.0, 180.0]}
+    assert fingerprint()[source.name] == source_before  # the source is left as it was
+    copy = bpy.context.active_object
+    assert copy.name == "Ball_limber" and copy.select_get()
+    keys = mods["read"].read_shape_keys(copy)
+    np.testing.assert_allclose(keys["positions"][1], result["vertices"], atol=1e-6)
+    labels = attribute_values(copy.data.attributes["limber_palette_label"], "value", 1, np.int32)
+    np.testing.assert_array_equal(labels, polygon_labels)
+    assert bpy.data.objects["Ball_limber_decals"].parent == copy
+    assert bpy.data.objects["Ball_limber_view_1"]["limber_drawing"] == paths[1]
+    last = json.loads(bpy.context.window_manager["limber_last_report"])
+    assert last["object"] == "Ball_limber" and last["source"] == "Ball"
+
+    out = tmp_path / "op_preview.png"
+    assert bpy.ops.limber.model_sheet_preview(filepath=str(out), samples=2) == {"FINISHED"}
+    assert tuple(bpy.data.images["Ball_limber sheet preview"].size) == (2 * RES, 2 * RES)
+    # A second run makes new, non-colliding names.
+    bpy.context.view_layer.objects.active = source
+    assert bpy.ops.limber.reconstruct_from_model_sheet(folder=str(tmp_path)) == {"FINISHED"}
+    assert bpy.context.active_object.name == "Ball_limber.001"
+    assert "Limber Sheet Views.001" in bpy.data.collections
+
+
 # --------------------------------------------------------------- end to end
 
 
@@ -492,7 +603,7 @@ def test_operator_end_to_end_on_a_rendered_sheet(mods, tmp_path):
         bpy.data.objects.remove(obj, do_unlink=True)
     base = uv_sphere("Base")
     base.scale = (0.9, 0.9, 0.9)
-    bpy.ops.object.transform_apply(scale=True)
+    bpy.ops.object.transform_apply(location=False, rotation=False, scale=True)
     assert bpy.ops.limber.reconstruct_from_model_sheet(folder=str(sheet_dir), seed=1) == {"FINISHED"}
     out = bpy.context.active_object
     assert out.name == "Base_limber" and out.data.shape_keys.key_blocks["Limber Sheet"].value == 1.0
@@ -500,5 +611,9 @@ def test_operator_end_to_end_on_a_rendered_sheet(mods, tmp_path):
     assert len(np.unique(labels)) >= 2
     cameras = bpy.data.collections[out["limber_sheet_cameras"]].objects
     assert len(cameras) == 3
-    report = json.loads(bpy.context.window_manager["limber_last_report"])["report"]
-    assert report
+    assert json.loads(bpy.context.window_manager["limber_last_report"])["report"]
+    # The fit rendered through its fitted cameras covers the drawings' silhouettes.
+    _, fitted = mods["render"].preview_sheet(bpy.context, out, str(tmp_path / "fit.png"), samples=2)
+    for drawing, render in zip(renders, fitted):
+        a, b = drawing[..., 3] > 0.5, render[..., 3] > 0.5
+        assert np.count_nonzero(a & b) / np.count_nonzero(a | b) > 0.85
