@@ -366,6 +366,8 @@ def preview_sheet(context, result_obj, out_path, line_thickness=1.5, samples=8, 
         raise RenderError("select the mesh a model-sheet reconstruction created")
     if samples < 1:
         raise RenderError(f"samples must be at least 1, got {samples}")
+    if not hasattr(context.scene, "cycles"):
+        raise RenderError("the preview renders with Cycles; enable the Cycles add-on")
     views = sheet_cameras(result_obj)
     shown = {result_obj.as_pointer()}
     decals = bpy.data.objects.get(result_obj.get(SHEET_DECALS) or "")

@@ -328,6 +328,8 @@ def _check_camera(spec, what):
     if kind not in ("ORTHO", "PERSP"):
         raise PayloadError(f"{what}.type: {kind!r}; use 'ORTHO' or 'PERSP'")
     resolution = spec.get("resolution")
+    if isinstance(resolution, np.ndarray):
+        resolution = resolution.tolist()
     if (
         not isinstance(resolution, (list, tuple))
         or len(resolution) != 2

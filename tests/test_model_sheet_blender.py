@@ -222,6 +222,8 @@ def test_write_back_holds_every_layer(mods, tmp_path):
     radius = attribute_values(cloud.data.attributes["radius"], "value", 1, np.float32)
     np.testing.assert_allclose(radius, 0.75 * ORTHO_SCALE / RES, rtol=1e-6)
     assert cloud.data.materials[0].name == "Ball decals"
+    np.testing.assert_array_equal(
+        attribute_values(cloud.data.attributes["limber_decal_view"], "value", 1, np.int32), 0)
     np.testing.assert_allclose(np.array(cloud.matrix_world), np.array(obj.matrix_world), atol=1e-6)
 
     # Cameras: ORTHO objects in "Limber Sheet Views", world = object world @ camera.
@@ -298,6 +300,33 @@ def test_failure_midway_leaves_the_scene_as_before(mods, tmp_path, monkeypatch, 
     assert created["cameras"]["collection"] == "Limber Sheet Views"
 
 
+def test_boundary_diagonals_of_quads_are_dropped(mods, tmp_path):
+    """The core sees triangles: where a quad's two triangles disagree, its
+    boundary list holds the quad's diagonal, which is no Blender edge; the
+    polygon takes one label, so the diagonal bounds nothing."""
+    obj = uv_sphere()
+    yaws = (0.0, 180.0)
+    result, tri_polygon, _ = hand_made_result(obj, mods, yaws)
+    mesh = obj.data
+    quad = next(p for p in mesh.polygons if p.loop_total == 4)
+    corners = [mesh.loops[quad.loop_start + i].vertex_index for i in range(4)]
+    diagonals = np.array([[corners[0], corners[2]], [corners[1], corners[3]]], np.uint32)
+    sources = view_sources(drawing_files(tmp_path, yaws), yaws)
+    with_diagonals = dict(result, boundary_edges=np.concatenate([result["boundary_edges"], diagonals]))
+    created = mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, with_diagonals, sources)
+    assert created["freestyle_edges"] == len(result["boundary_edges"]) == 32
+    # A pair that is neither an edge nor inside one polygon does not belong to this mesh.
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    enable_addon()
+    obj = uv_sphere()
+    north, south = 0, len(obj.data.vertices) - 1
+    far = dict(result, boundary_edges=np.array([[north, south]], np.uint32))
+    before = fingerprint()
+    with pytest.raises(mods["sheet"].SheetInputError, match="neither an edge nor in one polygon"):
+        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, far, sources)
+    assert fingerprint() == before
+
+
 def test_invalid_results_are_rejected_before_any_change(mods, tmp_path):
     obj = uv_sphere()
     yaws = (0.0, 180.0)
@@ -305,7 +334,7 @@ def test_invalid_results_are_rejected_before_any_change(mods, tmp_path):
     sources = view_sources(drawing_files(tmp_path, yaws), yaws)
     before = fingerprint()
     bad = dict(result, boundary_edges=np.array([[0, 40]], np.uint32))  # not an edge
-    with pytest.raises(mods["write"].PayloadError, match="no edge between"):
+    with pytest.raises(mods["sheet"].SheetInputError, match="neither an edge nor in one polygon"):
         mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     bad = dict(result, face_labels=result["face_labels"] + 3)
     with pytest.raises(mods["sheet"].SheetInputError, match="palette has 3 colours"):
@@ -343,6 +372,8 @@ def test_freestyle_marks_join_existing_ones_and_roll_back(mods, monkeypatch):
     created = mods["write"].write_character(bpy.context, obj, payload)
     got = attribute_values(mesh.attributes["freestyle_edge"], "value", 1, bool)
     assert np.flatnonzero(got).tolist() == [3, 5, 7, 9] and created["freestyle_edges"] == 4
+    with pytest.raises(mods["write"].PayloadError, match=r"freestyle_edges\[1\] = \[0, 40\]: the mesh has no edge"):
+        mods["write"].write_character(bpy.context, obj, {"freestyle_edges": [pairs[0], [0, 40]]})
     mesh.attributes.remove(mesh.attributes["freestyle_edge"])
     mesh.attributes.new("freestyle_edge", "FLOAT", "EDGE")
     with pytest.raises(mods["write"].PayloadError, match="BOOLEAN EDGE"):

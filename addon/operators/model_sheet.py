@@ -41,6 +41,7 @@ from .roundtrip import _rebuilt_copy, _unique_name
 
 SHAPE_KEY = "Limber Sheet"
 LABEL_ATTRIBUTE = "limber_palette_label"
+DECAL_VIEW_ATTRIBUTE = "limber_decal_view"  # the view each decal point was lifted from
 CAMERA_COLLECTION = "Limber Sheet Views"
 SHEET_FILE = "sheet.json"
 DEFAULT_DECAL_RADIUS_PX = 0.75  # points 1.5 px across: neighbouring decal pixels' points touch
@@ -223,8 +224,8 @@ def sheet_payload(target, tri_polygon, result, view_sources, names, decal_radius
     `tri_polygon` i32[T]: polygon of each triangle the core saw; `view_sources`:
     per view {"file": path} or {"image_name": name} and "yaw"; `names`:
     {"collection", "cameras" [..], "decals"}. Validates every array of
-    `result` against the mesh first. Returns (payload, decal radius in
-    object units or None).
+    `result` against the mesh first. Returns (payload, decals) where decals
+    is None without decal points, else {"radius": object units, "views": i32[P]}.
     """
     mesh = target.data
     vertex_count, triangle_count = len(mesh.vertices), len(tri_polygon)
@@ -272,16 +273,57 @@ def sheet_payload(target, tri_polygon, result, view_sources, names, decal_radius
         "shape_keys": {"names": [SHAPE_KEY], "deltas": (deformed - base.reshape(-1, 3))[None]},
         "colors": [{"name": layered_render.PALETTE_ATTRIBUTE, "domain": "CORNER", "data": corner_colours}],
         "int_attributes": [{"name": LABEL_ATTRIBUTE, "domain": "FACE", "data": polygon_labels.astype(np.int32)}],
-        "freestyle_edges": boundary,
+        "freestyle_edges": _polygon_boundary_edges(mesh, boundary, corner_polygon),
         "cameras": {"collection": names["collection"], "items": items},
     }
-    radius = None
+    decals = None
     if len(points):
         colours = np.ones((len(points), 4), dtype=np.float32)
         colours[:, :3] = layered_render.srgb_to_linear(np.clip(point_colours, 0.0, 1.0))
         payload["point_clouds"] = [{"name": names["decals"], "positions": points, "colors": colours}]
-        radius = _decal_radius(cameras, decal_radius_px)
-    return payload, radius
+        decals = {"radius": _decal_radius(cameras, decal_radius_px), "views": point_views.astype(np.int32)}
+    return payload, decals
+
+
+def _polygon_boundary_edges(mesh, pairs, corner_polygon):
+    """The core's boundary edges (vertex pairs of its triangle mesh) that are
+    edges of the Blender mesh. A pair that is no edge but joins two corners of
+    one polygon is a triangulation diagonal: the polygon carries one label, so
+    it bounds nothing and is dropped. Any other pair is an error."""
+    vertex_count = len(mesh.vertices)
+    if len(pairs) == 0:
+        return pairs
+    if pairs.min() < 0 or pairs.max() >= vertex_count:
+        raise SheetInputError(f"boundary_edges name vertices outside [0, {vertex_count})")
+    edge_vertices = np.empty(len(mesh.edges) * 2, dtype=np.int64)
+    mesh.edges.foreach_get("vertices", edge_vertices)
+    edge_vertices = edge_vertices.reshape(-1, 2)
+    edge_keys = np.sort(np.sort(edge_vertices, axis=1) @ np.array([vertex_count, 1]))
+    ordered = np.sort(pairs, axis=1)
+    keys = ordered @ np.array([vertex_count, 1])
+    is_edge = np.isin(keys, edge_keys)
+    others = ordered[~is_edge]
+    if len(others):
+        corner_verts = np.empty(len(mesh.loops), dtype=np.int64)
+        mesh.loops.foreach_get("vertex_index", corner_verts)
+        polygon_count = len(mesh.polygons)
+        # (vertex, polygon) memberships as sorted keys; a diagonal's two
+        # vertices share a polygon.
+        member = np.unique(corner_verts * polygon_count + corner_polygon)
+        order = np.argsort(corner_verts, kind="stable")
+        first = np.searchsorted(corner_verts[order], others[:, 0], side="left")
+        last = np.searchsorted(corner_verts[order], others[:, 0], side="right")
+        shared = np.zeros(len(others), dtype=bool)
+        for index in range(len(others)):  # only the non-edges: a few per polygon boundary
+            polygons = corner_polygon[order[first[index]:last[index]]]
+            shared[index] = np.isin(others[index, 1] * polygon_count + polygons, member).any()
+        if not shared.all():
+            bad = others[int(np.argmin(shared))].tolist()
+            raise SheetInputError(
+                f"boundary_edges: vertices {bad} are neither an edge nor in one polygon of "
+                f"'{mesh.name}'; the result does not belong to this mesh"
+            )
+    return pairs[is_edge]
 
 
 def _decal_radius(cameras, radius_px):
@@ -294,14 +336,14 @@ def _decal_radius(cameras, radius_px):
     raise SheetInputError("no orthographic camera to size the decal points by")
 
 
-def _sheet_writer(radius):
+def _sheet_writer(decals):
     """The model-sheet parts write_character has no payload key for: the
     shape key's value, materials, the decal radius, the result's links to
     its cameras and decals (custom properties). Registers its undo steps."""
 
     def write(context, target, created, rollback):
         key = target.data.shape_keys
-        key.key_blocks[SHAPE_KEY].value = 1.0
+        key.key_blocks[created["shape_keys"][0]].value = 1.0
         flat = layered_render.flat_colour_material(f"{target.name} flat")
         rollback.remove_id(bpy.data.materials, flat)
         mesh = target.data
@@ -333,7 +375,9 @@ def _sheet_writer(radius):
             rollback.remove_id(bpy.data.materials, decal)
             cloud.data.materials.append(decal)
             radii = cloud.data.attributes.new("radius", "FLOAT", "POINT")
-            radii.data.foreach_set("value", np.full(len(radii.data), radius, dtype=np.float32))
+            radii.data.foreach_set("value", np.full(len(radii.data), decals["radius"], dtype=np.float32))
+            views = cloud.data.attributes.new(DECAL_VIEW_ATTRIBUTE, "INT", "POINT")
+            views.data.foreach_set("value", decals["views"])
             target[layered_render.SHEET_DECALS] = cloud.name
             out["materials"].append(decal.name)
         return out
@@ -360,11 +404,11 @@ def write_sheet_result(context, target, tri_polygon, result, view_sources,
                        decal_radius_px=DEFAULT_DECAL_RADIUS_PX):
     """Writes a model-sheet result onto `target` (all or nothing, see the
     module docstring). Returns write_character's dict of created names."""
-    payload, radius = sheet_payload(
+    payload, decals = sheet_payload(
         target, tri_polygon, result, view_sources, free_names(target, len(view_sources)),
         decal_radius_px,
     )
-    return scene_write.write_character(context, target, payload, extra_writers=[_sheet_writer(radius)])
+    return scene_write.write_character(context, target, payload, extra_writers=[_sheet_writer(decals)])
 
 
 # --------------------------------------------------------------- operators
