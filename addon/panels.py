@@ -68,6 +68,17 @@ class LIMBER_UL_sheet_decals(bpy.types.UIList):
         row.prop(item, "view", text="View")
 
 
+def _draw_list(layout, list_type, settings, collection, index, which):
+    """A UI list with add / remove buttons beside it."""
+    row = layout.row()
+    row.template_list(list_type, "", settings, collection, settings, index, rows=3)
+    buttons = row.column(align=True)
+    add = buttons.operator("limber.sheet_list_edit", icon="ADD", text="")
+    add.which, add.action = which, "ADD"
+    remove = buttons.operator("limber.sheet_list_edit", icon="REMOVE", text="")
+    remove.which, remove.action = which, "REMOVE"
+
+
 class LIMBER_PT_model_sheet(bpy.types.Panel):
     """Reconstruction from a model sheet (paper 003) and its layered preview."""
 
@@ -77,15 +88,6 @@ class LIMBER_PT_model_sheet(bpy.types.Panel):
     bl_region_type = "UI"
     bl_category = "Limber"
     bl_parent_id = "LIMBER_PT_main"
-
-    def _list(self, layout, list_type, settings, collection, index, which):
-        row = layout.row()
-        row.template_list(list_type, "", settings, collection, settings, index, rows=3)
-        buttons = row.column(align=True)
-        add = buttons.operator("limber.sheet_list_edit", icon="ADD", text="")
-        add.which, add.action = which, "ADD"
-        remove = buttons.operator("limber.sheet_list_edit", icon="REMOVE", text="")
-        remove.which, remove.action = which, "REMOVE"
 
     def draw(self, context):
         layout = self.layout
@@ -98,9 +100,9 @@ class LIMBER_PT_model_sheet(bpy.types.Panel):
             layout.prop(settings, "folder")
         else:
             layout.label(text="Views")
-            self._list(layout, "LIMBER_UL_sheet_views", settings, "views", "active_view", "VIEWS")
+            _draw_list(layout, "LIMBER_UL_sheet_views", settings, "views", "active_view", "VIEWS")
             layout.label(text="Decal masks")
-            self._list(layout, "LIMBER_UL_sheet_decals", settings, "decals", "active_decal", "DECALS")
+            _draw_list(layout, "LIMBER_UL_sheet_decals", settings, "decals", "active_decal", "DECALS")
         layout.prop(settings, "seed")
         layout.prop(settings, "config_json")
         run = layout.operator("limber.reconstruct_from_model_sheet", icon="IMAGE_REFERENCE")

@@ -573,6 +573,8 @@ def test_operator_reads_a_sheet_folder_and_writes_onto_a_copy(mods, tmp_path, mo
         # The drawing's disc colour comes through as sRGB, row 0 on top.
         np.testing.assert_allclose(views[0]["image"][RES // 2, RES // 2], (0.2, 0.3, 0.9, 1.0), atol=0.003)
         assert views[0]["image"][0, 0, 3] == 0.0
+        if not decals:  # the run from Image datablocks gives none
+            return result
         (mask_view,) = decals
         assert mask_view["view"] == 1 and mask_view["mask"].dtype == np.uint8
         assert set(np.unique(mask_view["mask"]).tolist()) == {0, 1}
@@ -601,11 +603,70 @@ def test_operator_reads_a_sheet_folder_and_writes_onto_a_copy(mods, tmp_path, mo
     out = tmp_path / "op_preview.png"
     assert bpy.ops.limber.model_sheet_preview(filepath=str(out), samples=2) == {"FINISHED"}
     assert tuple(bpy.data.images["Ball_limber sheet preview"].size) == (2 * RES, 2 * RES)
-    # A second run makes new, non-colliding names.
+    # A second run, from Image datablocks, makes new, non-colliding names and
+    # previews from those images.
+    images = [bpy.data.images.load(path) for path in paths]
     bpy.context.view_layer.objects.active = source
-    assert bpy.ops.limber.reconstruct_from_model_sheet(folder=str(tmp_path)) == {"FINISHED"}
-    assert bpy.context.active_object.name == "Ball_limber.001"
-    assert "Limber Sheet Views.001" in bpy.data.collections
+    done = bpy.ops.limber.reconstruct_from_model_sheet(
+        views=[{"name": image.name, "yaw": yaw} for image, yaw in zip(images, yaws)])
+    assert done == {"FINISHED"}
+    assert seen["config"] == {"seed": 0}
+    second = bpy.context.active_object
+    assert second.name == "Ball_limber.001" and second["limber_sheet_cameras"] == "Limber Sheet Views.001"
+    camera = bpy.data.objects["Ball_limber.001_view_0"]
+    assert camera["limber_drawing_image"] == images[0].name and "limber_drawing" not in camera
+    assert bpy.ops.limber.model_sheet_preview(filepath=str(tmp_path / "second.png"), samples=1) == {"FINISHED"}
+
+
+class _Recorder:
+    """Stands in for a UILayout: checks every property and operator the
+    panel names exists (a panel cannot draw without a window)."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def __getattr__(self, name):  # row(), column(), box(), label(), ...
+        return lambda *args, **kwargs: self
+
+    def prop(self, data, name, **kwargs):
+        assert name in data.bl_rna.properties, name
+        self.log.append(("prop", name))
+
+    def template_list(self, list_type, list_id, data, collection, active_data, active, **kwargs):
+        assert hasattr(bpy.types, list_type)
+        assert collection in data.bl_rna.properties and active in active_data.bl_rna.properties
+        self.log.append(("list", collection))
+
+    def operator(self, idname, **kwargs):
+        category, name = idname.split(".")
+        assert hasattr(getattr(bpy.ops, category), name), idname
+        properties = getattr(getattr(bpy.ops, category), name).get_rna_type().properties
+        self.log.append(("operator", idname))
+        log = self.log
+
+        class Properties:
+            def __setattr__(self, key, value):
+                assert key in properties, (idname, key)
+                log.append(("set", key, value))
+
+        return Properties()
+
+
+def test_panel_draws_the_model_sheet_controls(mods):
+    panel_class = bpy.types.LIMBER_PT_model_sheet
+    assert panel_class.bl_parent_id == "LIMBER_PT_main" and panel_class.bl_category == "Limber"
+    settings = bpy.context.scene.limber_sheet
+    for source in ("FOLDER", "IMAGES"):
+        settings.source = source
+        log = []
+        panel = type("P", (), {"layout": _Recorder(log)})()
+        panel_class.draw(panel, bpy.context)
+        names = {entry[1] for entry in log}
+        assert {"limber.reconstruct_from_model_sheet", "limber.model_sheet_preview", "seed",
+                "line_thickness", "preview_path"} <= names
+        assert ("folder" in names) == (source == "FOLDER")
+        assert ({"views", "decals"} <= names) == (source == "IMAGES")
+        assert ("set", "use_scene_settings", True) in log
 
 
 # --------------------------------------------------------------- end to end
