@@ -163,7 +163,10 @@ class RenderSettings:
         self._image = {n: getattr(image, n) for n in ("file_format", "color_mode", "color_depth")}
         view = scene.view_settings
         self._view = {n: getattr(view, n) for n in ("view_transform", "look", "exposure", "gamma")}
-        self._cycles = {n: getattr(scene.cycles, n) for n in ("samples", "use_denoising", "device")}
+        self._cycles = {
+            n: getattr(scene.cycles, n)
+            for n in ("samples", "use_denoising", "device", "max_bounces", "use_adaptive_sampling")
+        }
         self._camera = scene.camera
         settings = self.view_layer.freestyle_settings
         self._freestyle = (self.view_layer.use_freestyle, settings.mode)
@@ -353,7 +356,7 @@ def sheet_cameras(result_obj):
     return views
 
 
-def preview_sheet(context, result_obj, out_path, line_thickness=1.5, samples=8, image_name=None):
+def preview_sheet(context, result_obj, out_path, line_thickness=1.5, samples=4, image_name=None):
     """Renders every view of a reconstruction through its fitted camera
     (colour + line + decal layers) and saves the sheet (drawings above,
     renders below) as the PNG `out_path`, loaded as an Image datablock.
@@ -383,6 +386,9 @@ def preview_sheet(context, result_obj, out_path, line_thickness=1.5, samples=8, 
         scene.cycles.device = "CPU"
         scene.cycles.samples = int(samples)
         scene.cycles.use_denoising = False
+        scene.cycles.use_adaptive_sampling = False
+        # Only unlit surfaces are seen: camera rays end on them, no bounce adds anything.
+        scene.cycles.max_bounces = 0
         render.film_transparent = True
         render.use_compositing = False
         render.use_sequencer = False

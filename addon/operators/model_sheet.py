@@ -623,7 +623,10 @@ class LIMBER_OT_model_sheet_preview(bpy.types.Operator):
 
     filepath: bpy.props.StringProperty(name="Output", subtype="FILE_PATH", default="//limber_sheet_preview.png")
     line_thickness: bpy.props.FloatProperty(name="Line Thickness", default=1.5, min=0.1, max=20.0)
-    samples: bpy.props.IntProperty(name="Samples", default=8, min=1, max=4096)
+    samples: bpy.props.IntProperty(
+        name="Samples", description="Cycles samples per pixel (flat colours only need anti-aliasing)",
+        default=4, min=1, max=4096,
+    )
     use_scene_settings: bpy.props.BoolProperty(default=False, options={"HIDDEN", "SKIP_SAVE"})
 
     @classmethod
