@@ -180,7 +180,7 @@ def validate_sheet(views, decals):
 def triangle_polygons(mesh, tri_loops):
     """Polygon index of each loop triangle (i32[T]) from its first corner."""
     count = len(mesh.polygons)
-    starts = np.empty(count, dtype=np.int64)
+    starts = np.empty(count, dtype=np.int32)  # foreach_get copies raw only into int32
     if count:
         mesh.polygons.foreach_get("loop_start", starts)
     if count and np.any(np.diff(starts) < 0):
@@ -252,7 +252,7 @@ def sheet_payload(target, tri_polygon, result, view_sources, names, decal_radius
 
     polygon_labels, polygon_triangle = polygon_majority(tri_polygon, labels, len(mesh.polygons))
     polygon_colours = layered_render.srgb_to_linear(np.clip(face_colours[polygon_triangle], 0.0, 1.0))
-    starts = np.empty(len(mesh.polygons), dtype=np.int64)
+    starts = np.empty(len(mesh.polygons), dtype=np.int32)
     mesh.polygons.foreach_get("loop_start", starts)
     # Polygons own consecutive corner runs in order (checked by triangle_polygons).
     corner_polygon = np.searchsorted(starts, np.arange(len(mesh.loops)), side="right") - 1
@@ -295,17 +295,18 @@ def _polygon_boundary_edges(mesh, pairs, corner_polygon):
         return pairs
     if pairs.min() < 0 or pairs.max() >= vertex_count:
         raise SheetInputError(f"boundary_edges name vertices outside [0, {vertex_count})")
-    edge_vertices = np.empty(len(mesh.edges) * 2, dtype=np.int64)
+    edge_vertices = np.empty(len(mesh.edges) * 2, dtype=np.int32)
     mesh.edges.foreach_get("vertices", edge_vertices)
-    edge_vertices = edge_vertices.reshape(-1, 2)
+    edge_vertices = edge_vertices.reshape(-1, 2).astype(np.int64)
     edge_keys = np.sort(np.sort(edge_vertices, axis=1) @ np.array([vertex_count, 1]))
     ordered = np.sort(pairs, axis=1)
     keys = ordered @ np.array([vertex_count, 1])
     is_edge = np.isin(keys, edge_keys)
     others = ordered[~is_edge]
     if len(others):
-        corner_verts = np.empty(len(mesh.loops), dtype=np.int64)
+        corner_verts = np.empty(len(mesh.loops), dtype=np.int32)
         mesh.loops.foreach_get("vertex_index", corner_verts)
+        corner_verts = corner_verts.astype(np.int64)
         polygon_count = len(mesh.polygons)
         # (vertex, polygon) memberships as sorted keys; a diagonal's two
         # vertices share a polygon.
