@@ -448,9 +448,13 @@ def test_preview_renders_flat_colours_lines_and_visible_decals(mods, tmp_path):
         top, bottom = render[int(RES * 0.25), RES // 2, :3], render[int(RES * 0.78), RES // 2, :3]
         np.testing.assert_allclose(top, PALETTE[0], atol=0.06)
         np.testing.assert_allclose(bottom, PALETTE[2], atol=0.06)
-        # Palette boundaries (marked edges) draw lines inside the silhouette too.
-        column = render[:, RES // 2, :3].max(axis=1)
-        assert np.count_nonzero((column < 0.35) & inside[:, RES // 2]) >= 4
+        # Palette boundaries (marked edges) draw lines inside the silhouette:
+        # the rings at object z = 1.1 * cos(3 pi / 8) + 0.05 = 0.471 and
+        # 1.1 * -cos(3 pi / 8) + 0.05 = -0.371 land on rows 20.4 and 41.1.
+        column = render[:, RES // 2, :3].max(axis=1) < 0.35
+        for row in (20.4, 41.1):
+            assert column[int(row) - 2:int(row) + 3].any(), row
+        assert not column[26:37].any()  # no line across the flat band
     # Decals: yellow on the front, hidden behind the body in the back view.
     def yellow(render):
         rgb = render[..., :3]
@@ -465,6 +469,42 @@ def test_preview_renders_flat_colours_lines_and_visible_decals(mods, tmp_path):
     np.testing.assert_allclose(sheet[2, 2, :3], 1.0, atol=0.01)  # page corner
     np.testing.assert_allclose(sheet[RES // 2, RES // 2, :3], (0.2, 0.3, 0.9), atol=0.01)
     np.testing.assert_allclose(sheet[RES + RES // 4, RES // 2, :3], front[RES // 4, RES // 2, :3], atol=0.01)
+
+
+def test_preview_restores_render_settings_on_error(mods, tmp_path, monkeypatch):
+    obj = uv_sphere()
+    yaws = (0.0, 180.0)
+    result, tri_polygon, _ = hand_made_result(obj, mods, yaws)
+    mods["sheet"].write_sheet_result(
+        bpy.context, obj, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws), yaws))
+    scene = bpy.context.scene
+    scene.render.engine = "BLENDER_WORKBENCH"
+    hidden_before = {o.name: o.hide_render for o in scene.objects}
+
+    def state():
+        layer = bpy.context.view_layer
+        return (scene.render.engine, scene.render.use_freestyle, layer.use_freestyle,
+                [(ls.name, ls.show_render) for ls in layer.freestyle_settings.linesets],
+                len(bpy.data.linestyles), scene.camera, scene.view_settings.view_transform,
+                scene.cycles.samples, scene.render.filepath, scene.render.film_transparent)
+
+    before = state()
+    original = mods["render"].render_camera
+    calls = {"n": 0}
+
+    def second_view_fails(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            assert scene.render.engine == "CYCLES" and scene.render.use_freestyle
+            raise RuntimeError("injected render failure")
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(mods["render"], "render_camera", second_view_fails)
+    with pytest.raises(RuntimeError, match="injected render failure"):
+        mods["render"].preview_sheet(bpy.context, obj, str(tmp_path / "p.png"), samples=1)
+    assert state() == before
+    assert {o.name: o.hide_render for o in scene.objects} == hidden_before
+    assert not os.path.exists(tmp_path / "p.png")
 
 
 def test_preview_operator_needs_a_reconstruction(mods, tmp_path):
