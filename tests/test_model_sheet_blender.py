@@ -251,6 +251,27 @@ def test_write_back_holds_every_layer(mods, tmp_path):
     assert obj["limber_sheet_decals"] == "Ball_decals"
 
 
+def test_cameras_of_a_scaled_object_keep_unit_scale(mods):
+    """Blender renders a camera without its object scale: a target scaled by 2
+    gets cameras at the scaled place with ortho_scale doubled instead."""
+    obj = uv_sphere()
+    obj.scale = (2.0, 2.0, 2.0)
+    obj.rotation_euler = (0.0, 0.0, 0.3)
+    bpy.context.view_layer.update()
+    payload = {"cameras": {"collection": "Views", "items": [
+        {"name": "Front", "camera": sheet_camera(0.0), "properties": {"limber_view": 0}}]}}
+    created = mods["write"].write_character(bpy.context, obj, payload)
+    assert created["cameras"] == {"collection": "Views", "objects": ["Front"]}
+    camera = bpy.data.objects["Front"]
+    world = np.array(camera.matrix_world)
+    np.testing.assert_allclose(world[:3, :3].T @ world[:3, :3], np.eye(3), atol=1e-6)
+    object_from_camera = np.array(sheet_camera(0.0)["world_from_camera"])
+    np.testing.assert_allclose(world[:3, 3], (np.array(obj.matrix_world) @ object_from_camera)[:3, 3], atol=1e-5)
+    assert camera.data.ortho_scale == pytest.approx(2.0 * ORTHO_SCALE)
+    with pytest.raises(mods["write"].PayloadError, match="collection named 'Views' already exists"):
+        mods["write"].write_character(bpy.context, obj, payload)
+
+
 def test_polygon_majority_label_and_ties():
     from importlib import import_module
 
