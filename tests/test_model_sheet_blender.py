@@ -272,11 +272,8 @@ def test_cameras_of_a_scaled_object_keep_unit_scale(mods):
         mods["write"].write_character(bpy.context, obj, payload)
 
 
-def test_polygon_majority_label_and_ties():
-    from importlib import import_module
-
-    enable_addon()
-    sheet = import_module("bl_ext.user_default.limber.operators.model_sheet")
+def test_polygon_majority_label_and_ties(mods):
+    sheet = mods["sheet"]
     # polygon 0: labels 2, 1, 2 -> 2 (first such triangle 0); polygon 1: tie 3 / 1 -> 1 (triangle 4).
     labels, first = sheet.polygon_majority([0, 0, 0, 1, 1], [2, 1, 2, 3, 1], 2)
     assert labels.tolist() == [2, 1] and first.tolist() == [0, 4]
@@ -591,6 +588,13 @@ def test_operator_rejects_bad_inputs_before_any_work(mods, tmp_path):
     with pytest.raises(RuntimeError, match="share one size"):
         op(use_scene_settings=True)
     settings.views.clear()
+    settings.source = "FOLDER"
+    # A base mesh whose modifiers change its topology cannot take the result back.
+    obj = bpy.context.active_object
+    obj.modifiers.new("Subdivision", "SUBSURF")
+    with pytest.raises(RuntimeError, match="modifiers change the topology"):
+        op(views=[{"name": a.name, "yaw": 0.0}])
+    obj.modifiers.clear()
     assert fingerprint() == before
 
 
