@@ -110,13 +110,13 @@ def hand_made_result(obj, mods, yaws=(0.0, 180.0)):
     return result, tri_polygon, polygon_labels
 
 
-def drawing_files(tmp_path, yaws):
+def drawing_files(tmp_path, yaws, res=RES):
     """Opaque-disc drawings (sRGB PNGs) standing in for the sheet's views."""
     paths = []
-    yy, xx = np.mgrid[0:RES, 0:RES]
-    disc = ((xx + 0.5 - RES / 2) ** 2 + (yy + 0.5 - RES / 2) ** 2) < (RES * 0.4) ** 2
+    yy, xx = np.mgrid[0:res, 0:res]
+    disc = ((xx + 0.5 - res / 2) ** 2 + (yy + 0.5 - res / 2) ** 2) < (res * 0.4) ** 2
     for index, _ in enumerate(yaws):
-        pixels = np.zeros((RES, RES, 4), np.float32)
+        pixels = np.zeros((res, res, 4), np.float32)
         pixels[disc] = (0.2, 0.3, 0.9, 1.0)
         path = str(tmp_path / f"view_{index}.png")
         write_png(pixels, path)
@@ -747,8 +747,9 @@ def test_operator_end_to_end_on_a_rendered_sheet(mods, tmp_path):
     result["decal_points"] = result["decal_points"][:0]
     result["decal_colours"] = result["decal_colours"][:0]
     result["decal_views"] = result["decal_views"][:0]
+    result["cameras"] = [sheet_camera(yaw, resolution=128) for yaw in yaws]
     mods["sheet"].write_sheet_result(
-        bpy.context, truth, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws), yaws))
+        bpy.context, truth, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws, 128), yaws))
     _, renders = mods["render"].preview_sheet(bpy.context, truth, str(tmp_path / "truth.png"), samples=4)
     sheet_dir = tmp_path / "sheet"
     sheet_dir.mkdir()
