@@ -96,7 +96,7 @@ def hand_made_result(obj, mods, yaws=(0.0, 180.0)):
     deformed = mesh_data["positions"] * np.float32(1.1) + np.float32([0.0, 0.0, 0.05])
     points = decal_patch(1.1) + np.float32([0.0, 0.0, 0.05])
     result = {
-        "vertices": deformed.astype(np.float32),
+        "positions": deformed.astype(np.float32),
         "face_labels": tri_labels.astype(np.uint32),
         "face_colours": PALETTE[tri_labels],
         "palette": PALETTE,
@@ -183,7 +183,7 @@ def test_write_back_holds_every_layer(mods, tmp_path):
     keys = mods["read"].read_shape_keys(obj)
     assert keys["names"] == ["Basis", "Limber Sheet"]
     np.testing.assert_array_equal(keys["positions"][0].reshape(-1), base)
-    np.testing.assert_allclose(keys["positions"][1], result["vertices"], atol=1e-6)
+    np.testing.assert_allclose(keys["positions"][1], result["positions"], atol=1e-6)
     assert mesh.shape_keys.key_blocks["Limber Sheet"].value == 1.0
     assert mesh.shape_keys.key_blocks["Limber Sheet"].relative_key.name == "Basis"
 
@@ -357,8 +357,8 @@ def test_invalid_results_are_rejected_before_any_change(mods, tmp_path):
     bad = dict(result, face_labels=result["face_labels"] + 3)
     with pytest.raises(mods["sheet"].SheetInputError, match="palette has 3 colours"):
         mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
-    bad = dict(result, vertices=result["vertices"][:-1])
-    with pytest.raises(mods["write"].PayloadError, match="'vertices'"):
+    bad = dict(result, positions=result["positions"][:-1])
+    with pytest.raises(mods["write"].PayloadError, match="'positions'"):
         mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     bad = dict(result, cameras=result["cameras"][:1])
     with pytest.raises(mods["sheet"].SheetInputError, match="1 cameras for 2 views"):
@@ -627,9 +627,9 @@ def test_operator_reads_a_sheet_folder_and_writes_onto_a_copy(mods, tmp_path, mo
     source_before = fingerprint()[source.name]
     seen = {}
 
-    def stand_in(*, vertices, triangles, vertex_colours, views, decals, config, job):
+    def stand_in(*, positions, triangles, vertex_colours, views, decals, config, job):
         seen.update(config=config, yaws=[v["yaw"] for v in views])
-        assert vertices.dtype == np.float32 and vertices.shape == (len(source.data.vertices), 3)
+        assert positions.dtype == np.float32 and positions.shape == (len(source.data.vertices), 3)
         assert triangles.dtype == np.uint32 and triangles.shape[1] == 3
         assert vertex_colours is None
         for view in views:
@@ -657,7 +657,7 @@ def test_operator_reads_a_sheet_folder_and_writes_onto_a_copy(mods, tmp_path, mo
     copy = bpy.context.active_object
     assert copy.name == "Ball_limber" and copy.select_get()
     keys = mods["read"].read_shape_keys(copy)
-    np.testing.assert_allclose(keys["positions"][1], result["vertices"], atol=1e-6)
+    np.testing.assert_allclose(keys["positions"][1], result["positions"], atol=1e-6)
     labels = attribute_values(copy.data.attributes["limber_palette_label"], "value", 1, np.int32)
     np.testing.assert_array_equal(labels, polygon_labels)
     assert bpy.data.objects["Ball_limber_decals"].parent == copy

@@ -229,7 +229,7 @@ def sheet_payload(target, tri_polygon, result, view_sources, names, decal_radius
     """
     mesh = target.data
     vertex_count, triangle_count = len(mesh.vertices), len(tri_polygon)
-    deformed = _result_array(result, "vertices", np.float32, (vertex_count, 3))
+    deformed = _result_array(result, "positions", np.float32, (vertex_count, 3))
     labels = _result_array(result, "face_labels", np.int64, (triangle_count,))
     face_colours = _result_array(result, "face_colours", np.float32, (triangle_count, 3))
     palette = _result_array(result, "palette", np.float32, (None, 3))
@@ -551,7 +551,7 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
             {"file": v.get("file"), "image_name": v.get("image_name"), "yaw": float(v["yaw"])} for v in views
         ]
         return {
-            "vertices": mesh_data["positions"],
+            "positions": mesh_data["positions"],
             "triangles": mesh_data["triangles"],
             "vertex_colours": _vertex_colours_srgb(mesh, mesh_data),
             "views": [{"image": v["image"], "mask": v["mask"], "yaw": float(v["yaw"])} for v in views],

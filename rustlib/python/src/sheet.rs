@@ -90,11 +90,12 @@ fn decal_of(py: Python<'_>, obj: &Bound<'_, PyAny>, i: usize) -> PyResult<DecalM
 /// - `config`: JSON string or dict of `pipeline::model_sheet::Config`;
 /// - `job`: a `limber_core.Job` to poll and cancel.
 ///
-/// Returns `(result, report)`. `result` holds `positions` float32[V,3] (the
+/// Returns one dict holding `positions` float32[V,3] (the
 /// deformed mesh, input order), `face_labels` uint32[T], `face_colours`
 /// float32[T,3] sRGB, `palette` float32[L,3] sRGB, `boundary_edges`
 /// uint32[E,2], `decal_points` float32[P,3], `decal_colours` float32[P,3]
-/// sRGB, `decal_views` uint32[P], and `cameras` (camera.json dicts). The
+/// sRGB, `decal_views` uint32[P], `cameras` (camera.json dicts) and
+/// `report` (stages, timings, per-view silhouette IoU). The
 /// line layer uses the classical dark-stroke extractor. The GIL is released
 /// while the core runs.
 #[pyfunction]
@@ -109,7 +110,7 @@ pub fn model_sheet<'py>(
     decals: Option<&Bound<'py, PyAny>>,
     config: Option<&Bound<'py, PyAny>>,
     job: Option<&Bound<'py, PyAny>>,
-) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
+) -> PyResult<Bound<'py, PyDict>> {
     guard(|| {
         let (p, t, v) = arrays::mesh(py, positions, triangles)?;
         let colours = match vertex_colours.filter(|c| !c.is_none()) {
@@ -155,8 +156,9 @@ pub fn model_sheet<'py>(
             })
         });
         let (out, report) = result.map_err(|e| errors::to_py(py, e))?;
-        let report = json_to_py(py, &report)?;
-        Ok((result_dict(py, out)?, report))
+        let result = result_dict(py, out)?;
+        result.set_item("report", json_to_py(py, &report)?)?;
+        Ok(result)
     })
 }
 
