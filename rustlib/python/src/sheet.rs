@@ -22,7 +22,7 @@ fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>
     let f = out.face_labels.len();
     let l = out.palette.len();
     let e = out.boundary_edges.len();
-    let p = out.decal_points.len();
+    let p = out.decals.points.len();
     d.set_item("positions", owned(py, flat3(out.positions), &[v, 3])?)?;
     d.set_item("face_labels", owned(py, out.face_labels, &[f])?)?;
     d.set_item("face_colours", owned(py, flat3(out.face_colours), &[f, 3])?)?;
@@ -31,9 +31,9 @@ fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>
         "boundary_edges",
         owned(py, out.boundary_edges.into_flattened(), &[e, 2])?,
     )?;
-    d.set_item("decal_points", owned(py, flat3(out.decal_points), &[p, 3])?)?;
-    d.set_item("decal_colours", owned(py, flat3(out.decal_colours), &[p, 3])?)?;
-    d.set_item("decal_views", owned(py, out.decal_views, &[p])?)?;
+    d.set_item("decal_points", owned(py, flat3(out.decals.points), &[p, 3])?)?;
+    d.set_item("decal_colours", owned(py, flat3(out.decals.colours), &[p, 3])?)?;
+    d.set_item("decal_views", owned(py, out.decals.views, &[p])?)?;
     let cameras = PyList::empty(py);
     for c in &out.cameras {
         cameras.append(json_to_py(py, c)?)?;

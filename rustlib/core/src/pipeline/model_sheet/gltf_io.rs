@@ -143,12 +143,12 @@ pub fn output_scene(base: &BaseMesh, out: &Output) -> Result<Scene> {
         meshes: vec![mesh],
         ..Default::default()
     };
-    if !out.decal_points.is_empty() {
+    if !out.decals.points.is_empty() {
         scene.point_sets.push(PointSet {
             name: format!("{}_decals", base.name),
-            positions: out.decal_points.iter().map(|&p| Vec3::from(p)).collect(),
+            positions: out.decals.points.iter().map(|&p| Vec3::from(p)).collect(),
             colors: Some(
-                out.decal_colours
+                out.decals.colours
                     .iter()
                     .map(|c| [srgb_to_linear(c[0]), srgb_to_linear(c[1]), srgb_to_linear(c[2]), 1.0])
                     .collect(),
