@@ -10,6 +10,7 @@
 //! 130 cancelled, 1 any other failure.
 
 mod batch;
+mod sheet;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -30,6 +31,16 @@ commands:
                               animated mesh's clips (rig from motion); OUT keeps
                               the mesh's vertices and gets the skin and one
                               skeletal clip per input clip
+  sheet BASE.glb --view IMAGE:YAW[:MASK] ... [--decal MASK:VIEW ...] -o OUT.glb
+        [--report REPORT.json] [--config CONFIG.json] [--seed N] [--layers DIR]
+                              refine a base mesh from a hand-drawn model sheet:
+                              one --view per drawing (yaw in degrees, 0 = front,
+                              90 = the character's left; alpha is the mask unless
+                              MASK is given), --decal ties a coarse decal mask to
+                              the VIEW-th --view (0-based); OUT gets the deformed
+                              mesh with flat palette colours (COLOR_0) and the
+                              decals as coloured points; --layers writes the
+                              line / colour / decal renders of every view as PNGs
   batch rig IN_DIR -o OUT_DIR [--config CONFIG.json] [--seed N] [--jobs N]
                               rig every .glb/.gltf under IN_DIR (recursive,
                               sorted) to OUT_DIR/<relative path>.glb plus
@@ -59,6 +70,7 @@ enum Command {
     Convert { input: PathBuf, output: PathBuf },
     Rig(RigArgs),
     BatchRig(batch::BatchArgs),
+    Sheet(sheet::SheetArgs),
 }
 
 /// Arguments of `limber rig`.
@@ -160,6 +172,7 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                 _ => Err(usage_error("rig takes exactly one input file")),
             }
         }
+        "sheet" => sheet::parse(rest).map(Command::Sheet),
         "batch" => match rest.first().map(String::as_str) {
             Some("rig") => batch::parse(&rest[1..]).map(Command::BatchRig),
             Some(other) => Err(usage_error(format!("unknown batch command '{other}'"))),
@@ -289,6 +302,7 @@ fn run(command: Command) -> Result<(), Failure> {
         }
         Command::Rig(args) => rig(args)?,
         Command::BatchRig(args) => batch::run(args)?,
+        Command::Sheet(args) => sheet::run(args)?,
     }
     Ok(())
 }

@@ -21,6 +21,7 @@ mod gltf;
 mod job;
 mod rig;
 mod roundtrip;
+mod sheet;
 
 use pyo3::prelude::*;
 
@@ -47,6 +48,8 @@ fn limber_core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(roundtrip::roundtrip_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(sheet::model_sheet, m)?)?;
+    m.add_function(wrap_pyfunction!(sheet::model_sheet_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::read_gltf, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::write_gltf, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
