@@ -1,1 +1,334 @@
-//! Placeholder: filled in by the stage's implementation.
+//! Decal point clouds (paper 003, Sec. 6.2): every kept decal pixel is lifted
+//! to a coloured 3D point on (or just in front of) the mesh, using the depth
+//! map of the mesh in the decal's view, extended into the background by
+//! nearest-neighbour filling so that pixels just outside the silhouette get
+//! the depth of the nearest surface pixel.
+//!
+//! Correspondence (Eq. 7): a mesh point rendering at pixel `p` is seen in the
+//! drawing at `q = p + D(p)`. A decal pixel centre `q` is mapped back to the
+//! rendered pixel `p` solving `p + D(p) = q` by fixed-point iteration.
+
+use serde::{Deserialize, Serialize};
+
+use super::colouring::{check_mesh, check_warp, rasterize_view, ViewRaster};
+use super::types::DecalLayer;
+use crate::error::{Error, Result};
+use crate::image::{distance_transform, BsplineGrid, Mask};
+use crate::job::Job;
+use crate::render::{Camera, NO_TRIANGLE};
+
+/// Settings of [`lift_decals`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DecalConfig {
+    /// Most fixed-point iterations `p <- q - D(p)` when inverting the warp
+    /// (it contracts with rate `|dD/dp|`, far below 1 for the smooth fields
+    /// of Sec. 5.3; 30 is our cap).
+    pub warp_inversion_iterations: usize,
+    /// Stop once `|p + D(p) - q|` is below this many pixels (our choice:
+    /// far below the pixel the answer is rounded to).
+    pub warp_inversion_tolerance_px: f64,
+    /// Points are moved this many pixel-widths toward the camera so that a
+    /// renderer drawing them with a depth test does not z-fight with the
+    /// surface they lie on (our choice: a quarter pixel is invisible in the
+    /// view yet clears f32 depth noise).
+    pub camera_offset_px: f64,
+}
+
+impl Default for DecalConfig {
+    fn default() -> Self {
+        Self {
+            warp_inversion_iterations: 30,
+            warp_inversion_tolerance_px: 1e-3,
+            camera_offset_px: 0.25,
+        }
+    }
+}
+
+/// Lifted decal points, one per kept decal pixel, in input order (decal by
+/// decal, pixel by pixel).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DecalCloud {
+    /// World positions (Blender space).
+    pub points: Vec<[f32; 3]>,
+    /// sRGB colour of each point (the decal pixel's).
+    pub colours: Vec<[f32; 3]>,
+    /// The view each point was drawn in.
+    pub views: Vec<u32>,
+    /// The mesh triangle each point lies on (or, outside the silhouette,
+    /// the triangle of the nearest surface pixel): its visibility decides
+    /// the point's in the layered render (Sec. 6.3).
+    pub nearest_face: Vec<u32>,
+}
+
+/// What [`lift_decals`] did, for the run report.
+#[derive(Debug, Clone, PartialEq, Serialize, Default)]
+pub struct DecalLog {
+    pub decals: usize,
+    pub points: usize,
+    /// Points whose rendered pixel was background, lifted with the
+    /// nearest-neighbour extended depth.
+    pub extended_points: usize,
+    /// Largest `|p + D(p) - q|` left after the warp inversion, in pixels.
+    pub max_inversion_residual_px: f64,
+    /// Points whose inversion did not reach the tolerance (also warned).
+    pub unconverged_points: usize,
+    pub seconds: f64,
+}
+
+/// The displacement field of one view at pixel centres, sampled bilinearly
+/// (edge values held beyond the outer centres).
+struct Field {
+    width: usize,
+    height: usize,
+    disp: Vec<[f32; 2]>,
+}
+
+impl Field {
+    fn at(&self, x: f64, y: f64) -> [f64; 2] {
+        let axis = |c: f64, size: usize| -> (usize, usize, f64) {
+            let f = (c - 0.5).clamp(0.0, (size - 1) as f64);
+            let i0 = (f.floor() as usize).min(size - 1);
+            (i0, (i0 + 1).min(size - 1), f - i0 as f64)
+        };
+        let (x0, x1, tx) = axis(x, self.width);
+        let (y0, y1, ty) = axis(y, self.height);
+        let d = |ix: usize, iy: usize| self.disp[ix + self.width * iy];
+        let mut out = [0f64; 2];
+        for (ix, iy, w) in [
+            (x0, y0, (1.0 - tx) * (1.0 - ty)),
+            (x1, y0, tx * (1.0 - ty)),
+            (x0, y1, (1.0 - tx) * ty),
+            (x1, y1, tx * ty),
+        ] {
+            let v = d(ix, iy);
+            out[0] += w * v[0] as f64;
+            out[1] += w * v[1] as f64;
+        }
+        out
+    }
+}
+
+/// Solves `p + D(p) = q` by `p <- q - D(p)` from `p = q`; returns `p` and
+/// the residual in pixels.
+fn invert_warp(field: &Field, q: [f64; 2], iterations: usize, tol: f64) -> ([f64; 2], f64) {
+    let mut p = q;
+    let residual = |p: [f64; 2]| {
+        let d = field.at(p[0], p[1]);
+        ((p[0] + d[0] - q[0]).powi(2) + (p[1] + d[1] - q[1]).powi(2)).sqrt()
+    };
+    for _ in 0..iterations {
+        if residual(p) <= tol {
+            break;
+        }
+        let d = field.at(p[0], p[1]);
+        p = [q[0] - d[0], q[1] - d[1]];
+    }
+    (p, residual(p))
+}
+
+/// A view's depth map and its nearest-neighbour extension.
+struct ExtendedDepth {
+    vr: ViewRaster,
+    /// For every pixel, the covered pixel nearest to it (itself if covered).
+    nearest: Vec<u32>,
+    field: Field,
+}
+
+fn extended_depth(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    camera: &Camera,
+    warp: &BsplineGrid<f32>,
+) -> Result<ExtendedDepth> {
+    let vr = rasterize_view(positions, triangles, camera)?;
+    let (w, h) = (vr.raster.width, vr.raster.height);
+    let covered: Vec<u8> = vr
+        .raster
+        .triangle
+        .iter()
+        .map(|&t| (t != NO_TRIANGLE) as u8)
+        .collect();
+    let nearest = distance_transform(&Mask::new(w, h, covered)?).nearest;
+    Ok(ExtendedDepth {
+        field: Field {
+            width: w,
+            height: h,
+            disp: warp.displacement(),
+        },
+        vr,
+        nearest,
+    })
+}
+
+/// Lifts every decal pixel to a 3D point (Sec. 6.2).
+///
+/// For a decal pixel `(x, y)` of view `k` the drawing point is its centre
+/// `q = (x + 0.5, y + 0.5)`; the rendered point `p` solves `p + D^k(p) = q`
+/// (fixed-point iteration, `D^k` bilinear between pixel centres). If a
+/// triangle covers `p`'s pixel and `p` lies inside it, the depth is that
+/// triangle's plane at `p` (exact on the mesh); if the pixel is covered but
+/// `p` falls just outside its triangle, the pixel's rasterised depth; if it
+/// is background, the depth and triangle of the nearest covered pixel (the
+/// paper's nearest-neighbour extended depth map, via the exact feature
+/// transform of [`distance_transform`]). The point is unprojected with the
+/// orthographic camera at that depth less
+/// [`DecalConfig::camera_offset_px`] pixel-widths.
+///
+/// Errors on non-orthographic cameras, a decal naming a missing view, a
+/// pixel outside its view or a non-finite colour.
+pub fn lift_decals(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    cameras: &[Camera],
+    warps: &[BsplineGrid<f32>],
+    decals: &[DecalLayer],
+    cfg: &DecalConfig,
+    job: &Job,
+) -> Result<(DecalCloud, DecalLog)> {
+    let start = std::time::Instant::now();
+    check_mesh(positions, triangles)?;
+    if warps.len() != cameras.len() {
+        return Err(Error::input(format!(
+            "decals got {} cameras and {} warps; give one warp per view",
+            cameras.len(),
+            warps.len()
+        )));
+    }
+    if !(cfg.warp_inversion_tolerance_px.is_finite() && cfg.warp_inversion_tolerance_px > 0.0) {
+        return Err(Error::input(format!(
+            "decal warp_inversion_tolerance_px is {}; it must be a positive number",
+            cfg.warp_inversion_tolerance_px
+        )));
+    }
+    if !(cfg.camera_offset_px.is_finite() && cfg.camera_offset_px >= 0.0) {
+        return Err(Error::input(format!(
+            "decal camera_offset_px is {}; it must be a finite number >= 0",
+            cfg.camera_offset_px
+        )));
+    }
+    for (d, decal) in decals.iter().enumerate() {
+        let cam = cameras.get(decal.view).ok_or_else(|| {
+            Error::input(format!(
+                "decal {d} belongs to view {} but there are only {} views",
+                decal.view,
+                cameras.len()
+            ))
+        })?;
+        let view = cam.view()?;
+        if view.perspective {
+            return Err(Error::input(format!(
+                "decal {d}: view {} has a perspective camera; model-sheet decals are lifted with orthographic cameras",
+                decal.view
+            )));
+        }
+        check_warp(decal.view, cam, &warps[decal.view])?;
+        let [w, h] = cam.resolution;
+        for (i, (xy, c)) in decal.pixels.iter().enumerate() {
+            if xy[0] >= w || xy[1] >= h {
+                return Err(Error::input(format!(
+                    "decal {d} pixel {i} at ({}, {}) lies outside view {}'s {w}x{h} image",
+                    xy[0], xy[1], decal.view
+                )));
+            }
+            if c.iter().any(|v| !v.is_finite()) {
+                return Err(Error::input(format!(
+                    "decal {d} pixel {i} has a non-finite colour {c:?}"
+                )));
+            }
+        }
+    }
+
+    let mut maps: Vec<Option<ExtendedDepth>> = (0..cameras.len()).map(|_| None).collect();
+    let mut cloud = DecalCloud::default();
+    let mut log = DecalLog {
+        decals: decals.len(),
+        ..DecalLog::default()
+    };
+    for (d, decal) in decals.iter().enumerate() {
+        job.step(d, decals.len())?;
+        let v = decal.view;
+        if maps[v].is_none() {
+            maps[v] = Some(extended_depth(positions, triangles, &cameras[v], &warps[v])?);
+        }
+        let Some(map) = maps[v].as_ref() else {
+            continue;
+        };
+        let vr = &map.vr;
+        let (w, h) = (vr.raster.width, vr.raster.height);
+        let k = vr.view.px_per_unit;
+        let rot = vr.view.camera_from_world_rot;
+        let offset = cfg.camera_offset_px / k;
+        for &(xy, colour) in &decal.pixels {
+            let q = [xy[0] as f64 + 0.5, xy[1] as f64 + 0.5];
+            let (p, res) = invert_warp(
+                &map.field,
+                q,
+                cfg.warp_inversion_iterations,
+                cfg.warp_inversion_tolerance_px,
+            );
+            log.max_inversion_residual_px = log.max_inversion_residual_px.max(res);
+            if res > cfg.warp_inversion_tolerance_px {
+                log.unconverged_points += 1;
+            }
+            let ix = (p[0].floor().max(0.0) as usize).min(w - 1);
+            let iy = (p[1].floor().max(0.0) as usize).min(h - 1);
+            let i = ix + w * iy;
+            let (face, depth) = if vr.raster.triangle[i] != NO_TRIANGLE {
+                let t = vr.raster.triangle[i];
+                let depth = plane_depth(vr, triangles, t, p)
+                    .unwrap_or(vr.raster.depth[i] as f64);
+                (t, depth)
+            } else {
+                let n = map.nearest[i] as usize;
+                if n >= vr.raster.triangle.len() {
+                    return Err(Error::input(format!(
+                        "decal {d}: view {v} shows no part of the mesh, so its decal cannot be lifted; check the view's camera"
+                    )));
+                }
+                log.extended_points += 1;
+                (vr.raster.triangle[n], vr.raster.depth[n] as f64)
+            };
+            // Camera space (x right, y up, z toward the viewer), then world.
+            let pc = [
+                (p[0] - w as f64 * 0.5) / k,
+                -(p[1] - h as f64 * 0.5) / k,
+                -(depth - offset),
+            ];
+            let e = vr.view.eye;
+            let world = [0, 1, 2].map(|a| {
+                (e[a] + rot[0][a] * pc[0] + rot[1][a] * pc[1] + rot[2][a] * pc[2]) as f32
+            });
+            cloud.points.push(world);
+            cloud.colours.push(colour);
+            cloud.views.push(v as u32);
+            cloud.nearest_face.push(face);
+        }
+    }
+    if log.unconverged_points > 0 {
+        job.warn(format!(
+            "decals: the warp inversion left {} points above {} px (worst {:.3} px); the warp may fold",
+            log.unconverged_points, cfg.warp_inversion_tolerance_px, log.max_inversion_residual_px
+        ));
+    }
+    log.points = cloud.points.len();
+    log.seconds = start.elapsed().as_secs_f64();
+    Ok((cloud, log))
+}
+
+/// Depth of triangle `t`'s plane at screen point `p` when `p` lies inside
+/// its screen projection (barycentrics >= -1e-6), else `None`.
+fn plane_depth(vr: &ViewRaster, triangles: &[[u32; 3]], t: u32, p: [f64; 2]) -> Option<f64> {
+    let tri = triangles.get(t as usize)?;
+    let v = tri.map(|i| vr.screen[i as usize].map(|c| c as f64));
+    let edge = |a: [f64; 3], b: [f64; 3]| (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+    let area = (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
+    if area == 0.0 {
+        return None;
+    }
+    let l = [edge(v[1], v[2]) / area, edge(v[2], v[0]) / area, edge(v[0], v[1]) / area];
+    if l.iter().any(|&x| x < -1e-6) {
+        return None;
+    }
+    Some(l[0] * v[0][2] + l[1] * v[1][2] + l[2] * v[2][2])
+}
