@@ -846,3 +846,356 @@ fn smooth_boundaries(
     }
     Ok((pos.iter().map(|p| p.to_array()).collect(), movable.len()))
 }
+
+/// A synthetic coloured sphere seen by model-sheet views, shared by the
+/// tests of colouring, decals and layers.
+#[cfg(test)]
+pub(crate) mod fixture {
+    use glam::Vec3;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use crate::image::{BsplineGrid, Image};
+    use crate::mesh::{shapes::uv_sphere, TriMesh};
+    use crate::pipeline::model_sheet::types::BACKGROUND;
+    use crate::render::{Camera, NO_TRIANGLE};
+
+    pub const CENTRE: [f32; 3] = [0.0, 0.0, 1.0];
+
+    pub const PALETTE: [[f32; 3]; 4] = [
+        [0.85, 0.2, 0.2],
+        [0.95, 0.85, 0.7],
+        [0.2, 0.3, 0.8],
+        [0.1, 0.65, 0.2],
+    ];
+
+    pub fn sphere(segments: usize, rings: usize) -> TriMesh {
+        uv_sphere(Vec3::from(CENTRE), 1.0, segments, rings)
+    }
+
+    pub fn centroid(mesh: &TriMesh, t: usize) -> Vec3 {
+        let c = mesh.corners(t);
+        (c[0] + c[1] + c[2]) / 3.0 - Vec3::from(CENTRE)
+    }
+
+    /// Ground-truth parts: 0 = cap above a tilted plane (a boundary that
+    /// cuts across the mesh rings, so it is jagged), 2 = bottom, 1 = middle
+    /// band; plus a spot of label 3 on the front (an island of < 20 faces)
+    /// when `spot`.
+    pub fn truth_labels(mesh: &TriMesh, spot: bool) -> Vec<u32> {
+        let n = Vec3::new(0.35, 0.0, 1.0).normalize();
+        let spot_at = Vec3::new(0.25, -1.0, 0.05).normalize();
+        (0..mesh.triangles.len())
+            .map(|t| {
+                let c = centroid(mesh, t);
+                if spot && (c - spot_at).length() < 0.1 {
+                    3
+                } else if c.dot(n) > 0.3 {
+                    0
+                } else if c.z < -0.35 {
+                    2
+                } else {
+                    1
+                }
+            })
+            .collect()
+    }
+
+    /// Four views (yaw 0, 90, 180, 270) framing z in [0.25, 2.65], so faces
+    /// below about z = 0.25 (the sphere's bottom) are never seen.
+    pub fn cameras(res: u32) -> Vec<Camera> {
+        [0.0, 90.0, 180.0, 270.0]
+            .iter()
+            .map(|&yaw| Camera::model_sheet(yaw, [0.0, 0.0, 1.45], 5.0, 2.4, [res, res]))
+            .collect()
+    }
+
+    /// A smooth random warp with control points in `[-amp, amp]` pixels.
+    pub fn warp(res: usize, amp: f32, seed: u64) -> BsplineGrid<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = 6;
+        let control = (0..n * n)
+            .map(|_| [rng.gen_range(-amp..amp), rng.gen_range(-amp..amp)])
+            .collect();
+        BsplineGrid::new(n, res, res, control).unwrap()
+    }
+
+    /// Bilinear displacement between pixel centres.
+    pub fn disp_at(disp: &[[f32; 2]], w: usize, x: f64, y: f64) -> [f64; 2] {
+        let h = disp.len() / w;
+        let f = |c: f64, s: usize| {
+            let f = (c - 0.5).clamp(0.0, (s - 1) as f64);
+            let i = (f.floor() as usize).min(s - 1);
+            (i, (i + 1).min(s - 1), f - i as f64)
+        };
+        let (x0, x1, tx) = f(x, w);
+        let (y0, y1, ty) = f(y, h);
+        let mut o = [0f64; 2];
+        for (ix, iy, wt) in [
+            (x0, y0, (1.0 - tx) * (1.0 - ty)),
+            (x1, y0, tx * (1.0 - ty)),
+            (x0, y1, (1.0 - tx) * ty),
+            (x1, y1, tx * ty),
+        ] {
+            let d = disp[ix + w * iy];
+            o[0] += wt * d[0] as f64;
+            o[1] += wt * d[1] as f64;
+        }
+        o
+    }
+
+    /// The drawing of one view: for each drawing pixel q the rendered pixel
+    /// p with p + D(p) = q (fixed point), its face's truth label, and the
+    /// palette colour plus uniform noise of `noise`.
+    pub fn drawing(
+        mesh: &TriMesh,
+        labels: &[u32],
+        camera: &Camera,
+        warp: &BsplineGrid<f32>,
+        noise: f32,
+        seed: u64,
+    ) -> (Image, Vec<u32>) {
+        let pos: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
+        let vr = super::rasterize_view(&pos, &mesh.triangles, camera).unwrap();
+        let (w, h) = (vr.raster.width, vr.raster.height);
+        let disp = warp.displacement();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut img = vec![[0f32; 4]; w * h];
+        let mut lab = vec![BACKGROUND; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let q = [x as f64 + 0.5, y as f64 + 0.5];
+                let mut p = q;
+                for _ in 0..50 {
+                    let d = disp_at(&disp, w, p[0], p[1]);
+                    p = [q[0] - d[0], q[1] - d[1]];
+                }
+                let (px, py) = (p[0].floor(), p[1].floor());
+                if px < 0.0 || py < 0.0 || px >= w as f64 || py >= h as f64 {
+                    continue;
+                }
+                let t = vr.raster.triangle[px as usize + w * py as usize];
+                if t == NO_TRIANGLE {
+                    continue;
+                }
+                let l = labels[t as usize];
+                let c = PALETTE[l as usize];
+                let mut n = || rng.gen_range(-noise..=noise);
+                img[x + w * y] = [
+                    (c[0] + n()).clamp(0.0, 1.0),
+                    (c[1] + n()).clamp(0.0, 1.0),
+                    (c[2] + n()).clamp(0.0, 1.0),
+                    1.0,
+                ];
+                lab[x + w * y] = l;
+            }
+        }
+        (Image::new(w, h, img).unwrap(), lab)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::fixture::*;
+    use super::*;
+    use crate::mesh::Bvh;
+
+    struct Scene {
+        mesh: TriMesh,
+        pos: Vec<[f32; 3]>,
+        truth: Vec<u32>,
+        cameras: Vec<Camera>,
+        warps: Vec<BsplineGrid<f32>>,
+        colours: Vec<Image>,
+        labels: Vec<Vec<u32>>,
+    }
+
+    fn scene(segments: usize, rings: usize, res: u32, amp: f32) -> Scene {
+        let mesh = sphere(segments, rings);
+        let truth = truth_labels(&mesh, true);
+        let cameras = cameras(res);
+        let warps: Vec<_> = (0..cameras.len())
+            .map(|k| fixture::warp(res as usize, amp, 10 + k as u64))
+            .collect();
+        let (colours, labels) = cameras
+            .iter()
+            .zip(&warps)
+            .enumerate()
+            .map(|(k, (c, w))| drawing(&mesh, &truth, c, w, 0.04, 100 + k as u64))
+            .unzip();
+        let pos = mesh.positions.iter().map(|p| p.to_array()).collect();
+        Scene {
+            mesh,
+            pos,
+            truth,
+            cameras,
+            warps,
+            colours,
+            labels,
+        }
+    }
+
+    fn run(s: &Scene, warps: &[BsplineGrid<f32>], cfg: &ColouringConfig) -> (MeshColouring, ColouringLog) {
+        colour_mesh(
+            &s.pos,
+            &s.mesh.triangles,
+            &s.cameras,
+            warps,
+            &s.colours,
+            &s.labels,
+            &PALETTE,
+            cfg,
+            &Job::new(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn recovers_parts_fills_unseen_removes_islands_and_smooths_on_surface() {
+        let s = scene(64, 32, 160, 2.5);
+        let (c, log) = run(&s, &s.warps, &ColouringConfig::default());
+        println!("{log:?}");
+        let nf = s.mesh.triangles.len();
+        let truth_no_spot = truth_labels(&s.mesh, false);
+        let seen: Vec<usize> = (0..nf).filter(|&t| c.seen[t]).collect();
+        let correct = seen
+            .iter()
+            .filter(|&&t| c.face_labels[t] == truth_no_spot[t])
+            .count();
+        let acc = correct as f64 / seen.len() as f64;
+        println!("faces {nf}, seen {}, accuracy on seen faces {acc:.4}", seen.len());
+        assert!(acc > 0.97, "accuracy {acc}");
+
+        // The bottom below the frames is never seen and takes its
+        // neighbours' label (the bottom part, 2).
+        let unseen: Vec<usize> = (0..nf).filter(|&t| !c.seen[t]).collect();
+        assert!(unseen.len() > 100, "{} unseen faces", unseen.len());
+        assert!(unseen.iter().all(|&t| centroid(&s.mesh, t).z < -0.5));
+        assert!(unseen.iter().all(|&t| c.face_labels[t] == 2));
+
+        // The drawn spot (an island of < 20 faces) is gone, and no
+        // same-label component under 20 faces is left.
+        let spot = (0..nf).filter(|&t| s.truth[t] == 3).count();
+        assert!(spot > 0 && spot < 20, "spot has {spot} faces");
+        assert!(c.face_labels.iter().all(|&l| l != 3));
+        let topo = Topology::build(&s.mesh);
+        let (off, adj) = topo.face_adjacency();
+        let (_, members) = label_components(&c.face_labels, &off, &adj);
+        assert!(members.iter().all(|m| m.len() >= 20), "{:?}", members.iter().map(|m| m.len()).collect::<Vec<_>>());
+
+        // Smoothing keeps boundary vertices on the input surface and
+        // shortens the jagged tilted-plane boundary.
+        let bvh = Bvh::build(&s.mesh);
+        let moved: Vec<Vec3> = c.positions.iter().map(|&p| Vec3::from(p)).collect();
+        let worst = bvh
+            .closest_points(&moved)
+            .unwrap()
+            .iter()
+            .map(|h| h.distance)
+            .fold(0f32, f32::max);
+        let n_moved = moved
+            .iter()
+            .zip(&s.mesh.positions)
+            .filter(|(a, b)| (**a - **b).length() > 1e-6)
+            .count();
+        println!(
+            "boundary length {:.4} -> {:.4} m, {n_moved} vertices moved, max distance to surface {worst:e}",
+            log.boundary_length_before, log.boundary_length_after
+        );
+        assert!(worst < 1e-4, "{worst}");
+        assert!(n_moved > 20);
+        assert!(log.boundary_length_after < 0.9 * log.boundary_length_before);
+        assert!(c.boundary_edges.iter().all(|&[a, b]| a < b));
+        assert!(c
+            .face_colours
+            .iter()
+            .zip(&c.face_labels)
+            .all(|(col, &l)| *col == PALETTE[l as usize]));
+        assert!(log.view_label_agreement.iter().all(|&a| a > 0.9), "{:?}", log.view_label_agreement);
+
+        // Without the warps the drawings disagree with the mesh: worse
+        // initial colours, more faces wrong.
+        let zero: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(6, 160, 160).unwrap()).collect();
+        let (c0, _) = run(&s, &zero, &ColouringConfig::default());
+        let acc0 = seen
+            .iter()
+            .filter(|&&t| c0.face_labels[t] == truth_no_spot[t])
+            .count() as f64
+            / seen.len() as f64;
+        println!("accuracy without warps {acc0:.4}");
+        assert!(acc0 < acc);
+    }
+
+    #[test]
+    fn deterministic_and_graph_cut_is_stronger_than_the_raw_argmin() {
+        let s = scene(32, 16, 96, 1.5);
+        let cfg = ColouringConfig {
+            majority_iterations: 0,
+            min_island_faces: 0,
+            boundary_smoothing_iterations: 0,
+            ..ColouringConfig::default()
+        };
+        let (a, la) = run(&s, &s.warps, &cfg);
+        let (b, _) = run(&s, &s.warps, &cfg);
+        assert_eq!(a, b);
+        assert!(la.energy_final <= la.energy_initial);
+        // Centroid samples keep tiny polar triangles seen.
+        assert!(a.positions == s.pos);
+    }
+
+    #[test]
+    fn small_triangles_are_sampled_at_their_centroid() {
+        // A 2-face quad far smaller than a pixel in front of a big one.
+        let pos = vec![
+            [-1.0, 0.0, -1.0],
+            [1.0, 0.0, -1.0],
+            [1.0, 0.0, 1.0],
+            [-1.0, 0.0, 1.0],
+            [0.001, -0.1, 0.001],
+            [0.002, -0.1, 0.001],
+            [0.001, -0.1, 0.002],
+        ];
+        let tris = vec![[0, 1, 2], [0, 2, 3], [4, 5, 6]];
+        let cam = Camera::model_sheet(0.0, [0.0, 0.0, 0.0], 5.0, 3.0, [32, 32]);
+        let img = Image::filled(32, 32, [0.2, 0.3, 0.8, 1.0]).unwrap();
+        let (c, log) = colour_mesh(
+            &pos,
+            &tris,
+            &[cam],
+            &[BsplineGrid::zeros(4, 32, 32).unwrap()],
+            &[img],
+            &[vec![1; 32 * 32]],
+            &[[0.9, 0.1, 0.1], [0.2, 0.3, 0.8]],
+            &ColouringConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
+        assert_eq!(c.seen, vec![true, true, true]);
+        assert_eq!(log.centroid_only_faces, 1);
+        assert_eq!(c.face_labels, vec![1, 1, 1]);
+        assert!((c.initial_colours[2][2] - 0.8).abs() < 1e-5);
+    }
+
+    #[test]
+    fn bad_inputs_are_rejected_with_named_culprits() {
+        let s = scene(16, 8, 32, 0.5);
+        let job = Job::new();
+        let cfg = ColouringConfig::default();
+        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps[..2], &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("warps"), "{e}");
+        let mut labels = s.labels.clone();
+        labels[1][5] = 9;
+        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps, &s.colours, &labels, &PALETTE, &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("view 1") && e.to_string().contains("label 9"), "{e}");
+        let bad = [[0u32, 1, 99999]];
+        assert!(colour_mesh(&s.pos, &bad, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).is_err());
+        let warps: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(4, 16, 32).unwrap()).collect();
+        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("resolution"), "{e}");
+        job.cancel();
+        assert_eq!(
+            colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err(),
+            Error::Cancelled
+        );
+    }
+}

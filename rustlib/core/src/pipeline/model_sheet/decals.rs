@@ -332,3 +332,129 @@ fn plane_depth(vr: &ViewRaster, triangles: &[[u32; 3]], t: u32, p: [f64; 2]) -> 
     }
     Some(l[0] * v[0][2] + l[1] * v[1][2] + l[2] * v[2][2])
 }
+
+#[cfg(test)]
+mod tests {
+    use glam::Vec3;
+
+    use super::*;
+    use crate::mesh::{Bvh, TriMesh};
+    use crate::pipeline::model_sheet::colouring::fixture::{self, disp_at, sphere};
+
+    fn setup(res: u32) -> (TriMesh, Vec<[f32; 3]>, Vec<Camera>, Vec<BsplineGrid<f32>>) {
+        let mesh = sphere(64, 32);
+        let pos = mesh.positions.iter().map(|p| p.to_array()).collect();
+        let cameras = fixture::cameras(res);
+        let warps = (0..cameras.len())
+            .map(|k| fixture::warp(res as usize, 3.0, 40 + k as u64))
+            .collect();
+        (mesh, pos, cameras, warps)
+    }
+
+    #[test]
+    fn lifted_mark_lands_on_the_truth_through_the_warp() {
+        let res = 160u32;
+        let (mesh, pos, cameras, warps) = setup(res);
+        let view = cameras[1].view().unwrap();
+        let k = view.px_per_unit;
+        let disp = warps[1].displacement();
+        // The known 3D mark: centroids of faces facing view 1 (+X) within
+        // 20 degrees, drawn where the warp sends them.
+        let toward = Vec3::new(1.0, 0.0, 0.0);
+        let marks: Vec<Vec3> = (0..mesh.triangles.len())
+            .map(|t| fixture::centroid(&mesh, t))
+            .filter(|c| c.normalize().dot(toward) > 20f32.to_radians().cos())
+            .map(|c| c + Vec3::from(fixture::CENTRE))
+            .collect();
+        assert!(marks.len() > 20);
+        let pixels: Vec<([u32; 2], [f32; 3])> = marks
+            .iter()
+            .map(|m| {
+                let p = view.project_point(m.as_dvec3().to_array());
+                let d = disp_at(&disp, res as usize, p[0], p[1]);
+                ([(p[0] + d[0]).floor() as u32, (p[1] + d[1]).floor() as u32], [0.1, 0.1, 0.1])
+            })
+            .collect();
+        let decal = DecalLayer {
+            view: 1,
+            background_label: 0,
+            pixels: pixels.clone(),
+        };
+        let (cloud, log) =
+            lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[decal], &DecalConfig::default(), &Job::new())
+                .unwrap();
+        println!("{log:?}");
+        assert_eq!(cloud.points.len(), marks.len());
+        assert_eq!(log.extended_points, 0);
+        assert!(log.max_inversion_residual_px < 1e-3);
+        let bvh = Bvh::build(&mesh);
+        let offset = DecalConfig::default().camera_offset_px / k;
+        let mut worst = 0f64;
+        let mut worst_surface = 0f64;
+        for (i, (pt, m)) in cloud.points.iter().zip(&marks).enumerate() {
+            let err = (Vec3::from(*pt) - *m).length() as f64 * k;
+            worst = worst.max(err);
+            let hit = bvh.closest_point(Vec3::from(*pt));
+            worst_surface = worst_surface.max(hit.distance as f64);
+            // The point is seen through the warp at its decal pixel centre.
+            let p = view.project_point(Vec3::from(*pt).as_dvec3().to_array());
+            let d = disp_at(&disp, res as usize, p[0], p[1]);
+            let q = [pixels[i].0[0] as f64 + 0.5, pixels[i].0[1] as f64 + 0.5];
+            assert!(((p[0] + d[0] - q[0]).powi(2) + (p[1] + d[1] - q[1]).powi(2)).sqrt() < 0.01);
+            assert_eq!(cloud.views[i], 1);
+            assert_eq!(cloud.colours[i], [0.1, 0.1, 0.1]);
+        }
+        println!("worst error {worst:.3} px-equivalents, worst surface distance {worst_surface:e} m (offset {offset:e})");
+        assert!(worst < 1.0, "{worst}");
+        assert!(worst_surface <= offset + 1e-4, "{worst_surface}");
+    }
+
+    #[test]
+    fn pixels_outside_the_silhouette_take_the_nearest_depth() {
+        let res = 128u32;
+        let (mesh, pos, cameras, _) = setup(res);
+        let zero: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(4, 128, 128).unwrap()).collect();
+        let vr = rasterize_view(&pos, &mesh.triangles, &cameras[0]).unwrap();
+        // Rightmost covered pixel of the row through the centre, then 2 px
+        // beyond it.
+        let y = 56usize;
+        let x_edge = (0..128)
+            .rev()
+            .find(|&x| vr.raster.triangle[x + 128 * y] != NO_TRIANGLE)
+            .unwrap();
+        let decal = DecalLayer {
+            view: 0,
+            background_label: 0,
+            pixels: vec![([x_edge as u32 + 2, y as u32], [1.0, 0.0, 0.0])],
+        };
+        let (cloud, log) =
+            lift_decals(&pos, &mesh.triangles, &cameras, &zero, &[decal], &DecalConfig::default(), &Job::new())
+                .unwrap();
+        assert_eq!(log.extended_points, 1);
+        let k = vr.view.px_per_unit;
+        let d = Bvh::build(&mesh).closest_point(Vec3::from(cloud.points[0])).distance as f64 * k;
+        println!("extended point {d:.3} px-equivalents from the surface");
+        assert!(d < 3.0, "{d}");
+        assert_eq!(cloud.nearest_face[0], vr.raster.triangle[x_edge + 128 * y]);
+    }
+
+    #[test]
+    fn bad_decals_are_rejected() {
+        let (mesh, pos, cameras, warps) = setup(64);
+        let job = Job::new();
+        let cfg = DecalConfig::default();
+        let d = |view, x| DecalLayer {
+            view,
+            background_label: 0,
+            pixels: vec![([x, 0], [0.0; 3])],
+        };
+        let e = lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[d(7, 0)], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("view 7"), "{e}");
+        let e = lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[d(0, 64)], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("outside"), "{e}");
+        let mut persp = cameras.clone();
+        persp[0].kind = crate::render::CameraKind::Perspective;
+        let e = lift_decals(&pos, &mesh.triangles, &persp, &warps, &[d(0, 1)], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("orthographic"), "{e}");
+    }
+}

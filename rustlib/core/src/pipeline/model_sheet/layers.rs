@@ -415,3 +415,197 @@ pub fn render_layers(
         composite: Image::new(w, h, composite)?,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::{distance_transform, Mask};
+    use crate::pipeline::model_sheet::colouring::fixture::{self, sphere, PALETTE};
+
+    struct Setup {
+        pos: Vec<[f32; 3]>,
+        tris: Vec<[u32; 3]>,
+        labels: Vec<u32>,
+        colours: Vec<[f32; 3]>,
+    }
+
+    fn setup() -> Setup {
+        let mesh = sphere(64, 32);
+        let labels = fixture::truth_labels(&mesh, false);
+        let colours = labels.iter().map(|&l| PALETTE[l as usize]).collect();
+        Setup {
+            pos: mesh.positions.iter().map(|p| p.to_array()).collect(),
+            tris: mesh.triangles,
+            labels,
+            colours,
+        }
+    }
+
+    #[test]
+    fn lines_on_silhouette_and_label_boundaries_not_in_flat_interiors() {
+        let s = setup();
+        let res = 128usize;
+        let cam = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.4, [res as u32; 2]);
+        let cfg = LayerConfig::default();
+        let layers = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &cfg).unwrap();
+        let vr = rasterize_view(&s.pos, &s.tris, &cam).unwrap();
+        let tri = &vr.raster.triangle;
+        // Image-space truth: silhouette pixels (covered, with an uncovered
+        // 4-neighbour) and label-boundary pixels (a 4-neighbour of another
+        // label).
+        let mut sil = vec![0u8; res * res];
+        let mut bnd = vec![0u8; res * res];
+        for y in 1..res - 1 {
+            for x in 1..res - 1 {
+                let i = x + res * y;
+                if tri[i] == NO_TRIANGLE {
+                    continue;
+                }
+                for j in [i - 1, i + 1, i - res, i + res] {
+                    if tri[j] == NO_TRIANGLE {
+                        sil[i] = 1;
+                    } else if s.labels[tri[j] as usize] != s.labels[tri[i] as usize] {
+                        bnd[i] = 1;
+                    }
+                }
+            }
+        }
+        let alpha = |i: usize| layers.lines.data[i][3];
+        let frac = |m: &[u8]| {
+            let on: Vec<usize> = (0..m.len()).filter(|&i| m[i] == 1).collect();
+            on.iter().filter(|&&i| alpha(i) > 0.5).count() as f64 / on.len() as f64
+        };
+        let (fs, fb) = (frac(&sil), frac(&bnd));
+        println!("line coverage: silhouette {fs:.3}, label boundaries {fb:.3}");
+        assert!(fs > 0.95 && fb > 0.95);
+        let any: Vec<u8> = sil.iter().zip(&bnd).map(|(a, b)| a | b).collect();
+        let dist = distance_transform(&Mask::new(res, res, any).unwrap());
+        let interior: Vec<usize> = (0..res * res)
+            .filter(|&i| tri[i] != NO_TRIANGLE && dist.distance[i] > cfg.line_width_px + 1.5)
+            .collect();
+        assert!(interior.len() > 1000);
+        assert!(interior.iter().all(|&i| alpha(i) == 0.0));
+        // The colour layer is the flat face colour; the composite shows the
+        // ink on lines and the flat colour inside.
+        for &i in &interior {
+            let c = s.colours[tri[i] as usize];
+            assert_eq!(layers.colour.data[i], [c[0], c[1], c[2], 1.0]);
+            assert_eq!(layers.composite.data[i], [c[0], c[1], c[2], 1.0]);
+        }
+        // No boundary lines when switched off: label-boundary pixels away
+        // from the silhouette lose their ink.
+        let off = LayerConfig {
+            boundary_lines: false,
+            ..cfg.clone()
+        };
+        let plain = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &off).unwrap();
+        let sil_dist = distance_transform(&Mask::new(res, res, sil.clone()).unwrap());
+        let inner_bnd: Vec<usize> = (0..res * res)
+            .filter(|&i| bnd[i] == 1 && sil_dist.distance[i] > 4.0)
+            .collect();
+        assert!(!inner_bnd.is_empty());
+        assert!(inner_bnd.iter().all(|&i| plain.lines.data[i][3] == 0.0));
+    }
+
+    #[test]
+    fn hidden_back_edges_draw_no_lines() {
+        // Two parallel squares, the back one smaller and fully hidden: its
+        // border must not show through the front one.
+        let pos = vec![
+            [-1.0, 0.0, -1.0],
+            [1.0, 0.0, -1.0],
+            [1.0, 0.0, 1.0],
+            [-1.0, 0.0, 1.0],
+            [-0.5, 1.0, -0.5],
+            [0.5, 1.0, -0.5],
+            [0.5, 1.0, 0.5],
+            [-0.5, 1.0, 0.5],
+        ];
+        let tris = vec![[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]];
+        let cam = Camera::model_sheet(0.0, [0.0, 0.0, 0.0], 5.0, 3.0, [64, 64]);
+        let colours = vec![[1.0, 1.0, 1.0]; 4];
+        let layers = render_layers(&pos, &tris, &colours, &[0; 4], &DecalCloud::default(), &cam, &LayerConfig::default()).unwrap();
+        let a = |x: usize, y: usize| layers.lines.data[x + 64 * y][3];
+        // Front border at x = +-1 m -> pixel 32 +- 21.3; back border at
+        // +-0.5 m -> 32 +- 10.7 (hidden).
+        assert!(a(53, 32) > 0.5 && a(10, 32) > 0.5);
+        assert_eq!(a(43, 32), 0.0);
+        assert_eq!(a(21, 32), 0.0);
+        // Seen from behind, the small square's border is in front.
+        let back = Camera::model_sheet(180.0, [0.0, 0.0, 0.0], 5.0, 3.0, [64, 64]);
+        let layers = render_layers(&pos, &tris, &colours, &[0; 4], &DecalCloud::default(), &back, &LayerConfig::default()).unwrap();
+        assert!(layers.lines.data[43 + 64 * 32][3] > 0.5 || layers.lines.data[42 + 64 * 32][3] > 0.5);
+    }
+
+    #[test]
+    fn back_side_decals_are_hidden_in_the_front_view() {
+        let s = setup();
+        let mesh = sphere(64, 32);
+        // Decal points on the face centroids nearest the front (-Y) and back
+        // (+Y) poles of the equator.
+        let pick = |dir: glam::Vec3| {
+            (0..s.tris.len())
+                .max_by(|&a, &b| {
+                    let da = fixture::centroid(&mesh, a).normalize().dot(dir);
+                    let db = fixture::centroid(&mesh, b).normalize().dot(dir);
+                    da.partial_cmp(&db).unwrap()
+                })
+                .unwrap()
+        };
+        let (f, b) = (pick(glam::Vec3::NEG_Y), pick(glam::Vec3::Y));
+        let c = |t: usize| (fixture::centroid(&mesh, t) + glam::Vec3::from(fixture::CENTRE)).to_array();
+        let cloud = DecalCloud {
+            points: vec![c(f), c(b)],
+            colours: vec![[0.0, 1.0, 0.0], [1.0, 0.0, 1.0]],
+            views: vec![0, 2],
+            nearest_face: vec![f as u32, b as u32],
+        };
+        let res = 128u32;
+        let front = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.4, [res; 2]);
+        let back = Camera::model_sheet(180.0, [0.0, 0.0, 1.0], 5.0, 2.4, [res; 2]);
+        let at = |cam: &Camera, p: [f32; 3]| {
+            let s = cam.view().unwrap().project_point(p.map(|v| v as f64));
+            s[0].floor() as usize + res as usize * s[1].floor() as usize
+        };
+        let cfg = LayerConfig::default();
+        let lf = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &front, &cfg).unwrap();
+        let lb = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &back, &cfg).unwrap();
+        // Both points project to the image centre in both views.
+        let (pf, pb) = (at(&front, cloud.points[0]), at(&front, cloud.points[1]));
+        assert_eq!(pf, pb);
+        let d = lf.decals.data[pf];
+        assert!(d[3] > 0.5 && d[..3] == [0.0, 1.0, 0.0], "{d:?}");
+        // The composite mixes the decal over the flat colour by its alpha.
+        let under = lf.colour.data[pf];
+        let comp = lf.composite.data[pf];
+        assert!((comp[1] - (d[3] + under[1] * (1.0 - d[3]))).abs() < 1e-5);
+        let qb = at(&back, cloud.points[1]);
+        let d = lb.decals.data[qb];
+        assert!(d[3] > 0.5 && d[..3] == [1.0, 0.0, 1.0], "{d:?}");
+        // Nowhere in the front view is the back decal's colour.
+        assert!(lf.decals.data.iter().all(|p| p[3] == 0.0 || p[1] == 1.0));
+        assert!(lb.decals.data.iter().all(|p| p[3] == 0.0 || p[0] == 1.0));
+    }
+
+    #[test]
+    fn mismatched_inputs_are_rejected() {
+        let s = setup();
+        let cam = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.4, [32, 32]);
+        let cfg = LayerConfig::default();
+        let e = render_layers(&s.pos, &s.tris, &s.colours[1..], &s.labels, &DecalCloud::default(), &cam, &cfg).unwrap_err();
+        assert!(e.to_string().contains("face colours"), "{e}");
+        let cloud = DecalCloud {
+            points: vec![[0.0; 3]],
+            colours: vec![[0.0; 3]],
+            views: vec![0],
+            nearest_face: vec![u32::MAX - 1],
+        };
+        let e = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &cam, &cfg).unwrap_err();
+        assert!(e.to_string().contains("decal point 0"), "{e}");
+        let bad = LayerConfig {
+            line_width_px: 0.0,
+            ..cfg
+        };
+        assert!(render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &bad).is_err());
+    }
+}
