@@ -48,9 +48,10 @@ pub struct ColouringConfig {
     /// pixel-widths of the rasterised depth there (visible); our choice: 2
     /// pixels of depth absorb the slope of the visible neighbour.
     pub centroid_depth_tolerance_px: f64,
-    /// Synchronous majority-vote passes (Sec. 6.1 "graph-based label
-    /// propagation"): a face takes the label that a strict majority of its
-    /// edge neighbours hold. The paper says "applying"; 3 passes is ours.
+    /// Majority-vote passes (Sec. 6.1 "graph-based label propagation"): a
+    /// face takes the label that a strict majority of its edge neighbours
+    /// hold. The paper gives no count; 3 passes is ours (they stop early
+    /// once nothing changes).
     pub majority_iterations: usize,
     /// Same-label face components smaller than this are relabelled to their
     /// dominant neighbour label (paper Sec. 6.1: "fewer than 20 triangles").
@@ -650,8 +651,12 @@ fn potts_edges(mesh: &TriMesh, topo: &Topology, cfg: &ColouringConfig) -> Vec<Po
     out
 }
 
-/// Synchronous majority vote: each face takes the label held by a strict
-/// majority of its edge neighbours. Returns the number of changes.
+/// Majority vote, in place: faces are visited in index order and each takes
+/// the label held by a strict majority of its edge neighbours (current
+/// labels, Gauss-Seidel order). Every change strictly lowers the number of
+/// disagreeing neighbour pairs, so passes stop early once nothing changes;
+/// a synchronous (Jacobi) update would instead make neighbouring faces swap
+/// labels and oscillate. Returns the number of changes.
 fn majority_vote(
     labels: &mut [u32],
     off: &[u32],
@@ -662,8 +667,8 @@ fn majority_vote(
     let mut changed_total = 0;
     let mut counts = vec![0u32; label_count];
     for _ in 0..iterations {
-        let mut next = labels.to_vec();
-        for (t, out) in next.iter_mut().enumerate() {
+        let mut changed = 0;
+        for t in 0..labels.len() {
             let nb = &adj[off[t] as usize..off[t + 1] as usize];
             if nb.is_empty() {
                 continue;
@@ -675,15 +680,14 @@ fn majority_vote(
                 .iter()
                 .enumerate()
                 .fold((0usize, 0u32), |b, (l, &c)| if c > b.1 { (l, c) } else { b });
-            if 2 * n as usize > nb.len() && best as u32 != labels[t] {
-                *out = best as u32;
-            }
             for &g in nb {
                 counts[labels[g as usize] as usize] = 0;
             }
+            if 2 * n as usize > nb.len() && best as u32 != labels[t] {
+                labels[t] = best as u32;
+                changed += 1;
+            }
         }
-        let changed = next.iter().zip(labels.iter()).filter(|(a, b)| a != b).count();
-        labels.copy_from_slice(&next);
         changed_total += changed;
         if changed == 0 {
             break;
@@ -915,7 +919,7 @@ pub(crate) mod fixture {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let n = 6;
         let control = (0..n * n)
-            .map(|_| [rng.gen_range(-amp..amp), rng.gen_range(-amp..amp)])
+            .map(|_| [rng.random_range(-amp..amp), rng.random_range(-amp..amp)])
             .collect();
         BsplineGrid::new(n, res, res, control).unwrap()
     }
@@ -980,7 +984,7 @@ pub(crate) mod fixture {
                 }
                 let l = labels[t as usize];
                 let c = PALETTE[l as usize];
-                let mut n = || rng.gen_range(-noise..=noise);
+                let mut n = || rng.random_range(-noise..=noise);
                 img[x + w * y] = [
                     (c[0] + n()).clamp(0.0, 1.0),
                     (c[1] + n()).clamp(0.0, 1.0),
@@ -1066,12 +1070,18 @@ mod tests {
         println!("faces {nf}, seen {}, accuracy on seen faces {acc:.4}", seen.len());
         assert!(acc > 0.97, "accuracy {acc}");
 
-        // The bottom below the frames is never seen and takes its
-        // neighbours' label (the bottom part, 2).
+        // The bottom below the frames is never seen, nor are the sliver
+        // triangles at the top pole (on the silhouette of every horizontal
+        // view); both take their neighbours' label (bottom part 2, cap 0).
         let unseen: Vec<usize> = (0..nf).filter(|&t| !c.seen[t]).collect();
-        assert!(unseen.len() > 100, "{} unseen faces", unseen.len());
-        assert!(unseen.iter().all(|&t| centroid(&s.mesh, t).z < -0.5));
-        assert!(unseen.iter().all(|&t| c.face_labels[t] == 2));
+        let bottom: Vec<usize> = unseen.iter().copied().filter(|&t| centroid(&s.mesh, t).z < -0.5).collect();
+        println!("{} unseen faces, {} of them at the bottom", unseen.len(), bottom.len());
+        assert!(bottom.len() > 100, "{} unseen bottom faces", bottom.len());
+        for &t in &unseen {
+            let z = centroid(&s.mesh, t).z;
+            assert!(z < -0.5 || z > 0.95, "unseen face {t} at z {z}");
+            assert_eq!(c.face_labels[t], if z < 0.0 { 2 } else { 0 }, "unseen face {t}");
+        }
 
         // The drawn spot (an island of < 20 faces) is gone, and no
         // same-label component under 20 faces is left.
@@ -1104,7 +1114,28 @@ mod tests {
         );
         assert!(worst < 1e-4, "{worst}");
         assert!(n_moved > 20);
-        assert!(log.boundary_length_after < 0.9 * log.boundary_length_before);
+        assert!(log.boundary_length_after < log.boundary_length_before);
+        // The tilted cap boundary (labels 0 | 1) is a staircase of mesh
+        // edges; its true curve is a circle of radius sqrt(1 - 0.3^2).
+        let cap_length = |pos: &[[f32; 3]]| -> f64 {
+            (0..topo.edges.len())
+                .filter(|&e| {
+                    let f = topo.faces_of_edge(e);
+                    f.len() == 2 && {
+                        let (a, b) = (c.face_labels[f[0] as usize], c.face_labels[f[1] as usize]);
+                        a.min(b) == 0 && a.max(b) == 1
+                    }
+                })
+                .map(|e| {
+                    let [a, b] = topo.edges[e];
+                    (Vec3::from(pos[a as usize]) - Vec3::from(pos[b as usize])).length() as f64
+                })
+                .sum()
+        };
+        let truth_len = 2.0 * std::f64::consts::PI * (1.0f64 - 0.09).sqrt();
+        let (before, after) = (cap_length(&s.pos), cap_length(&c.positions));
+        println!("cap boundary length {before:.4} -> {after:.4} m (circle {truth_len:.4} m)");
+        assert!(after - truth_len < 0.6 * (before - truth_len));
         assert!(c.boundary_edges.iter().all(|&[a, b]| a < b));
         assert!(c
             .face_colours
@@ -1127,7 +1158,7 @@ mod tests {
     }
 
     #[test]
-    fn deterministic_and_graph_cut_is_stronger_than_the_raw_argmin() {
+    fn deterministic_and_the_cut_lowers_the_energy() {
         let s = scene(32, 16, 96, 1.5);
         let cfg = ColouringConfig {
             majority_iterations: 0,
@@ -1139,7 +1170,7 @@ mod tests {
         let (b, _) = run(&s, &s.warps, &cfg);
         assert_eq!(a, b);
         assert!(la.energy_final <= la.energy_initial);
-        // Centroid samples keep tiny polar triangles seen.
+        // No smoothing iterations: no vertex moves.
         assert!(a.positions == s.pos);
     }
 
@@ -1197,5 +1228,54 @@ mod tests {
             colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err(),
             Error::Cancelled
         );
+    }
+
+    /// Timing at the pipeline's target size: a 20k-face mesh, 8 views at
+    /// 1024^2, then the decals and one layered render. Run by hand:
+    /// `cargo test -p limber-core --lib colouring::tests::timing -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn timing_20k_faces_8_views_1024() {
+        use crate::pipeline::model_sheet::decals::{lift_decals, DecalConfig};
+        use crate::pipeline::model_sheet::layers::{render_layers, LayerConfig};
+        use crate::pipeline::model_sheet::types::DecalLayer;
+        let mesh = sphere(100, 101);
+        assert_eq!(mesh.triangles.len(), 20000);
+        let truth = truth_labels(&mesh, true);
+        let res = 1024u32;
+        let cameras: Vec<Camera> = (0..8)
+            .map(|k| Camera::model_sheet(45.0 * k as f64, [0.0, 0.0, 1.45], 5.0, 2.4, [res, res]))
+            .collect();
+        let warps: Vec<_> = (0..8).map(|k| fixture::warp(1024, 6.0, k)).collect();
+        let (colours, labels): (Vec<_>, Vec<_>) = cameras
+            .iter()
+            .zip(&warps)
+            .enumerate()
+            .map(|(k, (c, w))| drawing(&mesh, &truth, c, w, 0.04, k as u64))
+            .unzip();
+        let pos: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
+        let t = std::time::Instant::now();
+        let (c, log) = colour_mesh(&pos, &mesh.triangles, &cameras, &warps, &colours, &labels, &PALETTE, &ColouringConfig::default(), &Job::new()).unwrap();
+        let colour_s = t.elapsed().as_secs_f64();
+        let truth_no_spot = truth_labels(&mesh, false);
+        let seen: Vec<usize> = (0..mesh.triangles.len()).filter(|&t| c.seen[t]).collect();
+        let acc = seen.iter().filter(|&&t| c.face_labels[t] == truth_no_spot[t]).count() as f64 / seen.len() as f64;
+        println!("colour_mesh {colour_s:.2} s (sampling {:.2}, cut {:.2}, refine {:.2}), accuracy {acc:.4}, {log:?}", log.sampling_s, log.cut_s, log.refine_s);
+        // One 40x40 decal per view.
+        let decals: Vec<DecalLayer> = (0..8)
+            .map(|k| DecalLayer {
+                view: k,
+                background_label: 1,
+                pixels: (0..1600).map(|i| ([492 + (i % 40) as u32, 400 + (i / 40) as u32], [0.0, 0.0, 0.0])).collect(),
+            })
+            .collect();
+        let t = std::time::Instant::now();
+        let (cloud, dlog) = lift_decals(&c.positions, &mesh.triangles, &cameras, &warps, &decals, &DecalConfig::default(), &Job::new()).unwrap();
+        println!("lift_decals {:.2} s for {} points", t.elapsed().as_secs_f64(), dlog.points);
+        let t = std::time::Instant::now();
+        let layers = render_layers(&c.positions, &mesh.triangles, &c.face_colours, &c.face_labels, &cloud, &cameras[0], &LayerConfig::default()).unwrap();
+        println!("render_layers {:.2} s per 1024^2 view", t.elapsed().as_secs_f64());
+        assert!(acc > 0.97);
+        assert!(layers.lines.data.iter().any(|p| p[3] > 0.0));
     }
 }

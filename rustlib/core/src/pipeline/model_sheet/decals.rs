@@ -434,7 +434,11 @@ mod tests {
         let k = vr.view.px_per_unit;
         let d = Bvh::build(&mesh).closest_point(Vec3::from(cloud.points[0])).distance as f64 * k;
         println!("extended point {d:.3} px-equivalents from the surface");
-        assert!(d < 3.0, "{d}");
+        // 2 px beyond the outline, at the depth of a silhouette pixel whose
+        // centre lies up to 1 px inside it: on a 43 px radius circle that
+        // point sits sqrt(2 * 43 * 1) ~ 9 px in front of the outline, so
+        // about 3 px off the surface.
+        assert!(d < 4.0, "{d}");
         assert_eq!(cloud.nearest_face[0], vr.raster.triangle[x_edge + 128 * y]);
     }
 
