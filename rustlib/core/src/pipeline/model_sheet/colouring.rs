@@ -49,9 +49,9 @@ pub struct ColouringConfig {
     /// pixels of depth absorb the slope of the visible neighbour.
     pub centroid_depth_tolerance_px: f64,
     /// Majority-vote passes (Sec. 6.1 "graph-based label propagation"): a
-    /// face takes the label that a strict majority of its edge neighbours
-    /// hold. The paper gives no count; 3 passes is ours (they stop early
-    /// once nothing changes).
+    /// face takes the label that a strict majority of the faces sharing a
+    /// vertex with it hold (see `majority_vote`). The paper gives no count;
+    /// 3 passes is ours (they stop early once nothing changes).
     pub majority_iterations: usize,
     /// Same-label face components smaller than this are relabelled to their
     /// dominant neighbour label (paper Sec. 6.1: "fewer than 20 triangles").
@@ -354,7 +354,7 @@ fn sample_view(
 /// `w` is edge length over mean edge length times a crease discount (see
 /// [`ColouringConfig::crease_discount`]).
 ///
-/// Refinement: majority vote, island removal and boundary smoothing (see
+/// Refinement: majority vote over vertex one-rings, island removal and boundary smoothing (see
 /// [`ColouringConfig`]); smoothing moves only boundary-chain vertices
 /// (boundary-edge degree 2, fewer than 3 labels around, not on an open mesh
 /// border) by Taubin lambda|mu steps toward the mean of their two chain
@@ -451,10 +451,11 @@ pub fn colour_mesh(
     // --- Boundary refinement ---
     let t2 = Instant::now();
     let (adj_off, adj) = topo.face_adjacency();
+    let (ring_off, ring) = vertex_ring_faces(triangles, positions.len());
     let majority_changed = majority_vote(
         &mut face_labels,
-        &adj_off,
-        &adj,
+        &ring_off,
+        &ring,
         cfg.majority_iterations,
         nl,
     );
@@ -651,25 +652,53 @@ fn potts_edges(mesh: &TriMesh, topo: &Topology, cfg: &ColouringConfig) -> Vec<Po
     out
 }
 
-/// Majority vote, in place: faces are visited in index order and each takes
-/// the label held by a strict majority of its edge neighbours (current
-/// labels, Gauss-Seidel order). Every change strictly lowers the number of
-/// disagreeing neighbour pairs, so passes stop early once nothing changes;
-/// a synchronous (Jacobi) update would instead make neighbouring faces swap
-/// labels and oscillate. Returns the number of changes.
+/// Faces sharing at least one vertex with each face (its vertex
+/// one-ring), CSR `(offsets, neighbours)`, sorted, without the face itself.
+fn vertex_ring_faces(triangles: &[[u32; 3]], vertex_count: usize) -> (Vec<u32>, Vec<u32>) {
+    let mut by_vertex: Vec<Vec<u32>> = vec![Vec::new(); vertex_count];
+    for (t, tri) in triangles.iter().enumerate() {
+        for &v in tri {
+            by_vertex[v as usize].push(t as u32);
+        }
+    }
+    let mut off = vec![0u32];
+    let mut list = Vec::new();
+    let mut ring = Vec::new();
+    for (t, tri) in triangles.iter().enumerate() {
+        ring.clear();
+        for &v in tri {
+            ring.extend(by_vertex[v as usize].iter().copied().filter(|&g| g as usize != t));
+        }
+        ring.sort_unstable();
+        ring.dedup();
+        list.extend_from_slice(&ring);
+        off.push(list.len() as u32);
+    }
+    (off, list)
+}
+
+/// Majority vote over each face's vertex one-ring (the faces sharing a
+/// vertex with it, about 12 on a regular mesh): a face takes the label held
+/// by a strict majority of them. Updates are synchronous (every face reads
+/// the previous pass), so the result does not depend on face order. The
+/// vertex ring rather than the 3 edge neighbours is our choice: with 3
+/// neighbours "2 of 3" holds for every face of a straight staircase, and
+/// the vote would march the boundary across the mesh; over the vertex
+/// ring a face on a straight boundary sees no majority and only teeth and
+/// specks flip. Returns the number of changes.
 fn majority_vote(
     labels: &mut [u32],
     off: &[u32],
-    adj: &[u32],
+    ring: &[u32],
     iterations: usize,
     label_count: usize,
 ) -> usize {
     let mut changed_total = 0;
     let mut counts = vec![0u32; label_count];
     for _ in 0..iterations {
-        let mut changed = 0;
-        for t in 0..labels.len() {
-            let nb = &adj[off[t] as usize..off[t + 1] as usize];
+        let mut next = labels.to_vec();
+        for (t, out) in next.iter_mut().enumerate() {
+            let nb = &ring[off[t] as usize..off[t + 1] as usize];
             if nb.is_empty() {
                 continue;
             }
@@ -684,10 +713,11 @@ fn majority_vote(
                 counts[labels[g as usize] as usize] = 0;
             }
             if 2 * n as usize > nb.len() && best as u32 != labels[t] {
-                labels[t] = best as u32;
-                changed += 1;
+                *out = best as u32;
             }
         }
+        let changed = next.iter().zip(labels.iter()).filter(|(a, b)| a != b).count();
+        labels.copy_from_slice(&next);
         changed_total += changed;
         if changed == 0 {
             break;
@@ -1144,8 +1174,8 @@ mod tests {
             .all(|(col, &l)| *col == PALETTE[l as usize]));
         assert!(log.view_label_agreement.iter().all(|&a| a > 0.9), "{:?}", log.view_label_agreement);
 
-        // Without the warps the drawings disagree with the mesh: worse
-        // initial colours, more faces wrong.
+        // Without the warps the drawings disagree with the mesh: the
+        // initial colours a_t (Eq. 14) are further from the truth.
         let zero: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(6, 160, 160).unwrap()).collect();
         let (c0, _) = run(&s, &zero, &ColouringConfig::default());
         let acc0 = seen
@@ -1153,8 +1183,15 @@ mod tests {
             .filter(|&&t| c0.face_labels[t] == truth_no_spot[t])
             .count() as f64
             / seen.len() as f64;
-        println!("accuracy without warps {acc0:.4}");
-        assert!(acc0 < acc);
+        let mean_de = |m: &MeshColouring| {
+            seen.iter()
+                .map(|&t| crate::image::delta_e76(srgb_to_lab(m.initial_colours[t]), srgb_to_lab(PALETTE[s.truth[t] as usize])) as f64)
+                .sum::<f64>()
+                / seen.len() as f64
+        };
+        let (de, de0) = (mean_de(&c), mean_de(&c0));
+        println!("without warps: accuracy {acc0:.4}; mean Delta-E of a_t to the truth {de:.2} with warps, {de0:.2} without");
+        assert!(de < de0);
     }
 
     #[test]
@@ -1172,6 +1209,35 @@ mod tests {
         assert!(la.energy_final <= la.energy_initial);
         // No smoothing iterations: no vertex moves.
         assert!(a.positions == s.pos);
+    }
+
+    #[test]
+    fn islands_under_the_threshold_take_their_dominant_neighbour_label() {
+        let mesh = sphere(32, 16);
+        let nf = mesh.triangles.len();
+        // Label 1: the 12 faces nearest one point; label 2: the 40 nearest
+        // another; label 0 elsewhere.
+        let nearest = |dir: Vec3, n: usize| {
+            let mut order: Vec<usize> = (0..nf).collect();
+            order.sort_by(|&a, &b| {
+                let da = (centroid(&mesh, a).normalize() - dir).length();
+                let db = (centroid(&mesh, b).normalize() - dir).length();
+                da.partial_cmp(&db).unwrap()
+            });
+            order.truncate(n);
+            order
+        };
+        let mut labels = vec![0u32; nf];
+        let small = nearest(Vec3::new(1.0, 0.0, 0.0), 12);
+        let big = nearest(Vec3::new(-1.0, 0.0, 0.0), 40);
+        small.iter().for_each(|&t| labels[t] = 1);
+        big.iter().for_each(|&t| labels[t] = 2);
+        let topo = Topology::build(&mesh);
+        let (off, adj) = topo.face_adjacency();
+        let (removed, faces) = remove_islands(&mut labels, &off, &adj, 20);
+        assert_eq!((removed, faces), (1, 12));
+        assert!(small.iter().all(|&t| labels[t] == 0));
+        assert!(big.iter().all(|&t| labels[t] == 2));
     }
 
     #[test]

@@ -165,11 +165,11 @@ fn extended_depth(
 ///
 /// For a decal pixel `(x, y)` of view `k` the drawing point is its centre
 /// `q = (x + 0.5, y + 0.5)`; the rendered point `p` solves `p + D^k(p) = q`
-/// (fixed-point iteration, `D^k` bilinear between pixel centres). If a
-/// triangle covers `p`'s pixel and `p` lies inside it, the depth is that
-/// triangle's plane at `p` (exact on the mesh); if the pixel is covered but
-/// `p` falls just outside its triangle, the pixel's rasterised depth; if it
-/// is background, the depth and triangle of the nearest covered pixel (the
+/// (fixed-point iteration, `D^k` bilinear between pixel centres). If `p`'s
+/// pixel is covered, the depth is the plane at `p` of the front triangle
+/// that contains `p` (the pixel's, or one shown in the 3x3 pixels around
+/// it; exact on the mesh), or the pixel's rasterised depth if none does
+/// (a sliver); if it is background, the depth and triangle of the nearest covered pixel (the
 /// paper's nearest-neighbour extended depth map, via the exact feature
 /// transform of [`distance_transform`]). The point is unprojected with the
 /// orthographic camera at that depth less
@@ -275,10 +275,22 @@ pub fn lift_decals(
             let iy = (p[1].floor().max(0.0) as usize).min(h - 1);
             let i = ix + w * iy;
             let (face, depth) = if vr.raster.triangle[i] != NO_TRIANGLE {
-                let t = vr.raster.triangle[i];
-                let depth = plane_depth(vr, triangles, t, p)
-                    .unwrap_or(vr.raster.depth[i] as f64);
-                (t, depth)
+                // `p` is off its pixel's centre: the triangle containing it
+                // is the pixel's or one shown in the 3x3 block around it.
+                let (x0, x1) = (ix.saturating_sub(1), (ix + 1).min(w - 1));
+                let (y0, y1) = (iy.saturating_sub(1), (iy + 1).min(h - 1));
+                let block = std::iter::once(i).chain(
+                    (y0..=y1).flat_map(|y| (x0..=x1).map(move |x| x + w * y)),
+                );
+                block
+                    .filter_map(|j| {
+                        let t = vr.raster.triangle[j];
+                        (t != NO_TRIANGLE)
+                            .then(|| plane_depth(vr, triangles, t, p).map(|d| (t, d)))
+                            .flatten()
+                    })
+                    .next()
+                    .unwrap_or((vr.raster.triangle[i], vr.raster.depth[i] as f64))
             } else {
                 let n = map.nearest[i] as usize;
                 if n >= vr.raster.triangle.len() {
@@ -391,8 +403,11 @@ mod tests {
         let offset = DecalConfig::default().camera_offset_px / k;
         let mut worst = 0f64;
         let mut worst_surface = 0f64;
+        let toward = view.camera_from_world_rot[2];
+        let back = Vec3::new(toward[0] as f32, toward[1] as f32, toward[2] as f32) * offset as f32;
         for (i, (pt, m)) in cloud.points.iter().zip(&marks).enumerate() {
-            let err = (Vec3::from(*pt) - *m).length() as f64 * k;
+            // Undo the documented offset toward the camera, then compare.
+            let err = (Vec3::from(*pt) - back - *m).length() as f64 * k;
             worst = worst.max(err);
             let hit = bvh.closest_point(Vec3::from(*pt));
             worst_surface = worst_surface.max(hit.distance as f64);
@@ -439,7 +454,15 @@ mod tests {
         // point sits sqrt(2 * 43 * 1) ~ 9 px in front of the outline, so
         // about 3 px off the surface.
         assert!(d < 4.0, "{d}");
-        assert_eq!(cloud.nearest_face[0], vr.raster.triangle[x_edge + 128 * y]);
+        // The face is shown by a covered pixel at most 2 px away (the
+        // exact feature transform's nearest covered pixel).
+        let f = cloud.nearest_face[0];
+        let near = (0..128 * 128).any(|j| {
+            let (jx, jy) = ((j % 128) as f64, (j / 128) as f64);
+            vr.raster.triangle[j] == f
+                && (jx - (x_edge + 2) as f64).powi(2) + (jy - y as f64).powi(2) <= 4.0
+        });
+        assert!(near);
     }
 
     #[test]

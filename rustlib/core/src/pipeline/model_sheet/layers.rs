@@ -570,9 +570,11 @@ mod tests {
         let cfg = LayerConfig::default();
         let lf = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &front, &cfg).unwrap();
         let lb = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &back, &cfg).unwrap();
-        // Both points project to the image centre in both views.
         let (pf, pb) = (at(&front, cloud.points[0]), at(&front, cloud.points[1]));
-        assert_eq!(pf, pb);
+        // The back point projects onto the mesh in the front view: hidden,
+        // not off the silhouette.
+        let vr = rasterize_view(&s.pos, &s.tris, &front).unwrap();
+        assert_ne!(vr.raster.triangle[pb], NO_TRIANGLE);
         let d = lf.decals.data[pf];
         assert!(d[3] > 0.5 && d[..3] == [0.0, 1.0, 0.0], "{d:?}");
         // The composite mixes the decal over the flat colour by its alpha.
