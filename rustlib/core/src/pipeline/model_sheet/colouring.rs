@@ -467,7 +467,9 @@ pub fn colour_mesh(
     let length = |pos: &[[f32; 3]]| -> f64 {
         boundary
             .iter()
-            .map(|&[a, b]| (Vec3::from(pos[a as usize]) - Vec3::from(pos[b as usize])).length() as f64)
+            .map(|&[a, b]| {
+                (Vec3::from(pos[a as usize]) - Vec3::from(pos[b as usize])).length() as f64
+            })
             .sum()
     };
     let boundary_length_before = length(positions);
@@ -491,10 +493,7 @@ pub fn colour_mesh(
             }
         })
         .collect();
-    let face_colours = face_labels
-        .iter()
-        .map(|&l| palette[l as usize])
-        .collect();
+    let face_colours = face_labels.iter().map(|&l| palette[l as usize]).collect();
     let log = ColouringLog {
         faces: nf,
         views: cameras.len(),
@@ -548,7 +547,9 @@ fn check_inputs(
         )));
     }
     if palette.is_empty() {
-        return Err(Error::input("the palette is empty; it needs at least one colour"));
+        return Err(Error::input(
+            "the palette is empty; it needs at least one colour",
+        ));
     }
     if let Some(i) = palette
         .iter()
@@ -597,14 +598,20 @@ fn check_inputs(
         }
     };
     finite_nonneg("lambda", cfg.lambda)?;
-    finite_nonneg("centroid_depth_tolerance_px", cfg.centroid_depth_tolerance_px)?;
+    finite_nonneg(
+        "centroid_depth_tolerance_px",
+        cfg.centroid_depth_tolerance_px,
+    )?;
     if !(0.0..=1.0).contains(&cfg.crease_discount) {
         return Err(Error::input(format!(
             "colouring crease_discount is {}; it must lie in [0, 1]",
             cfg.crease_discount
         )));
     }
-    if !(cfg.taubin_lambda > 0.0 && cfg.taubin_lambda <= 1.0 && cfg.taubin_mu <= 0.0 && cfg.taubin_mu >= -1.0)
+    if !(cfg.taubin_lambda > 0.0
+        && cfg.taubin_lambda <= 1.0
+        && cfg.taubin_mu <= 0.0
+        && cfg.taubin_mu >= -1.0)
     {
         return Err(Error::input(format!(
             "colouring taubin_lambda {} must lie in (0, 1] and taubin_mu {} in [-1, 0]",
@@ -638,7 +645,9 @@ fn potts_edges(mesh: &TriMesh, topo: &Topology, cfg: &ColouringConfig) -> Vec<Po
         let faces = topo.faces_of_edge(e);
         for (i, &f) in faces.iter().enumerate() {
             for &g in &faces[i + 1..] {
-                let cos = normals[f as usize].dot(normals[g as usize]).clamp(-1.0, 1.0) as f64;
+                let cos = normals[f as usize]
+                    .dot(normals[g as usize])
+                    .clamp(-1.0, 1.0) as f64;
                 let crease = (1.0 - cos) * 0.5;
                 let w = len / mean_len * (1.0 - cfg.crease_discount * crease);
                 out.push(PottsEdge {
@@ -667,7 +676,12 @@ fn vertex_ring_faces(triangles: &[[u32; 3]], vertex_count: usize) -> (Vec<u32>, 
     for (t, tri) in triangles.iter().enumerate() {
         ring.clear();
         for &v in tri {
-            ring.extend(by_vertex[v as usize].iter().copied().filter(|&g| g as usize != t));
+            ring.extend(
+                by_vertex[v as usize]
+                    .iter()
+                    .copied()
+                    .filter(|&g| g as usize != t),
+            );
         }
         ring.sort_unstable();
         ring.dedup();
@@ -705,10 +719,11 @@ fn majority_vote(
             for &g in nb {
                 counts[labels[g as usize] as usize] += 1;
             }
-            let (best, n) = counts
-                .iter()
-                .enumerate()
-                .fold((0usize, 0u32), |b, (l, &c)| if c > b.1 { (l, c) } else { b });
+            let (best, n) =
+                counts.iter().enumerate().fold(
+                    (0usize, 0u32),
+                    |b, (l, &c)| if c > b.1 { (l, c) } else { b },
+                );
             for &g in nb {
                 counts[labels[g as usize] as usize] = 0;
             }
@@ -716,7 +731,11 @@ fn majority_vote(
                 *out = best as u32;
             }
         }
-        let changed = next.iter().zip(labels.iter()).filter(|(a, b)| a != b).count();
+        let changed = next
+            .iter()
+            .zip(labels.iter())
+            .filter(|(a, b)| a != b)
+            .count();
         labels.copy_from_slice(&next);
         changed_total += changed;
         if changed == 0 {
@@ -760,7 +779,12 @@ fn label_components(labels: &[u32], off: &[u32], adj: &[u32]) -> (Vec<u32>, Vec<
 /// label), smallest islands first, repeating until none is left (or a
 /// component has no differently labelled neighbour, e.g. a whole shell).
 /// Returns (islands removed, faces relabelled).
-fn remove_islands(labels: &mut [u32], off: &[u32], adj: &[u32], min_faces: usize) -> (usize, usize) {
+fn remove_islands(
+    labels: &mut [u32],
+    off: &[u32],
+    adj: &[u32],
+    min_faces: usize,
+) -> (usize, usize) {
     let (mut removed, mut faces) = (0, 0);
     // Each pass removes at least one island or stops; the bound is a guard.
     for _ in 0..64 {
@@ -812,7 +836,8 @@ fn label_boundary_edges(topo: &Topology, labels: &[u32]) -> Vec<[u32; 2]> {
     (0..topo.edges.len())
         .filter(|&e| {
             let f = topo.faces_of_edge(e);
-            f.iter().any(|&g| labels[g as usize] != labels[f[0] as usize])
+            f.iter()
+                .any(|&g| labels[g as usize] != labels[f[0] as usize])
         })
         .map(|e| topo.edges[e])
         .collect()
@@ -1069,7 +1094,11 @@ mod tests {
         }
     }
 
-    fn run(s: &Scene, warps: &[BsplineGrid<f32>], cfg: &ColouringConfig) -> (MeshColouring, ColouringLog) {
+    fn run(
+        s: &Scene,
+        warps: &[BsplineGrid<f32>],
+        cfg: &ColouringConfig,
+    ) -> (MeshColouring, ColouringLog) {
         colour_mesh(
             &s.pos,
             &s.mesh.triangles,
@@ -1097,20 +1126,35 @@ mod tests {
             .filter(|&&t| c.face_labels[t] == truth_no_spot[t])
             .count();
         let acc = correct as f64 / seen.len() as f64;
-        println!("faces {nf}, seen {}, accuracy on seen faces {acc:.4}", seen.len());
+        println!(
+            "faces {nf}, seen {}, accuracy on seen faces {acc:.4}",
+            seen.len()
+        );
         assert!(acc > 0.97, "accuracy {acc}");
 
         // The bottom below the frames is never seen, nor are the sliver
         // triangles at the top pole (on the silhouette of every horizontal
         // view); both take their neighbours' label (bottom part 2, cap 0).
         let unseen: Vec<usize> = (0..nf).filter(|&t| !c.seen[t]).collect();
-        let bottom: Vec<usize> = unseen.iter().copied().filter(|&t| centroid(&s.mesh, t).z < -0.5).collect();
-        println!("{} unseen faces, {} of them at the bottom", unseen.len(), bottom.len());
+        let bottom: Vec<usize> = unseen
+            .iter()
+            .copied()
+            .filter(|&t| centroid(&s.mesh, t).z < -0.5)
+            .collect();
+        println!(
+            "{} unseen faces, {} of them at the bottom",
+            unseen.len(),
+            bottom.len()
+        );
         assert!(bottom.len() > 100, "{} unseen bottom faces", bottom.len());
         for &t in &unseen {
             let z = centroid(&s.mesh, t).z;
             assert!(z < -0.5 || z > 0.95, "unseen face {t} at z {z}");
-            assert_eq!(c.face_labels[t], if z < 0.0 { 2 } else { 0 }, "unseen face {t}");
+            assert_eq!(
+                c.face_labels[t],
+                if z < 0.0 { 2 } else { 0 },
+                "unseen face {t}"
+            );
         }
 
         // The drawn spot (an island of < 20 faces) is gone, and no
@@ -1121,7 +1165,11 @@ mod tests {
         let topo = Topology::build(&s.mesh);
         let (off, adj) = topo.face_adjacency();
         let (_, members) = label_components(&c.face_labels, &off, &adj);
-        assert!(members.iter().all(|m| m.len() >= 20), "{:?}", members.iter().map(|m| m.len()).collect::<Vec<_>>());
+        assert!(
+            members.iter().all(|m| m.len() >= 20),
+            "{:?}",
+            members.iter().map(|m| m.len()).collect::<Vec<_>>()
+        );
 
         // Smoothing keeps boundary vertices on the input surface and
         // shortens the jagged tilted-plane boundary.
@@ -1172,11 +1220,17 @@ mod tests {
             .iter()
             .zip(&c.face_labels)
             .all(|(col, &l)| *col == PALETTE[l as usize]));
-        assert!(log.view_label_agreement.iter().all(|&a| a > 0.9), "{:?}", log.view_label_agreement);
+        assert!(
+            log.view_label_agreement.iter().all(|&a| a > 0.9),
+            "{:?}",
+            log.view_label_agreement
+        );
 
         // Without the warps the drawings disagree with the mesh: the
         // initial colours a_t (Eq. 14) are further from the truth.
-        let zero: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(6, 160, 160).unwrap()).collect();
+        let zero: Vec<_> = (0..4)
+            .map(|_| BsplineGrid::zeros(6, 160, 160).unwrap())
+            .collect();
         let (c0, _) = run(&s, &zero, &ColouringConfig::default());
         let acc0 = seen
             .iter()
@@ -1185,7 +1239,12 @@ mod tests {
             / seen.len() as f64;
         let mean_de = |m: &MeshColouring| {
             seen.iter()
-                .map(|&t| crate::image::delta_e76(srgb_to_lab(m.initial_colours[t]), srgb_to_lab(PALETTE[s.truth[t] as usize])) as f64)
+                .map(|&t| {
+                    crate::image::delta_e76(
+                        srgb_to_lab(m.initial_colours[t]),
+                        srgb_to_lab(PALETTE[s.truth[t] as usize]),
+                    ) as f64
+                })
                 .sum::<f64>()
                 / seen.len() as f64
         };
@@ -1278,20 +1337,72 @@ mod tests {
         let s = scene(16, 8, 32, 0.5);
         let job = Job::new();
         let cfg = ColouringConfig::default();
-        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps[..2], &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err();
+        let e = colour_mesh(
+            &s.pos,
+            &s.mesh.triangles,
+            &s.cameras,
+            &s.warps[..2],
+            &s.colours,
+            &s.labels,
+            &PALETTE,
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("warps"), "{e}");
         let mut labels = s.labels.clone();
         labels[1][5] = 9;
-        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps, &s.colours, &labels, &PALETTE, &cfg, &job).unwrap_err();
-        assert!(e.to_string().contains("view 1") && e.to_string().contains("label 9"), "{e}");
+        let e = colour_mesh(
+            &s.pos,
+            &s.mesh.triangles,
+            &s.cameras,
+            &s.warps,
+            &s.colours,
+            &labels,
+            &PALETTE,
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("view 1") && e.to_string().contains("label 9"),
+            "{e}"
+        );
         let bad = [[0u32, 1, 99999]];
-        assert!(colour_mesh(&s.pos, &bad, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).is_err());
-        let warps: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(4, 16, 32).unwrap()).collect();
-        let e = colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err();
+        assert!(colour_mesh(
+            &s.pos, &bad, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job
+        )
+        .is_err());
+        let warps: Vec<_> = (0..4)
+            .map(|_| BsplineGrid::zeros(4, 16, 32).unwrap())
+            .collect();
+        let e = colour_mesh(
+            &s.pos,
+            &s.mesh.triangles,
+            &s.cameras,
+            &warps,
+            &s.colours,
+            &s.labels,
+            &PALETTE,
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("resolution"), "{e}");
         job.cancel();
         assert_eq!(
-            colour_mesh(&s.pos, &s.mesh.triangles, &s.cameras, &s.warps, &s.colours, &s.labels, &PALETTE, &cfg, &job).unwrap_err(),
+            colour_mesh(
+                &s.pos,
+                &s.mesh.triangles,
+                &s.cameras,
+                &s.warps,
+                &s.colours,
+                &s.labels,
+                &PALETTE,
+                &cfg,
+                &job
+            )
+            .unwrap_err(),
             Error::Cancelled
         );
     }
@@ -1321,26 +1432,73 @@ mod tests {
             .unzip();
         let pos: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
         let t = std::time::Instant::now();
-        let (c, log) = colour_mesh(&pos, &mesh.triangles, &cameras, &warps, &colours, &labels, &PALETTE, &ColouringConfig::default(), &Job::new()).unwrap();
+        let (c, log) = colour_mesh(
+            &pos,
+            &mesh.triangles,
+            &cameras,
+            &warps,
+            &colours,
+            &labels,
+            &PALETTE,
+            &ColouringConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
         let colour_s = t.elapsed().as_secs_f64();
         let truth_no_spot = truth_labels(&mesh, false);
         let seen: Vec<usize> = (0..mesh.triangles.len()).filter(|&t| c.seen[t]).collect();
-        let acc = seen.iter().filter(|&&t| c.face_labels[t] == truth_no_spot[t]).count() as f64 / seen.len() as f64;
+        let acc = seen
+            .iter()
+            .filter(|&&t| c.face_labels[t] == truth_no_spot[t])
+            .count() as f64
+            / seen.len() as f64;
         println!("colour_mesh {colour_s:.2} s (sampling {:.2}, cut {:.2}, refine {:.2}), accuracy {acc:.4}, {log:?}", log.sampling_s, log.cut_s, log.refine_s);
         // One 40x40 decal per view.
         let decals: Vec<DecalLayer> = (0..8)
             .map(|k| DecalLayer {
                 view: k,
                 background_label: 1,
-                pixels: (0..1600).map(|i| ([492 + (i % 40) as u32, 400 + (i / 40) as u32], [0.0, 0.0, 0.0])).collect(),
+                pixels: (0..1600)
+                    .map(|i| {
+                        (
+                            [492 + (i % 40) as u32, 400 + (i / 40) as u32],
+                            [0.0, 0.0, 0.0],
+                        )
+                    })
+                    .collect(),
             })
             .collect();
         let t = std::time::Instant::now();
-        let (cloud, dlog) = lift_decals(&c.positions, &mesh.triangles, &cameras, &warps, &decals, &DecalConfig::default(), &Job::new()).unwrap();
-        println!("lift_decals {:.2} s for {} points", t.elapsed().as_secs_f64(), dlog.points);
+        let (cloud, dlog) = lift_decals(
+            &c.positions,
+            &mesh.triangles,
+            &cameras,
+            &warps,
+            &decals,
+            &DecalConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
+        println!(
+            "lift_decals {:.2} s for {} points",
+            t.elapsed().as_secs_f64(),
+            dlog.points
+        );
         let t = std::time::Instant::now();
-        let layers = render_layers(&c.positions, &mesh.triangles, &c.face_colours, &c.face_labels, &cloud, &cameras[0], &LayerConfig::default()).unwrap();
-        println!("render_layers {:.2} s per 1024^2 view", t.elapsed().as_secs_f64());
+        let layers = render_layers(
+            &c.positions,
+            &mesh.triangles,
+            &c.face_colours,
+            &c.face_labels,
+            &cloud,
+            &cameras[0],
+            &LayerConfig::default(),
+        )
+        .unwrap();
+        println!(
+            "render_layers {:.2} s per 1024^2 view",
+            t.elapsed().as_secs_f64()
+        );
         assert!(acc > 0.97);
         assert!(layers.lines.data.iter().any(|p| p[3] > 0.0));
     }

@@ -249,7 +249,12 @@ pub fn lift_decals(
         job.step(d, decals.len())?;
         let v = decal.view;
         if maps[v].is_none() {
-            maps[v] = Some(extended_depth(positions, triangles, &cameras[v], &warps[v])?);
+            maps[v] = Some(extended_depth(
+                positions,
+                triangles,
+                &cameras[v],
+                &warps[v],
+            )?);
         }
         let Some(map) = maps[v].as_ref() else {
             continue;
@@ -279,9 +284,8 @@ pub fn lift_decals(
                 // is the pixel's or one shown in the 3x3 block around it.
                 let (x0, x1) = (ix.saturating_sub(1), (ix + 1).min(w - 1));
                 let (y0, y1) = (iy.saturating_sub(1), (iy + 1).min(h - 1));
-                let block = std::iter::once(i).chain(
-                    (y0..=y1).flat_map(|y| (x0..=x1).map(move |x| x + w * y)),
-                );
+                let block = std::iter::once(i)
+                    .chain((y0..=y1).flat_map(|y| (x0..=x1).map(move |x| x + w * y)));
                 block
                     .filter_map(|j| {
                         let t = vr.raster.triangle[j];
@@ -308,9 +312,8 @@ pub fn lift_decals(
                 -(depth - offset),
             ];
             let e = vr.view.eye;
-            let world = [0, 1, 2].map(|a| {
-                (e[a] + rot[0][a] * pc[0] + rot[1][a] * pc[1] + rot[2][a] * pc[2]) as f32
-            });
+            let world = [0, 1, 2]
+                .map(|a| (e[a] + rot[0][a] * pc[0] + rot[1][a] * pc[1] + rot[2][a] * pc[2]) as f32);
             cloud.points.push(world);
             cloud.colours.push(colour);
             cloud.views.push(v as u32);
@@ -333,12 +336,18 @@ pub fn lift_decals(
 fn plane_depth(vr: &ViewRaster, triangles: &[[u32; 3]], t: u32, p: [f64; 2]) -> Option<f64> {
     let tri = triangles.get(t as usize)?;
     let v = tri.map(|i| vr.screen[i as usize].map(|c| c as f64));
-    let edge = |a: [f64; 3], b: [f64; 3]| (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
-    let area = (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
+    let edge =
+        |a: [f64; 3], b: [f64; 3]| (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]);
+    let area =
+        (v[1][0] - v[0][0]) * (v[2][1] - v[0][1]) - (v[1][1] - v[0][1]) * (v[2][0] - v[0][0]);
     if area == 0.0 {
         return None;
     }
-    let l = [edge(v[1], v[2]) / area, edge(v[2], v[0]) / area, edge(v[0], v[1]) / area];
+    let l = [
+        edge(v[1], v[2]) / area,
+        edge(v[2], v[0]) / area,
+        edge(v[0], v[1]) / area,
+    ];
     if l.iter().any(|&x| x < -1e-6) {
         return None;
     }
@@ -384,7 +393,10 @@ mod tests {
             .map(|m| {
                 let p = view.project_point(m.as_dvec3().to_array());
                 let d = disp_at(&disp, res as usize, p[0], p[1]);
-                ([(p[0] + d[0]).floor() as u32, (p[1] + d[1]).floor() as u32], [0.1, 0.1, 0.1])
+                (
+                    [(p[0] + d[0]).floor() as u32, (p[1] + d[1]).floor() as u32],
+                    [0.1, 0.1, 0.1],
+                )
             })
             .collect();
         let decal = DecalLayer {
@@ -392,9 +404,16 @@ mod tests {
             background_label: 0,
             pixels: pixels.clone(),
         };
-        let (cloud, log) =
-            lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[decal], &DecalConfig::default(), &Job::new())
-                .unwrap();
+        let (cloud, log) = lift_decals(
+            &pos,
+            &mesh.triangles,
+            &cameras,
+            &warps,
+            &[decal],
+            &DecalConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
         println!("{log:?}");
         assert_eq!(cloud.points.len(), marks.len());
         assert_eq!(log.extended_points, 0);
@@ -428,7 +447,9 @@ mod tests {
     fn pixels_outside_the_silhouette_take_the_nearest_depth() {
         let res = 128u32;
         let (mesh, pos, cameras, _) = setup(res);
-        let zero: Vec<_> = (0..4).map(|_| BsplineGrid::zeros(4, 128, 128).unwrap()).collect();
+        let zero: Vec<_> = (0..4)
+            .map(|_| BsplineGrid::zeros(4, 128, 128).unwrap())
+            .collect();
         let vr = rasterize_view(&pos, &mesh.triangles, &cameras[0]).unwrap();
         // Rightmost covered pixel of the row through the centre, then 2 px
         // beyond it.
@@ -442,12 +463,22 @@ mod tests {
             background_label: 0,
             pixels: vec![([x_edge as u32 + 2, y as u32], [1.0, 0.0, 0.0])],
         };
-        let (cloud, log) =
-            lift_decals(&pos, &mesh.triangles, &cameras, &zero, &[decal], &DecalConfig::default(), &Job::new())
-                .unwrap();
+        let (cloud, log) = lift_decals(
+            &pos,
+            &mesh.triangles,
+            &cameras,
+            &zero,
+            &[decal],
+            &DecalConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
         assert_eq!(log.extended_points, 1);
         let k = vr.view.px_per_unit;
-        let d = Bvh::build(&mesh).closest_point(Vec3::from(cloud.points[0])).distance as f64 * k;
+        let d = Bvh::build(&mesh)
+            .closest_point(Vec3::from(cloud.points[0]))
+            .distance as f64
+            * k;
         println!("extended point {d:.3} px-equivalents from the surface");
         // 2 px beyond the outline, at the depth of a silhouette pixel whose
         // centre lies up to 1 px inside it: on a 43 px radius circle that
@@ -475,13 +506,40 @@ mod tests {
             background_label: 0,
             pixels: vec![([x, 0], [0.0; 3])],
         };
-        let e = lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[d(7, 0)], &cfg, &job).unwrap_err();
+        let e = lift_decals(
+            &pos,
+            &mesh.triangles,
+            &cameras,
+            &warps,
+            &[d(7, 0)],
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("view 7"), "{e}");
-        let e = lift_decals(&pos, &mesh.triangles, &cameras, &warps, &[d(0, 64)], &cfg, &job).unwrap_err();
+        let e = lift_decals(
+            &pos,
+            &mesh.triangles,
+            &cameras,
+            &warps,
+            &[d(0, 64)],
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("outside"), "{e}");
         let mut persp = cameras.clone();
         persp[0].kind = crate::render::CameraKind::Perspective;
-        let e = lift_decals(&pos, &mesh.triangles, &persp, &warps, &[d(0, 1)], &cfg, &job).unwrap_err();
+        let e = lift_decals(
+            &pos,
+            &mesh.triangles,
+            &persp,
+            &warps,
+            &[d(0, 1)],
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("orthographic"), "{e}");
     }
 }

@@ -117,7 +117,8 @@ fn feature_edges(
         let back = (0..faces.len()).any(|i| facing[f(i)] < 0);
         if front && back {
             out.push((e, Feature::Contour));
-        } else if boundary_lines && (1..faces.len()).any(|i| face_labels[f(i)] != face_labels[f(0)]) {
+        } else if boundary_lines && (1..faces.len()).any(|i| face_labels[f(i)] != face_labels[f(0)])
+        {
             out.push((e, Feature::LabelBoundary));
         }
     }
@@ -336,7 +337,13 @@ pub fn render_layers(
     let lc = cfg.line_colour;
     let lines: Vec<[f32; 4]> = line_alpha
         .iter()
-        .map(|&a| if a > 0.0 { [lc[0], lc[1], lc[2], a] } else { [0.0; 4] })
+        .map(|&a| {
+            if a > 0.0 {
+                [lc[0], lc[1], lc[2], a]
+            } else {
+                [0.0; 4]
+            }
+        })
         .collect();
 
     // --- Decals ---
@@ -447,7 +454,16 @@ mod tests {
         let res = 128usize;
         let cam = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.4, [res as u32; 2]);
         let cfg = LayerConfig::default();
-        let layers = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &cfg).unwrap();
+        let layers = render_layers(
+            &s.pos,
+            &s.tris,
+            &s.colours,
+            &s.labels,
+            &DecalCloud::default(),
+            &cam,
+            &cfg,
+        )
+        .unwrap();
         let vr = rasterize_view(&s.pos, &s.tris, &cam).unwrap();
         let tri = &vr.raster.triangle;
         // Image-space truth: silhouette pixels (covered, with an uncovered
@@ -498,7 +514,16 @@ mod tests {
             boundary_lines: false,
             ..cfg.clone()
         };
-        let plain = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &off).unwrap();
+        let plain = render_layers(
+            &s.pos,
+            &s.tris,
+            &s.colours,
+            &s.labels,
+            &DecalCloud::default(),
+            &cam,
+            &off,
+        )
+        .unwrap();
         let sil_dist = distance_transform(&Mask::new(res, res, sil.clone()).unwrap());
         let inner_bnd: Vec<usize> = (0..res * res)
             .filter(|&i| bnd[i] == 1 && sil_dist.distance[i] > 4.0)
@@ -524,7 +549,16 @@ mod tests {
         let tris = vec![[0, 1, 2], [0, 2, 3], [4, 6, 5], [4, 7, 6]];
         let cam = Camera::model_sheet(0.0, [0.0, 0.0, 0.0], 5.0, 3.0, [64, 64]);
         let colours = vec![[1.0, 1.0, 1.0]; 4];
-        let layers = render_layers(&pos, &tris, &colours, &[0; 4], &DecalCloud::default(), &cam, &LayerConfig::default()).unwrap();
+        let layers = render_layers(
+            &pos,
+            &tris,
+            &colours,
+            &[0; 4],
+            &DecalCloud::default(),
+            &cam,
+            &LayerConfig::default(),
+        )
+        .unwrap();
         let a = |x: usize, y: usize| layers.lines.data[x + 64 * y][3];
         // Front border at x = +-1 m -> pixel 32 +- 21.3; back border at
         // +-0.5 m -> 32 +- 10.7 (hidden).
@@ -533,8 +567,19 @@ mod tests {
         assert_eq!(a(21, 32), 0.0);
         // Seen from behind, the small square's border is in front.
         let back = Camera::model_sheet(180.0, [0.0, 0.0, 0.0], 5.0, 3.0, [64, 64]);
-        let layers = render_layers(&pos, &tris, &colours, &[0; 4], &DecalCloud::default(), &back, &LayerConfig::default()).unwrap();
-        assert!(layers.lines.data[43 + 64 * 32][3] > 0.5 || layers.lines.data[42 + 64 * 32][3] > 0.5);
+        let layers = render_layers(
+            &pos,
+            &tris,
+            &colours,
+            &[0; 4],
+            &DecalCloud::default(),
+            &back,
+            &LayerConfig::default(),
+        )
+        .unwrap();
+        assert!(
+            layers.lines.data[43 + 64 * 32][3] > 0.5 || layers.lines.data[42 + 64 * 32][3] > 0.5
+        );
     }
 
     #[test]
@@ -553,7 +598,8 @@ mod tests {
                 .unwrap()
         };
         let (f, b) = (pick(glam::Vec3::NEG_Y), pick(glam::Vec3::Y));
-        let c = |t: usize| (fixture::centroid(&mesh, t) + glam::Vec3::from(fixture::CENTRE)).to_array();
+        let c =
+            |t: usize| (fixture::centroid(&mesh, t) + glam::Vec3::from(fixture::CENTRE)).to_array();
         let cloud = DecalCloud {
             points: vec![c(f), c(b)],
             colours: vec![[0.0, 1.0, 0.0], [1.0, 0.0, 1.0]],
@@ -568,8 +614,10 @@ mod tests {
             s[0].floor() as usize + res as usize * s[1].floor() as usize
         };
         let cfg = LayerConfig::default();
-        let lf = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &front, &cfg).unwrap();
-        let lb = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &back, &cfg).unwrap();
+        let lf =
+            render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &front, &cfg).unwrap();
+        let lb =
+            render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &back, &cfg).unwrap();
         let (pf, pb) = (at(&front, cloud.points[0]), at(&front, cloud.points[1]));
         // The back point projects onto the mesh in the front view: hidden,
         // not off the silhouette.
@@ -594,7 +642,16 @@ mod tests {
         let s = setup();
         let cam = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 5.0, 2.4, [32, 32]);
         let cfg = LayerConfig::default();
-        let e = render_layers(&s.pos, &s.tris, &s.colours[1..], &s.labels, &DecalCloud::default(), &cam, &cfg).unwrap_err();
+        let e = render_layers(
+            &s.pos,
+            &s.tris,
+            &s.colours[1..],
+            &s.labels,
+            &DecalCloud::default(),
+            &cam,
+            &cfg,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("face colours"), "{e}");
         let cloud = DecalCloud {
             points: vec![[0.0; 3]],
@@ -602,12 +659,22 @@ mod tests {
             views: vec![0],
             nearest_face: vec![u32::MAX - 1],
         };
-        let e = render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &cam, &cfg).unwrap_err();
+        let e =
+            render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &cloud, &cam, &cfg).unwrap_err();
         assert!(e.to_string().contains("decal point 0"), "{e}");
         let bad = LayerConfig {
             line_width_px: 0.0,
             ..cfg
         };
-        assert!(render_layers(&s.pos, &s.tris, &s.colours, &s.labels, &DecalCloud::default(), &cam, &bad).is_err());
+        assert!(render_layers(
+            &s.pos,
+            &s.tris,
+            &s.colours,
+            &s.labels,
+            &DecalCloud::default(),
+            &cam,
+            &bad
+        )
+        .is_err());
     }
 }
