@@ -966,3 +966,281 @@ pub fn synthetic_sheet(spec: &SheetSpec) -> Result<SyntheticSheet> {
         true_decals,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::warp_image;
+    use crate::pipeline::model_sheet::metrics::{rendered_silhouette, silhouette_iou, warp_mask};
+
+    fn small(views: usize, seed: u64) -> SheetSpec {
+        SheetSpec {
+            supersample: 2,
+            ..SheetSpec::at_resolution(views, 160, seed)
+        }
+    }
+
+    /// Truth label per output pixel of view `k` (BACKGROUND outside).
+    fn label_map(s: &SyntheticSheet, k: usize) -> Vec<u32> {
+        let view = s.true_cameras[k].view().unwrap();
+        let pts: Vec<[f32; 3]> = s.truth.positions.iter().map(|p| p.to_array()).collect();
+        let r = rasterize(
+            &view.project::<f32>(&pts).unwrap().screen,
+            &s.truth.triangles,
+        )
+        .unwrap();
+        r.triangle
+            .iter()
+            .map(|&t| {
+                if t == NO_TRIANGLE {
+                    BACKGROUND
+                } else {
+                    s.truth_face_labels[t as usize]
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn sheet_is_deterministic_and_seeded() {
+        let a = synthetic_sheet(&small(3, 5)).unwrap();
+        let b = synthetic_sheet(&small(3, 5)).unwrap();
+        assert_eq!(a.views.len(), 3);
+        for (x, y) in a.views.iter().zip(&b.views) {
+            assert_eq!(x.image, y.image);
+            assert_eq!(x.mask, y.mask);
+        }
+        assert_eq!(a.true_warps, b.true_warps);
+        assert_eq!(a.true_cameras, b.true_cameras);
+        assert_eq!(a.true_decals, b.true_decals);
+        assert_eq!(a.base, b.base);
+        assert_eq!(a.base_colours, b.base_colours);
+        let c = synthetic_sheet(&small(3, 6)).unwrap();
+        assert_ne!(a.views[0].image, c.views[0].image);
+        assert_eq!(
+            a.views.iter().map(|v| v.yaw_deg).collect::<Vec<_>>(),
+            vec![0.0, 90.0, 180.0]
+        );
+        assert_eq!(turnaround_yaws(8)[1], 45.0);
+    }
+
+    #[test]
+    fn masks_warps_palette_and_lines_match_the_truth() {
+        let spec = small(4, 1);
+        let s = synthetic_sheet(&spec).unwrap();
+        let amp = spec.warp_amplitude_px;
+        for (k, v) in s.views.iter().enumerate() {
+            // The warp's peak displacement is the requested amplitude.
+            let d = s.true_warps[k].displacement();
+            let mags: Vec<f32> = d
+                .iter()
+                .map(|d| (d[0] * d[0] + d[1] * d[1]).sqrt())
+                .collect();
+            let peak = mags.iter().cloned().fold(0.0, f32::max);
+            let mean = mags.iter().sum::<f32>() / mags.len() as f32;
+            assert!(
+                (peak - amp).abs() < 1e-3 * amp,
+                "view {k}: peak {peak} vs {amp}"
+            );
+            assert!(mean > 0.2 * amp && mean < amp, "view {k}: mean {mean}");
+            // Undoing the warp (Eq. 7) gives back the true silhouette; the
+            // drawing's own mask is visibly off it.
+            let truth_sil =
+                rendered_silhouette(&s.truth.positions, &s.truth.triangles, &s.true_cameras[k])
+                    .unwrap();
+            let unwarped = warp_mask(&v.mask, &s.true_warps[k]).unwrap();
+            let iou_back = silhouette_iou(&unwarped, &truth_sil).unwrap();
+            let iou_drawn = silhouette_iou(&v.mask, &truth_sil).unwrap();
+            assert!(iou_back > 0.95, "view {k}: unwarped IoU {iou_back}");
+            assert!(
+                iou_drawn < iou_back - 0.03,
+                "view {k}: {iou_drawn} vs {iou_back}"
+            );
+            // Mask = alpha; white outside.
+            for (p, &m) in v.image.data.iter().zip(&v.mask.data) {
+                assert_eq!(p[3], m as f32);
+            }
+            // Every palette colour appears flat in every drawing.
+            for (l, &c) in s.truth_palette.iter().enumerate() {
+                let lab = srgb_to_lab(c);
+                let hits = v
+                    .image
+                    .data
+                    .iter()
+                    .filter(|p| crate::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), lab) < 1.0)
+                    .count();
+                assert!(
+                    hits >= 3,
+                    "view {k}: palette colour {l} appears {hits} times"
+                );
+            }
+            // Lines: truth label boundaries are dark once the warp is undone.
+            let labels = label_map(&s, k);
+            let w = v.image.width;
+            let raster = v.image.to_raster::<f32>();
+            let (back, _) = warp_image(&raster, &s.true_warps[k]).unwrap();
+            let lum = |i: usize| {
+                let p = &back.data[i * 4..i * 4 + 3];
+                (p[0] + p[1] + p[2]) / 3.0
+            };
+            let (mut on, mut dark) = (0, 0);
+            for i in 0..labels.len() {
+                let (x, y) = (i % w, i / w);
+                if labels[i] == BACKGROUND || x == 0 || x + 1 >= w {
+                    continue;
+                }
+                if labels[i - 1] != BACKGROUND && labels[i - 1] != labels[i] {
+                    on += 1;
+                    dark += (lum(i) < 0.45) as usize;
+                }
+                let _ = y;
+            }
+            assert!(on > 10, "view {k}: only {on} boundary pixels");
+            assert!(
+                dark as f64 > 0.8 * on as f64,
+                "view {k}: {dark} of {on} label-boundary pixels are dark"
+            );
+            let inside_dark = v
+                .image
+                .data
+                .iter()
+                .zip(&v.mask.data)
+                .filter(|(p, &m)| m == 1 && (p[0] + p[1] + p[2]) / 3.0 < 0.3)
+                .count();
+            assert!(
+                (inside_dark as f64) < 0.5 * v.mask.count() as f64,
+                "view {k}: {inside_dark} dark of {}",
+                v.mask.count()
+            );
+        }
+    }
+
+    #[test]
+    fn decals_lie_on_the_truth_surface_inside_their_masks() {
+        let s = synthetic_sheet(&small(4, 2)).unwrap();
+        assert_eq!(s.true_decals.len(), 3);
+        assert_eq!(s.decal_masks.len(), 3);
+        let bvh = Bvh::build(&s.truth);
+        for (d, m) in s.true_decals.iter().zip(&s.decal_masks) {
+            assert_eq!(d.view, m.view);
+            assert_eq!(d.points.len(), d.point_colours.len());
+            assert!(d.points.len() >= 5, "{}: {} points", d.name, d.points.len());
+            for p in &d.points {
+                let hit = bvh.closest_point(Vec3::from_array(*p));
+                assert!(
+                    hit.distance < 1e-4,
+                    "{}: {} off the surface",
+                    d.name,
+                    hit.distance
+                );
+                let expect_part = if d.name == "back_star" {
+                    PART_TORSO
+                } else {
+                    PART_HEAD
+                };
+                assert_eq!(s.truth_face_parts[hit.triangle as usize], expect_part);
+                if d.name == "back_star" {
+                    assert!(p[1] > 0.0, "star on the back");
+                } else {
+                    assert!(p[1] < 0.0, "eyes on the front");
+                }
+            }
+            // The decal's ink shows in its drawing, inside its coarse mask.
+            let v = &s.views[d.view];
+            let ink = srgb_to_lab(d.colour);
+            let (mut inside, mut outside) = (0, 0);
+            for (p, &mm) in v.image.data.iter().zip(&m.mask.data) {
+                if crate::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), ink) < 8.0 {
+                    if mm == 1 {
+                        inside += 1;
+                    } else {
+                        outside += 1;
+                    }
+                }
+            }
+            assert!(inside >= 3, "{}: {inside} ink pixels in its mask", d.name);
+            if d.name == "back_star" {
+                assert_eq!(outside, 0, "star ink outside its mask");
+            }
+            assert!(
+                m.mask.count() < v.mask.count() / 4,
+                "{} mask is coarse but local",
+                d.name
+            );
+        }
+        assert_eq!(s.true_decals[2].view, 2, "star in the back view (yaw 180)");
+    }
+
+    #[test]
+    fn base_mesh_differs_in_proportions_detail_and_colour() {
+        let s = synthetic_sheet(&small(3, 3)).unwrap();
+        assert!(s.base.triangle_count() * 5 < s.truth.triangle_count());
+        assert_eq!(s.base_colours.len(), s.base.vertex_count());
+        let (tl, th) = s.truth.bounds();
+        let (bl, bh) = s.base.bounds();
+        // Wider (torso, thicker limbs), different height (shorter legs, bigger head).
+        assert!((bh.x - bl.x) > (th.x - tl.x) * 1.02);
+        assert!(((bh.z - bl.z) - (th.z - tl.z)).abs() > 0.01);
+        // Colours are near but not equal to their truth label colour.
+        let bvh = Bvh::build(&s.truth);
+        let mut de = Vec::new();
+        for (p, c) in s.base.positions.iter().zip(&s.base_colours) {
+            let hit = bvh.closest_point(*p);
+            let truth_c = s.truth_palette[s.truth_face_labels[hit.triangle as usize] as usize];
+            de.push(crate::image::delta_e76(
+                srgb_to_lab(*c),
+                srgb_to_lab(truth_c),
+            ));
+        }
+        let mean = de.iter().sum::<f32>() / de.len() as f32;
+        assert!(mean > 2.0 && mean < 15.0, "mean delta E {mean}");
+        // The truth is a set of closed shells: every edge has two faces.
+        let topo = crate::mesh::Topology::build(&s.truth);
+        assert!(topo.boundary_edges().is_empty());
+        assert!(topo.non_manifold_edges().is_empty());
+    }
+
+    #[test]
+    fn bad_specs_are_named() {
+        for (spec, word) in [
+            (
+                SheetSpec {
+                    views: 2,
+                    ..Default::default()
+                },
+                "views",
+            ),
+            (
+                SheetSpec {
+                    resolution: 8,
+                    ..Default::default()
+                },
+                "resolution",
+            ),
+            (
+                SheetSpec {
+                    warp_amplitude_px: f32::NAN,
+                    ..Default::default()
+                },
+                "warp_amplitude_px",
+            ),
+            (
+                SheetSpec {
+                    line_width_px: 0.0,
+                    ..Default::default()
+                },
+                "line_width_px",
+            ),
+            (
+                SheetSpec {
+                    warp_grid: 3,
+                    ..Default::default()
+                },
+                "warp_grid",
+            ),
+        ] {
+            let e = synthetic_sheet(&spec).unwrap_err();
+            assert!(e.to_string().contains(word), "{e}");
+        }
+    }
+}
