@@ -525,9 +525,9 @@ fn decal_specs(anchors: &Anchors, yaws: &[f64]) -> Vec<DecalSpec> {
             part: PART_HEAD,
             shape: DecalShape::Eye {
                 centre: [ex, ez],
-                radii: [0.022 / 0.17 * h, 0.032 / 0.17 * h],
-                highlight: [ex + 0.007 / 0.17 * h, ez + 0.012 / 0.17 * h],
-                highlight_radius: 0.008 / 0.17 * h,
+                radii: [0.028 / 0.17 * h, 0.04 / 0.17 * h],
+                highlight: [ex + 0.009 / 0.17 * h, ez + 0.015 / 0.17 * h],
+                highlight_radius: 0.01 / 0.17 * h,
                 front_of_y: hc.y,
             },
             ink: EYE_INK,
@@ -619,25 +619,14 @@ fn render_clean(
                 return 0;
             }
             let (x, y) = (i % w, i / w);
-            let mut nb = Vec::with_capacity(4);
-            if x > 0 {
-                nb.push(i - 1);
-            }
-            if x + 1 < w {
-                nb.push(i + 1);
-            }
-            if y > 0 {
-                nb.push(i - w);
-            }
-            if y + 1 < h {
-                nb.push(i + w);
-            }
-            nb.into_iter()
-                .any(|j| {
-                    let kj = key(j);
-                    kj.0 != BACKGROUND && kj != k
-                })
-                .into()
+            let differs = |j: usize| {
+                let kj = key(j);
+                kj.0 != BACKGROUND && kj != k
+            };
+            ((x > 0 && differs(i - 1))
+                || (x + 1 < w && differs(i + 1))
+                || (y > 0 && differs(i - w))
+                || (y + 1 < h && differs(i + w))) as u8
         })
         .collect();
     let to_bg = distance_transform(&Mask::new(w, h, background)?);
@@ -1117,7 +1106,11 @@ mod tests {
 
     #[test]
     fn decals_lie_on_the_truth_surface_inside_their_masks() {
-        let s = synthetic_sheet(&small(4, 2)).unwrap();
+        let s = synthetic_sheet(&SheetSpec {
+            supersample: 2,
+            ..SheetSpec::at_resolution(4, 224, 2)
+        })
+        .unwrap();
         assert_eq!(s.true_decals.len(), 3);
         assert_eq!(s.decal_masks.len(), 3);
         let bvh = Bvh::build(&s.truth);
@@ -1178,9 +1171,37 @@ mod tests {
         assert_eq!(s.base_colours.len(), s.base.vertex_count());
         let (tl, th) = s.truth.bounds();
         let (bl, bh) = s.base.bounds();
-        // Wider (torso, thicker limbs), different height (shorter legs, bigger head).
-        assert!((bh.x - bl.x) > (th.x - tl.x) * 1.02);
-        assert!(((bh.z - bl.z) - (th.z - tl.z)).abs() > 0.01);
+        assert!(
+            ((bh.z - bl.z) - (th.z - tl.z)).abs() > 0.01,
+            "heights differ"
+        );
+        // Shells come in the same order with equal vertex counts per mesh:
+        // the base's head is about 12 % wider, its torso 10 %.
+        let extent_x = |m: &TriMesh, part: usize| {
+            let per = m.vertex_count() / PART_NAMES.len();
+            let xs = m.positions[part * per..(part + 1) * per]
+                .iter()
+                .map(|p| p.x);
+            xs.clone().fold(f32::MIN, f32::max) - xs.fold(f32::MAX, f32::min)
+        };
+        let head = extent_x(&s.base, PART_HEAD as usize) / extent_x(&s.truth, PART_HEAD as usize);
+        let torso =
+            extent_x(&s.base, PART_TORSO as usize) / extent_x(&s.truth, PART_TORSO as usize);
+        assert!((1.09..1.15).contains(&head), "head ratio {head}");
+        assert!((1.07..1.13).contains(&torso), "torso ratio {torso}");
+        // Same character: base vertices stay near the truth surface.
+        let bvh0 = Bvh::build(&s.truth);
+        let gap = s
+            .base
+            .positions
+            .iter()
+            .map(|p| bvh0.closest_point(*p).distance)
+            .sum::<f32>()
+            / s.base.vertex_count() as f32;
+        assert!(
+            gap > 0.003 && gap < 0.05,
+            "mean base-to-truth distance {gap}"
+        );
         // Colours are near but not equal to their truth label colour.
         let bvh = Bvh::build(&s.truth);
         let mut de = Vec::new();

@@ -344,6 +344,103 @@ pub fn decal_position_error(
     })
 }
 
+/// Per-view silhouette IoU of a mesh against the drawings' masks (the
+/// Fig. 12 analysis): view `k` renders the mesh through `cameras[k]` and
+/// compares it with `masks[k]`, seen through `warps[k]` (Eq. 7) when warps
+/// are given. Call it after each stage: base mesh with the initial cameras,
+/// with the fitted cameras, the deformed mesh, and with the ray warps.
+pub fn view_ious(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    cameras: &[Camera],
+    masks: &[Mask],
+    warps: Option<&[BsplineGrid<f32>]>,
+) -> Result<Vec<f64>> {
+    if cameras.len() != masks.len() || warps.is_some_and(|w| w.len() != masks.len()) {
+        return Err(Error::input(format!(
+            "view IoU needs one camera (and warp, if any) per mask, got {} cameras, {} masks, {} warps",
+            cameras.len(),
+            masks.len(),
+            warps.map_or(0, |w| w.len())
+        )));
+    }
+    (0..masks.len())
+        .map(|k| {
+            let rendered = rendered_silhouette(positions, triangles, &cameras[k])?;
+            match warps {
+                Some(w) => silhouette_iou(&rendered, &warp_mask(&masks[k], &w[k])?),
+                None => silhouette_iou(&rendered, &masks[k]),
+            }
+        })
+        .collect()
+}
+
+/// The appearance scores of one reconstruction against the truth.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct AppearanceScore {
+    pub palette: PaletteMatch,
+    /// Label accuracy on the reconstruction's faces seen by its cameras.
+    pub seen: LabelAccuracy,
+    /// Label accuracy on the faces no camera sees (labels propagated).
+    pub unseen: LabelAccuracy,
+    /// One per true decal, `None` where the reconstruction has no points
+    /// for it.
+    pub decals: Vec<Option<DecalError>>,
+}
+
+/// Scores a reconstructed mesh's face labels, palette and decals against
+/// the truth: palette by [`match_palette`], labels by [`transfer_labels`]
+/// and [`label_accuracy`] split by [`seen_faces`] through `cameras` (the
+/// reconstruction's own fitted cameras), decals by
+/// [`decal_position_error`] (decal `i` of the reconstruction against true
+/// decal `i`), scaled by the truth's [`bounding_diagonal`].
+#[allow(clippy::too_many_arguments)]
+pub fn score_appearance(
+    positions: &[Vec3],
+    triangles: &[[u32; 3]],
+    face_labels: &[u32],
+    palette: &[[f32; 3]],
+    decal_points: &[Vec<Vec3>],
+    cameras: &[Camera],
+    truth: &TriMesh,
+    truth_face_labels: &[u32],
+    truth_palette: &[[f32; 3]],
+    truth_decal_points: &[Vec<Vec3>],
+) -> Result<AppearanceScore> {
+    if decal_points.len() != truth_decal_points.len() {
+        return Err(Error::input(format!(
+            "{} reconstructed decals for {} true decals; give one point set per decal (empty if missing)",
+            decal_points.len(),
+            truth_decal_points.len()
+        )));
+    }
+    let palette_match = match_palette(palette, truth_palette)?;
+    let truth_labels = transfer_labels(positions, triangles, truth, truth_face_labels)?;
+    let seen = seen_faces(positions, triangles, cameras)?;
+    let unseen: Vec<bool> = seen.iter().map(|s| !s).collect();
+    let mapping = &palette_match.pred_to_truth;
+    let seen_acc = label_accuracy(face_labels, &truth_labels, mapping, &seen)?;
+    let unseen_acc = label_accuracy(face_labels, &truth_labels, mapping, &unseen)?;
+    let diagonal = bounding_diagonal(truth);
+    let decals = decal_points
+        .iter()
+        .zip(truth_decal_points)
+        .map(|(p, t)| {
+            if p.is_empty() {
+                Ok(None)
+            } else {
+                decal_position_error(p, t, diagonal).map(Some)
+            }
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(AppearanceScore {
+        palette: palette_match,
+        seen: seen_acc,
+        unseen: unseen_acc,
+        decals,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -454,6 +551,61 @@ mod tests {
         assert_eq!(got, labels);
         assert!(transfer_labels(&shrunk, &[[0, 1, 99]], &truth, &labels).is_err());
         assert!(transfer_labels(&shrunk, &truth.triangles, &truth, &labels[..5]).is_err());
+    }
+
+    #[test]
+    fn the_truth_scores_itself_perfectly_and_the_base_does_not() {
+        use crate::synth::model_sheet::{synthetic_sheet, SheetSpec};
+        let s = synthetic_sheet(&SheetSpec {
+            supersample: 1,
+            warp_amplitude_px: 0.0,
+            ..SheetSpec::at_resolution(3, 96, 4)
+        })
+        .unwrap();
+        let masks: Vec<Mask> = s.views.iter().map(|v| v.mask.clone()).collect();
+        let truth_ious = view_ious(
+            &s.truth.positions,
+            &s.truth.triangles,
+            &s.true_cameras,
+            &masks,
+            None,
+        )
+        .unwrap();
+        let base_ious = view_ious(
+            &s.base.positions,
+            &s.base.triangles,
+            &s.true_cameras,
+            &masks,
+            None,
+        )
+        .unwrap();
+        for (t, b) in truth_ious.iter().zip(&base_ious) {
+            assert!(*t > 0.97, "truth IoU {t}");
+            assert!(*b < *t - 0.03, "base IoU {b} vs truth {t}");
+        }
+        let decals: Vec<Vec<Vec3>> = s
+            .true_decals
+            .iter()
+            .map(|d| d.points.iter().map(|p| Vec3::from_array(*p)).collect())
+            .collect();
+        let score = score_appearance(
+            &s.truth.positions,
+            &s.truth.triangles,
+            &s.truth_face_labels,
+            &s.truth_palette,
+            &decals,
+            &s.true_cameras,
+            &s.truth,
+            &s.truth_face_labels,
+            &s.truth_palette,
+            &decals,
+        )
+        .unwrap();
+        assert!(score.palette.max_delta_e < 1e-4);
+        assert_eq!(score.seen.accuracy, Some(1.0));
+        assert!(score.unseen.faces > 0, "3 views leave faces unseen");
+        assert_eq!(score.unseen.accuracy, Some(1.0));
+        assert!(score.decals.iter().all(|d| d.as_ref().unwrap().max < 1e-6));
     }
 
     #[test]
