@@ -1040,6 +1040,7 @@ mod tests {
             let unwarped = warp_mask(&v.mask, &s.true_warps[k]).unwrap();
             let iou_back = silhouette_iou(&unwarped, &truth_sil).unwrap();
             let iou_drawn = silhouette_iou(&v.mask, &truth_sil).unwrap();
+            eprintln!("view {k}: IoU drawn mask {iou_drawn:.4}, unwarped {iou_back:.4}; |D| mean {mean:.2} peak {peak:.2}");
             assert!(iou_back > 0.95, "view {k}: unwarped IoU {iou_back}");
             assert!(
                 iou_drawn < iou_back - 0.03,
@@ -1151,6 +1152,7 @@ mod tests {
                     }
                 }
             }
+            eprintln!("{}: view {}, {} points, {inside} ink pixels in mask, {outside} outside, mask {} px", d.name, d.view, d.points.len(), m.mask.count());
             assert!(inside >= 3, "{}: {inside} ink pixels in its mask", d.name);
             if d.name == "back_star" {
                 assert_eq!(outside, 0, "star ink outside its mask");
@@ -1214,6 +1216,7 @@ mod tests {
             ));
         }
         let mean = de.iter().sum::<f32>() / de.len() as f32;
+        eprintln!("base: head x{head:.3}, torso x{torso:.3}, gap {gap:.4} m, colour dE {mean:.2}");
         assert!(mean > 2.0 && mean < 15.0, "mean delta E {mean}");
         // The truth is a set of closed shells: every edge has two faces.
         let topo = crate::mesh::Topology::build(&s.truth);

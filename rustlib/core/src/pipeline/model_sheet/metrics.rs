@@ -579,6 +579,7 @@ mod tests {
             None,
         )
         .unwrap();
+        eprintln!("truth IoUs {truth_ious:?}, base IoUs {base_ious:?}");
         for (t, b) in truth_ious.iter().zip(&base_ious) {
             assert!(*t > 0.97, "truth IoU {t}");
             assert!(*b < *t - 0.03, "base IoU {b} vs truth {t}");
@@ -603,6 +604,7 @@ mod tests {
         .unwrap();
         assert!(score.palette.max_delta_e < 1e-4);
         assert_eq!(score.seen.accuracy, Some(1.0));
+        eprintln!("seen {:?} unseen {:?}", score.seen, score.unseen);
         assert!(score.unseen.faces > 0, "3 views leave faces unseen");
         assert_eq!(score.unseen.accuracy, Some(1.0));
         assert!(score.decals.iter().all(|d| d.as_ref().unwrap().max < 1e-6));
