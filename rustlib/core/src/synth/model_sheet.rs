@@ -568,11 +568,14 @@ pub fn turnaround_yaws(k: usize) -> Vec<f64> {
     }
 }
 
+/// A decal's truth-surface points and their sRGB colours, in one view.
+type PointsAndColours = (Vec<[f32; 3]>, Vec<[f32; 3]>);
+
 /// One undistorted view: a raster with channels (r, g, b, coverage, one
 /// coverage per decal) at the output resolution, and each decal's points.
 struct CleanView {
     raster: Raster<f32>,
-    decal_points: Vec<(Vec<[f32; 3]>, Vec<[f32; 3]>)>,
+    decal_points: Vec<PointsAndColours>,
 }
 
 /// Renders the truth through `camera` at `supersample` times its
