@@ -920,3 +920,214 @@ pub fn render_view(
         colour,
     })
 }
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::mesh::shapes::{concat, uv_sphere};
+    use crate::real::{max_relative_error, numeric_gradient};
+
+    /// A small asymmetric "character": an ellipsoid body, a head off to one
+    /// side and an arm, with smooth vertex colours.
+    pub(crate) fn character(segments: usize, rings: usize) -> (TriMesh, Vec<[f32; 3]>) {
+        let stretch = |m: TriMesh, s: Vec3, at: Vec3| TriMesh {
+            positions: m.positions.iter().map(|&p| p * s + at).collect(),
+            triangles: m.triangles,
+        };
+        let body = stretch(uv_sphere(Vec3::ZERO, 1.0, segments, rings), Vec3::new(0.5, 0.35, 0.8), Vec3::ZERO);
+        let head = stretch(uv_sphere(Vec3::ZERO, 0.35, segments, rings), Vec3::ONE, Vec3::new(0.15, -0.05, 1.05));
+        let arm = stretch(uv_sphere(Vec3::ZERO, 1.0, segments, rings), Vec3::new(0.4, 0.12, 0.12), Vec3::new(0.7, 0.0, 0.2));
+        let mesh = concat(&[body, head, arm]);
+        let colours = mesh
+            .positions
+            .iter()
+            .map(|p| [0.5 + 0.4 * p.x, 0.4 + 0.3 * p.z, 0.6 - 0.3 * p.y])
+            .collect();
+        (mesh, colours)
+    }
+
+    fn render_truth(mesh: &TriMesh, colours: &[[f32; 3]], cam: &Camera) -> (Mask, Image) {
+        let pos: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
+        let r = render_view(&pos, &mesh.triangles, Some(MeshColours::Vertex(colours)), cam).unwrap();
+        (r.mask, r.colour.unwrap())
+    }
+
+    /// Largest pixel distance between where two cameras project the mesh.
+    fn projection_gap(mesh: &TriMesh, a: &Camera, b: &Camera) -> f64 {
+        let (va, vb) = (a.view().unwrap(), b.view().unwrap());
+        mesh.positions
+            .iter()
+            .map(|p| {
+                let p = p.as_dvec3().to_array();
+                let (x, y) = (va.project_point(p), vb.project_point(p));
+                ((x[0] - y[0]).powi(2) + (x[1] - y[1]).powi(2)).sqrt()
+            })
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn recovers_scale_and_translation_from_a_perturbed_start() {
+        let (mesh, colours) = character(24, 12);
+        let res = 128usize;
+        let yaws = [0.0, 90.0, 215.0];
+        let (centre, radius) = centre_and_radius(&mesh);
+        let distance = 2.0 * radius + 1.0;
+        let truth: Vec<[f64; 3]> = vec![
+            [(52.0f64).ln(), 61.3, 66.8],
+            [(47.5f64).ln(), 66.2, 60.4],
+            [(55.0f64).ln(), 63.7, 64.1],
+        ];
+        let cams: Vec<Camera> = truth
+            .iter()
+            .zip(&yaws)
+            .map(|(p, &y)| camera_of_params(*p, y, centre, distance, [res as u32; 2]))
+            .collect();
+        let drawn: Vec<(Mask, Image)> = cams.iter().map(|c| render_truth(&mesh, &colours, c)).collect();
+        let topo = EdgeTopology::new(&mesh.triangles, mesh.vertex_count()).unwrap();
+        let flat = flat_colours(Some(&colours));
+        for use_colour in [false, true] {
+            let targets: Vec<ViewTarget<f64>> = drawn
+                .iter()
+                .map(|(m, c)| ViewTarget::from_drawing(m, use_colour.then_some(c), 1).unwrap())
+                .collect();
+            let points: Vec<ViewPoints> =
+                yaws.iter().map(|&y| ViewPoints::new(&mesh.positions, centre, y, distance)).collect();
+            let problem = FitProblem {
+                triangles: &mesh.triangles,
+                topo: &topo,
+                colours: if use_colour { flat.as_deref() } else { None },
+                points: &points,
+                targets: &targets,
+                weights: [1.0, 1.0],
+            };
+            // Scale off by +18 %, -12 %, +15 %; translation off by 10-20 %
+            // of the silhouette's size (about 50-90 px tall).
+            let factors = [1.18, 0.88, 1.15];
+            let shifts = [[8.0, -9.0], [-7.0, 11.0], [9.5, 7.0]];
+            let mut params: Vec<f64> = truth
+                .iter()
+                .zip(factors.iter().zip(&shifts))
+                .flat_map(|(p, (f, s))| [p[0] + f64::ln(*f), p[1] + s[0], p[2] + s[1]])
+                .collect();
+            let cfg = CameraConfig::default();
+            problem.optimise(&mut params, &cfg, &Job::new()).unwrap();
+            for k in 0..3 {
+                let s_err = (params[3 * k] - truth[k][0]).exp() - 1.0;
+                let t_err = ((params[3 * k + 1] - truth[k][1]).powi(2)
+                    + (params[3 * k + 2] - truth[k][2]).powi(2))
+                .sqrt();
+                let cam = camera_of_params(
+                    [params[3 * k], params[3 * k + 1], params[3 * k + 2]],
+                    yaws[k],
+                    centre,
+                    distance,
+                    [res as u32; 2],
+                );
+                let rel_ortho = cam.ortho_scale.unwrap() / cams[k].ortho_scale.unwrap() - 1.0;
+                eprintln!(
+                    "colour {use_colour} view {k}: scale error {:.4} %, translation error {t_err:.3} px, ortho_scale error {:.4} %",
+                    100.0 * s_err,
+                    100.0 * rel_ortho
+                );
+                assert!(s_err.abs() < 0.01 && rel_ortho.abs() < 0.01, "view {k}: scale error {s_err}");
+                assert!(t_err < 0.5, "view {k}: translation error {t_err} px");
+            }
+        }
+    }
+
+    #[test]
+    fn fit_cameras_reproduces_the_drawing_cameras() {
+        let (mesh, colours) = character(20, 10);
+        let yaws = [0.0, 45.0, 90.0, 180.0];
+        let (centre, radius) = centre_and_radius(&mesh);
+        let distance = 2.0 * radius + 1.0;
+        let mut masks = Vec::new();
+        let mut images = Vec::new();
+        let mut cams = Vec::new();
+        for (k, &yaw) in yaws.iter().enumerate() {
+            // Non-square drawings and a working factor of 2 (max side 64).
+            let cam = camera_of_params(
+                [(40.0 + 3.0 * k as f64).ln(), 50.0 + 2.0 * k as f64, 44.0 - k as f64],
+                yaw,
+                centre,
+                distance,
+                [112, 96],
+            );
+            let (m, c) = render_truth(&mesh, &colours, &cam);
+            masks.push(m);
+            images.push(c);
+            cams.push(cam);
+        }
+        let cfg = CameraConfig {
+            working_max_side: 64,
+            ..CameraConfig::default()
+        };
+        let (views, log) =
+            fit_cameras(&mesh, Some(&colours), &masks, Some(&images), &yaws, &cfg, &Job::new()).unwrap();
+        assert_eq!(log.working_factor, vec![2; 4]);
+        assert!(log.colour_term);
+        for (k, (v, truth)) in views.iter().zip(&cams).enumerate() {
+            let gap = projection_gap(&mesh, &v.camera, truth);
+            let l = &log.views[k];
+            eprintln!(
+                "view {k}: loss {:.5} -> {:.5} -> {:.5}, max vertex gap {gap:.3} px",
+                l.loss_initial, l.loss_after_soft, l.loss_final
+            );
+            assert!(l.loss_final < l.loss_initial);
+            // One working pixel is two drawing pixels here.
+            assert!(gap < 1.0, "view {k}: fitted camera is {gap} px off");
+            assert_eq!(v.camera.resolution, [112, 96]);
+        }
+    }
+
+    #[test]
+    fn loss_gradient_wrt_scale_and_translation_matches_central_differences() {
+        let (mesh, colours) = character(10, 6);
+        let (centre, radius) = centre_and_radius(&mesh);
+        let distance = 2.0 * radius + 1.0;
+        let truth = camera_of_params([(14.0f64).ln(), 17.0, 18.0], 30.0, centre, distance, [36, 36]);
+        let (mask, image) = render_truth(&mesh, &colours, &truth);
+        let target = ViewTarget::<f64>::from_drawing(&mask, Some(&image), 1).unwrap();
+        let points = ViewPoints::new(&mesh.positions, centre, 30.0, distance);
+        let topo = EdgeTopology::new(&mesh.triangles, mesh.vertex_count()).unwrap();
+        let flat = flat_colours(Some(&colours)).unwrap();
+        let x0 = [(15.1f64).ln(), 17.83, 17.41];
+        for silhouette in [Silhouette::Soft { sigma: 3.0 }, Silhouette::Antialias] {
+            let f = |x: &[f64]| {
+                view_loss_of_params(
+                    &points, &mesh.triangles, &topo, Some(&flat), &target, silhouette, [1.0, 0.7],
+                    [x[0], x[1], x[2]],
+                )
+                .unwrap()
+            };
+            let (loss, analytic) = f(&x0);
+            assert!(loss.total > 1e-4);
+            if matches!(silhouette, Silhouette::Antialias) {
+                assert!(loss.colour > 0.0);
+            }
+            let numeric = numeric_gradient(&mut |x| f(x).0.total, &x0, 1e-6);
+            let err = max_relative_error(&analytic, &numeric);
+            eprintln!("{silhouette:?}: analytic {analytic:?} numeric {numeric:?} err {err:.2e}");
+            assert!(err < 1e-4, "{silhouette:?}: {analytic:?} vs {numeric:?}");
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_rejected_with_reasons() {
+        let (mesh, _) = character(8, 4);
+        let job = Job::new();
+        let cfg = CameraConfig::default();
+        let empty = Mask::empty(16, 16).unwrap();
+        let e = fit_cameras(&mesh, None, &[empty.clone()], None, &[0.0], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("empty"), "{e}");
+        let e = fit_cameras(&mesh, None, &[empty.clone()], None, &[0.0, 90.0], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("yaw"), "{e}");
+        let e = fit_cameras(&mesh, None, &[], None, &[], &cfg, &job).unwrap_err();
+        assert!(e.to_string().contains("no views"), "{e}");
+        let bad = CameraConfig {
+            lr_log_scale: -1.0,
+            ..CameraConfig::default()
+        };
+        assert!(fit_cameras(&mesh, None, &[empty], None, &[0.0], &bad, &job).is_err());
+    }
+}
