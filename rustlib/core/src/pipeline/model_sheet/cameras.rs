@@ -59,12 +59,18 @@ pub struct CameraConfig {
     /// sheet's fit at a quarter of the pixels while the antialiased
     /// silhouette still localises edges to a fraction of a working pixel).
     pub working_max_side: usize,
-    /// Adam steps of the soft-silhouette phase (choice: 60 steps move the
-    /// box-fit guess into the antialias basin in our tests with 20 % error).
+    /// Longest side of the soft phase's images (choice: 64). The soft
+    /// silhouette visits every triangle within its reach of a pixel, so its
+    /// cost is pixels x (reach / image side)^2 x faces; a coarse image keeps
+    /// that affordable on a 20k-face mesh, and the soft phase only has to
+    /// bring the guess into the antialias phase's basin.
+    pub soft_max_side: usize,
+    /// Adam steps of the soft-silhouette phase (choice: 40 steps move the
+    /// guess by up to about 20 % of the silhouette in our tests).
     pub soft_iterations: usize,
-    /// Sharpness of the soft silhouette in squared working pixels (choice:
-    /// 8 px^2 reaches about 8.6 px beyond the silhouette, see
-    /// `render::soft`).
+    /// Sharpness of the soft silhouette in squared soft-phase pixels
+    /// (choice: 1.5 px^2 reaches about 3.7 px, 6 % of a 64 px image, beyond
+    /// the silhouette; see `render::soft`).
     pub soft_sigma_px2: f64,
     /// Adam steps of the antialias phase (choice: 150 reach 0.1 px in our
     /// tests).
@@ -87,8 +93,9 @@ impl Default for CameraConfig {
     fn default() -> Self {
         Self {
             working_max_side: 512,
-            soft_iterations: 60,
-            soft_sigma_px2: 8.0,
+            soft_max_side: 64,
+            soft_iterations: 40,
+            soft_sigma_px2: 1.5,
             antialias_iterations: 150,
             lr_log_scale: 0.01,
             lr_translation_px: 0.5,
@@ -101,10 +108,10 @@ impl Default for CameraConfig {
 
 impl CameraConfig {
     fn validate(&self) -> Result<()> {
-        if self.working_max_side < 8 {
+        if self.working_max_side < 8 || self.soft_max_side < 8 {
             return Err(Error::input(format!(
-                "cameras: working_max_side is {}; use at least 8 pixels (default 512)",
-                self.working_max_side
+                "cameras: working_max_side is {} and soft_max_side {}; use at least 8 pixels (defaults 512 and 64)",
+                self.working_max_side, self.soft_max_side
             )));
         }
         check_positive("cameras: soft_sigma_px2", self.soft_sigma_px2)?;
@@ -161,6 +168,8 @@ pub struct CameraViewLog {
 pub struct CameraLog {
     /// Working-resolution downsampling factor of each view.
     pub working_factor: Vec<usize>,
+    /// Downsampling factor of each view in the soft phase.
+    pub soft_factor: Vec<usize>,
     /// Whether Eq. 5's colour term was used.
     pub colour_term: bool,
     pub views: Vec<CameraViewLog>,
@@ -619,7 +628,10 @@ struct FitProblem<'a> {
     topo: &'a EdgeTopology,
     colours: Option<&'a [f64]>,
     points: &'a [ViewPoints],
+    /// Antialias-phase targets (working resolution).
     targets: &'a [ViewTarget<f64>],
+    /// Soft-phase targets (mask only, coarser).
+    soft_targets: &'a [ViewTarget<f64>],
     weights: [f64; 2],
 }
 
@@ -629,7 +641,11 @@ impl FitProblem<'_> {
     fn evaluate(&self, params: &[f64], silhouette: Silhouette<f64>) -> Result<(Vec<f64>, Vec<f64>)> {
         let mut losses = Vec::with_capacity(self.targets.len());
         let mut grad = vec![0.0; params.len()];
-        for (k, (points, target)) in self.points.iter().zip(self.targets).enumerate() {
+        let targets = match silhouette {
+            Silhouette::Soft { .. } => self.soft_targets,
+            Silhouette::Antialias => self.targets,
+        };
+        for (k, (points, target)) in self.points.iter().zip(targets).enumerate() {
             let p = [params[3 * k], params[3 * k + 1], params[3 * k + 2]];
             let (loss, g) = view_loss_of_params(
                 points,
@@ -659,18 +675,18 @@ impl FitProblem<'_> {
             None
         };
         let mut step = 0usize;
-        // Adam's step is about lr whatever the gradient's size, so the
-        // translation is optimised in units of `lr_translation_px` working
-        // pixels (full pixels times the view's factor).
-        let unit: Vec<f64> = self
-            .targets
-            .iter()
-            .map(|t| cfg.lr_translation_px * t.factor as f64)
-            .collect();
         for (phase, iterations) in [(0, cfg.soft_iterations), (1, cfg.antialias_iterations)] {
             if iterations == 0 {
                 continue;
             }
+            // Adam's step is about lr whatever the gradient's size, so the
+            // translation is optimised in units of `lr_translation_px`
+            // pixels of the phase's images (full pixels times the factor).
+            let phase_targets = if phase == 0 { self.soft_targets } else { self.targets };
+            let unit: Vec<f64> = phase_targets
+                .iter()
+                .map(|t| cfg.lr_translation_px * t.factor as f64)
+                .collect();
             let decay = |lr: f64| Schedule::Linear {
                 final_lr: lr * cfg.final_lr_fraction,
                 steps: iterations as u64,
@@ -759,12 +775,15 @@ pub fn fit_cameras(
     let (centre, radius) = centre_and_radius(mesh);
     let distance = 2.0 * radius + 1.0;
     let mut targets = Vec::with_capacity(masks.len());
+    let mut soft_targets = Vec::with_capacity(masks.len());
     let mut points = Vec::with_capacity(masks.len());
     let mut params = Vec::with_capacity(masks.len() * 3);
     for (k, (mask, &yaw)) in masks.iter().zip(yaws).enumerate() {
         let f = working_factor(mask.width, mask.height, cfg.working_max_side);
         let colour = if use_colour { colours.and_then(|c| c.get(k)) } else { None };
         targets.push(ViewTarget::<f64>::from_drawing(mask, colour, f)?);
+        let f_soft = working_factor(mask.width, mask.height, cfg.soft_max_side);
+        soft_targets.push(ViewTarget::<f64>::from_drawing(mask, None, f_soft)?);
         let pts = ViewPoints::new(&mesh.positions, centre, yaw, distance);
         params.extend_from_slice(&initial_params(&pts, mask, k)?);
         points.push(pts);
@@ -776,6 +795,7 @@ pub fn fit_cameras(
         colours: flat.as_deref(),
         points: &points,
         targets: &targets,
+        soft_targets: &soft_targets,
         weights: [cfg.mask_weight, cfg.colour_weight],
     };
     let k_views = masks.len();
@@ -811,6 +831,7 @@ pub fn fit_cameras(
         views,
         CameraLog {
             working_factor: targets.iter().map(|t| t.factor).collect(),
+            soft_factor: soft_targets.iter().map(|t| t.factor).collect(),
             colour_term: use_colour,
             views: logs,
             seconds: start.elapsed().as_secs_f64(),
@@ -992,12 +1013,17 @@ pub(crate) mod tests {
                 .collect();
             let points: Vec<ViewPoints> =
                 yaws.iter().map(|&y| ViewPoints::new(&mesh.positions, centre, y, distance)).collect();
+            let soft_targets: Vec<ViewTarget<f64>> = drawn
+                .iter()
+                .map(|(m, _)| ViewTarget::from_drawing(m, None, 2).unwrap())
+                .collect();
             let problem = FitProblem {
                 triangles: &mesh.triangles,
                 topo: &topo,
                 colours: if use_colour { flat.as_deref() } else { None },
                 points: &points,
                 targets: &targets,
+                soft_targets: &soft_targets,
                 weights: [1.0, 1.0],
             };
             // Scale off by +18 %, -12 %, +15 %; translation off by 10-20 %
@@ -1065,6 +1091,7 @@ pub(crate) mod tests {
         let (views, log) =
             fit_cameras(&mesh, Some(&colours), &masks, Some(&images), &yaws, &cfg, &Job::new()).unwrap();
         assert_eq!(log.working_factor, vec![2; 4]);
+        assert_eq!(log.soft_factor, vec![2; 4]);
         assert!(log.colour_term);
         for (k, (v, truth)) in views.iter().zip(&cams).enumerate() {
             let gap = projection_gap(&mesh, &v.camera, truth);

@@ -503,7 +503,7 @@ mod tests {
         for jf in j.iter_mut() {
             for r in jf.iter_mut() {
                 for v in r.iter_mut() {
-                    *v += rng.gen_range(-0.02..0.02);
+                    *v += rng.random_range(-0.02..0.02);
                 }
             }
         }
@@ -511,7 +511,7 @@ mod tests {
         assert!(ev.eq5 > 1e-3);
         // A few entries of faces spread over the mesh.
         let picks: Vec<(usize, usize, usize)> = (0..8)
-            .map(|_| (rng.gen_range(0..j.len()), rng.gen_range(0..3), rng.gen_range(0..3)))
+            .map(|_| (rng.random_range(0..j.len()), rng.random_range(0..3), rng.random_range(0..3)))
             .collect();
         let analytic: Vec<f64> = picks.iter().map(|&(f, r, c)| ev.d_jacobians[f][r][c]).collect();
         let x0: Vec<f64> = picks.iter().map(|&(f, r, c)| j[f][r][c]).collect();
