@@ -161,6 +161,9 @@ pub struct CameraViewLog {
     pub loss_initial: f64,
     pub loss_after_soft: f64,
     pub loss_final: f64,
+    /// Whether the soft phase lowered the antialiased loss (else the view
+    /// went on from its box-fit start).
+    pub soft_phase_kept: bool,
 }
 
 /// Report of [`fit_cameras`].
@@ -213,7 +216,7 @@ impl<T: Real> ViewTarget<T> {
             )));
         }
         if let Some(img) = colour {
-            if img.width != mask.width || img.height != mask.height {
+            if img.width != mask.width || img.height != mask.height || img.data.len() != mask.data.len() {
                 return Err(Error::input(format!(
                     "view target: colour layer is {}x{} but the mask is {}x{}; give both at the drawing's size",
                     img.width, img.height, mask.width, mask.height
@@ -664,17 +667,26 @@ impl FitProblem<'_> {
     }
 
     /// Adam on Eq. 5 from `params` (soft phase, then antialias phase; see
-    /// the module doc). Returns the per-view antialiased loss after the soft
-    /// phase.
-    fn optimise(&self, params: &mut [f64], cfg: &CameraConfig, job: &Job) -> Result<Vec<f64>> {
+    /// the module doc). Views are independent, so each view keeps, per
+    /// phase, the parameters with the lowest antialiased loss: the soft
+    /// phase's blurred optimum is biased (its silhouette is dilated by the
+    /// front and back layers near the rim), so a view whose start already
+    /// sits in the antialias basin keeps its start. Returns the per-view
+    /// antialiased loss after the soft phase and whether each view kept the
+    /// soft phase's result.
+    fn optimise(
+        &self,
+        params: &mut [f64],
+        cfg: &CameraConfig,
+        job: &Job,
+    ) -> Result<(Vec<f64>, Vec<bool>)> {
         let k_views = self.targets.len();
+        let (mut best_loss, _) = self.evaluate(params, Silhouette::Antialias)?;
+        let mut best = params.to_vec();
+        let mut soft_kept = vec![false; k_views];
         let total_steps = cfg.soft_iterations + cfg.antialias_iterations;
-        let mut loss_after_soft = if cfg.soft_iterations == 0 {
-            Some(self.evaluate(params, Silhouette::Antialias)?.0)
-        } else {
-            None
-        };
         let mut step = 0usize;
+        let mut loss_after_soft = best_loss.clone();
         for (phase, iterations) in [(0, cfg.soft_iterations), (1, cfg.antialias_iterations)] {
             if iterations == 0 {
                 continue;
@@ -712,7 +724,10 @@ impl FitProblem<'_> {
             for _ in 0..iterations {
                 job.step(step, total_steps)?;
                 step += 1;
-                let (_, grad) = self.evaluate(params, silhouette)?;
+                let (losses, grad) = self.evaluate(params, silhouette)?;
+                if phase == 1 {
+                    self.keep_best(params, &losses, &mut best, &mut best_loss);
+                }
                 let g_scale: Vec<f64> = grad.chunks(3).map(|g| g[0]).collect();
                 let g_t: Vec<f64> = grad
                     .chunks(3)
@@ -727,13 +742,30 @@ impl FitProblem<'_> {
                     params[3 * k + 2] = t_units[2 * k + 1] * unit[k];
                 }
             }
+            let (losses, _) = self.evaluate(params, Silhouette::Antialias)?;
             if phase == 0 {
-                loss_after_soft = Some(self.evaluate(params, Silhouette::Antialias)?.0);
+                for (k, kept) in soft_kept.iter_mut().enumerate() {
+                    *kept = losses[k] < best_loss[k];
+                }
+            }
+            self.keep_best(params, &losses, &mut best, &mut best_loss);
+            // Each phase starts from the best parameters so far.
+            params.copy_from_slice(&best);
+            if phase == 0 {
+                loss_after_soft = best_loss.clone();
             }
         }
-        match loss_after_soft {
-            Some(l) => Ok(l),
-            None => Ok(self.evaluate(params, Silhouette::Antialias)?.0),
+        Ok((loss_after_soft, soft_kept))
+    }
+
+    /// Records, per view, `params` as the best so far where `losses` is
+    /// lower than the best loss.
+    fn keep_best(&self, params: &[f64], losses: &[f64], best: &mut [f64], best_loss: &mut [f64]) {
+        for (k, (&l, b)) in losses.iter().zip(best_loss.iter_mut()).enumerate() {
+            if l < *b {
+                *b = l;
+                best[3 * k..3 * k + 3].copy_from_slice(&params[3 * k..3 * k + 3]);
+            }
         }
     }
 }
@@ -800,7 +832,7 @@ pub fn fit_cameras(
     };
     let k_views = masks.len();
     let loss_initial = problem.evaluate(&params, Silhouette::Antialias)?.0;
-    let loss_after_soft = problem.optimise(&mut params, cfg, job)?;
+    let (loss_after_soft, soft_kept) = problem.optimise(&mut params, cfg, job)?;
     let loss_final = problem.evaluate(&params, Silhouette::Antialias)?.0;
     if let Some(k) = params.iter().position(|v| !v.is_finite()) {
         return Err(Error::numerical(format!(
@@ -825,6 +857,7 @@ pub fn fit_cameras(
             loss_initial: loss_initial[k],
             loss_after_soft: loss_after_soft[k],
             loss_final: loss_final[k],
+            soft_phase_kept: soft_kept[k],
         });
     }
     Ok((
@@ -1097,10 +1130,10 @@ pub(crate) mod tests {
             let gap = projection_gap(&mesh, &v.camera, truth);
             let l = &log.views[k];
             eprintln!(
-                "view {k}: loss {:.5} -> {:.5} -> {:.5}, max vertex gap {gap:.3} px",
-                l.loss_initial, l.loss_after_soft, l.loss_final
+                "view {k}: loss {:.5} -> {:.5} (soft kept {}) -> {:.5}, max vertex gap {gap:.3} px",
+                l.loss_initial, l.loss_after_soft, l.soft_phase_kept, l.loss_final
             );
-            assert!(l.loss_final < l.loss_initial);
+            assert!(l.loss_final <= l.loss_initial && l.loss_after_soft <= l.loss_initial);
             // One working pixel is two drawing pixels here.
             assert!(gap < 1.0, "view {k}: fitted camera is {gap} px off");
             assert_eq!(v.camera.resolution, [112, 96]);

@@ -447,7 +447,7 @@ mod tests {
     fn deformation_recovers_the_drawn_proportions() {
         let (truth, base, colours) = truth_and_base(24, 12);
         let yaws = [0.0, 45.0, 90.0, 135.0];
-        let cams = cameras(&yaws, 128);
+        let cams = cameras(&yaws, 96);
         let (masks, images): (Vec<Mask>, Vec<Image>) = cams
             .iter()
             .map(|c| render(&positions(&truth), &truth.triangles, &colours, &c.camera))
