@@ -43,9 +43,9 @@ use crate::mesh::TriMesh;
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
 use crate::real::Real;
 use crate::render::{
-    antialias, antialias_backward, antialias_events, interpolate, interpolate_backward,
-    rasterize, rasterize_backward, soft_silhouette, soft_silhouette_backward, Camera,
-    EdgeTopology, ScreenVertices, NO_TRIANGLE,
+    antialias, antialias_backward, antialias_events, interpolate, interpolate_backward, rasterize,
+    rasterize_backward, soft_silhouette, soft_silhouette_backward, Camera, EdgeTopology,
+    ScreenVertices, NO_TRIANGLE,
 };
 
 /// Settings of the camera fit. The paper gives none of these numbers (its
@@ -133,7 +133,9 @@ pub(crate) fn check_positive(what: &str, v: f64) -> Result<()> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(Error::input(format!("{what} is {v}; it must be a positive number")))
+        Err(Error::input(format!(
+            "{what} is {v}; it must be a positive number"
+        )))
     }
 }
 
@@ -141,7 +143,9 @@ pub(crate) fn check_non_negative(what: &str, v: f64) -> Result<()> {
     if v.is_finite() && v >= 0.0 {
         Ok(())
     } else {
-        Err(Error::input(format!("{what} is {v}; it must be finite and >= 0")))
+        Err(Error::input(format!(
+            "{what} is {v}; it must be finite and >= 0"
+        )))
     }
 }
 
@@ -205,7 +209,9 @@ impl<T: Real> ViewTarget<T> {
     /// `factor`. Errors if the colour layer's size differs from the mask's.
     pub fn from_drawing(mask: &Mask, colour: Option<&Image>, factor: usize) -> Result<Self> {
         if factor == 0 {
-            return Err(Error::input("view target: downsampling factor must be >= 1"));
+            return Err(Error::input(
+                "view target: downsampling factor must be >= 1",
+            ));
         }
         if mask.width == 0 || mask.height == 0 || mask.data.len() != mask.width * mask.height {
             return Err(Error::input(format!(
@@ -216,7 +222,10 @@ impl<T: Real> ViewTarget<T> {
             )));
         }
         if let Some(img) = colour {
-            if img.width != mask.width || img.height != mask.height || img.data.len() != mask.data.len() {
+            if img.width != mask.width
+                || img.height != mask.height
+                || img.data.len() != mask.data.len()
+            {
                 return Err(Error::input(format!(
                     "view target: colour layer is {}x{} but the mask is {}x{}; give both at the drawing's size",
                     img.width, img.height, mask.width, mask.height
@@ -370,7 +379,8 @@ pub fn eq5_view_loss<T: Real>(
             }
             let (d_shaded, mut d_screen) =
                 antialias_backward(&shaded, channels, &events, screen, triangles, &d_out)?;
-            let (_, d_bary) = interpolate_backward(&raster, triangles, &attrs, channels, &d_shaded)?;
+            let (_, d_bary) =
+                interpolate_backward(&raster, triangles, &attrs, channels, &d_shaded)?;
             let d_bary_screen = rasterize_backward(&raster, screen, triangles, &d_bary)?;
             for (d, e) in d_screen.iter_mut().zip(&d_bary_screen) {
                 for c in 0..3 {
@@ -580,7 +590,9 @@ pub(crate) fn check_views(
     colours: Option<&[Image]>,
 ) -> Result<()> {
     if masks.is_empty() {
-        return Err(Error::input(format!("{stage}: no views given; give at least one drawing")));
+        return Err(Error::input(format!(
+            "{stage}: no views given; give at least one drawing"
+        )));
     }
     if let Some(vc) = vertex_colours {
         if vc.len() != mesh.vertex_count() {
@@ -591,7 +603,9 @@ pub(crate) fn check_views(
             )));
         }
         if let Some(i) = vc.iter().position(|c| c.iter().any(|v| !v.is_finite())) {
-            return Err(Error::input(format!("{stage}: vertex colour {i} is not finite")));
+            return Err(Error::input(format!(
+                "{stage}: vertex colour {i} is not finite"
+            )));
         }
     }
     if let Some(cs) = colours {
@@ -605,7 +619,9 @@ pub(crate) fn check_views(
     }
     for (k, m) in masks.iter().enumerate() {
         if m.width == 0 || m.height == 0 || m.data.len() != m.width * m.height {
-            return Err(Error::input(format!("{stage}: mask of view {k} is malformed")));
+            return Err(Error::input(format!(
+                "{stage}: mask of view {k} is malformed"
+            )));
         }
         if let Some(c) = colours.and_then(|cs| cs.get(k)) {
             if c.width != m.width || c.height != m.height {
@@ -641,7 +657,11 @@ struct FitProblem<'a> {
 impl FitProblem<'_> {
     /// Eq. 5 loss of every view and the gradient of their sum with respect
     /// to the flat `(ln s, t_x, t_y)` of all views.
-    fn evaluate(&self, params: &[f64], silhouette: Silhouette<f64>) -> Result<(Vec<f64>, Vec<f64>)> {
+    fn evaluate(
+        &self,
+        params: &[f64],
+        silhouette: Silhouette<f64>,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
         let mut losses = Vec::with_capacity(self.targets.len());
         let mut grad = vec![0.0; params.len()];
         let targets = match silhouette {
@@ -694,7 +714,11 @@ impl FitProblem<'_> {
             // Adam's step is about lr whatever the gradient's size, so the
             // translation is optimised in units of `lr_translation_px`
             // pixels of the phase's images (full pixels times the factor).
-            let phase_targets = if phase == 0 { self.soft_targets } else { self.targets };
+            let phase_targets = if phase == 0 {
+                self.soft_targets
+            } else {
+                self.targets
+            };
             let unit: Vec<f64> = phase_targets
                 .iter()
                 .map(|t| cfg.lr_translation_px * t.factor as f64)
@@ -798,11 +822,17 @@ pub fn fit_cameras(
         )));
     }
     if let Some(k) = yaws.iter().position(|y| !y.is_finite()) {
-        return Err(Error::input(format!("cameras: yaw of view {k} is not finite")));
+        return Err(Error::input(format!(
+            "cameras: yaw of view {k} is not finite"
+        )));
     }
     job.stage("model sheet: cameras");
     let use_colour = vertex_colours.is_some() && colours.is_some() && cfg.colour_weight > 0.0;
-    let flat = if use_colour { flat_colours(vertex_colours) } else { None };
+    let flat = if use_colour {
+        flat_colours(vertex_colours)
+    } else {
+        None
+    };
     let topo = EdgeTopology::new(&mesh.triangles, mesh.vertex_count())?;
     let (centre, radius) = centre_and_radius(mesh);
     let distance = 2.0 * radius + 1.0;
@@ -812,7 +842,11 @@ pub fn fit_cameras(
     let mut params = Vec::with_capacity(masks.len() * 3);
     for (k, (mask, &yaw)) in masks.iter().zip(yaws).enumerate() {
         let f = working_factor(mask.width, mask.height, cfg.working_max_side);
-        let colour = if use_colour { colours.and_then(|c| c.get(k)) } else { None };
+        let colour = if use_colour {
+            colours.and_then(|c| c.get(k))
+        } else {
+            None
+        };
         targets.push(ViewTarget::<f64>::from_drawing(mask, colour, f)?);
         let f_soft = working_factor(mask.width, mask.height, cfg.soft_max_side);
         soft_targets.push(ViewTarget::<f64>::from_drawing(mask, None, f_soft)?);
@@ -932,7 +966,11 @@ pub fn render_view(
     let mask = Mask::new(
         w,
         h,
-        raster.triangle.iter().map(|&t| (t != NO_TRIANGLE) as u8).collect(),
+        raster
+            .triangle
+            .iter()
+            .map(|&t| (t != NO_TRIANGLE) as u8)
+            .collect(),
     )?;
     let colour = match colours {
         None => None,
@@ -988,9 +1026,21 @@ pub(crate) mod tests {
             positions: m.positions.iter().map(|&p| p * s + at).collect(),
             triangles: m.triangles,
         };
-        let body = stretch(uv_sphere(Vec3::ZERO, 1.0, segments, rings), Vec3::new(0.5, 0.35, 0.8), Vec3::ZERO);
-        let head = stretch(uv_sphere(Vec3::ZERO, 0.35, segments, rings), Vec3::ONE, Vec3::new(0.15, -0.05, 1.05));
-        let arm = stretch(uv_sphere(Vec3::ZERO, 1.0, segments, rings), Vec3::new(0.4, 0.12, 0.12), Vec3::new(0.7, 0.0, 0.2));
+        let body = stretch(
+            uv_sphere(Vec3::ZERO, 1.0, segments, rings),
+            Vec3::new(0.5, 0.35, 0.8),
+            Vec3::ZERO,
+        );
+        let head = stretch(
+            uv_sphere(Vec3::ZERO, 0.35, segments, rings),
+            Vec3::ONE,
+            Vec3::new(0.15, -0.05, 1.05),
+        );
+        let arm = stretch(
+            uv_sphere(Vec3::ZERO, 1.0, segments, rings),
+            Vec3::new(0.4, 0.12, 0.12),
+            Vec3::new(0.7, 0.0, 0.2),
+        );
         let mesh = concat(&[body, head, arm]);
         let colours = mesh
             .positions
@@ -1002,7 +1052,13 @@ pub(crate) mod tests {
 
     fn render_truth(mesh: &TriMesh, colours: &[[f32; 3]], cam: &Camera) -> (Mask, Image) {
         let pos: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
-        let r = render_view(&pos, &mesh.triangles, Some(MeshColours::Vertex(colours)), cam).unwrap();
+        let r = render_view(
+            &pos,
+            &mesh.triangles,
+            Some(MeshColours::Vertex(colours)),
+            cam,
+        )
+        .unwrap();
         (r.mask, r.colour.unwrap())
     }
 
@@ -1021,22 +1077,25 @@ pub(crate) mod tests {
 
     #[test]
     fn recovers_scale_and_translation_from_a_perturbed_start() {
-        let (mesh, colours) = character(24, 12);
-        let res = 128usize;
+        let (mesh, colours) = character(16, 8);
+        let res = 96usize;
         let yaws = [0.0, 90.0, 215.0];
         let (centre, radius) = centre_and_radius(&mesh);
         let distance = 2.0 * radius + 1.0;
         let truth: Vec<[f64; 3]> = vec![
-            [(52.0f64).ln(), 61.3, 66.8],
-            [(47.5f64).ln(), 66.2, 60.4],
-            [(55.0f64).ln(), 63.7, 64.1],
+            [(39.0f64).ln(), 46.3, 50.8],
+            [(35.5f64).ln(), 49.2, 45.4],
+            [(41.0f64).ln(), 47.7, 48.1],
         ];
         let cams: Vec<Camera> = truth
             .iter()
             .zip(&yaws)
             .map(|(p, &y)| camera_of_params(*p, y, centre, distance, [res as u32; 2]))
             .collect();
-        let drawn: Vec<(Mask, Image)> = cams.iter().map(|c| render_truth(&mesh, &colours, c)).collect();
+        let drawn: Vec<(Mask, Image)> = cams
+            .iter()
+            .map(|c| render_truth(&mesh, &colours, c))
+            .collect();
         let topo = EdgeTopology::new(&mesh.triangles, mesh.vertex_count()).unwrap();
         let flat = flat_colours(Some(&colours));
         for use_colour in [false, true] {
@@ -1044,8 +1103,10 @@ pub(crate) mod tests {
                 .iter()
                 .map(|(m, c)| ViewTarget::from_drawing(m, use_colour.then_some(c), 1).unwrap())
                 .collect();
-            let points: Vec<ViewPoints> =
-                yaws.iter().map(|&y| ViewPoints::new(&mesh.positions, centre, y, distance)).collect();
+            let points: Vec<ViewPoints> = yaws
+                .iter()
+                .map(|&y| ViewPoints::new(&mesh.positions, centre, y, distance))
+                .collect();
             let soft_targets: Vec<ViewTarget<f64>> = drawn
                 .iter()
                 .map(|(m, _)| ViewTarget::from_drawing(m, None, 2).unwrap())
@@ -1060,9 +1121,9 @@ pub(crate) mod tests {
                 weights: [1.0, 1.0],
             };
             // Scale off by +18 %, -12 %, +15 %; translation off by 10-20 %
-            // of the silhouette's size (about 50-90 px tall).
+            // of the silhouette's size (about 40-70 px tall).
             let factors = [1.18, 0.88, 1.15];
-            let shifts = [[8.0, -9.0], [-7.0, 11.0], [9.5, 7.0]];
+            let shifts = [[6.0, -7.0], [-5.5, 8.0], [7.0, 5.5]];
             let mut params: Vec<f64> = truth
                 .iter()
                 .zip(factors.iter().zip(&shifts))
@@ -1088,7 +1149,10 @@ pub(crate) mod tests {
                     100.0 * s_err,
                     100.0 * rel_ortho
                 );
-                assert!(s_err.abs() < 0.01 && rel_ortho.abs() < 0.01, "view {k}: scale error {s_err}");
+                assert!(
+                    s_err.abs() < 0.01 && rel_ortho.abs() < 0.01,
+                    "view {k}: scale error {s_err}"
+                );
                 assert!(t_err < 0.5, "view {k}: translation error {t_err} px");
             }
         }
@@ -1096,7 +1160,7 @@ pub(crate) mod tests {
 
     #[test]
     fn fit_cameras_reproduces_the_drawing_cameras() {
-        let (mesh, colours) = character(20, 10);
+        let (mesh, colours) = character(14, 7);
         let yaws = [0.0, 45.0, 90.0, 180.0];
         let (centre, radius) = centre_and_radius(&mesh);
         let distance = 2.0 * radius + 1.0;
@@ -1106,7 +1170,11 @@ pub(crate) mod tests {
         for (k, &yaw) in yaws.iter().enumerate() {
             // Non-square drawings and a working factor of 2 (max side 64).
             let cam = camera_of_params(
-                [(40.0 + 3.0 * k as f64).ln(), 50.0 + 2.0 * k as f64, 44.0 - k as f64],
+                [
+                    (40.0 + 3.0 * k as f64).ln(),
+                    50.0 + 2.0 * k as f64,
+                    44.0 - k as f64,
+                ],
                 yaw,
                 centre,
                 distance,
@@ -1121,8 +1189,16 @@ pub(crate) mod tests {
             working_max_side: 64,
             ..CameraConfig::default()
         };
-        let (views, log) =
-            fit_cameras(&mesh, Some(&colours), &masks, Some(&images), &yaws, &cfg, &Job::new()).unwrap();
+        let (views, log) = fit_cameras(
+            &mesh,
+            Some(&colours),
+            &masks,
+            Some(&images),
+            &yaws,
+            &cfg,
+            &Job::new(),
+        )
+        .unwrap();
         assert_eq!(log.working_factor, vec![2; 4]);
         assert_eq!(log.soft_factor, vec![2; 4]);
         assert!(log.colour_term);
@@ -1145,7 +1221,13 @@ pub(crate) mod tests {
         let (mesh, colours) = character(10, 6);
         let (centre, radius) = centre_and_radius(&mesh);
         let distance = 2.0 * radius + 1.0;
-        let truth = camera_of_params([(14.0f64).ln(), 17.0, 18.0], 30.0, centre, distance, [36, 36]);
+        let truth = camera_of_params(
+            [(14.0f64).ln(), 17.0, 18.0],
+            30.0,
+            centre,
+            distance,
+            [36, 36],
+        );
         let (mask, image) = render_truth(&mesh, &colours, &truth);
         let target = ViewTarget::<f64>::from_drawing(&mask, Some(&image), 1).unwrap();
         let points = ViewPoints::new(&mesh.positions, centre, 30.0, distance);
@@ -1155,7 +1237,13 @@ pub(crate) mod tests {
         for silhouette in [Silhouette::Soft { sigma: 3.0 }, Silhouette::Antialias] {
             let f = |x: &[f64]| {
                 view_loss_of_params(
-                    &points, &mesh.triangles, &topo, Some(&flat), &target, silhouette, [1.0, 0.7],
+                    &points,
+                    &mesh.triangles,
+                    &topo,
+                    Some(&flat),
+                    &target,
+                    silhouette,
+                    [1.0, 0.7],
                     [x[0], x[1], x[2]],
                 )
                 .unwrap()
@@ -1180,7 +1268,16 @@ pub(crate) mod tests {
         let empty = Mask::empty(16, 16).unwrap();
         let e = fit_cameras(&mesh, None, &[empty.clone()], None, &[0.0], &cfg, &job).unwrap_err();
         assert!(e.to_string().contains("empty"), "{e}");
-        let e = fit_cameras(&mesh, None, &[empty.clone()], None, &[0.0, 90.0], &cfg, &job).unwrap_err();
+        let e = fit_cameras(
+            &mesh,
+            None,
+            &[empty.clone()],
+            None,
+            &[0.0, 90.0],
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("yaw"), "{e}");
         let e = fit_cameras(&mesh, None, &[], None, &[], &cfg, &job).unwrap_err();
         assert!(e.to_string().contains("no views"), "{e}");

@@ -32,8 +32,8 @@ use glam::DVec3;
 use serde::{Deserialize, Serialize};
 
 use super::cameras::{
-    check_non_negative, check_positive, check_views, eq5_view_loss, flat_colours,
-    working_factor, Silhouette, ViewTarget,
+    check_non_negative, check_positive, check_views, eq5_view_loss, flat_colours, working_factor,
+    Silhouette, ViewTarget,
 };
 use super::types::FittedView;
 use crate::error::{Error, Result};
@@ -174,7 +174,11 @@ impl<'a> DeformProblem<'a> {
                 )));
             }
             let f = working_factor(mask.width, mask.height, cfg.working_max_side);
-            let colour = if use_colour { colours.and_then(|c| c.get(k)) } else { None };
+            let colour = if use_colour {
+                colours.and_then(|c| c.get(k))
+            } else {
+                None
+            };
             targets.push(ViewTarget::from_drawing(mask, colour, f)?);
             views.push(view);
         }
@@ -189,7 +193,11 @@ impl<'a> DeformProblem<'a> {
             poisson,
             views,
             targets,
-            colours: if use_colour { flat_colours(vertex_colours) } else { None },
+            colours: if use_colour {
+                flat_colours(vertex_colours)
+            } else {
+                None
+            },
             initial,
             cfg,
         })
@@ -275,7 +283,11 @@ impl DeformProblem<'_> {
 
 /// Point-sampled IoU between the render and the target mask (> 0.5) at the
 /// working resolution.
-fn working_iou(screen: &ScreenVertices<f64>, triangles: &[[u32; 3]], target: &ViewTarget<f64>) -> Result<f64> {
+fn working_iou(
+    screen: &ScreenVertices<f64>,
+    triangles: &[[u32; 3]],
+    target: &ViewTarget<f64>,
+) -> Result<f64> {
     let raster = crate::render::rasterize(screen, triangles)?;
     let (mut inter, mut uni) = (0usize, 0usize);
     for (&t, &m) in raster.triangle.iter().zip(&target.mask) {
@@ -283,7 +295,11 @@ fn working_iou(screen: &ScreenVertices<f64>, triangles: &[[u32; 3]], target: &Vi
         inter += (a && b) as usize;
         uni += (a || b) as usize;
     }
-    Ok(if uni == 0 { 1.0 } else { inter as f64 / uni as f64 })
+    Ok(if uni == 0 {
+        1.0
+    } else {
+        inter as f64 / uni as f64
+    })
 }
 
 /// Deforms `mesh` (two-manifold, see [`super::manifold`]) so that its
@@ -406,8 +422,16 @@ mod tests {
         let build = |body_z: f32, head: f32| {
             concat(&[
                 affine(sphere(), Vec3::new(0.5, 0.35, 0.8 * body_z), Vec3::ZERO),
-                affine(sphere(), Vec3::splat(0.3 * head), Vec3::new(0.1, -0.05, 1.15)),
-                affine(sphere(), Vec3::new(0.35, 0.12, 0.12), Vec3::new(0.72, 0.0, 0.2)),
+                affine(
+                    sphere(),
+                    Vec3::splat(0.3 * head),
+                    Vec3::new(0.1, -0.05, 1.15),
+                ),
+                affine(
+                    sphere(),
+                    Vec3::new(0.35, 0.12, 0.12),
+                    Vec3::new(0.72, 0.0, 0.2),
+                ),
             ])
         };
         let truth = build(1.0, 1.0);
@@ -428,14 +452,29 @@ mod tests {
             .collect()
     }
 
-    fn render(mesh_pos: &[[f32; 3]], tris: &[[u32; 3]], colours: &[[f32; 3]], cam: &Camera) -> (Mask, Image) {
+    fn render(
+        mesh_pos: &[[f32; 3]],
+        tris: &[[u32; 3]],
+        colours: &[[f32; 3]],
+        cam: &Camera,
+    ) -> (Mask, Image) {
         let r = render_view(mesh_pos, tris, Some(MeshColours::Vertex(colours)), cam).unwrap();
         (r.mask, r.colour.unwrap())
     }
 
     fn iou(a: &Mask, b: &Mask) -> f64 {
-        let inter = a.data.iter().zip(&b.data).filter(|(x, y)| **x != 0 && **y != 0).count();
-        let uni = a.data.iter().zip(&b.data).filter(|(x, y)| **x != 0 || **y != 0).count();
+        let inter = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .filter(|(x, y)| **x != 0 && **y != 0)
+            .count();
+        let uni = a
+            .data
+            .iter()
+            .zip(&b.data)
+            .filter(|(x, y)| **x != 0 || **y != 0)
+            .count();
         inter as f64 / uni as f64
     }
 
@@ -461,8 +500,16 @@ mod tests {
         };
         let iou_before = mean_iou(&positions(&base));
         let cfg = DeformConfig::default();
-        let (out, log) =
-            deform(&base, Some(&colours), &masks, Some(&images), &cams, &cfg, &Job::new()).unwrap();
+        let (out, log) = deform(
+            &base,
+            Some(&colours),
+            &masks,
+            Some(&images),
+            &cams,
+            &cfg,
+            &Job::new(),
+        )
+        .unwrap();
         let iou_after = mean_iou(&out);
         let err = |pos: &[[f32; 3]]| {
             pos.iter()
@@ -511,9 +558,18 @@ mod tests {
         assert!(ev.eq5 > 1e-3);
         // A few entries of faces spread over the mesh.
         let picks: Vec<(usize, usize, usize)> = (0..8)
-            .map(|_| (rng.random_range(0..j.len()), rng.random_range(0..3), rng.random_range(0..3)))
+            .map(|_| {
+                (
+                    rng.random_range(0..j.len()),
+                    rng.random_range(0..3),
+                    rng.random_range(0..3),
+                )
+            })
             .collect();
-        let analytic: Vec<f64> = picks.iter().map(|&(f, r, c)| ev.d_jacobians[f][r][c]).collect();
+        let analytic: Vec<f64> = picks
+            .iter()
+            .map(|&(f, r, c)| ev.d_jacobians[f][r][c])
+            .collect();
         let x0: Vec<f64> = picks.iter().map(|&(f, r, c)| j[f][r][c]).collect();
         let numeric = numeric_gradient(
             &mut |x| {

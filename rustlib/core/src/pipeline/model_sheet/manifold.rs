@@ -264,7 +264,12 @@ pub fn make_two_manifold(mesh: &TriMesh) -> Result<(TriMesh, ManifoldMap, Manifo
 /// faces form a single fan (connected through its two-face edges).
 pub fn is_two_manifold(mesh: &TriMesh) -> bool {
     let topo = Topology::build(mesh);
-    if topo.face_edges.iter().flatten().any(|&e| e == crate::mesh::topology::NO_EDGE) {
+    if topo
+        .face_edges
+        .iter()
+        .flatten()
+        .any(|&e| e == crate::mesh::topology::NO_EDGE)
+    {
         return false;
     }
     if !topo.non_manifold_edges().is_empty() {
@@ -275,7 +280,10 @@ pub fn is_two_manifold(mesh: &TriMesh) -> bool {
     for (e, edge) in topo.edges.iter().enumerate() {
         let faces = topo.faces_of_edge(e);
         if faces.len() == 2 {
-            let (tf, tg) = (mesh.triangles[faces[0] as usize], mesh.triangles[faces[1] as usize]);
+            let (tf, tg) = (
+                mesh.triangles[faces[0] as usize],
+                mesh.triangles[faces[1] as usize],
+            );
             for &v in edge {
                 let kf = tf.iter().position(|&x| x == v).unwrap_or(0) as u32;
                 let kg = tg.iter().position(|&x| x == v).unwrap_or(0) as u32;
@@ -309,16 +317,30 @@ mod tests {
 
     #[test]
     fn clean_meshes_pass_unchanged() {
-        for m in [cube(Vec3::ZERO, 0.5, false), uv_sphere(Vec3::ONE, 0.7, 12, 6)] {
+        for m in [
+            cube(Vec3::ZERO, 0.5, false),
+            uv_sphere(Vec3::ONE, 0.7, 12, 6),
+        ] {
             assert!(is_two_manifold(&m));
             let (out, map, report) = make_two_manifold(&m).unwrap();
             assert_eq!(out, m);
             assert_eq!(report, ManifoldReport::default());
-            assert_eq!(map.triangle_to_input, (0..m.triangle_count() as u32).collect::<Vec<_>>());
+            assert_eq!(
+                map.triangle_to_input,
+                (0..m.triangle_count() as u32).collect::<Vec<_>>()
+            );
             let back = map
-                .to_input_order(&out.positions.iter().map(|p| p.to_array()).collect::<Vec<_>>())
+                .to_input_order(
+                    &out.positions
+                        .iter()
+                        .map(|p| p.to_array())
+                        .collect::<Vec<_>>(),
+                )
                 .unwrap();
-            assert!(back.iter().zip(&m.positions).all(|(a, b)| *a == b.to_array()));
+            assert!(back
+                .iter()
+                .zip(&m.positions)
+                .all(|(a, b)| *a == b.to_array()));
         }
     }
 
@@ -326,7 +348,13 @@ mod tests {
     fn bow_tie_vertex_is_split_and_mapped_back() {
         // Two triangles touching at vertex 0 only.
         let m = mesh(
-            &[[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [-1.0, -1.0, 0.0]],
+            &[
+                [0.0, 0.0, 0.0],
+                [1.0, 0.0, 0.0],
+                [1.0, 1.0, 0.0],
+                [-1.0, 0.0, 0.0],
+                [-1.0, -1.0, 0.0],
+            ],
             &[[0, 1, 2], [0, 3, 4]],
         );
         assert!(!is_two_manifold(&m));
@@ -344,7 +372,10 @@ mod tests {
         let back = map.to_input_order(&moved).unwrap();
         assert_eq!(back.len(), 5);
         assert!((back[0][0] + 0.1).abs() < 1e-6 && (back[0][2] - 0.5).abs() < 1e-6);
-        assert_eq!(map.gather(&[1, 2, 3, 4, 5]).unwrap(), vec![1, 2, 3, 4, 5, 1]);
+        assert_eq!(
+            map.gather(&[1, 2, 3, 4, 5]).unwrap(),
+            vec![1, 2, 3, 4, 5, 1]
+        );
     }
 
     #[test]
@@ -398,7 +429,11 @@ mod tests {
         tris.push([0, 0, 1]); // repeated corner
         let mut p = c.positions.clone();
         // A zero-area sliver: three collinear points.
-        p.extend([Vec3::new(3.0, 0.0, 0.0), Vec3::new(4.0, 0.0, 0.0), Vec3::new(5.0, 0.0, 0.0)]);
+        p.extend([
+            Vec3::new(3.0, 0.0, 0.0),
+            Vec3::new(4.0, 0.0, 0.0),
+            Vec3::new(5.0, 0.0, 0.0),
+        ]);
         tris.insert(3, [8, 9, 10]);
         let m = TriMesh::new(p, tris).unwrap();
         let (out, map, report) = make_two_manifold(&m).unwrap();
@@ -407,7 +442,10 @@ mod tests {
         assert_eq!(report.unreferenced_vertices, 3);
         assert_eq!(out.triangle_count(), 12);
         assert!(is_two_manifold(&out));
-        assert_eq!(map.triangle_to_input, vec![0, 1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12]);
+        assert_eq!(
+            map.triangle_to_input,
+            vec![0, 1, 2, 4, 5, 6, 7, 8, 9, 10, 11, 12]
+        );
         // The sliver's vertices stay, unreferenced, at their index.
         assert_eq!(out.vertex_count(), m.vertex_count());
 
