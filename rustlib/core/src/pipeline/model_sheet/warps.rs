@@ -65,6 +65,11 @@ use crate::pipeline::model_sheet::types::BACKGROUND;
 use crate::real::Real;
 use crate::render::{Camera, CameraKind};
 
+/// Points per side over which the Jacobian regulariser is averaged: 64
+/// resolves splines of up to ~20 knots per side at a sixteenth of a 256 px
+/// image's cost.
+const REG_LATTICE: usize = 64;
+
 /// Settings of [`fit_warps`]. The paper's values live in its unavailable
 /// supplement; each default says where it comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -74,7 +79,7 @@ pub struct WarpConfig {
     /// gives knots about 28 px apart at 256 px, smooth like the fields of
     /// Fig. 13 yet local enough for one limb.
     pub grid_size: usize,
-    /// Adam steps in all (split over the blur levels). Our choice: 300
+    /// Adam steps in all (split over the blur levels). Our choice: 200
     /// converges on the synthetic sheets in the tests.
     pub steps: usize,
     /// Adam step size at the start, in working pixels per step. Our
@@ -115,7 +120,7 @@ impl Default for WarpConfig {
     fn default() -> Self {
         Self {
             grid_size: 12,
-            steps: 300,
+            steps: 200,
             learning_rate: 0.1,
             final_learning_rate: 0.01,
             lambda_img: 1.0,
@@ -444,6 +449,7 @@ fn prepare<T: Real>(inputs: &Inputs, cfg: &WarpConfig) -> Result<Prepared<T>> {
         lambda_img: cfg.lambda_img,
         lambda_cons: cfg.lambda_cons,
         lambda_reg: cfg.lambda_reg,
+        reg_lattice: REG_LATTICE,
     };
     Ok(Prepared {
         sizes,
@@ -628,7 +634,8 @@ pub fn fit_warps(
         }
         mean_disp.push(if count > 0 { sum / count as f64 } else { 0.0 });
         max_disp.push(max);
-        let jac = full
+        // dD/dp is dimensionless: the working grid's equals the full one's.
+        let jac = g
             .jacobian()
             .iter()
             .map(|j| j.iter().flatten().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt())

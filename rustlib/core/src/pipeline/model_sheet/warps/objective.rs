@@ -126,6 +126,9 @@ pub(crate) struct Objective<T> {
     pub lambda_img: f64,
     pub lambda_cons: f64,
     pub lambda_reg: f64,
+    /// Points per side of the lattice the Jacobian regulariser is averaged
+    /// over (see `regulariser_term`).
+    pub reg_lattice: usize,
 }
 
 /// The value of each term of Eq. 13 (unweighted) and the weighted total.
@@ -202,8 +205,14 @@ fn image_row<T: Real>(
 
 /// `L_reg` for one view: `mean_ij ||C_ij||^2 + mean_p ||dD/dp (p)||_F^2`
 /// (control points in working pixels, the Jacobian per pixel), and its
-/// gradient with respect to the control points.
-fn regulariser_term<T: Real>(grid: &BsplineGrid<T>, want_grad: bool) -> Result<(f64, Vec<[T; 2]>)> {
+/// gradient with respect to the control points. The Jacobian mean is taken
+/// over the pixel centres of a lattice of at most `lattice` points per side
+/// spread over the image (a quadrature of the same integral: the spline
+/// has far fewer knots than that, and the image-sized sum would cost as
+/// much as the image loss). A lattice of `w' x h'` points is the grid with
+/// the same control points over a `w' x h'` image, whose per-pixel
+/// derivatives are the true ones times `w / w'` and `h / h'`.
+fn regulariser_term<T: Real>(grid: &BsplineGrid<T>, lattice: usize, want_grad: bool) -> Result<(f64, Vec<[T; 2]>)> {
     let nc = grid.control.len() as f64;
     let ctrl: f64 = grid
         .control
@@ -211,22 +220,37 @@ fn regulariser_term<T: Real>(grid: &BsplineGrid<T>, want_grad: bool) -> Result<(
         .map(|c| c[0].to64() * c[0].to64() + c[1].to64() * c[1].to64())
         .sum::<f64>()
         / nc;
-    let jac = grid.jacobian();
+    let coarse = BsplineGrid {
+        n: grid.n,
+        width: grid.width.min(lattice).max(1),
+        height: grid.height.min(lattice).max(1),
+        control: grid.control.clone(),
+    };
+    // d/du of the true field = (w' / w) d/du' of the lattice's field.
+    let a = [
+        coarse.width as f64 / grid.width as f64,
+        coarse.height as f64 / grid.height as f64,
+    ];
+    let jac = coarse.jacobian();
     let np = jac.len() as f64;
     let jac_sum: f64 = jac
         .iter()
-        .map(|j| j.iter().flatten().map(|v| v.to64() * v.to64()).sum::<f64>())
+        .map(|j| {
+            (0..2)
+                .map(|axis| a[axis] * a[axis] * (j[axis][0].to64().powi(2) + j[axis][1].to64().powi(2)))
+                .sum::<f64>()
+        })
         .sum::<f64>()
         / np;
     if !want_grad {
         return Ok((ctrl + jac_sum, Vec::new()));
     }
-    let scale = T::of(2.0 / np);
+    let scale = [T::of(2.0 * a[0] * a[0] / np), T::of(2.0 * a[1] * a[1] / np)];
     let g_jac: Vec<[[T; 2]; 2]> = jac
         .iter()
-        .map(|j| j.map(|col| col.map(|v| v * scale)))
+        .map(|j| [j[0].map(|v| v * scale[0]), j[1].map(|v| v * scale[1])])
         .collect();
-    let mut grad = grid.jacobian_backward(&g_jac)?;
+    let mut grad = coarse.jacobian_backward(&g_jac)?;
     let s = T::of(2.0 / nc);
     for (g, c) in grad.iter_mut().zip(&grid.control) {
         g[0] += s * c[0];
@@ -287,7 +311,7 @@ impl<T: Real> Objective<T> {
                 }
             }
             if self.lambda_reg > 0.0 {
-                let (v, gc) = regulariser_term(grid, want_grad)?;
+                let (v, gc) = regulariser_term(grid, self.reg_lattice, want_grad)?;
                 terms.regulariser += v;
                 if want_grad {
                     let lr = T::of(self.lambda_reg);
