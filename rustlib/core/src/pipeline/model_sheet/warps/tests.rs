@@ -472,6 +472,23 @@ fn loss_ablation_of_fig_11() {
     let score = |grids: &[BsplineGrid<f32>]| label_agreement(&prep.objective.pairs, &prep.labels, &prep.sizes, grids);
     let zeros: Vec<BsplineGrid<f32>> = (0..4).map(|_| BsplineGrid::zeros(base.grid_size, res, res).unwrap()).collect();
     let none = score(&zeros);
+    // Diagnostic: how often the undistorted renders agree at the terms.
+    let render_agree = prep
+        .objective
+        .pairs
+        .iter()
+        .filter(|t| {
+            let la = label_at(&s.renders[t.a], res, [t.pa[0] as f32, t.pa[1] as f32]);
+            la != BACKGROUND && la == label_at(&s.renders[t.b], res, [t.pb[0] as f32, t.pb[1] as f32])
+        })
+        .count() as f64
+        / prep.objective.pairs.len() as f64;
+    let per_pair: Vec<(usize, usize, usize)> = prep
+        .pairs
+        .iter()
+        .map(|&(a, b)| (a, b, prep.objective.pairs.iter().filter(|t| t.a == a && t.b == b).count()))
+        .collect();
+    eprintln!("ablation renders agree at {render_agree:.4} of {} terms, per pair {per_pair:?}", prep.objective.pairs.len());
     eprintln!("ablation no warps: agreement {none:.4}, render mismatch {:.4}", mismatch(&s, &zeros, res));
     let mut out = Vec::new();
     for (name, cfg) in &runs {
@@ -490,4 +507,43 @@ fn loss_ablation_of_fig_11() {
     assert!(out[2].1 <= out[0].1 + 0.005, "{out:?}");
     assert!(out[2].0 >= out[0].0 - 0.005, "{out:?}");
     assert!(out[1].1 > out[2].1, "{out:?}");
+}
+
+#[test]
+#[ignore = "timing: 8 views at 1024 px; run with --ignored"]
+fn timing_eight_views_at_1024() {
+    let res = 1024;
+    let ch = character();
+    let yaws: Vec<f64> = (0..8).map(|k| 45.0 * k as f64).collect();
+    let cameras: Vec<Camera> = yaws.iter().map(|&y| camera(y, res as u32)).collect();
+    let labels: Vec<Vec<u32>> = cameras.iter().map(|c| render_labels(&ch, c)).collect();
+    let identity = BsplineGrid::zeros(6, res, res).unwrap();
+    let (mut colours, mut masks) = (Vec::new(), Vec::new());
+    for l in &labels {
+        let (_, c, m) = distorted_drawing(&ch, l, res, &identity);
+        colours.push(c);
+        masks.push(m);
+    }
+    let t = Instant::now();
+    let (_, log) = fit_warps(
+        &ch.positions,
+        &ch.triangles,
+        Some(&ch.vertex_colours),
+        &cameras,
+        &yaws,
+        &masks,
+        &colours,
+        &labels,
+        ch.palette.len(),
+        &WarpConfig::default(),
+        &Job::new(),
+    )
+    .unwrap();
+    eprintln!(
+        "8 views at 1024 px: {:.2} s in all (setup {:.2} s, optimise {:.2} s), {} terms",
+        t.elapsed().as_secs_f64(),
+        log.setup_seconds,
+        log.optimise_seconds,
+        log.consistency_terms
+    );
 }
