@@ -407,7 +407,7 @@ fn prepare<T: Real>(inputs: &Inputs, cfg: &WarpConfig) -> Result<Prepared<T>> {
         let raster = view.rasterize(inputs.positions, inputs.triangles)?;
         let (source, drawn) = problem::drawing_raster::<T>(&inputs.colours[v], m, &size, with_colour);
         let target = problem::render_raster::<T>(&raster, inputs.triangles, inputs.vertex_colours)?;
-        images.push(ImagePair { source, target });
+        images.push(ImagePair::new(source, target)?);
         image_norm.push(1.0 / drawn.max(1) as f64);
         let y = problem::working_labels(&inputs.labels[v], m.width, m.height, &size);
         soft.push(problem::soft_label_masks::<T>(
@@ -546,12 +546,7 @@ pub fn fit_warps(
     let blurred = |sigma: f64| -> Result<Vec<ImagePair<f32>>> {
         prep.images
             .iter()
-            .map(|im| {
-                Ok(ImagePair {
-                    source: problem::blur(&im.source, sigma)?,
-                    target: problem::blur(&im.target, sigma)?,
-                })
-            })
+            .map(|im| ImagePair::new(problem::blur(&im.source, sigma)?, problem::blur(&im.target, sigma)?))
             .collect()
     };
     objective.images = blurred(sharp)?;

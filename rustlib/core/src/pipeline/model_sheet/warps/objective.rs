@@ -7,7 +7,7 @@
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::image::{sample_bilinear, sample_bilinear_backward, BsplineGrid, Raster};
+use crate::image::{distance_transform, sample_bilinear, sample_bilinear_backward, BsplineGrid, Mask, Raster};
 use crate::real::Real;
 
 /// One axis of the cubic B-spline at a continuous coordinate: the first of
@@ -95,6 +95,29 @@ pub(crate) struct ImagePair<T> {
     /// The render `R_col` in the same layout: vertex colours times
     /// coverage, plus coverage.
     pub target: Raster<T>,
+    /// Per pixel, the distance (pixels) to the nearest pixel where the
+    /// source is non-zero: a pixel farther than `max |D| + sqrt 2` whose
+    /// target is zero samples only zeros, so it adds nothing to the loss or
+    /// the gradient and is skipped.
+    source_reach: Vec<f32>,
+}
+
+impl<T: Real> ImagePair<T> {
+    /// Pairs a source with its target and precomputes the source's reach.
+    pub fn new(source: Raster<T>, target: Raster<T>) -> Result<Self> {
+        let c = source.channels;
+        let support: Vec<u8> = source
+            .data
+            .chunks(c)
+            .map(|p| p.iter().any(|&v| v != T::zero()) as u8)
+            .collect();
+        let source_reach = distance_transform(&Mask::new(source.width, source.height, support)?).distance;
+        Ok(Self {
+            source,
+            target,
+            source_reach,
+        })
+    }
 }
 
 /// One term of Eq. 9: surface point `x` seen at rendered-image positions
@@ -147,34 +170,47 @@ pub struct LossTerms {
 /// Eq. 8 for one view and its gradient with respect to the per-pixel
 /// displacement: `sum_p sum_c w_c (W(source)(p)_c - target(p)_c)^2 * norm`.
 /// Rows run in parallel, row sums are added in row order (deterministic).
+/// `D(p)` is a convex combination of the control points (the bases are
+/// non-negative and sum to 1), so `|D| <= max |C|` bounds how far any
+/// sample moves; pixels that provably sample only zeros against a zero
+/// target are skipped (exactly: they contribute 0 to value and gradient).
 fn image_term<T: Real>(
     pair: &ImagePair<T>,
+    grid: &BsplineGrid<T>,
     channel_weight: &[f64],
     norm: f64,
     disp: &[[T; 2]],
     want_grad: bool,
 ) -> (f64, Vec<[T; 2]>) {
     let (w, c) = (pair.source.width, pair.source.channels);
+    let max_c = grid
+        .control
+        .iter()
+        .map(|p| (p[0].to64().powi(2) + p[1].to64().powi(2)).sqrt())
+        .fold(0f64, f64::max);
+    let reach = (max_c + 1.5) as f32;
     let mut grad = vec![[T::zero(); 2]; if want_grad { disp.len() } else { 0 }];
     let row_loss: Vec<f64> = if want_grad {
         grad.par_chunks_mut(w)
             .zip(disp.par_chunks(w))
             .enumerate()
-            .map(|(y, (g_row, d_row))| image_row(pair, channel_weight, norm, y, d_row, Some(g_row), c))
+            .map(|(y, (g_row, d_row))| image_row(pair, channel_weight, norm, reach, y, d_row, Some(g_row), c))
             .collect()
     } else {
         disp.par_chunks(w)
             .enumerate()
-            .map(|(y, d_row)| image_row(pair, channel_weight, norm, y, d_row, None, c))
+            .map(|(y, d_row)| image_row(pair, channel_weight, norm, reach, y, d_row, None, c))
             .collect()
     };
     (row_loss.iter().sum::<f64>() * norm, grad)
 }
 
+#[allow(clippy::too_many_arguments)]
 fn image_row<T: Real>(
     pair: &ImagePair<T>,
     channel_weight: &[f64],
     norm: f64,
+    reach: f32,
     y: usize,
     d_row: &[[T; 2]],
     mut g_row: Option<&mut [[T; 2]]>,
@@ -185,10 +221,13 @@ fn image_row<T: Real>(
     let mut g_out = vec![T::zero(); c];
     let mut sum = 0f64;
     for (x, d) in d_row.iter().enumerate() {
+        let t = &pair.target.data[(x + w * y) * c..(x + w * y + 1) * c];
+        if pair.source_reach[x + w * y] > reach && t.iter().all(|&v| v == T::zero()) {
+            continue;
+        }
         let px = T::of(x as f64 + 0.5) + d[0];
         let py = T::of(y as f64 + 0.5) + d[1];
         let s = sample_bilinear(&pair.source, px, py, &mut value);
-        let t = &pair.target.data[(x + w * y) * c..(x + w * y + 1) * c];
         for ch in 0..c {
             let r = value[ch] - t[ch];
             let wc = channel_weight[ch];
@@ -295,6 +334,7 @@ impl<T: Real> Objective<T> {
                 let disp = grid.displacement();
                 let (v, g_disp) = image_term(
                     &self.images[k],
+                    grid,
                     &self.channel_weight,
                     self.image_norm[k],
                     &disp,

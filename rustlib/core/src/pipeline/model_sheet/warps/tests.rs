@@ -302,10 +302,7 @@ fn gradient_check_of_the_full_objective() {
     prep.objective.images = prep
         .images
         .iter()
-        .map(|im| ImagePair {
-            source: problem::blur(&im.source, 0.8).unwrap(),
-            target: problem::blur(&im.target, 0.8).unwrap(),
-        })
+        .map(|im| ImagePair::new(problem::blur(&im.source, 0.8).unwrap(), problem::blur(&im.target, 0.8).unwrap()).unwrap())
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let grids: Vec<BsplineGrid<f64>> = (0..2)
