@@ -4,7 +4,9 @@
 //!
 //! 1. Lines: the [`LinesProvider`]'s map, thresholded at 0.5 and cleaned by
 //!    morphology (closing, speck removal) as the paper's post-process, and
-//!    restricted to the character's mask.
+//!    restricted to the character's mask. For the palette and the labels
+//!    the lines are widened by `line_fringe_px` (their antialiased fringe);
+//!    the returned line layer is not.
 //! 2. Palette (Eq. 1): the "dominant colours of all drawings" are the flat
 //!    pixels (inside the mask, off lines and decals, within `flat_delta_e`
 //!    of their four neighbours) of every view, quantised in CIELAB into cubes
@@ -51,8 +53,8 @@ use super::types::{DecalLayer, DecalMask, DecomposedView, Decomposition, SheetVi
 use crate::error::{Error, Result};
 use crate::graph::{alpha_expansion, hdbscan, HdbscanConfig, PottsEdge};
 use crate::image::{
-    delta_e76, distance_transform, label_components, lab_to_srgb, srgb_to_lab, Connectivity,
-    Image, Mask,
+    delta_e76, dilate, distance_transform, label_components, lab_to_srgb, srgb_to_lab,
+    Connectivity, Footprint, Image, Mask,
 };
 use crate::job::Job;
 use crate::provider::dark_strokes::clean_line_mask;
@@ -76,6 +78,12 @@ pub struct DecomposeConfig {
     pub line_close_radius: usize,
     /// Line components smaller than this are dropped. Default 8 px.
     pub line_min_speck_px: usize,
+    /// The labelling treats pixels within this distance (square) of a line
+    /// as removed too: a stroke's antialiased fringe mixes ink with the
+    /// fill, and such a mixture can sit nearer a darker palette colour than
+    /// the fill it belongs to (a strip of wrong label along every stroke).
+    /// Default 1 px (antialiasing spreads an edge over about one pixel).
+    pub line_fringe_px: usize,
     /// A pixel is flat (a palette candidate) when its four neighbours are
     /// within this delta E. Default 8: mild scan noise and paper texture
     /// differ by 2-5, an antialiased edge between fills by 15 or more.
@@ -139,6 +147,7 @@ impl Default for DecomposeConfig {
         Self {
             line_close_radius: 1,
             line_min_speck_px: 8,
+            line_fringe_px: 1,
             flat_delta_e: 8.0,
             quantise_delta_e: 2.0,
             max_cluster_cubes: 3000,
@@ -201,9 +210,9 @@ impl DecomposeConfig {
                 "decompose config: min_cluster_px must be at least 2 (HDBSCAN's smallest cluster)",
             ));
         }
-        if self.line_close_radius > 64 || self.band_radius > 64 {
+        if self.line_close_radius > 64 || self.band_radius > 64 || self.line_fringe_px > 64 {
             return Err(Error::input(
-                "decompose config: line_close_radius and band_radius must be at most 64 px",
+                "decompose config: line_close_radius, line_fringe_px and band_radius must be at most 64 px",
             ));
         }
         Ok(())
@@ -389,7 +398,8 @@ fn line_layer(
 /// Per-pixel roles of one view.
 struct ViewPixels {
     lab: Vec<[f32; 3]>,
-    /// Inside the mask, off lines and decals: its colour is evidence.
+    /// Inside the mask, off lines (with their fringe) and decals: its colour
+    /// is evidence.
     ordinary: Vec<bool>,
     /// Ordinary and within `flat_delta_e` of its four neighbours.
     flat: Vec<bool>,
@@ -898,12 +908,20 @@ pub fn decompose(
             }
         }
     }
-    let pixels: Vec<ViewPixels> = views
-        .iter()
-        .zip(&line_layers)
-        .zip(&decal_union)
-        .map(|((v, l), d)| view_pixels(v, l, d, cfg))
-        .collect();
+    let mut pixels: Vec<ViewPixels> = Vec::with_capacity(views.len());
+    for ((v, l), d) in views.iter().zip(&line_layers).zip(&decal_union) {
+        let removed = if cfg.line_fringe_px > 0 {
+            dilate(
+                l,
+                Footprint::Square {
+                    width: 2 * cfg.line_fringe_px + 1,
+                },
+            )?
+        } else {
+            l.clone()
+        };
+        pixels.push(view_pixels(v, &removed, d, cfg));
+    }
     let palette = global_palette(&pixels, cfg, &mut log, job)?;
     log.seconds_palette = t.elapsed().as_secs_f64();
 
@@ -982,4 +1000,416 @@ pub fn decompose(
         },
         log,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::provider::dark_strokes::DarkStrokes;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    /// The sheet's true palette (sRGB): body, head, legs, belt.
+    const TRUTH: [[f32; 3]; 4] = [
+        [0.85, 0.45, 0.30],
+        [0.96, 0.82, 0.68],
+        [0.25, 0.35, 0.75],
+        [0.35, 0.65, 0.35],
+    ];
+    const INK: [f32; 3] = [0.08, 0.08, 0.08];
+    const EYE: [f32; 3] = [0.12, 0.08, 0.06];
+
+    #[derive(Clone, Copy)]
+    enum Shape {
+        Ellipse { cx: f32, cy: f32, rx: f32, ry: f32 },
+        Rect { x0: f32, y0: f32, x1: f32, y1: f32 },
+    }
+
+    impl Shape {
+        /// Signed distance (approximate for ellipses), < 0 inside.
+        fn sdf(&self, x: f32, y: f32) -> f32 {
+            match *self {
+                Shape::Ellipse { cx, cy, rx, ry } => {
+                    let r = (((x - cx) / rx).powi(2) + ((y - cy) / ry).powi(2)).sqrt();
+                    (r - 1.0) * rx.min(ry)
+                }
+                Shape::Rect { x0, y0, x1, y1 } => {
+                    let dx = (x0 - x).max(x - x1);
+                    let dy = (y0 - y).max(y - y1);
+                    let out = (dx.max(0.0).powi(2) + dy.max(0.0).powi(2)).sqrt();
+                    out + dx.max(dy).min(0.0)
+                }
+            }
+        }
+    }
+
+    struct Truth {
+        labels: Vec<u32>,
+        lines: Vec<bool>,
+        eyes: Vec<bool>,
+    }
+
+    /// Shapes of view `k` (0 front, 1 side, 2 back) at `n` px, back to front.
+    fn shapes(n: usize, k: usize) -> (Vec<(Shape, u32)>, Vec<Shape>) {
+        let s = n as f32 / 128.0;
+        let e = |cx: f32, cy: f32, rx: f32, ry: f32| Shape::Ellipse {
+            cx: cx * s,
+            cy: cy * s,
+            rx: rx * s,
+            ry: ry * s,
+        };
+        let r = |x0: f32, y0: f32, x1: f32, y1: f32| Shape::Rect {
+            x0: x0 * s,
+            y0: y0 * s,
+            x1: x1 * s,
+            y1: y1 * s,
+        };
+        let rx = if k == 1 { 18.0 } else { 26.0 };
+        let mut v = Vec::new();
+        if k == 1 {
+            v.push((r(56.0, 98.0, 72.0, 122.0), 2));
+        } else {
+            v.push((r(44.0, 98.0, 60.0, 122.0), 2));
+            v.push((r(68.0, 98.0, 84.0, 122.0), 2));
+        }
+        v.push((e(64.0, 80.0, rx, 30.0), 0));
+        v.push((r(64.0 - 0.9 * rx, 76.0, 64.0 + 0.9 * rx, 84.0), 3));
+        v.push((e(64.0, 34.0, 18.0, 18.0), 1));
+        let eyes = if k == 0 {
+            vec![e(57.0, 33.0, 3.5, 3.5), e(71.0, 33.0, 3.5, 3.5)]
+        } else {
+            Vec::new()
+        };
+        (v, eyes)
+    }
+
+    /// What a point of view `k` shows: (region, on a line, in an eye, min sdf).
+    fn probe(shapes: &[(Shape, u32)], eyes: &[Shape], hw: f32, x: f32, y: f32) -> (Option<u32>, bool, bool, u32, f32) {
+        let d: Vec<f32> = shapes.iter().map(|(s, _)| s.sdf(x, y)).collect();
+        let top = (0..shapes.len()).rev().find(|&i| d[i] < 0.0).map(|i| shapes[i].1);
+        let line = (0..shapes.len()).any(|i| d[i].abs() < hw && !(i + 1..shapes.len()).any(|j| d[j] < -hw));
+        let eye = eyes.iter().any(|e| e.sdf(x, y) < 0.0);
+        let (nearest, dmin) = (0..shapes.len()).fold((0, f32::INFINITY), |b, i| if d[i] <= b.1 { (i, d[i]) } else { b });
+        (top, line, eye, shapes[nearest].1, dmin)
+    }
+
+    /// One antialiased (4x4 supersampled), mildly noisy drawing of view `k`
+    /// with 2.5 px ink lines on the silhouette and between regions, and its
+    /// truth.
+    fn drawing(n: usize, k: usize, seed: u64) -> (SheetView, Truth) {
+        let (sh, eyes) = shapes(n, k);
+        let hw = 1.25 * n as f32 / 128.0;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut img = Vec::with_capacity(n * n);
+        let mut mask = Vec::with_capacity(n * n);
+        let mut t = Truth {
+            labels: Vec::with_capacity(n * n),
+            lines: Vec::with_capacity(n * n),
+            eyes: Vec::with_capacity(n * n),
+        };
+        for y in 0..n {
+            for x in 0..n {
+                let mut acc = [0.0f32; 3];
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let (px, py) = (x as f32 + (sx as f32 + 0.5) / 4.0, y as f32 + (sy as f32 + 0.5) / 4.0);
+                        let (top, line, eye, _, _) = probe(&sh, &eyes, hw, px, py);
+                        let c = if line {
+                            INK
+                        } else if eye {
+                            EYE
+                        } else if let Some(l) = top {
+                            TRUTH[l as usize]
+                        } else {
+                            [1.0, 1.0, 1.0]
+                        };
+                        for i in 0..3 {
+                            acc[i] += c[i] / 16.0;
+                        }
+                    }
+                }
+                let noisy = acc.map(|c| (c + rng.random_range(-0.02f32..0.02)).clamp(0.0, 1.0));
+                img.push([noisy[0], noisy[1], noisy[2], 1.0]);
+                let (top, line, eye, nearest, dmin) = probe(&sh, &eyes, hw, x as f32 + 0.5, y as f32 + 0.5);
+                let inside = dmin < hw;
+                mask.push(inside as u8);
+                t.labels.push(if !inside { BACKGROUND } else { top.unwrap_or(nearest) });
+                t.lines.push(inside && line);
+                t.eyes.push(eye);
+            }
+        }
+        (
+            SheetView {
+                image: Image::new(n, n, img).unwrap(),
+                mask: Mask::new(n, n, mask).unwrap(),
+                yaw_deg: [0.0, 90.0, 180.0][k],
+            },
+            t,
+        )
+    }
+
+    fn sheet(n: usize) -> (Vec<SheetView>, Vec<Truth>, Vec<DecalMask>) {
+        let (views, truths): (Vec<_>, Vec<_>) = (0..3).map(|k| drawing(n, k, 7 + k as u64)).unzip();
+        let s = n as f32 / 128.0;
+        let decal = (0..n * n)
+            .map(|i| {
+                let (x, y) = ((i % n) as f32 + 0.5, (i / n) as f32 + 0.5);
+                (x > 50.0 * s && x < 78.0 * s && y > 27.0 * s && y < 40.0 * s) as u8
+            })
+            .collect();
+        let decals = vec![DecalMask {
+            view: 0,
+            mask: Mask::new(n, n, decal).unwrap(),
+        }];
+        (views, truths, decals)
+    }
+
+    /// Palette index -> truth index by nearest colour.
+    fn match_palette(palette: &[[f32; 3]]) -> Vec<(usize, f32)> {
+        palette
+            .iter()
+            .map(|&c| {
+                (0..TRUTH.len())
+                    .map(|t| (t, delta_e76(srgb_to_lab(c), srgb_to_lab(TRUTH[t]))))
+                    .fold((0, f32::INFINITY), |b, x| if x.1 < b.1 { x } else { b })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn recovers_palette_labels_lines_and_decals() {
+        let n = 192;
+        let (views, truths, decals) = sheet(n);
+        let job = Job::new();
+        let (dec, log) = decompose(&views, &decals, &DarkStrokes::default(), &DecomposeConfig::default(), &job).unwrap();
+        eprintln!("log: {log:?}");
+        // Palette: four colours, one per true colour, each within delta E 3.
+        let matched = match_palette(&dec.palette);
+        eprintln!("palette: {:?} matched {matched:?}", dec.palette);
+        assert_eq!(dec.palette.len(), 4);
+        let mut seen: Vec<usize> = matched.iter().map(|m| m.0).collect();
+        seen.sort();
+        assert_eq!(seen, vec![0, 1, 2, 3]);
+        assert!(matched.iter().all(|m| m.1 < 3.0), "{matched:?}");
+        for (k, (dv, t)) in dec.views.iter().zip(&truths).enumerate() {
+            // Labels, including under lines and the decal.
+            let (mut right, mut total, mut under_right, mut under_total) = (0, 0, 0, 0);
+            for i in 0..n * n {
+                if views[k].mask.data[i] == 0 {
+                    assert_eq!(dv.labels[i], BACKGROUND);
+                    assert_eq!(dv.colour.data[i][3], 0.0);
+                    continue;
+                }
+                let l = dv.labels[i] as usize;
+                assert!(l < dec.palette.len());
+                let ok = matched[l].0 as u32 == t.labels[i];
+                total += 1;
+                right += ok as usize;
+                if t.lines[i] {
+                    under_total += 1;
+                    under_right += ok as usize;
+                }
+                assert_eq!(&dv.colour.data[i][..3], &dec.palette[l][..]);
+            }
+            let acc = right as f64 / total as f64;
+            let under = under_right as f64 / under_total as f64;
+            eprintln!("view {k}: label accuracy {acc:.4}, under lines {under:.4}");
+            if acc <= 0.98 {
+                // Where the errors are: a map of the view (. right, digits =
+                // wrong label's truth index, L = wrong under a line).
+                let mut map = String::new();
+                for y in 0..n {
+                    for x in 0..n {
+                        let i = x + n * y;
+                        map.push(if views[k].mask.data[i] == 0 {
+                            ' '
+                        } else if matched[dv.labels[i] as usize].0 as u32 == t.labels[i] {
+                            if dv.lines.data[i] != 0 { '-' } else { '.' }
+                        } else {
+                            char::from_digit(matched[dv.labels[i] as usize].0 as u32, 10).unwrap_or('?')
+                        });
+                    }
+                    map.push('\n');
+                }
+                std::fs::write(format!("/tmp/ms_decompose_errors_view{k}.txt"), map).unwrap();
+            }
+            assert!(acc > 0.98, "view {k} label accuracy {acc}");
+            assert!(under > 0.9, "view {k} accuracy under lines {under}");
+            // Lines against the drawn strokes (eyes excluded: they are dark
+            // decals the extractor sees as strokes, which is fine).
+            let (mut tp, mut fp, mut fn_) = (0, 0, 0);
+            for i in 0..n * n {
+                if t.eyes[i] {
+                    continue;
+                }
+                match (t.lines[i], dv.lines.data[i] != 0) {
+                    (true, true) => tp += 1,
+                    (true, false) => fn_ += 1,
+                    (false, true) => fp += 1,
+                    _ => {}
+                }
+            }
+            let recall = tp as f64 / (tp + fn_) as f64;
+            let precision = tp as f64 / (tp + fp) as f64;
+            eprintln!("view {k}: line recall {recall:.4} precision {precision:.4}");
+            assert!(recall > 0.9 && precision > 0.85, "view {k}: {recall} {precision}");
+        }
+        // Decal: background = head, eye centres recovered, nothing far from
+        // the eyes kept.
+        let d = &dec.decals[0];
+        assert_eq!(matched[d.background_label as usize].0, 1);
+        let kept: BTreeSet<usize> = d.pixels.iter().map(|(p, _)| p[0] as usize + n * p[1] as usize).collect();
+        let eyes = &truths[0].eyes;
+        let eye_count = eyes.iter().filter(|&&e| e).count();
+        let found = (0..n * n).filter(|&i| eyes[i] && kept.contains(&i)).count();
+        let near_eye = |i: usize| {
+            let (x, y) = ((i % n) as isize, (i / n) as isize);
+            (-1..=1).any(|dy| (-1..=1).any(|dx| eyes[(x + dx) as usize + n * (y + dy) as usize]))
+        };
+        let stray = kept.iter().filter(|&&i| !near_eye(i)).count();
+        eprintln!("decal: {found}/{eye_count} eye pixels, {} kept, {stray} stray", kept.len());
+        assert!(found as f64 >= 0.95 * eye_count as f64);
+        assert_eq!(stray, 0);
+        for (p, c) in &d.pixels {
+            let px = views[0].image.pixel(p[0] as usize, p[1] as usize);
+            assert_eq!(c, &[px[0], px[1], px[2]]);
+        }
+    }
+
+    #[test]
+    fn deterministic_across_runs_and_thread_counts() {
+        let (views, _, decals) = sheet(96);
+        let run = || decompose(&views, &decals, &DarkStrokes::default(), &DecomposeConfig::default(), &Job::new()).unwrap().0;
+        let a = run();
+        let b = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
+        assert_eq!(a.palette, b.palette);
+        for (x, y) in a.views.iter().zip(&b.views) {
+            assert_eq!(x.labels, y.labels);
+            assert_eq!(x.lines, y.lines);
+        }
+        assert_eq!(a.decals[0].pixels, b.decals[0].pixels);
+    }
+
+    struct Fixed(Vec<f32>);
+    impl LinesProvider for Fixed {
+        fn name(&self) -> &str {
+            "fixed"
+        }
+        fn lines(&self, _: &Image) -> Result<Vec<f32>> {
+            Ok(self.0.clone())
+        }
+    }
+
+    /// Cancels its job the first time it is asked for lines.
+    struct Canceller<'a>(&'a Job);
+    impl LinesProvider for Canceller<'_> {
+        fn name(&self) -> &str {
+            "canceller"
+        }
+        fn lines(&self, image: &Image) -> Result<Vec<f32>> {
+            self.0.cancel();
+            Ok(vec![0.0; image.width * image.height])
+        }
+    }
+
+    #[test]
+    fn cancellation_and_bad_provider_answers() {
+        let n = 48;
+        let (views, _, _) = sheet(n);
+        let cfg = DecomposeConfig::default();
+        let job = Job::new();
+        assert_eq!(decompose(&views, &[], &Canceller(&job), &cfg, &job).unwrap_err(), Error::Cancelled);
+        for bad in [vec![0.0; n * n - 1], vec![f32::NAN; n * n], vec![2.0; n * n]] {
+            let e = decompose(&views, &[], &Fixed(bad), &cfg, &Job::new()).unwrap_err();
+            assert!(matches!(e, Error::Provider(_)), "{e}");
+        }
+    }
+
+    #[test]
+    fn rejects_drawings_without_flat_colours() {
+        let n = 96;
+        let (views, _, _) = sheet(n);
+        let cfg = DecomposeConfig::default();
+        let none = Fixed(vec![0.0; n * n]);
+        // A smooth hue ramp across the character.
+        let mut ramp = views.clone();
+        for v in ramp.iter_mut() {
+            for (i, p) in v.image.data.iter_mut().enumerate() {
+                let t = (i % n) as f32 / n as f32;
+                let u = (i / n) as f32 / n as f32;
+                *p = [t, 0.5 + 0.4 * (6.0 * u).sin(), 1.0 - t, 1.0];
+            }
+        }
+        let e = decompose(&ramp, &[], &none, &cfg, &Job::new()).unwrap_err();
+        eprintln!("ramp: {e}");
+        assert!(matches!(e, Error::Input(ref m) if m.contains("flat")), "{e}");
+        // Photographic noise.
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut photo = views.clone();
+        for v in photo.iter_mut() {
+            for p in v.image.data.iter_mut() {
+                *p = [rng.random(), rng.random(), rng.random(), 1.0];
+            }
+        }
+        let e = decompose(&photo, &[], &none, &cfg, &Job::new()).unwrap_err();
+        eprintln!("photo: {e}");
+        assert!(matches!(e, Error::Input(ref m) if m.contains("flat")), "{e}");
+    }
+
+    #[test]
+    fn validation_names_each_problem() {
+        let n = 32;
+        let (views, _, decals) = sheet(n);
+        let msg = |v: &[SheetView], d: &[DecalMask]| match validate_views(v, d) {
+            Err(Error::Input(m)) => m,
+            other => panic!("expected an input error, got {other:?}"),
+        };
+        assert!(validate_views(&views, &decals).is_ok());
+        assert!(msg(&[], &[]).contains("at least one"));
+        let mut v = views.clone();
+        v[2].image = Image::filled(n + 1, n, [1.0; 4]).unwrap();
+        assert!(msg(&v, &[]).contains("drawing 2 is 33x32"));
+        let mut v = views.clone();
+        v[1].mask = Mask::empty(n, n + 2).unwrap();
+        assert!(msg(&v, &[]).contains("mask of drawing 1"));
+        let mut v = views.clone();
+        v[1].mask = Mask::empty(n, n).unwrap();
+        assert!(msg(&v, &[]).contains("empty"));
+        let mut v = views.clone();
+        v[0].image.data[5][1] = f32::NAN;
+        assert!(msg(&v, &[]).contains("(5, 0)"));
+        let mut v = views.clone();
+        v[0].image.data[6][0] = 1.5;
+        assert!(msg(&v, &[]).contains("[0, 1]"));
+        let mut v = views.clone();
+        v[2].yaw_deg = 360.0;
+        assert!(msg(&v, &[]).contains("same yaw"));
+        let mut d = decals.clone();
+        d[0].view = 3;
+        assert!(msg(&views, &d).contains("refers to drawing 3"));
+        let mut d = decals.clone();
+        d[0].mask = Mask::empty(n - 1, n).unwrap();
+        assert!(msg(&views, &d).contains("decal mask 0 is 31x32"));
+        let mut d = decals.clone();
+        d[0].mask = Mask::new(n, n, (0..n * n).map(|i| (i < n) as u8).collect()).unwrap();
+        assert!(msg(&views, &d).contains("no pixel inside"));
+        // And a bad config is an input error too.
+        let cfg = DecomposeConfig {
+            potts_weight: -1.0,
+            ..Default::default()
+        };
+        let e = decompose(&views, &[], &DarkStrokes::default(), &cfg, &Job::new()).unwrap_err();
+        assert!(matches!(e, Error::Input(_)));
+    }
+
+    /// One 1024x1024 drawing (times the whole decomposition). Run with
+    /// `cargo test --release -p limber-core --lib decompose::tests::time_1024 -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn time_1024() {
+        let (v, _) = drawing(1024, 0, 1);
+        let t = Instant::now();
+        let (dec, log) = decompose(&[v], &[], &DarkStrokes::default(), &DecomposeConfig::default(), &Job::new()).unwrap();
+        eprintln!("1024^2: {:.2} s total, palette {}, log {log:?}", t.elapsed().as_secs_f64(), dec.palette.len());
+    }
 }
