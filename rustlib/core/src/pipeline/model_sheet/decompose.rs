@@ -20,11 +20,13 @@
 //!    (noise cubes are mostly antialiasing mixtures).
 //! 3. Labels (Eq. 2): per drawing, Potts alpha-expansion
 //!    (`crate::graph::alpha_expansion`) on the 4-neighbour grid inside the
-//!    mask, unary = CIELAB delta E to each palette colour (capped), flat
-//!    unary on line and decal pixels so their labels come from the
-//!    surrounding regions ("all pixels, including removed sketch lines"),
-//!    up to a tie-break far below one Potts edge that puts a boundary under
-//!    a stroke on the stroke's medial axis.
+//!    mask, unary = CIELAB delta E to each palette colour (capped). Line and
+//!    decal pixels have no colour evidence, so their labels come from the
+//!    surrounding regions ("all pixels, including removed sketch lines"):
+//!    their unary is not flat but grows with the distance to the nearest
+//!    pixel of each label, which puts a boundary under a stroke on the
+//!    stroke's medial axis (a flat unary lets Potts take the shortest cut,
+//!    cutting the corners of round shapes and shrinking thin regions).
 //!    Then `I_col(p) = c_{Y(p)}` (Eq. 3).
 //! 4. Decals: the dominant label inside each decal mask is its background;
 //!    the raw drawing's pixels farther than `decal_delta_e` from that colour
@@ -62,10 +64,6 @@ use crate::provider::LinesProvider;
 
 /// The provider contract's line threshold (`crate::provider::LinesProvider`).
 const LINE_THRESHOLD: f32 = 0.5;
-/// Tie-break unary per pixel of distance on line and decal pixels (see
-/// `label_view`), and the distance it saturates at.
-const TIE_BREAK_PER_PX: f32 = 0.05;
-const TIE_BREAK_CAP_PX: f32 = 20.0;
 
 /// Settings of the decomposition. The paper gives no numbers for Sec. 4
 /// (they live in its unavailable supplement); every default below is this
@@ -134,6 +132,16 @@ pub struct DecomposeConfig {
     /// Half-size of the window that must agree for a pixel to be fixed
     /// outside the graph-cut band. Default 2 px.
     pub band_radius: usize,
+    /// Unary of a removed (line, fringe or decal) pixel per pixel of
+    /// distance to the nearest well-explained pixel of the label, in delta
+    /// E. Default 0.5: strong enough that a boundary under a stroke follows
+    /// the stroke's medial axis (where the drawn boundary is) instead of the
+    /// shortest cut across it, which would cut the corners of round shapes
+    /// and shrink thin regions (a Potts edge costs 8; shrinking a 60 px long
+    /// strip by one row saves 2 edges but costs 60 pixels x 1).
+    pub fill_distance_weight: f64,
+    /// The distance above saturates here. Default 20 px.
+    pub fill_distance_cap_px: f32,
     /// Alpha-expansion cycles at most. Default 5 (it converges in 2-3).
     pub max_cycles: usize,
     /// A pixel of a decal mask is a decal pixel when its raw colour differs
@@ -163,6 +171,8 @@ impl Default for DecomposeConfig {
             unary_cap_delta_e: 40.0,
             potts_weight: 8.0,
             band_radius: 2,
+            fill_distance_weight: 0.5,
+            fill_distance_cap_px: 20.0,
             max_cycles: 5,
             decal_delta_e: 15.0,
         }
@@ -188,6 +198,13 @@ impl DecomposeConfig {
         pos(self.unary_cap_delta_e as f64, "unary_cap_delta_e")?;
         pos(self.potts_weight, "potts_weight")?;
         pos(self.decal_delta_e as f64, "decal_delta_e")?;
+        pos(self.fill_distance_cap_px as f64, "fill_distance_cap_px")?;
+        if !(self.fill_distance_weight.is_finite() && self.fill_distance_weight >= 0.0) {
+            return Err(Error::input(format!(
+                "decompose config: fill_distance_weight must be finite and >= 0, got {}",
+                self.fill_distance_weight
+            )));
+        }
         for (v, name) in [
             (self.min_cluster_fraction, "min_cluster_fraction"),
             (self.small_cluster_fraction, "small_cluster_fraction"),
@@ -711,22 +728,25 @@ fn label_view(
             true
         })
         .collect();
-    // Tie-break on line and decal pixels: their unary is flat up to
-    // `TIE_BREAK_PER_PX` times the distance to the nearest fixed pixel of the
-    // label (capped). Every cut through a stroke of a given length costs the
-    // same Potts energy, so without it the boundary could sit anywhere across
-    // the stroke; with it, it sits on the stroke's medial axis, where the
-    // drawn boundary is. The term is at most `TIE_BREAK_CAP_PX *
-    // TIE_BREAK_PER_PX` = 1, far below one Potts edge, so it never decides
-    // anything but ties.
-    let needs_tie_break = (0..n).any(|i| inside(i) && !px.ordinary[i]);
-    let tie_break: Vec<Vec<f32>> = if needs_tie_break {
+    // Removed (line, fringe, decal) pixels carry no colour evidence; their
+    // unary is `fill_distance_weight` times the distance to the nearest
+    // well-explained pixel of the label (capped), so labels are filled in
+    // from the surroundings and a boundary under a stroke sits on the
+    // stroke's medial axis (see `DecomposeConfig::fill_distance_weight`).
+    let needs_fill = (0..n).any(|i| inside(i) && !px.ordinary[i]);
+    let fill_distance: Vec<Vec<f32>> = if needs_fill {
         (0..l)
             .into_par_iter()
             .map(|k| {
-                let seeds: Vec<u8> = (0..n).map(|i| (fixed[i] && cheapest[i].0 == k as u32) as u8).collect();
+                let seeds: Vec<u8> = (0..n)
+                    .map(|i| {
+                        (px.ordinary[i]
+                            && cheapest[i].0 == k as u32
+                            && cheapest[i].1 <= cfg.palette_tolerance_delta_e) as u8
+                    })
+                    .collect();
                 let dist = Mask::new(w, h, seeds).map(|m| distance_transform(&m).distance);
-                dist.map(|d| d.into_iter().map(|v| v.min(TIE_BREAK_CAP_PX)).collect())
+                dist.map(|d| d.into_iter().map(|v| v.min(cfg.fill_distance_cap_px)).collect())
             })
             .collect::<Result<Vec<_>>>()?
     } else {
@@ -736,10 +756,10 @@ fn label_view(
         if px.ordinary[i] {
             delta_e76(px.lab[i], palette.lab[k]).min(cfg.unary_cap_delta_e) as f64
         } else {
-            tie_break
+            fill_distance
                 .get(k)
                 .and_then(|d| d.get(i))
-                .map_or(0.0, |&d| (TIE_BREAK_PER_PX * d) as f64)
+                .map_or(0.0, |&d| cfg.fill_distance_weight * d as f64)
         }
     };
     let band = Mask::new(w, h, (0..n).map(|i| (inside(i) && !fixed[i]) as u8).collect())?;
@@ -889,11 +909,17 @@ pub fn decompose(
 
     job.stage("decompose: lines");
     let t = Instant::now();
-    let mut line_layers = Vec::with_capacity(views.len());
-    for (k, v) in views.iter().enumerate() {
-        job.step(k, views.len())?;
-        line_layers.push(line_layer(v, k, lines, cfg)?);
-    }
+    // Views in parallel (the provider is Sync); results in view order.
+    let line_layers = views
+        .par_iter()
+        .enumerate()
+        .map(|(k, v)| {
+            job.checkpoint()?;
+            line_layer(v, k, lines, cfg)
+        })
+        .collect::<Vec<Result<Mask>>>()
+        .into_iter()
+        .collect::<Result<Vec<Mask>>>()?;
     log.line_pixels = line_layers.iter().map(Mask::count).collect();
     log.seconds_lines = t.elapsed().as_secs_f64();
 
