@@ -1049,6 +1049,8 @@ mod tests {
     enum Shape {
         Ellipse { cx: f32, cy: f32, rx: f32, ry: f32 },
         Rect { x0: f32, y0: f32, x1: f32, y1: f32 },
+        /// The rows `y0..y1` of an ellipse (a belt drawn across the body).
+        Band { y0: f32, y1: f32, cx: f32, cy: f32, rx: f32, ry: f32 },
     }
 
     impl Shape {
@@ -1064,6 +1066,10 @@ mod tests {
                     let dy = (y0 - y).max(y - y1);
                     let out = (dx.max(0.0).powi(2) + dy.max(0.0).powi(2)).sqrt();
                     out + dx.max(dy).min(0.0)
+                }
+                Shape::Band { y0, y1, cx, cy, rx, ry } => {
+                    let body = Shape::Ellipse { cx, cy, rx, ry }.sdf(x, y);
+                    body.max((y0 - y).max(y - y1))
                 }
             }
         }
@@ -1099,7 +1105,17 @@ mod tests {
             v.push((r(68.0, 98.0, 84.0, 122.0), 2));
         }
         v.push((e(64.0, 80.0, rx, 30.0), 0));
-        v.push((r(64.0 - 0.9 * rx, 76.0, 64.0 + 0.9 * rx, 84.0), 3));
+        v.push((
+            Shape::Band {
+                y0: 76.0 * s,
+                y1: 84.0 * s,
+                cx: 64.0 * s,
+                cy: 80.0 * s,
+                rx: rx * s,
+                ry: 30.0 * s,
+            },
+            3,
+        ));
         v.push((e(64.0, 34.0, 18.0, 18.0), 1));
         let eyes = if k == 0 {
             vec![e(57.0, 33.0, 3.5, 3.5), e(71.0, 33.0, 3.5, 3.5)]
@@ -1240,25 +1256,6 @@ mod tests {
             let acc = right as f64 / total as f64;
             let under = under_right as f64 / under_total as f64;
             eprintln!("view {k}: label accuracy {acc:.4}, under lines {under:.4}");
-            if acc <= 0.98 {
-                // Where the errors are: a map of the view (. right, digits =
-                // wrong label's truth index, L = wrong under a line).
-                let mut map = String::new();
-                for y in 0..n {
-                    for x in 0..n {
-                        let i = x + n * y;
-                        map.push(if views[k].mask.data[i] == 0 {
-                            ' '
-                        } else if matched[dv.labels[i] as usize].0 as u32 == t.labels[i] {
-                            if dv.lines.data[i] != 0 { '-' } else { '.' }
-                        } else {
-                            char::from_digit(matched[dv.labels[i] as usize].0 as u32, 10).unwrap_or('?')
-                        });
-                    }
-                    map.push('\n');
-                }
-                std::fs::write(format!("/tmp/ms_decompose_errors_view{k}.txt"), map).unwrap();
-            }
             assert!(acc > 0.98, "view {k} label accuracy {acc}");
             assert!(under > 0.9, "view {k} accuracy under lines {under}");
             // Lines against the drawn strokes (eyes excluded: they are dark
