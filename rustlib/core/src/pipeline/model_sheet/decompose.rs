@@ -1257,7 +1257,7 @@ mod tests {
             let under = under_right as f64 / under_total as f64;
             eprintln!("view {k}: label accuracy {acc:.4}, under lines {under:.4}");
             assert!(acc > 0.98, "view {k} label accuracy {acc}");
-            assert!(under > 0.9, "view {k} accuracy under lines {under}");
+            assert!(under > 0.95, "view {k} accuracy under lines {under}");
             // Lines against the drawn strokes (eyes excluded: they are dark
             // decals the extractor sees as strokes, which is fine).
             let (mut tp, mut fp, mut fn_) = (0, 0, 0);
@@ -1275,7 +1275,7 @@ mod tests {
             let recall = tp as f64 / (tp + fn_) as f64;
             let precision = tp as f64 / (tp + fp) as f64;
             eprintln!("view {k}: line recall {recall:.4} precision {precision:.4}");
-            assert!(recall > 0.9 && precision > 0.85, "view {k}: {recall} {precision}");
+            assert!(recall > 0.98 && precision > 0.95, "view {k}: {recall} {precision}");
         }
         // Decal: background = head, eye centres recovered, nothing far from
         // the eyes kept.
