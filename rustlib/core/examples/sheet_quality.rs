@@ -2,7 +2,7 @@
 //! with known answers, and the ablations of Fig. 10-11.
 //!
 //! `cargo run --release -p limber-core --example sheet_quality -- [--views K,K]
-//! [--resolution R] [--seeds N] [--ablations]` prints one JSON object per
+//! [--resolution R] [--seeds N] [--ablations] [--config CONFIG.json]` prints one JSON object per
 //! run (one line each): per-view silhouette IoU after each stage (Fig. 12),
 //! triangle label accuracy on seen and unseen triangles, palette delta E,
 //! decal position error and per-stage seconds. `bench/bench_model_sheet.py`
@@ -67,8 +67,8 @@ fn score(s: &SyntheticSheet, out: &sheet::Output, report: &sheet::Report) -> lim
     }))
 }
 
-fn ablations() -> Vec<(&'static str, Config)> {
-    let full = Config::default();
+fn ablations(base: &Config) -> Vec<(&'static str, Config)> {
+    let full = base.clone();
     let mut no_deform = full.clone();
     no_deform.stages.deformation = false;
     let mut no_warps = full.clone();
@@ -100,10 +100,14 @@ fn main() -> limber_core::Result<()> {
         .collect();
     let resolution: u32 = value("--resolution").and_then(|v| v.parse().ok()).unwrap_or(256);
     let seeds: u64 = value("--seeds").and_then(|v| v.parse().ok()).unwrap_or(1);
+    let base: Config = match value("--config") {
+        Some(path) => limber_core::io::read_json(std::path::Path::new(&path))?,
+        None => Config::default(),
+    };
     let configs = if args.iter().any(|a| a == "--ablations") {
-        ablations()
+        ablations(&base)
     } else {
-        vec![("full", Config::default())]
+        vec![("full", base)]
     };
     for &k in &views {
         for seed in 0..seeds {
