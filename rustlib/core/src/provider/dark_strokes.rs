@@ -35,7 +35,7 @@ use crate::image::{close, label_components, srgb_to_lab, Connectivity, Footprint
 /// Parameters of the dark-stroke extractor. Every default is this crate's
 /// choice (the paper uses a learned extractor); each is documented with why.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct DarkStrokes {
     /// Half-size of the square window whose brightest pixel stands for the
     /// local flat colour. Default 4 px: lines of model sheets at 512-1024 px

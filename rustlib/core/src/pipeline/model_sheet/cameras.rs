@@ -51,13 +51,14 @@ use crate::render::{
 /// Settings of the camera fit. The paper gives none of these numbers (its
 /// supplement is not available); each default is our choice, explained.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct CameraConfig {
     /// Longest side, in pixels, of the working images the losses are
     /// rendered at; drawings are box-filtered down by an integer factor so
-    /// that the longest side is at most this (choice: 512 keeps a 1024 px
-    /// sheet's fit at a quarter of the pixels while the antialiased
-    /// silhouette still localises edges to a fraction of a working pixel).
+    /// that the longest side is at most this (choice: 256. Seven numbers per
+    /// view do not need more: the antialiased silhouette localises edges to
+    /// a fraction of a working pixel, and on the synthetic sheets 256 and
+    /// 512 give the same IoU while 512 costs four times as much per step).
     pub working_max_side: usize,
     /// Longest side of the soft phase's images (choice: 64). The soft
     /// silhouette visits every triangle within its reach of a pixel, so its
@@ -65,8 +66,14 @@ pub struct CameraConfig {
     /// that affordable on a 20k-face mesh, and the soft phase only has to
     /// bring the guess into the antialias phase's basin.
     pub soft_max_side: usize,
-    /// Adam steps of the soft-silhouette phase (choice: 40 steps move the
-    /// guess by up to about 20 % of the silhouette in our tests).
+    /// Adam steps of the soft-silhouette phase (choice: 0 by default. The
+    /// bounding-box initialisation already lands inside the antialias
+    /// phase's basin on model sheets, whose drawings frame the whole
+    /// character: on the synthetic sheets the soft phase changed no fitted
+    /// camera (every view kept its antialias optimum) and cost 80 % of the
+    /// stage. Set it to about 40 for drawings whose masks are cluttered or
+    /// cropped, where the box fit starts far off; 40 steps move the guess by
+    /// up to about 20 % of the silhouette.)
     pub soft_iterations: usize,
     /// Sharpness of the soft silhouette in squared soft-phase pixels
     /// (choice: 1.5 px^2 reaches about 3.7 px, 6 % of a 64 px image, beyond
@@ -92,9 +99,9 @@ pub struct CameraConfig {
 impl Default for CameraConfig {
     fn default() -> Self {
         Self {
-            working_max_side: 512,
+            working_max_side: 256,
             soft_max_side: 64,
-            soft_iterations: 40,
+            soft_iterations: 0,
             soft_sigma_px2: 1.5,
             antialias_iterations: 150,
             lr_log_scale: 0.01,
@@ -110,7 +117,7 @@ impl CameraConfig {
     fn validate(&self) -> Result<()> {
         if self.working_max_side < 8 || self.soft_max_side < 8 {
             return Err(Error::input(format!(
-                "cameras: working_max_side is {} and soft_max_side {}; use at least 8 pixels (defaults 512 and 64)",
+                "cameras: working_max_side is {} and soft_max_side {}; use at least 8 pixels (defaults 256 and 64)",
                 self.working_max_side, self.soft_max_side
             )));
         }

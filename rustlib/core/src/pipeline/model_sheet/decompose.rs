@@ -69,7 +69,7 @@ const LINE_THRESHOLD: f32 = 0.5;
 /// (they live in its unavailable supplement); every default below is this
 /// crate's choice, with the reason.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct DecomposeConfig {
     /// Closing radius of the line post-process. Default 1 px (bridges
     /// one-pixel gaps without merging parallel strokes).

@@ -47,7 +47,7 @@ use crate::solve::poisson::{Jacobian, PoissonSystem};
 /// Settings of the deformation. The paper gives no numbers for this stage;
 /// every default is our choice, explained.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct DeformConfig {
     /// Longest side, in pixels, of the working images the losses are
     /// rendered at (choice: 256; 8 views x 256^2 keep a step to tens of

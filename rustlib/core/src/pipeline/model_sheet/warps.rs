@@ -73,7 +73,7 @@ const REG_LATTICE: usize = 64;
 /// Settings of [`fit_warps`]. The paper's values live in its unavailable
 /// supplement; each default says where it comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct WarpConfig {
     /// Control points per side, `n` of Eq. 6 (at least 4). Our choice: 12
     /// gives knots about 28 px apart at 256 px, smooth like the fields of
