@@ -7,9 +7,15 @@
 //! (supplement G: "to allow for quick adaptation to changed skeleton
 //! topology"); conversion to Blender bones and actions ([`output`]).
 //!
-//! Motion sources: this module fits example motions (a mesh's own
-//! animation) by vertex error, the setting RfM uses to evaluate skinning on
-//! DeformingThings4D. The data term stands in for the SDS term of Eq. 15.
+//! Motion sources ([`MotionSource`]): an example motion (a mesh's own
+//! animation) fitted by vertex error, the setting RfM uses to evaluate
+//! skinning on DeformingThings4D; a video with masks from one fixed camera
+//! fitted by silhouette and Eq. S1 shading renders ([`video`]); and the
+//! paper's own video-diffusion score, the SDS path of Eq. 1 and S2 through a
+//! [`ScoreProvider`] ([`sds`]). Their data terms all stand where Eq. 15's
+//! SDS term stands. Example motions start from per-bone rigid fits; videos
+//! and scores have no per-vertex targets and start from the rest pose (a
+//! video adds a root translation placing the mesh over its first mask).
 
 pub mod bones;
 pub mod config;
@@ -20,10 +26,14 @@ pub mod metrics;
 pub mod model;
 pub mod output;
 pub mod postprocess;
+pub mod render_view;
 pub mod resample;
+pub mod sds;
+pub mod video;
 
 pub mod rigid_fit;
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{Mat4, Quat, Vec3};
@@ -37,9 +47,12 @@ use crate::loss::gates::HardConcrete;
 use crate::loss::motion::CrossingBarrier;
 use crate::mesh::TriMesh;
 use crate::optim::Schedule;
+use crate::provider::ScoreProvider;
+use crate::render::Camera;
 use crate::skel::{FkRig, V3};
 use dense::NormalisedFrame;
-use model::{axis_aligned_skeleton, DataTarget, GateMode, Model, MotionSlot, Weights};
+use model::{axis_aligned_skeleton, DataTarget, GateMode, ImageTerm, Model, MotionSlot, Weights};
+use render_view::MeshLook;
 
 /// How a motion relates to the ground (RfM Sec. 4.2: the ground, gravity
 /// and smoothness terms are skipped for swimming and flying).
@@ -52,15 +65,92 @@ pub enum Ground {
     Airborne,
 }
 
+/// A video from one fixed camera (issue source (b)).
+#[derive(Debug, Clone)]
+pub struct VideoSource {
+    /// The camera (camera.json), in the mesh's object space.
+    pub camera: Camera,
+    /// Per frame, `width * height` mask values in [0, 1] (row 0 at the
+    /// top), the camera's resolution.
+    pub masks: Vec<Vec<f32>>,
+    /// Per frame grey in [0, 1] (display values) when the frames are
+    /// normal-grey renders (Eq. S1 shading term); `None` for masks only.
+    pub grey: Option<Vec<Vec<f32>>>,
+}
+
+/// A video-diffusion score (issue source (c)).
+#[derive(Clone)]
+pub struct ScoreSource {
+    pub prompt: String,
+    pub provider: Arc<dyn ScoreProvider>,
+}
+
+impl std::fmt::Debug for ScoreSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ScoreSource")
+            .field("prompt", &self.prompt)
+            .field("provider", &self.provider.name())
+            .finish()
+    }
+}
+
+/// Where a motion comes from.
+#[derive(Debug, Clone)]
+pub enum MotionSource {
+    /// Example motion: vertex positions per frame, same count and order as
+    /// the rest mesh, in the mesh's object space.
+    Example { frames: Vec<Vec<Vec3>> },
+    Video(VideoSource),
+    /// `Config::sds_frames` frames distilled from the score.
+    Score(ScoreSource),
+}
+
+impl MotionSource {
+    /// A short label for reports.
+    pub fn label(&self) -> String {
+        match self {
+            MotionSource::Example { .. } => "example".into(),
+            MotionSource::Video(_) => "video".into(),
+            MotionSource::Score(s) => format!("score:{}", s.provider.name()),
+        }
+    }
+}
+
 /// One motion to learn from.
 #[derive(Debug, Clone)]
 pub struct Motion {
     pub name: String,
     pub fps: f32,
     pub ground: Ground,
-    /// Example motion: vertex positions per frame, same count and order as
-    /// the rest mesh, in the mesh's object space.
-    pub frames: Vec<Vec<Vec3>>,
+    pub source: MotionSource,
+}
+
+impl Motion {
+    /// An example motion (vertex positions per frame, object space).
+    pub fn example(name: impl Into<String>, fps: f32, ground: Ground, frames: Vec<Vec<Vec3>>) -> Self {
+        Self {
+            name: name.into(),
+            fps,
+            ground,
+            source: MotionSource::Example { frames },
+        }
+    }
+
+    /// Frames of this motion in the model.
+    pub fn frame_count(&self, config: &Config) -> usize {
+        match &self.source {
+            MotionSource::Example { frames } => frames.len(),
+            MotionSource::Video(v) => v.masks.len(),
+            MotionSource::Score(_) => config.sds_frames,
+        }
+    }
+
+    fn example_frames(&self) -> Option<&[Vec<Vec3>]> {
+        match &self.source {
+            MotionSource::Example { frames } => Some(frames),
+            _ => None,
+        }
+    }
 }
 
 /// Everything the pipeline needs.
@@ -116,10 +206,17 @@ pub struct Report {
     pub bones: usize,
     pub warmup: fit::StageLog,
     pub refine: fit::StageLog,
+    /// Per motion: its source ("example", "video", "score:<provider>").
+    pub sources: Vec<String>,
     /// Per motion: RMSE and MAE of the final rig's fit, % of the rest
-    /// bounding-box diagonal.
-    pub fit_rmse_percent_diagonal: Vec<f64>,
-    pub fit_mae_percent_diagonal: Vec<f64>,
+    /// bounding-box diagonal (example motions; `None` for the others, which
+    /// have no per-vertex truth).
+    pub fit_rmse_percent_diagonal: Vec<Option<f64>>,
+    pub fit_mae_percent_diagonal: Vec<Option<f64>>,
+    /// Per motion: mean silhouette IoU over the video's frames after the
+    /// initial placement and after the fit (video motions; `None` else).
+    pub video_iou_initial: Vec<Option<f64>>,
+    pub video_iou_final: Vec<Option<f64>>,
     /// Stage name and seconds, in order.
     pub timings: Vec<(String, f64)>,
     pub warnings: Vec<String>,
@@ -137,32 +234,39 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
     }
     let nv = input.mesh.vertex_count();
     for m in &input.motions {
-        if m.frames.len() < 2 {
-            return Err(Error::input(format!(
-                "motion {:?} has {} frame(s); at least 2 frames are needed to see motion",
-                m.name,
-                m.frames.len()
-            )));
-        }
         if !(m.fps.is_finite() && m.fps > 0.0) {
             return Err(Error::input(format!(
                 "motion {:?} has frame rate {}; give a positive fps",
                 m.name, m.fps
             )));
         }
-        for (f, frame) in m.frames.iter().enumerate() {
-            if frame.len() != nv {
-                return Err(Error::input(format!(
-                    "motion {:?} frame {f} has {} vertices but the mesh has {nv}; the vertex count must stay constant",
-                    m.name,
-                    frame.len()
-                )));
-            }
-            if let Some(v) = frame.iter().position(|p| !p.is_finite()) {
-                return Err(Error::input(format!(
-                    "motion {:?} frame {f} vertex {v} is not finite (NaN or infinite)",
-                    m.name
-                )));
+        match &m.source {
+            MotionSource::Example { frames } => validate_example(&m.name, frames, nv)?,
+            MotionSource::Video(v) => validate_video(&m.name, v)?,
+            MotionSource::Score(s) => {
+                if s.prompt.trim().is_empty() {
+                    return Err(Error::input(format!(
+                        "score motion {:?} has an empty prompt; describe the motion to distil",
+                        m.name
+                    )));
+                }
+                if config.sds_frames < 2 || config.sds_resolution < 8 || config.sds_views_per_step == 0 {
+                    return Err(Error::input(
+                        "sds_frames must be at least 2, sds_resolution at least 8 and sds_views_per_step at least 1",
+                    ));
+                }
+                let [t0, t1] = config.sds_t_range;
+                let [e0, e1] = config.sds_elevation_deg;
+                let [d0, d1] = config.sds_distance;
+                if !(t0 > 0.0 && t0 <= t1 && t1 < 1.0)
+                    || !(-90.0 < e0 && e0 <= e1 && e1 < 90.0)
+                    || !(d0 > 1.0 && d0 <= d1)
+                    || !(config.sds_fov_deg > 1.0 && config.sds_fov_deg < 170.0)
+                {
+                    return Err(Error::input(
+                        "sds_t_range must lie in (0, 1), sds_elevation_deg in (-90, 90), sds_distance above 1 (the character spans [-1, 1]) and sds_fov_deg in (1, 170), each range ordered low to high",
+                    ));
+                }
             }
         }
     }
@@ -181,6 +285,81 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
         return Err(Error::input(
             "d_min, smoothing_sigma and initial_radius_factor must be positive",
         ));
+    }
+    Ok(())
+}
+
+fn validate_example(name: &str, frames: &[Vec<Vec3>], nv: usize) -> Result<()> {
+    if frames.len() < 2 {
+        return Err(Error::input(format!(
+            "motion {name:?} has {} frame(s); at least 2 frames are needed to see motion",
+            frames.len()
+        )));
+    }
+    for (f, frame) in frames.iter().enumerate() {
+        if frame.len() != nv {
+            return Err(Error::input(format!(
+                "motion {name:?} frame {f} has {} vertices but the mesh has {nv}; the vertex count must stay constant",
+                frame.len()
+            )));
+        }
+        if let Some(v) = frame.iter().position(|p| !p.is_finite()) {
+            return Err(Error::input(format!(
+                "motion {name:?} frame {f} vertex {v} is not finite (NaN or infinite)"
+            )));
+        }
+    }
+    Ok(())
+}
+
+fn validate_video(name: &str, v: &VideoSource) -> Result<()> {
+    let view = v.camera.view().map_err(|e| match e {
+        Error::Input(m) => Error::input(format!("video {name:?}: camera: {m}")),
+        other => other,
+    })?;
+    if v.masks.len() < 2 {
+        return Err(Error::input(format!(
+            "video {name:?} has {} frame(s); at least 2 frames are needed to see motion",
+            v.masks.len()
+        )));
+    }
+    let px = view.width * view.height;
+    for (f, mask) in v.masks.iter().enumerate() {
+        if mask.len() != px {
+            return Err(Error::input(format!(
+                "video {name:?} mask {f} has {} pixels but the camera renders {}x{} = {px}; the masks must match camera.json's resolution",
+                mask.len(),
+                view.width,
+                view.height
+            )));
+        }
+        if let Some(p) = mask.iter().position(|x| !(x.is_finite() && (0.0..=1.0).contains(x))) {
+            return Err(Error::input(format!(
+                "video {name:?} mask {f} pixel {p} is {}; mask values must lie in [0, 1]",
+                mask[p]
+            )));
+        }
+        if !mask.iter().any(|&x| x > 0.5) {
+            return Err(Error::input(format!(
+                "video {name:?} mask {f} is empty (no pixel above 0.5); every frame must show the character (check the frames' alpha)"
+            )));
+        }
+    }
+    if let Some(grey) = &v.grey {
+        if grey.len() != v.masks.len() {
+            return Err(Error::input(format!(
+                "video {name:?} has {} grey frames for {} masks; give one per frame or none",
+                grey.len(),
+                v.masks.len()
+            )));
+        }
+        for (f, g) in grey.iter().enumerate() {
+            if g.len() != px || g.iter().any(|x| !x.is_finite()) {
+                return Err(Error::input(format!(
+                    "video {name:?} grey frame {f} must have {px} finite values (camera resolution)"
+                )));
+            }
+        }
     }
     Ok(())
 }
@@ -210,27 +389,33 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         .map(|&p| frame.to_norm(p))
         .collect();
     let mesh_norm = TriMesh::new(rest.clone(), input.mesh.triangles.clone())?;
+    // Vertex targets per sample; samples of videos and scores get none.
     let targets: Vec<Vec<Vec3>> = input
         .motions
         .iter()
-        .flat_map(|m| {
-            m.frames
+        .flat_map(|m| match m.example_frames() {
+            Some(frames) => frames
                 .iter()
                 .map(|f| f.iter().map(|&p| frame.to_norm(p)).collect::<Vec<_>>())
+                .collect::<Vec<_>>(),
+            None => vec![Vec::new(); m.frame_count(config)],
         })
         .collect();
-    let still = input.motions.iter().all(|m| {
-        m.frames.iter().all(|f| {
-            f.iter()
-                .zip(&input.mesh.positions)
-                .all(|(a, b)| ((*a - *b) * frame.scale).length() < STILL_TOLERANCE)
-        })
-    });
+    let all_examples = input.motions.iter().all(|m| m.example_frames().is_some());
+    let still = all_examples
+        && input.motions.iter().all(|m| {
+            m.example_frames().unwrap_or(&[]).iter().all(|f| {
+                f.iter()
+                    .zip(&input.mesh.positions)
+                    .all(|(a, b)| ((*a - *b) * frame.scale).length() < STILL_TOLERANCE)
+            })
+        });
     if still {
         return Err(Error::input(
             "the motion never moves the mesh away from its rest shape; RfM needs motion to discover joints",
         ));
     }
+    report.sources = input.motions.iter().map(|m| m.source.label()).collect();
     report.frames = targets.len();
 
     // --- Dense skeleton.
@@ -301,8 +486,23 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
     fit::init_from_example(&mut warm, &rest, &targets)?;
+    let look = MeshLook::of_rest(&mesh_norm)?;
+    let rest3_all: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
+    let slots = motion_slots(input, config);
+    for (m, slot) in input.motions.iter().zip(&slots) {
+        if let MotionSource::Video(v) = &m.source {
+            let view = v.camera.view()?;
+            let t = video::fit_root_translation(&view, frame, &look, &rest3_all, &v.masks[0])?;
+            for s in slot.first..slot.first + slot.frames {
+                warm.root[s * 6 + 3..s * 6 + 6].copy_from_slice(&t);
+            }
+        }
+    }
+    let image_terms = image_terms(input, config, &slots, &look, frame, ground_z)?;
+    report.video_iou_initial = video_ious(input, &rest, &slots, &warm, &look, frame)?;
     let warm_weights = Weights {
         data: config.w_data,
+        image: 1.0,
         smooth: config.w_smooth,
         ground: config.w_ground,
         gravity: config.w_gravity,
@@ -324,8 +524,12 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         batch_size: config.batch_vertices,
         crossing_samples_per_step: config.crossing_frames_per_step,
         seed: config.seed,
+        soft_fraction: config.video_soft_fraction,
     };
-    let target = DataTarget::Vertices(&targets);
+    let target = DataTarget {
+        images: &image_terms,
+        ..DataTarget::vertices(&targets)
+    };
     report.warmup = fit::optimise(&mut warm, &rest, &target, &warm_stage, job)?;
     lap("warm-up", &mut report);
 
@@ -371,6 +575,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let probe = model::Batch::draw(rest.len(), 4096, config.seed ^ 0x0B5E);
     let data_only = Weights {
         data: 1.0,
+        image: 0.0,
         smooth: 0.0,
         ground: 0.0,
         gravity: 0.0,
@@ -379,26 +584,29 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sym: 0.0,
     };
     fit::set_from_world(&mut refined, &seed_world)?;
-    let (from_warmup, _) = refined.evaluate(
-        &rest,
-        &DataTarget::Vertices(&targets),
-        &probe,
-        &data_only,
-        GateMode::Deterministic,
-        &[],
-    )?;
-    let mut rigid = refined.clone();
-    fit::init_from_example(&mut rigid, &rest, &targets)?;
-    let (from_rigid, _) = rigid.evaluate(
-        &rest,
-        &DataTarget::Vertices(&targets),
-        &probe,
-        &data_only,
-        GateMode::Deterministic,
-        &[],
-    )?;
-    if from_rigid.data < from_warmup.data {
-        refined = rigid;
+    // A rigid alternative exists only where every sample has vertex targets.
+    if all_examples {
+        let (from_warmup, _) = refined.evaluate(
+            &rest,
+            &DataTarget::vertices(&targets),
+            &probe,
+            &data_only,
+            GateMode::Deterministic,
+            &[],
+        )?;
+        let mut rigid = refined.clone();
+        fit::init_from_example(&mut rigid, &rest, &targets)?;
+        let (from_rigid, _) = rigid.evaluate(
+            &rest,
+            &DataTarget::vertices(&targets),
+            &probe,
+            &data_only,
+            GateMode::Deterministic,
+            &[],
+        )?;
+        if from_rigid.data < from_warmup.data {
+            refined = rigid;
+        }
     }
     let refine_stage = fit::Stage {
         name: "refinement",
@@ -415,9 +623,11 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         batch_size: config.batch_vertices,
         crossing_samples_per_step: 0,
         seed: config.seed ^ 0x5EED,
+        soft_fraction: 0.0,
     };
     report.refine = fit::optimise(&mut refined, &rest, &target, &refine_stage, job)?;
     lap("refinement", &mut report);
+    report.video_iou_final = video_ious(input, &rest, &slots, &refined, &look, frame)?;
 
     // --- Output in object space.
     job.stage("output");
@@ -433,13 +643,125 @@ fn motion_slots(input: &Input, config: &Config) -> Vec<MotionSlot> {
         .motions
         .iter()
         .map(|m| {
+            let frames = m.frame_count(config);
+            let wants = match m.source {
+                MotionSource::Example { .. } => config.example_physics,
+                MotionSource::Video(_) => config.video_physics,
+                // The paper's own setting: Eq. 7-8 for grounded prompts.
+                MotionSource::Score(_) => true,
+            };
             let slot = MotionSlot {
                 first,
-                frames: m.frames.len(),
-                physics: config.example_physics && m.ground == Ground::Grounded,
+                frames,
+                physics: wants && m.ground == Ground::Grounded,
             };
-            first += m.frames.len();
+            first += frames;
             slot
+        })
+        .collect()
+}
+
+fn camera_rig(config: &Config) -> sds::CameraRig {
+    sds::CameraRig {
+        views: config.sds_views_per_step,
+        resolution: config.sds_resolution,
+        fov_deg: config.sds_fov_deg,
+        elevation_deg: config.sds_elevation_deg,
+        distance: config.sds_distance,
+    }
+}
+
+/// The rendered data terms of the video and score motions.
+fn image_terms<'a>(
+    input: &'a Input,
+    config: &Config,
+    slots: &[MotionSlot],
+    look: &'a MeshLook,
+    frame: NormalisedFrame,
+    ground_z: f32,
+) -> Result<Vec<Box<dyn ImageTerm + 'a>>> {
+    let mut terms: Vec<Box<dyn ImageTerm + 'a>> = Vec::new();
+    for (i, (m, slot)) in input.motions.iter().zip(slots).enumerate() {
+        match &m.source {
+            MotionSource::Example { .. } => {}
+            MotionSource::Video(v) => terms.push(Box::new(video::VideoTerm {
+                first: slot.first,
+                view: v.camera.view()?,
+                frame,
+                look,
+                masks: &v.masks,
+                grey: v.grey.as_deref(),
+                w_silhouette: config.w_video_silhouette,
+                w_shading: config.w_video_shading,
+                soft_sigma: config.video_soft_sigma,
+                frames_per_step: config.video_frames_per_step,
+            })),
+            MotionSource::Score(sc) => terms.push(Box::new(sds::ScoreTerm {
+                first: slot.first,
+                frames: slot.frames,
+                look,
+                provider: sc.provider.clone(),
+                prompt: sc.prompt.clone(),
+                negative_prompt: config.sds_negative_prompt.clone(),
+                guidance: config.sds_guidance,
+                t_range: config.sds_t_range,
+                rig: camera_rig(config),
+                resample_cameras: config.sds_resample_cameras,
+                camera_seed: sds::motion_camera_seed(config.seed, i),
+                ground_z,
+                w_sds: config.w_sds,
+            })),
+        }
+    }
+    Ok(terms)
+}
+
+/// The cameras score motion `motion` uses at every step when
+/// `sds_resample_cameras` is off (what a provider tied to fixed views, such
+/// as [`crate::provider::quadratic_score::QuadraticScore`], must be built
+/// for), in normalised units. Errors if `motion` is not a score motion.
+pub fn sds_fixed_cameras(input: &Input, config: &Config, motion: usize) -> Result<Vec<Camera>> {
+    let slots = motion_slots(input, config);
+    match (input.motions.get(motion), slots.get(motion)) {
+        (Some(Motion { source: MotionSource::Score(_), .. }), Some(slot)) => Ok(sds::motion_cameras(
+            &camera_rig(config),
+            sds::motion_camera_seed(config.seed, motion),
+            slot.first,
+        )),
+        _ => Err(Error::input(format!("motion {motion} is not a score motion"))),
+    }
+}
+
+/// Mean silhouette IoU of each video motion under `model` (deterministic
+/// gates); `None` for other motions.
+fn video_ious(
+    input: &Input,
+    rest: &[Vec3],
+    slots: &[MotionSlot],
+    model: &Model,
+    look: &MeshLook,
+    frame: NormalisedFrame,
+) -> Result<Vec<Option<f64>>> {
+    if !input
+        .motions
+        .iter()
+        .any(|m| matches!(m.source, MotionSource::Video(_)))
+    {
+        return Ok(vec![None; input.motions.len()]);
+    }
+    let posed = model.posed_vertices(rest, GateMode::Deterministic)?;
+    input
+        .motions
+        .iter()
+        .zip(slots)
+        .map(|(m, slot)| match &m.source {
+            MotionSource::Video(v) => {
+                let frames: Vec<&[V3<f32>]> = (slot.first..slot.first + slot.frames)
+                    .map(|s| posed[s].as_slice())
+                    .collect();
+                video::mean_iou(&v.camera.view()?, frame, look, &frames, &v.masks).map(Some)
+            }
+            _ => Ok(None),
         })
         .collect()
 }
@@ -528,10 +850,11 @@ fn build_output(
         (hi - lo).length()
     };
     for m in &input.motions {
-        let mut rotations_wxyz = Vec::with_capacity(m.frames.len() * nb);
-        let mut locations = Vec::with_capacity(m.frames.len() * nb);
-        let mut fitted = Vec::with_capacity(m.frames.len());
-        for f in 0..m.frames.len() {
+        let n_frames = m.frame_count(config);
+        let mut rotations_wxyz = Vec::with_capacity(n_frames * nb);
+        let mut locations = Vec::with_capacity(n_frames * nb);
+        let mut fitted = Vec::with_capacity(n_frames);
+        for f in 0..n_frames {
             let s = first + f;
             let skin_obj: Vec<Mat4> = (0..nb)
                 .map(|b| to_object_space(frame, &world[s * nb + b]))
@@ -551,23 +874,28 @@ fn build_output(
                 .collect();
             fitted.push(posed);
         }
-        let scores = metrics::reconstruction_scores(&fitted, &m.frames, diagonal)
-            .ok_or_else(|| Error::numerical("could not score the fit"))?;
+        let scores = match m.example_frames() {
+            Some(truth) => Some(
+                metrics::reconstruction_scores(&fitted, truth, diagonal)
+                    .ok_or_else(|| Error::numerical("could not score the fit"))?,
+            ),
+            None => None,
+        };
         report
             .fit_rmse_percent_diagonal
-            .push(scores.rmse_percent_diagonal);
+            .push(scores.as_ref().map(|s| s.rmse_percent_diagonal));
         report
             .fit_mae_percent_diagonal
-            .push(scores.mae_percent_diagonal);
+            .push(scores.as_ref().map(|s| s.mae_percent_diagonal));
         clips.push(ClipOut {
             name: m.name.clone(),
             fps: m.fps,
-            frames: m.frames.len(),
+            frames: n_frames,
             rotations_wxyz,
             locations,
         });
         fitted_frames.push(fitted);
-        first += m.frames.len();
+        first += n_frames;
     }
     Ok(Output {
         bone_names: names,
@@ -585,6 +913,9 @@ fn build_output(
 }
 
 #[cfg(test)]
+mod source_tests;
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use crate::synth;
@@ -592,12 +923,19 @@ mod tests {
     fn example_input(ch: &synth::Character) -> Input {
         Input {
             mesh: ch.mesh.clone(),
-            motions: vec![Motion {
-                name: "clip".into(),
-                fps: ch.clip.fps,
-                ground: Ground::Grounded,
-                frames: ch.frames.clone(),
-            }],
+            motions: vec![Motion::example(
+                "clip",
+                ch.clip.fps,
+                Ground::Grounded,
+                ch.frames.clone(),
+            )],
+        }
+    }
+
+    fn example_frames_mut(input: &mut Input) -> &mut Vec<Vec<Vec3>> {
+        match &mut input.motions[0].source {
+            MotionSource::Example { frames } => frames,
+            _ => unreachable!("the test input is an example motion"),
         }
     }
 
@@ -619,7 +957,7 @@ mod tests {
         let (out, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
         // A smoke test at a tenth of the default steps; the quality table in
         // bench/RESULTS.md measures the default schedule.
-        assert!(report.fit_rmse_percent_diagonal[0] < 2.0, "{report:?}");
+        assert!(report.fit_rmse_percent_diagonal[0].unwrap() < 2.0, "{report:?}");
         assert!(
             report.bones < report.dense_joints,
             "pruning removed nothing: {report:?}"
@@ -685,23 +1023,23 @@ mod tests {
             matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("no animation"))
         );
         let mut input = example_input(&ch);
-        input.motions[0].frames.truncate(1);
+        example_frames_mut(&mut input).truncate(1);
         assert!(
             matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("1 frame"))
         );
         let mut input = example_input(&ch);
-        input.motions[0].frames[3][7].x = f32::NAN;
+        example_frames_mut(&mut input)[3][7].x = f32::NAN;
         assert!(
             matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("frame 3 vertex 7"))
         );
         let mut input = example_input(&ch);
-        input.motions[0].frames[2].pop();
+        example_frames_mut(&mut input)[2].pop();
         assert!(
             matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("vertex count"))
         );
         let mut input = example_input(&ch);
         let rest = input.mesh.positions.clone();
-        input.motions[0].frames = vec![rest.clone(), rest];
+        *example_frames_mut(&mut input) = vec![rest.clone(), rest];
         assert!(
             matches!(run(&input, &quick(), &job), Err(Error::Input(m)) if m.contains("never moves"))
         );

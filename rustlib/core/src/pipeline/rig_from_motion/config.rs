@@ -103,6 +103,56 @@ pub struct Config {
     pub d_junction: f32,
     /// Largest number of bone influences per vertex in the output.
     pub max_influences: usize,
+
+    // --- Video source (issue source (b); see `video`) ---
+    /// Weight of the silhouette term (mean squared mask error per pixel).
+    /// Ours: the same 100 as `w_data`, so a joint buys survival against the
+    /// sparsity terms with a comparable share of fit.
+    pub w_video_silhouette: f32,
+    /// Weight of the Eq. S1 shading term, used only when the video carries
+    /// normal-grey frames (`VideoSource::grey`). Ours, as above.
+    pub w_video_shading: f32,
+    /// Fraction of warm-up that uses the soft silhouette (wide basin) before
+    /// switching to the antialiased one (exact edges). Ours: the first
+    /// 30 %, after which the placement fit has the mesh over the mask.
+    pub video_soft_fraction: f32,
+    /// SoftRas sharpness of the soft silhouette, squared pixels (reach about
+    /// `3 sqrt(sigma)` px). Ours: 2.
+    pub video_soft_sigma: f32,
+    /// Frames rendered per step (a seeded subset; 0 renders all). An
+    /// unbiased estimate of the mean over frames at a fraction of the cost.
+    pub video_frames_per_step: usize,
+    /// Apply Eq. 7-8 to grounded video motions. Off by default: the video's
+    /// silhouettes fix the motion and the mesh's rest height need not be
+    /// the video's floor (the camera's world has no known ground).
+    pub video_physics: bool,
+
+    // --- Video-diffusion score source (issue source (c); supplement G) ---
+    /// Frames per SDS clip (G: 20, 2 s at 10 fps).
+    pub sds_frames: usize,
+    /// Render resolution, square (G: 256).
+    pub sds_resolution: u32,
+    /// Cameras per step (G: three).
+    pub sds_views_per_step: usize,
+    /// Field of view, degrees (G: 45).
+    pub sds_fov_deg: f64,
+    /// Elevation range, degrees (G: -20 to 5).
+    pub sds_elevation_deg: [f64; 2],
+    /// Camera distance range, normalised units (G: three to four).
+    pub sds_distance: [f64; 2],
+    /// Classifier-free guidance scale (G: 100).
+    pub sds_guidance: f32,
+    /// Diffusion time range (G: the middle 96 % of the schedule).
+    pub sds_t_range: [f32; 2],
+    /// Negative prompt (G).
+    pub sds_negative_prompt: String,
+    /// New random cameras every step (G). Off: the cameras drawn from `seed`
+    /// are kept for every step (for providers tied to fixed views, such as
+    /// the closed-form test provider).
+    pub sds_resample_cameras: bool,
+    /// Weight of the SDS gradient (Eq. 15 puts L_SDS at weight 1 beside the
+    /// Table S3 weights).
+    pub w_sds: f32,
 }
 
 impl Default for Config {
@@ -141,6 +191,24 @@ impl Default for Config {
             dbscan_eps: 0.02,
             d_junction: 0.3,
             max_influences: 4,
+            w_video_silhouette: 100.0,
+            w_video_shading: 100.0,
+            video_soft_fraction: 0.3,
+            video_soft_sigma: 2.0,
+            video_frames_per_step: 8,
+            video_physics: false,
+            sds_frames: 20,
+            sds_resolution: 256,
+            sds_views_per_step: 3,
+            sds_fov_deg: 45.0,
+            sds_elevation_deg: [-20.0, 5.0],
+            sds_distance: [3.0, 4.0],
+            sds_guidance: 100.0,
+            sds_t_range: [0.02, 0.98],
+            sds_negative_prompt:
+                "rubber, worst quality, inconsistent motion, blurry, jittery, distorted".into(),
+            sds_resample_cameras: true,
+            w_sds: 1.0,
         }
     }
 }

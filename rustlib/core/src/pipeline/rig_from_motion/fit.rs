@@ -103,7 +103,8 @@ fn orthonormalise(m: &M3<f32>) -> M3<f32> {
 /// weight; bones without enough support inherit their parent's. Then
 /// [`set_from_world`] turns those into rotations. (The paper optimises from
 /// rest under SDS; with an example motion the data term is known, and
-/// starting near its optimum saves most of the optimisation.)
+/// starting near its optimum saves most of the optimisation.) Samples with
+/// no vertex targets (an empty `frames[s]`) get the rest pose.
 pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>]) -> Result<()> {
     let nb = model.bone_count;
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
@@ -131,8 +132,12 @@ pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>])
     let world: Vec<Vec<Affine<f32>>> = (0..samples)
         .into_par_iter()
         .map(|s| {
-            let frame = &frames[s];
             let mut bone_world = vec![Affine::<f32>::identity(); nb];
+            // Samples without vertex targets (videos, scores) start at rest.
+            let frame = match frames.get(s) {
+                Some(f) if f.len() == rest.len() => f,
+                _ => return bone_world,
+            };
             for b in 0..nb {
                 let sup = &support[b];
                 let total: f32 = sup.iter().map(|x| x.1).sum();
@@ -169,6 +174,9 @@ pub struct Stage {
     pub batch_size: usize,
     pub crossing_samples_per_step: usize,
     pub seed: u64,
+    /// Fraction of the stage's first steps whose rendered silhouettes are
+    /// soft (a wide basin while the fit is far off; antialiased after).
+    pub soft_fraction: f32,
 }
 
 /// Result of a stage: first and last loss breakdowns.
@@ -208,7 +216,18 @@ pub fn optimise(
             .seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(step as u64);
-        let batch = Batch::draw(rest.len(), stage.batch_size, step_seed);
+        // A render needs whole triangles: rendered terms pose every vertex.
+        let batch_size = if target.images.is_empty() {
+            stage.batch_size
+        } else {
+            0
+        };
+        let batch = Batch::draw(rest.len(), batch_size, step_seed);
+        let step_target = DataTarget {
+            step_seed: step_seed ^ 0x1A6E,
+            soft: (step as f32) < stage.soft_fraction * stage.steps as f32,
+            ..*target
+        };
         let crossing: Vec<usize> = (0..stage.crossing_samples_per_step.min(samples))
             .map(|i| ((step_seed as usize).wrapping_add(i * 7919)) % samples.max(1))
             .collect();
@@ -227,7 +246,7 @@ pub fn optimise(
             sym: 0.0,
             ..stage.weights
         };
-        let (mut loss, grads) = model.evaluate(rest, target, &batch, &weights, gates, &crossing)?;
+        let (mut loss, grads) = model.evaluate(rest, &step_target, &batch, &weights, gates, &crossing)?;
         if gated && stage.weights.sym > 0.0 {
             let (v, _) = crate::loss::gates::symmetry_loss(&model.logits, &model.mirror)?;
             loss.sym = v as f64;

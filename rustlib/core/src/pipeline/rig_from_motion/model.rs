@@ -44,18 +44,76 @@ pub struct MotionSlot {
     pub physics: bool,
 }
 
-/// What the data term compares against.
-#[derive(Debug, Clone)]
-pub enum DataTarget<'a> {
+/// Posed positions of one evaluation, as the rendered terms see them:
+/// `flat[s * rows + v]` is vertex `v` of sample `s` (normalised units) for
+/// `v < vertices`; the remaining rows of each sample are the dense nodes.
+#[derive(Debug, Clone, Copy)]
+pub struct PosedSamples<'a> {
+    pub flat: &'a [V3<f32>],
+    pub rows: usize,
+    pub vertices: usize,
+}
+
+impl PosedSamples<'_> {
+    /// The posed mesh vertices of sample `s` (all of them, in mesh order).
+    pub fn sample(&self, s: usize) -> Result<&[V3<f32>]> {
+        self.flat
+            .get(s * self.rows..s * self.rows + self.vertices)
+            .ok_or_else(|| Error::input(format!("posed sample {s} is out of range")))
+    }
+}
+
+/// A data term computed from renders of the posed mesh (a video's
+/// silhouettes and shading, or a video-diffusion score): it maps every
+/// vertex of the samples it covers to a loss and returns d loss / d posed
+/// vertex, which the model carries back through LBS, FK, gates and RBF.
+pub trait ImageTerm: Send + Sync {
+    /// `(value, [(sample, d value / d posed vertices of that sample)])`.
+    /// `step_seed` fixes this step's random draws (frames, cameras, t);
+    /// `soft` asks for the soft silhouette instead of the antialiased one.
+    fn value_and_grad(
+        &self,
+        posed: &PosedSamples<'_>,
+        step_seed: u64,
+        soft: bool,
+    ) -> Result<(f64, Vec<(usize, Vec<V3<f32>>)>)>;
+}
+
+/// What the data terms compare against.
+#[derive(Clone, Copy)]
+pub struct DataTarget<'a> {
     /// Example motion: target vertex positions per sample (normalised
-    /// units), `targets[sample][vertex]`.
-    Vertices(&'a [Vec<Vec3>]),
+    /// units), `vertices[sample][vertex]`; an empty entry means the sample
+    /// has no vertex target (its motion comes from a video or a score).
+    pub vertices: &'a [Vec<Vec3>],
+    /// Rendered terms; when there is any, every evaluation poses all
+    /// vertices (a render needs whole triangles).
+    pub images: &'a [Box<dyn ImageTerm + 'a>],
+    /// Seed of this step's draws inside the image terms.
+    pub step_seed: u64,
+    /// Whether silhouettes are soft this step (see [`ImageTerm`]).
+    pub soft: bool,
+}
+
+impl<'a> DataTarget<'a> {
+    /// Example motion only.
+    pub fn vertices(vertices: &'a [Vec<Vec3>]) -> Self {
+        Self {
+            vertices,
+            images: &[],
+            step_seed: 0,
+            soft: false,
+        }
+    }
 }
 
 /// Weights of the objective's terms (Eq. 15, Table S3) for one stage.
 #[derive(Debug, Clone, Copy)]
 pub struct Weights {
     pub data: f32,
+    /// Weight of the rendered terms (each term carries its own relative
+    /// weights from the config; this switches the group on or off).
+    pub image: f32,
     pub smooth: f32,
     pub ground: f32,
     pub gravity: f32,
@@ -113,6 +171,8 @@ pub struct Model {
 pub struct Breakdown {
     pub total: f64,
     pub data: f64,
+    /// Rendered terms (video silhouette and shading; SDS surrogate).
+    pub image: f64,
     pub smooth: f64,
     pub ground: f64,
     pub gravity: f64,
@@ -283,27 +343,68 @@ impl Model {
         // --- Loss terms on posed positions.
         let mut d_posed = vec![[0.0f32; 3]; posed.len()];
         let mut out = Breakdown::default();
-        match target {
-            DataTarget::Vertices(frames) => {
-                if frames.len() != s_count {
+        let frames = target.vertices;
+        if frames.len() != s_count {
+            return Err(Error::input(format!(
+                "{} target frames for {s_count} model samples",
+                frames.len()
+            )));
+        }
+        let with_targets = frames.iter().filter(|f| !f.is_empty()).count();
+        if with_targets > 0 {
+            let inv = 1.0 / (with_targets * nv).max(1) as f64;
+            let g = (2.0 * inv) as f32 * weights.data;
+            let mut sum = 0.0f64;
+            for (s, frame) in frames.iter().enumerate() {
+                if frame.is_empty() {
+                    continue;
+                }
+                if frame.len() != rest.len() {
                     return Err(Error::input(format!(
-                        "{} target frames for {s_count} model samples",
-                        frames.len()
+                        "target sample {s} has {} vertices, the mesh {}",
+                        frame.len(),
+                        rest.len()
                     )));
                 }
-                let inv = 1.0 / (s_count * nv).max(1) as f64;
-                let mut sum = 0.0f64;
-                for s in 0..s_count {
-                    for (j, &vid) in batch.vertex_ids.iter().enumerate() {
-                        let p = posed[s * rows + j];
-                        let t = frames[s][vid];
-                        let d = [p[0] - t.x, p[1] - t.y, p[2] - t.z];
-                        sum += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f64;
-                        let g = (2.0 * inv) as f32 * weights.data;
-                        d_posed[s * rows + j] = [g * d[0], g * d[1], g * d[2]];
+                for (j, &vid) in batch.vertex_ids.iter().enumerate() {
+                    let p = posed[s * rows + j];
+                    let t = frame[vid];
+                    let d = [p[0] - t.x, p[1] - t.y, p[2] - t.z];
+                    sum += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) as f64;
+                    d_posed[s * rows + j] = [g * d[0], g * d[1], g * d[2]];
+                }
+            }
+            out.data = sum * inv;
+        }
+        if !target.images.is_empty() && weights.image > 0.0 {
+            let all_in_order = nv == rest.len() && batch.vertex_ids.iter().enumerate().all(|(j, &v)| j == v);
+            if !all_in_order {
+                return Err(Error::input(
+                    "rendered data terms need every vertex in the batch, in mesh order",
+                ));
+            }
+            let view = PosedSamples {
+                flat: &posed,
+                rows,
+                vertices: nv,
+            };
+            for term in target.images {
+                let (v, grads) = term.value_and_grad(&view, target.step_seed, target.soft)?;
+                out.image += v;
+                for (s, g) in grads {
+                    if s >= s_count || g.len() != nv {
+                        return Err(Error::numerical(format!(
+                            "a rendered term returned a gradient for sample {s} with {} vertices",
+                            g.len()
+                        )));
+                    }
+                    for (j, gj) in g.iter().enumerate() {
+                        let d = &mut d_posed[s * rows + j];
+                        for c in 0..3 {
+                            d[c] += weights.image * gj[c];
+                        }
                     }
                 }
-                out.data = sum * inv;
             }
         }
         for m in &self.motions {
@@ -436,6 +537,7 @@ impl Model {
             }
         }
         out.total = weights.data as f64 * out.data
+            + weights.image as f64 * out.image
             + weights.smooth as f64 * out.smooth
             + weights.ground as f64 * out.ground
             + weights.gravity as f64 * out.gravity
@@ -485,6 +587,44 @@ impl Model {
             }
         }
         Ok(out)
+    }
+
+    /// Every rest vertex posed for every sample (LBS with the Eq. 6 RBF
+    /// weights and [`Model::world_skinning`]), `[sample][vertex]`.
+    pub fn posed_vertices(&self, rest: &[Vec3], gates: GateMode) -> Result<Vec<Vec<V3<f32>>>> {
+        let nb = self.bone_count;
+        let k = self.rbf_k;
+        let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
+        if self.neighbours.len() != rest.len() * k {
+            return Err(Error::input(
+                "the model's neighbour sets were built for another mesh",
+            ));
+        }
+        let rbf =
+            rbf_weights_with_neighbours(&rest3, &self.nodes, &self.radii, k, &self.neighbours)?;
+        let world = self.world_skinning(gates)?;
+        Ok((0..self.sample_count())
+            .into_par_iter()
+            .map(|s| {
+                let m = &world[s * nb..(s + 1) * nb];
+                rest3
+                    .iter()
+                    .enumerate()
+                    .map(|(v, &p)| {
+                        let mut acc = [0.0f32; 3];
+                        for slot in 0..k {
+                            let n = rbf.weights.indices[v * k + slot] as usize;
+                            let w = rbf.weights.values[v * k + slot];
+                            let q = m[self.node_bone[n] as usize].apply(p);
+                            for c in 0..3 {
+                                acc[c] += w * q[c];
+                            }
+                        }
+                        acc
+                    })
+                    .collect()
+            })
+            .collect())
     }
 
     /// Mirror partners from the node positions (Eq. 14).
@@ -560,6 +700,7 @@ mod tests {
         };
         let w = Weights {
             data: 1.0,
+            image: 0.0,
             smooth: 0.1,
             ground: 0.0,
             gravity: 0.05,
@@ -567,7 +708,7 @@ mod tests {
             sparse: 0.5,
             sym: 0.0,
         };
-        let target = DataTarget::Vertices(&frames);
+        let target = DataTarget::vertices(&frames);
         let value = |m: &Model| {
             m.evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
                 .unwrap()

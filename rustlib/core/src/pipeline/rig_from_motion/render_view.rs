@@ -1,0 +1,271 @@
+//! Differentiable renders of the posed mesh for the rendered data terms
+//! (video silhouettes and shading, video SDS): a silhouette channel and an
+//! RfM normal-grey channel (supplement Eq. S1), with a hand-written backward
+//! to the posed vertex positions.
+//!
+//! The paper renders surface Gaussians (supplement A); here the mesh itself
+//! is rasterised with the same fixed Eq. S1 colours, which carries the same
+//! surface-orientation cue without a second representation and makes the
+//! silhouette exact. Colours are computed once from the rest mesh's vertex
+//! normals and held fixed (supplement A: "computed once in the canonical
+//! pose"), so gradients reach vertices only through where the surface lands
+//! on screen: barycentrics inside ([`crate::render::rasterize_backward`]) and
+//! silhouette edges ([`crate::render::antialias_backward`], or the soft
+//! silhouette's [`crate::render::soft_silhouette_backward`]).
+
+use glam::Vec3;
+use rayon::prelude::*;
+
+use super::dense::NormalisedFrame;
+use crate::error::{Error, Result};
+use crate::mesh::{vertex_normals, TriMesh};
+use crate::render::{
+    antialias, antialias_backward, antialias_events, interpolate, interpolate_backward, rasterize,
+    rasterize_backward, shade::normal_grey, soft_silhouette, soft_silhouette_backward,
+    AntialiasEvents, CameraView, EdgeTopology, Projection, Raster, SoftSilhouette, NO_TRIANGLE,
+};
+use crate::skel::V3;
+
+/// The fixed parts of every render: triangles, their edge topology and the
+/// Eq. S1 grey of every vertex.
+#[derive(Debug, Clone)]
+pub struct MeshLook {
+    pub triangles: Vec<[u32; 3]>,
+    pub topology: EdgeTopology,
+    /// Eq. S1 grey per vertex, from the rest normals.
+    pub grey: Vec<f32>,
+}
+
+impl MeshLook {
+    /// From the rest mesh (any units: normals do not depend on scale).
+    pub fn of_rest(mesh: &TriMesh) -> Result<Self> {
+        let normals: Vec<[f32; 3]> = vertex_normals(mesh)
+            .iter()
+            .map(|n| [n.x, n.y, n.z])
+            .collect();
+        let rgb = normal_grey(&normals)?;
+        Ok(Self {
+            topology: EdgeTopology::new(&mesh.triangles, mesh.vertex_count())?,
+            triangles: mesh.triangles.clone(),
+            grey: rgb.chunks(3).map(|c| c[0]).collect(),
+        })
+    }
+}
+
+/// Where the camera's world sits relative to the model's normalised units:
+/// a video's camera lives in the mesh's object space, the SDS cameras in
+/// normalised units directly.
+#[derive(Debug, Clone, Copy)]
+pub enum CameraSpace {
+    Normalised,
+    Object(NormalisedFrame),
+}
+
+impl CameraSpace {
+    fn to_camera(self, p: V3<f32>) -> V3<f32> {
+        match self {
+            CameraSpace::Normalised => p,
+            CameraSpace::Object(f) => {
+                let q = f.from_norm(Vec3::from_array(p));
+                [q.x, q.y, q.z]
+            }
+        }
+    }
+    /// d p_camera / d p_norm (a uniform scale).
+    fn jacobian_scale(self) -> f32 {
+        match self {
+            CameraSpace::Normalised => 1.0,
+            CameraSpace::Object(f) => 1.0 / f.scale,
+        }
+    }
+}
+
+/// How the silhouette channel is formed.
+#[derive(Debug, Clone, Copy)]
+pub enum SilhouetteMode {
+    /// Point-sampled coverage plus the antialias pass.
+    Antialiased,
+    /// SoftRas silhouette with sharpness `sigma` (squared pixels).
+    Soft(f32),
+}
+
+/// One render and what its backward needs.
+pub struct ViewRender {
+    pub width: usize,
+    pub height: usize,
+    /// Silhouette per pixel in [0, 1].
+    pub silhouette: Vec<f32>,
+    /// Grey per pixel: Eq. S1 over the mesh, `background` elsewhere, then
+    /// antialiased across the silhouette.
+    pub grey: Vec<f32>,
+    proj: Projection<f32>,
+    raster: Raster<f32>,
+    events: AntialiasEvents<f32>,
+    /// Grey before the antialias pass (mesh grey or background).
+    flat_grey: Vec<f32>,
+    coverage: Vec<f32>,
+    soft: Option<SoftSilhouette<f32>>,
+    space: CameraSpace,
+}
+
+/// Renders posed vertices (normalised units) through `view`.
+/// `background` is one grey per pixel behind the mesh (`None`: 0).
+pub fn render(
+    view: &CameraView,
+    space: CameraSpace,
+    posed: &[V3<f32>],
+    look: &MeshLook,
+    background: Option<&[f32]>,
+    mode: SilhouetteMode,
+) -> Result<ViewRender> {
+    if posed.len() != look.grey.len() {
+        return Err(Error::input(format!(
+            "{} posed vertices for a mesh of {}",
+            posed.len(),
+            look.grey.len()
+        )));
+    }
+    let (w, h) = (view.width, view.height);
+    if let Some(bg) = background {
+        if bg.len() != w * h {
+            return Err(Error::input(format!(
+                "background has {} pixels, the view {w}x{h}",
+                bg.len()
+            )));
+        }
+    }
+    let world: Vec<V3<f32>> = posed.iter().map(|&p| space.to_camera(p)).collect();
+    let proj = view.project(&world)?;
+    let raster = rasterize(&proj.screen, &look.triangles)?;
+    let mesh_grey = interpolate(&raster, &look.triangles, &look.grey, 1)?;
+    let flat_grey: Vec<f32> = (0..w * h)
+        .map(|p| {
+            if raster.triangle[p] == NO_TRIANGLE {
+                background.map_or(0.0, |bg| bg[p])
+            } else {
+                mesh_grey[p]
+            }
+        })
+        .collect();
+    let events = antialias_events(&raster, &proj.screen, &look.triangles, &look.topology)?;
+    let grey = antialias(&flat_grey, 1, &events)?;
+    let coverage = raster.coverage();
+    let (silhouette, soft) = match mode {
+        SilhouetteMode::Antialiased => (antialias(&coverage, 1, &events)?, None),
+        SilhouetteMode::Soft(sigma) => {
+            let s = soft_silhouette(&proj.screen, &look.triangles, sigma)?;
+            (s.image.clone(), Some(s))
+        }
+    };
+    Ok(ViewRender {
+        width: w,
+        height: h,
+        silhouette,
+        grey,
+        proj,
+        raster,
+        events,
+        flat_grey,
+        coverage,
+        soft,
+        space,
+    })
+}
+
+impl ViewRender {
+    /// Backward of [`render`]: d loss / d posed vertices (normalised units)
+    /// from the gradients of the silhouette and grey channels (either may be
+    /// `None`: no gradient). Background pixels carry no vertex gradient
+    /// except through the antialias blend at the silhouette.
+    pub fn backward(
+        &self,
+        view: &CameraView,
+        look: &MeshLook,
+        d_silhouette: Option<&[f32]>,
+        d_grey: Option<&[f32]>,
+    ) -> Result<Vec<V3<f32>>> {
+        let n = self.width * self.height;
+        let screen = &self.proj.screen;
+        let mut d_screen = vec![[0.0f32; 3]; screen.xyz.len()];
+        let mut add = |g: &[[f32; 3]]| {
+            for (d, x) in d_screen.iter_mut().zip(g) {
+                for c in 0..3 {
+                    d[c] += x[c];
+                }
+            }
+        };
+        if let Some(dg) = d_grey {
+            if dg.len() != n {
+                return Err(Error::input("grey gradient does not match the render size"));
+            }
+            let (d_flat, d_edge) =
+                antialias_backward(&self.flat_grey, 1, &self.events, screen, &look.triangles, dg)?;
+            add(&d_edge);
+            // Only mesh pixels reach the interpolation (background is fixed).
+            let d_mesh: Vec<f32> = (0..n)
+                .map(|p| {
+                    if self.raster.triangle[p] == NO_TRIANGLE {
+                        0.0
+                    } else {
+                        d_flat[p]
+                    }
+                })
+                .collect();
+            let (_, d_bary) =
+                interpolate_backward(&self.raster, &look.triangles, &look.grey, 1, &d_mesh)?;
+            add(&rasterize_backward(
+                &self.raster,
+                screen,
+                &look.triangles,
+                &d_bary,
+            )?);
+        }
+        if let Some(ds) = d_silhouette {
+            if ds.len() != n {
+                return Err(Error::input(
+                    "silhouette gradient does not match the render size",
+                ));
+            }
+            match &self.soft {
+                Some(soft) => add(&soft_silhouette_backward(
+                    screen,
+                    &look.triangles,
+                    soft,
+                    ds,
+                )?),
+                None => {
+                    let (_, d_edge) = antialias_backward(
+                        &self.coverage,
+                        1,
+                        &self.events,
+                        screen,
+                        &look.triangles,
+                        ds,
+                    )?;
+                    add(&d_edge);
+                }
+            }
+        }
+        let d_world = view.project_backward(&self.proj, &d_screen)?;
+        let k = self.space.jacobian_scale();
+        Ok(d_world
+            .into_iter()
+            .map(|d| [d[0] * k, d[1] * k, d[2] * k])
+            .collect())
+    }
+}
+
+/// Renders several frames in parallel (frame order kept).
+pub fn render_frames(
+    view: &CameraView,
+    space: CameraSpace,
+    frames: &[&[V3<f32>]],
+    look: &MeshLook,
+    background: Option<&[f32]>,
+    mode: SilhouetteMode,
+) -> Result<Vec<ViewRender>> {
+    frames
+        .par_iter()
+        .map(|f| render(view, space, f, look, background, mode))
+        .collect()
+}
