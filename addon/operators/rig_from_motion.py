@@ -1,16 +1,29 @@
-"""``limber.rig_from_motion``: discover a rig from the active mesh's animation.
+"""``limber.rig_from_motion``: discover a rig from motion.
 
-It samples the evaluated mesh over a frame range (any deformer: armature,
-shape keys, mesh cache, geometry nodes), runs ``limber_core.rig_from_motion``
-(a skeleton, skin weights and an action learned from that motion, RfM paper
-001) and writes the result onto a bare copy of the mesh at its frame_start
-shape: an armature, one vertex group per bone, an Armature modifier and the
-fitted action. The source object is left as it was.
+The motion comes from one of three sources (the ``source`` property):
+
+- ``EXAMPLE``: the active mesh's own animation, sampled from the evaluated
+  mesh over a frame range (any deformer: armature, shape keys, mesh cache,
+  geometry nodes);
+- ``VIDEO``: a folder of ``frame_0000.png``, ... whose alpha is the mask,
+  filmed by a fixed camera object of the scene (its camera.json is built
+  from the object, Blender's own terms; DESIGN.md section 3);
+- ``SCORE``: the video-diffusion score of a text prompt (RfM's SDS), through
+  the ModelScope text-to-video adapter in ``addon/providers/`` loaded from a
+  local checkpoint folder.
+
+It runs ``limber_core.rig_from_motion`` (a skeleton, skin weights and an
+action learned from that motion, RfM paper 001) and writes the result onto a
+bare copy of the mesh at its rest shape: an armature, one vertex group per
+bone, an Armature modifier and the fitted action. The source object is left
+as it was. Progress shows in the status bar; Esc cancels (``jobs``).
 """
 
 import json
+import os
 
 import bpy
+import numpy as np
 
 from .. import jobs, scene_read, scene_write
 from .roundtrip import _rebuilt_copy, name_payload
@@ -23,6 +36,44 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
     bl_idname = "limber.rig_from_motion"
     bl_label = "Rig From Motion"
     bl_options = {"REGISTER", "UNDO"}
+
+    source: bpy.props.EnumProperty(
+        name="Source",
+        description="Where the motion comes from",
+        items=(
+            ("EXAMPLE", "Animation", "The active mesh's own animation over the frame range"),
+            ("VIDEO", "Video", "A masked image sequence from a fixed camera"),
+            ("SCORE", "Text (Video Diffusion)", "A text prompt through a local video-diffusion model"),
+        ),
+        default="EXAMPLE",
+    )
+    video_dir: bpy.props.StringProperty(
+        name="Video Folder",
+        description="Folder of frame_0000.png, frame_0001.png, ... with alpha as the mask",
+        subtype="DIR_PATH",
+        default="",
+    )
+    camera: bpy.props.StringProperty(
+        name="Camera",
+        description="The camera object that filmed the video (default: the scene camera)",
+        default="",
+    )
+    video_shaded: bpy.props.BoolProperty(
+        name="Normal-Grey Frames",
+        description="The frames are normal-grey renders: also fit their shading (RfM Eq. S1)",
+        default=False,
+    )
+    prompt: bpy.props.StringProperty(
+        name="Prompt",
+        description="The motion to distil from the video-diffusion model",
+        default="",
+    )
+    checkpoint: bpy.props.StringProperty(
+        name="Checkpoint",
+        description="Local folder of a ModelScope text-to-video checkpoint (never downloaded)",
+        subtype="DIR_PATH",
+        default="",
+    )
 
     frame_start: bpy.props.IntProperty(
         name="Start Frame",
@@ -59,6 +110,24 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         options={"HIDDEN"},
     )
 
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(self, "source")
+        if self.source == "EXAMPLE":
+            layout.prop(self, "frame_start")
+            layout.prop(self, "frame_end")
+        elif self.source == "VIDEO":
+            layout.prop(self, "video_dir")
+            layout.prop_search(self, "camera", context.scene, "objects")
+            layout.prop(self, "video_shaded")
+        else:
+            layout.prop(self, "prompt")
+            layout.prop(self, "checkpoint")
+        layout.prop(self, "seed")
+        layout.prop(self, "warmup_steps")
+        layout.prop(self, "refine_steps")
+        layout.prop(self, "grounded")
+
     @classmethod
     def poll(cls, context):
         obj = context.active_object
@@ -80,7 +149,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         obj = context.active_object
         scene = context.scene
         start, end = int(self.frame_start), int(self.frame_end)
-        if end <= start:
+        if self.source == "EXAMPLE" and end <= start:
             raise ValueError(
                 f"frame range {start}..{end} has fewer than 2 frames; motion needs at least 2"
             )
@@ -95,8 +164,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
                 raise ValueError("config_json must be a JSON object")
             config.update(extra)
         saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
+        rest_frame = start if self.source == "EXAMPLE" else saved_frame
         try:
-            scene.frame_set(start)
+            scene.frame_set(rest_frame)
             rest = scene_read.read_mesh(obj, context.evaluated_depsgraph_get())
         finally:
             scene.frame_set(saved_frame, subframe=saved_subframe)
@@ -106,20 +176,51 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
                 f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
                 f"{rest['positions'].shape[0]}); apply or disable them first"
             )
-        frames = scene_read.sample_mesh_animation(
-            obj, context.evaluated_depsgraph_get(), start, end, context
-        )
-        self._source_name = obj.name
-        self._rest = rest["positions"]
-        return {
+        inputs = {
             "positions": rest["positions"],
             "triangles": rest["triangles"],
-            "frames": frames,
             "fps": scene.render.fps / scene.render.fps_base,
             "name": obj.name,
             "grounded": bool(self.grounded),
             "config": config,
         }
+        if self.source == "EXAMPLE":
+            inputs["frames"] = scene_read.sample_mesh_animation(
+                obj, context.evaluated_depsgraph_get(), start, end, context
+            )
+        elif self.source == "VIDEO":
+            camera = self._camera_object(context)
+            masks, grey = read_video(bpy.path.abspath(self.video_dir), bool(self.video_shaded))
+            cam = camera_json(camera, scene)
+            inputs["video"] = masks
+            inputs["camera"] = cam
+            inputs["fps"] = cam["fps"]
+            inputs["world_from_mesh"] = np.array(obj.matrix_world, dtype=np.float32)
+            if grey is not None:
+                inputs["video_grey"] = grey
+        else:
+            if not self.prompt.strip():
+                raise ValueError("give a prompt describing the motion to distil")
+            from ..providers import modelscope_t2v
+
+            inputs["score"] = modelscope_t2v.ModelScopeScore(bpy.path.abspath(self.checkpoint))
+            inputs["score_name"] = "modelscope-t2v"
+            inputs["prompts"] = [self.prompt.strip()]
+        self._source_name = obj.name
+        self._rest = rest["positions"]
+        self._frame_start = start if self.source == "EXAMPLE" else scene.frame_start
+        return inputs
+
+    def _camera_object(self, context):
+        name = self.camera.strip()
+        camera = bpy.data.objects.get(name) if name else context.scene.camera
+        if camera is None:
+            raise ValueError(
+                "no camera for the video: name the camera object that filmed it, or set a scene camera"
+            )
+        if camera.type != "CAMERA":
+            raise ValueError(f"'{camera.name}' is a {camera.type.lower()}, not a camera")
+        return camera
 
     def compute(self, inputs, job):
         import limber_core
@@ -133,7 +234,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             raise ValueError(f"the source object '{self._source_name}' was removed meanwhile")
         target = _rebuilt_copy(context, source, self._rest)
         for action in payload.get("actions", []):
-            action["frame_start"] = int(self.frame_start)
+            action["frame_start"] = int(self._frame_start)
         writable = name_payload(payload, target)
         try:
             created = scene_write.write_character(context, target, writable)
@@ -150,11 +251,82 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             {"object": target.name, "source": source.name, "created": created, "report": report},
             default=str,
         )
-        rmse = report.get("fit_rmse_percent_diagonal") or [float("nan")]
+        rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
+        iou = (report.get("video_iou_final") or [None])[0]
+        if rmse is not None:
+            quality = f"fit RMSE {rmse:.2f}% of the diagonal"
+        elif iou is not None:
+            quality = f"silhouette IoU {iou:.3f}"
+        else:
+            quality = f"motion from {report['sources'][0]}"
         return (
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
-            f"{report['frames']} frames, fit RMSE {rmse[0]:.2f}% of the diagonal"
+            f"{report['frames']} frames, {quality}"
         )
+
+
+def camera_json(camera, scene):
+    """camera.json (DESIGN.md section 3) of a Blender camera object as a dict:
+    its type, lens, sensor, fit, ortho scale, the render resolution (with the
+    percentage applied), its matrix_world rows without scale, clip start and
+    the scene's fps."""
+    data = camera.data
+    if data.type not in {"PERSP", "ORTHO"}:
+        raise ValueError(f"camera '{camera.name}' is {data.type}; use a perspective or orthographic camera")
+    render = scene.render
+    pct = render.resolution_percentage / 100.0
+    world = camera.matrix_world.normalized()
+    out = {
+        "type": data.type,
+        "lens_mm": float(data.lens),
+        "sensor_width_mm": float(data.sensor_width),
+        "sensor_height_mm": float(data.sensor_height),
+        "sensor_fit": data.sensor_fit,
+        "resolution": [int(render.resolution_x * pct), int(render.resolution_y * pct)],
+        "world_from_camera": [[float(v) for v in row] for row in world],
+        "clip_start": float(data.clip_start),
+        "fps": render.fps / render.fps_base,
+    }
+    if data.type == "ORTHO":
+        out["ortho_scale"] = float(data.ortho_scale)
+    return out
+
+
+def read_video(folder, shaded):
+    """Masks f32[F,H,W] (the frames' alpha) and, when ``shaded``, grey
+    f32[F,H,W] (mean RGB as stored, i.e. display values) of the
+    ``frame_NNNN.*`` images in ``folder``, row 0 at the top."""
+    if not folder or not os.path.isdir(folder):
+        raise ValueError(f"video folder '{folder}' does not exist; choose the folder of frame_0000.png, ...")
+    names = sorted(
+        n for n in os.listdir(folder)
+        if n.startswith("frame_") and n.lower().endswith((".png", ".exr", ".jpg", ".jpeg"))
+    )
+    if len(names) < 2:
+        raise ValueError(f"'{folder}' has {len(names)} frame_NNNN image(s); a video needs at least 2")
+    masks, greys, size = [], [], None
+    for name in names:
+        image = bpy.data.images.load(os.path.join(folder, name), check_existing=False)
+        try:
+            w, h = image.size
+            if size is None:
+                size = (w, h)
+            elif (w, h) != size:
+                raise ValueError(f"{name} is {w}x{h} but the first frame is {size[0]}x{size[1]}")
+            buf = np.empty(w * h * 4, dtype=np.float32)
+            image.pixels.foreach_get(buf)
+            # Blender stores rows bottom first; the core wants row 0 on top.
+            rgba = buf.reshape(h, w, 4)[::-1]
+            if image.channels < 4 or image.alpha_mode == "NONE":
+                raise ValueError(f"{name} has no alpha channel; the video path needs alpha as the mask")
+            masks.append(np.ascontiguousarray(rgba[:, :, 3]))
+            if shaded:
+                greys.append(np.ascontiguousarray(rgba[:, :, :3].mean(axis=2)))
+        finally:
+            bpy.data.images.remove(image)
+    masks = np.stack(masks).astype(np.float32)
+    grey = np.stack(greys).astype(np.float32) if shaded else None
+    return masks, grey
 
 
 classes = (LIMBER_OT_rig_from_motion,)

@@ -26,10 +26,19 @@ commands:
   convert IN.glb -o OUT.glb   read and re-write a glTF file through Limber's core
                               (.gltf output embeds its buffer)
   rig IN.glb -o OUT.glb [--report REPORT.json] [--config CONFIG.json] [--seed N]
+      [--video DIR --camera CAMERA.json [--masks DIR] [--video-shaded]]
                               discover a skeleton and skin weights from the first
                               animated mesh's clips (rig from motion); OUT keeps
                               the mesh's vertices and gets the skin and one
-                              skeletal clip per input clip
+                              skeletal clip per input clip. With --video, the
+                              motion comes from DIR/frame_0000.png, ... seen by
+                              the fixed camera in CAMERA.json (Blender world;
+                              its fps, else 24, times the frames): masks are
+                              the frames' alpha (or --masks DIR's mask_NNNN
+                              files); --video-shaded says the frames are
+                              normal-grey renders and fits their shading too.
+                              The file's own clips are then ignored and IN.glb
+                              may be a static mesh
   batch rig IN_DIR -o OUT_DIR [--config CONFIG.json] [--seed N] [--jobs N]
                               rig every .glb/.gltf under IN_DIR (recursive,
                               sorted) to OUT_DIR/<relative path>.glb plus
@@ -69,6 +78,16 @@ struct RigArgs {
     report: Option<PathBuf>,
     config: Option<PathBuf>,
     seed: Option<u64>,
+    video: Option<VideoArgs>,
+}
+
+/// The video source of `limber rig --video`.
+#[derive(Debug, PartialEq)]
+struct VideoArgs {
+    frames: PathBuf,
+    camera: PathBuf,
+    masks: Option<PathBuf>,
+    shaded: bool,
 }
 
 /// A failure with the exit status it maps to.
@@ -135,8 +154,19 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
             }
         }
         "rig" => {
-            let (positional, options) =
-                split_options(rest, &["-o", "--output", "--report", "--config", "--seed"])?;
+            let shaded = rest.iter().any(|a| a == "--video-shaded");
+            let rest: Vec<String> = rest
+                .iter()
+                .filter(|a| *a != "--video-shaded")
+                .cloned()
+                .collect();
+            let (positional, options) = split_options(
+                &rest,
+                &[
+                    "-o", "--output", "--report", "--config", "--seed", "--video", "--camera",
+                    "--masks",
+                ],
+            )?;
             let get = |names: &[&str]| {
                 options
                     .iter()
@@ -148,6 +178,25 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                 .map(PathBuf::from)
                 .ok_or_else(|| usage_error("rig needs -o OUT.glb"))?;
             let seed = parse_seed(get(&["--seed"]))?;
+            let video = match (get(&["--video"]), get(&["--camera"])) {
+                (Some(frames), Some(camera)) => Some(VideoArgs {
+                    frames: frames.into(),
+                    camera: camera.into(),
+                    masks: get(&["--masks"]).map(PathBuf::from),
+                    shaded,
+                }),
+                (None, None) if !shaded && get(&["--masks"]).is_none() => None,
+                (Some(_), None) => {
+                    return Err(usage_error(
+                        "--video needs --camera CAMERA.json (the fixed camera that filmed it)",
+                    ))
+                }
+                _ => {
+                    return Err(usage_error(
+                        "--camera, --masks and --video-shaded go with --video DIR",
+                    ))
+                }
+            };
             match positional.as_slice() {
                 [input] => Ok(Command::Rig(RigArgs {
                     input: input.into(),
@@ -155,6 +204,7 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                     report: get(&["--report"]).map(PathBuf::from),
                     config: get(&["--config"]).map(PathBuf::from),
                     seed,
+                    video,
                 })),
                 [] => Err(usage_error("rig needs an input IN.glb")),
                 _ => Err(usage_error("rig takes exactly one input file")),
@@ -308,7 +358,13 @@ fn rig(args: RigArgs) -> Result<(), Failure> {
         }
     }
     let config = load_rig_config(args.config.as_deref(), args.seed)?;
-    let warnings = rig_one(&args.input, &args.output, args.report.as_deref(), &config)?;
+    let warnings = rig_with(
+        &args.input,
+        &args.output,
+        args.report.as_deref(),
+        &config,
+        args.video.as_ref(),
+    )?;
     for w in &warnings {
         eprintln!("limber: warning: {w}");
     }
@@ -345,9 +401,80 @@ fn rig_one(
     report_path: Option<&Path>,
     config: &limber_core::pipeline::rig_from_motion::Config,
 ) -> Result<Vec<String>, Error> {
+    rig_with(input, output, report_path, config, None)
+}
+
+/// The video motion of `--video`: masks from the frames' alpha (or the mask
+/// files), grey in display values when the frames are normal-grey renders.
+fn video_motion(
+    args: &VideoArgs,
+    mesh: &limber_core::io::scene::MeshData,
+) -> Result<limber_core::pipeline::rig_from_motion::Motion, Error> {
+    use limber_core::io::images::{linear_to_srgb, read_frames_dir, MaskSource};
+    use limber_core::pipeline::rig_from_motion::{Ground, Motion, MotionSource, VideoSource};
+    let camera = limber_core::io::camera::read_camera(&args.camera)?;
+    let frames = read_frames_dir(&args.frames, args.masks.as_deref())?;
+    if frames.mask == MaskSource::Opaque {
+        return Err(Error::input(format!(
+            "the frames in {} have no alpha channel and no --masks were given; the video path needs a mask per frame",
+            args.frames.display()
+        )));
+    }
+    let masks = frames
+        .frames
+        .iter()
+        .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
+        .collect();
+    let grey = args.shaded.then(|| {
+        frames
+            .frames
+            .iter()
+            .map(|f| {
+                f.chunks_exact(4)
+                    .map(|p| linear_to_srgb((p[0] + p[1] + p[2]) / 3.0))
+                    .collect()
+            })
+            .collect()
+    });
+    Ok(Motion {
+        name: args
+            .frames
+            .file_name()
+            .map_or_else(|| "video".into(), |n| n.to_string_lossy().into_owned()),
+        fps: camera.fps.unwrap_or(24.0) as f32,
+        ground: Ground::Grounded,
+        source: MotionSource::Video(VideoSource {
+            camera,
+            world_from_mesh: mesh.world_from_mesh,
+            masks,
+            grey,
+        }),
+    })
+}
+
+/// [`rig_one`], optionally with the motion from a video instead of the
+/// file's clips.
+fn rig_with(
+    input: &Path,
+    output: &Path,
+    report_path: Option<&Path>,
+    config: &limber_core::pipeline::rig_from_motion::Config,
+    video: Option<&VideoArgs>,
+) -> Result<Vec<String>, Error> {
     use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
     let scene = gltf::read_path(input)?;
-    let found = gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES)?;
+    let found = match video {
+        None => gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES)?,
+        Some(v) => {
+            let mut found = gltf_io::rest_from_scene(&scene)?;
+            let mesh = scene
+                .meshes
+                .get(found.mesh_index)
+                .ok_or_else(|| Error::input("the file has no mesh to rig"))?;
+            found.input.motions.push(video_motion(v, mesh)?);
+            found
+        }
+    };
     let job = limber_core::Job::new();
     let (out, report) = rfm::run(&found.input, config, &job)?;
     let result = gltf_io::output_scene(&scene, &found, &out)?;
@@ -364,6 +491,8 @@ fn rig_one(
             },
             "bone_names": out.bone_names,
             "clips": out.clips.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+            "sources": report.sources,
+            "video_iou_final": report.video_iou_final,
             "fit_rmse_percent_diagonal": report.fit_rmse_percent_diagonal,
             "fit_mae_percent_diagonal": report.fit_mae_percent_diagonal,
             "timings_s": report.timings,
@@ -432,6 +561,9 @@ mod tests {
             "batch rig in -o out --jobs 0",
             "batch rig in -o out --jobs x",
             "batch rig in -o out --seed -1",
+            "rig a.glb -o b.glb --video frames",
+            "rig a.glb -o b.glb --camera c.json",
+            "rig a.glb -o b.glb --video-shaded",
         ] {
             match parse(&args(bad)) {
                 Err(f) => assert_eq!(f.code, 2, "{bad}"),

@@ -68,8 +68,11 @@ pub enum Ground {
 /// A video from one fixed camera (issue source (b)).
 #[derive(Debug, Clone)]
 pub struct VideoSource {
-    /// The camera (camera.json), in the mesh's object space.
+    /// The camera (camera.json) in the world the mesh object stands in.
     pub camera: Camera,
+    /// The mesh object's placement in the camera's world (Blender's
+    /// `matrix_world`; identity when the camera is in object space).
+    pub world_from_mesh: Mat4,
     /// Per frame, `width * height` mask values in [0, 1] (row 0 at the
     /// top), the camera's resolution.
     pub masks: Vec<Vec<f32>>,
@@ -313,6 +316,12 @@ fn validate_example(name: &str, frames: &[Vec<Vec3>], nv: usize) -> Result<()> {
 }
 
 fn validate_video(name: &str, v: &VideoSource) -> Result<()> {
+    let m = v.world_from_mesh;
+    if !m.is_finite() || m.determinant().abs() < 1e-12 {
+        return Err(Error::input(format!(
+            "video {name:?}: world_from_mesh must be a finite, invertible matrix"
+        )));
+    }
     let view = v.camera.view().map_err(|e| match e {
         Error::Input(m) => Error::input(format!("video {name:?}: camera: {m}")),
         other => other,
@@ -492,7 +501,14 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     for (m, slot) in input.motions.iter().zip(&slots) {
         if let MotionSource::Video(v) = &m.source {
             let view = v.camera.view()?;
-            let t = video::fit_root_translation(&view, frame, &look, &rest3_all, &v.masks[0])?;
+            let t = video::fit_root_translation(
+                &view,
+                frame,
+                v.world_from_mesh,
+                &look,
+                &rest3_all,
+                &v.masks[0],
+            )?;
             for s in slot.first..slot.first + slot.frames {
                 warm.root[s * 6 + 3..s * 6 + 6].copy_from_slice(&t);
             }
@@ -661,6 +677,13 @@ fn motion_slots(input: &Input, config: &Config) -> Vec<MotionSlot> {
         .collect()
 }
 
+fn video_space(v: &VideoSource, frame: NormalisedFrame) -> render_view::CameraSpace {
+    render_view::CameraSpace::Object {
+        frame,
+        world_from_object: v.world_from_mesh,
+    }
+}
+
 fn camera_rig(config: &Config) -> sds::CameraRig {
     sds::CameraRig {
         views: config.sds_views_per_step,
@@ -687,7 +710,7 @@ fn image_terms<'a>(
             MotionSource::Video(v) => terms.push(Box::new(video::VideoTerm {
                 first: slot.first,
                 view: v.camera.view()?,
-                frame,
+                space: video_space(v, frame),
                 look,
                 masks: &v.masks,
                 grey: v.grey.as_deref(),
@@ -759,7 +782,8 @@ fn video_ious(
                 let frames: Vec<&[V3<f32>]> = (slot.first..slot.first + slot.frames)
                     .map(|s| posed[s].as_slice())
                     .collect();
-                video::mean_iou(&v.camera.view()?, frame, look, &frames, &v.masks).map(Some)
+                video::mean_iou(&v.camera.view()?, video_space(v, frame), look, &frames, &v.masks)
+                    .map(Some)
             }
             _ => Ok(None),
         })

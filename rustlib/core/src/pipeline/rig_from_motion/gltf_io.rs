@@ -189,6 +189,30 @@ pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion>
     })
 }
 
+/// The rest mesh of a file for motions from elsewhere (a video, a score):
+/// its first animated mesh if any, else its first mesh, with no motions (the
+/// caller adds them). Clip times come from each motion's fps.
+pub fn rest_from_scene(scene: &Scene) -> Result<SceneMotion> {
+    let mesh_index = scene
+        .meshes
+        .iter()
+        .enumerate()
+        .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c)))
+        .map_or(0, |(i, _)| i);
+    let Some(mesh) = scene.meshes.get(mesh_index) else {
+        return Err(Error::input("the file has no mesh to rig"));
+    };
+    let rest_positions = sample_frame(scene, mesh_index, &Clip::default(), 0)?;
+    Ok(SceneMotion {
+        input: Input {
+            mesh: TriMesh::new(rest_positions, mesh.triangles.clone())?,
+            motions: Vec::new(),
+        },
+        mesh_index,
+        times: Vec::new(),
+    })
+}
+
 fn trs_of(m: Mat4) -> Trs {
     let (scale, rotation, translation) = m.to_scale_rotation_translation();
     Trs {

@@ -13,7 +13,7 @@
 //! silhouette edges ([`crate::render::antialias_backward`], or the soft
 //! silhouette's [`crate::render::soft_silhouette_backward`]).
 
-use glam::Vec3;
+use glam::{Mat4, Vec3};
 use rayon::prelude::*;
 
 use super::dense::NormalisedFrame;
@@ -53,29 +53,54 @@ impl MeshLook {
 }
 
 /// Where the camera's world sits relative to the model's normalised units:
-/// a video's camera lives in the mesh's object space, the SDS cameras in
-/// normalised units directly.
+/// a video's camera lives in the world the mesh object is placed in
+/// (`p_world = world_from_object * p_object`, `p_object` from the
+/// normalised frame), the SDS cameras in normalised units directly.
 #[derive(Debug, Clone, Copy)]
 pub enum CameraSpace {
     Normalised,
-    Object(NormalisedFrame),
+    Object {
+        frame: NormalisedFrame,
+        world_from_object: Mat4,
+    },
 }
 
 impl CameraSpace {
+    /// A video camera in the mesh's own object space.
+    pub fn object(frame: NormalisedFrame) -> Self {
+        CameraSpace::Object {
+            frame,
+            world_from_object: Mat4::IDENTITY,
+        }
+    }
+
     fn to_camera(self, p: V3<f32>) -> V3<f32> {
         match self {
             CameraSpace::Normalised => p,
-            CameraSpace::Object(f) => {
-                let q = f.from_norm(Vec3::from_array(p));
+            CameraSpace::Object {
+                frame,
+                world_from_object,
+            } => {
+                let q = world_from_object.transform_point3(frame.from_norm(Vec3::from_array(p)));
                 [q.x, q.y, q.z]
             }
         }
     }
-    /// d p_camera / d p_norm (a uniform scale).
-    fn jacobian_scale(self) -> f32 {
+
+    /// Pulls a world-space gradient back to normalised units:
+    /// `d p_norm = (A / s)^T d p_world` with `A` the linear part of
+    /// `world_from_object` and `s` the normalisation scale.
+    fn pull_back(self, d: [f32; 3]) -> [f32; 3] {
         match self {
-            CameraSpace::Normalised => 1.0,
-            CameraSpace::Object(f) => 1.0 / f.scale,
+            CameraSpace::Normalised => d,
+            CameraSpace::Object {
+                frame,
+                world_from_object,
+            } => {
+                let g = world_from_object.transpose().transform_vector3(Vec3::from_array(d))
+                    / frame.scale;
+                [g.x, g.y, g.z]
+            }
         }
     }
 }
@@ -247,11 +272,7 @@ impl ViewRender {
             }
         }
         let d_world = view.project_backward(&self.proj, &d_screen)?;
-        let k = self.space.jacobian_scale();
-        Ok(d_world
-            .into_iter()
-            .map(|d| [d[0] * k, d[1] * k, d[2] * k])
-            .collect())
+        Ok(d_world.into_iter().map(|d| self.space.pull_back(d)).collect())
     }
 }
 

@@ -100,6 +100,11 @@ fn video_loss_gradient_matches_central_differences() {
     };
     let camera = orbit_camera(20.0, 10.0, 3.0, 45.0, 48);
     let view = camera.view().unwrap();
+    let space = CameraSpace::Object {
+        frame,
+        world_from_object: glam::Mat4::from_rotation_z(0.3)
+            * glam::Mat4::from_translation(Vec3::new(0.1, -0.2, 0.05)),
+    };
     // Targets: the model in another pose, silhouettes and grey.
     let mut truth = model.clone();
     for (i, r) in truth.rotations.iter_mut().enumerate() {
@@ -110,7 +115,7 @@ fn video_loss_gradient_matches_central_differences() {
     for p in &posed {
         let r = render(
             &view,
-            CameraSpace::Object(frame),
+            space,
             p,
             &look,
             None,
@@ -123,7 +128,7 @@ fn video_loss_gradient_matches_central_differences() {
     let term = VideoTerm {
         first: 0,
         view: view.clone(),
-        frame,
+        space,
         look: &look,
         masks: &masks,
         grey: Some(&greys),
@@ -250,6 +255,7 @@ fn video_input(ch: &synth::Character, frames: usize, resolution: u32) -> Input {
             ground: Ground::Grounded,
             source: MotionSource::Video(VideoSource {
                 camera,
+                world_from_mesh: glam::Mat4::IDENTITY,
                 masks,
                 grey: None,
             }),

@@ -35,7 +35,8 @@ pub struct VideoTerm<'a> {
     /// First model sample of the motion and its frame count.
     pub first: usize,
     pub view: CameraView,
-    pub frame: NormalisedFrame,
+    /// The camera's world relative to the normalised units.
+    pub space: CameraSpace,
     pub look: &'a MeshLook,
     /// Per frame, `width * height` mask values in [0, 1].
     pub masks: &'a [Vec<f32>],
@@ -80,7 +81,7 @@ impl ImageTerm for VideoTerm<'_> {
         } else {
             SilhouetteMode::Antialiased
         };
-        let space = CameraSpace::Object(self.frame);
+        let space = self.space;
         let pixels = (self.view.width * self.view.height) as f64;
         let per_frame = 1.0 / frames.len().max(1) as f64;
         let results: Vec<(f64, (usize, Vec<V3<f32>>))> = frames
@@ -149,14 +150,14 @@ pub fn iou(silhouette: &[f32], mask: &[f32]) -> f64 {
 /// Mean IoU over a video's frames of the posed samples `posed[f]`.
 pub fn mean_iou(
     view: &CameraView,
-    frame: NormalisedFrame,
+    space: CameraSpace,
     look: &MeshLook,
     posed: &[&[V3<f32>]],
     masks: &[Vec<f32>],
 ) -> Result<f64> {
     let renders = render_frames(
         view,
-        CameraSpace::Object(frame),
+        space,
         posed,
         look,
         None,
@@ -195,6 +196,7 @@ fn moments(values: &[f32], width: usize) -> Option<([f64; 2], f64)> {
 pub fn fit_root_translation(
     view: &CameraView,
     frame: NormalisedFrame,
+    world_from_object: glam::Mat4,
     look: &MeshLook,
     rest: &[V3<f32>],
     mask: &[f32],
@@ -211,7 +213,10 @@ pub fn fit_root_translation(
             .collect();
         let r = render(
             view,
-            CameraSpace::Object(frame),
+            CameraSpace::Object {
+                frame,
+                world_from_object,
+            },
             &posed,
             look,
             None,
@@ -223,7 +228,7 @@ pub fn fit_root_translation(
             ));
         };
         // The mesh centre (normalised origin + t) in camera space.
-        let centre = frame.from_norm(glam::Vec3::from_array(t_norm));
+        let centre = world_from_object.transform_point3(frame.from_norm(glam::Vec3::from_array(t_norm)));
         let d = [
             centre.x as f64 - view.eye[0],
             centre.y as f64 - view.eye[1],
@@ -249,7 +254,10 @@ pub fn fit_root_translation(
         let world: [f64; 3] = std::array::from_fn(|i| {
             view.eye[i] + rot[0][i] * new_pc[0] + rot[1][i] * new_pc[1] + rot[2][i] * new_pc[2]
         });
-        let n = frame.to_norm(glam::Vec3::new(world[0] as f32, world[1] as f32, world[2] as f32));
+        let object = world_from_object
+            .inverse()
+            .transform_point3(glam::Vec3::new(world[0] as f32, world[1] as f32, world[2] as f32));
+        let n = frame.to_norm(object);
         t_norm = [n.x, n.y, n.z];
         if !t_norm.iter().all(|v| v.is_finite()) {
             return Err(Error::numerical(
