@@ -5,7 +5,7 @@ matrices are 4x4 rows first; quaternions (w, x, y, z); Blender space.
 """
 
 from os import PathLike
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -53,16 +53,33 @@ def rig_from_motion(
     *,
     positions: npt.NDArray[np.float32],
     triangles: npt.NDArray[np.uint32] | npt.NDArray[np.int32],
-    frames: npt.NDArray[np.float32],
+    frames: npt.NDArray[np.float32] | None = None,
     fps: float = 24.0,
     name: str = "motion",
     grounded: bool = True,
     config: str | Mapping[str, Any] | None = None,
     job: Job | None = None,
+    video: npt.NDArray[np.float32] | None = None,
+    camera: str | Mapping[str, Any] | None = None,
+    world_from_mesh: npt.NDArray[np.float32] | None = None,
+    video_grey: npt.NDArray[np.float32] | None = None,
+    score: Callable[
+        [npt.NDArray[np.float32], str, str, float, float], npt.NDArray[np.float32]
+    ] | None = None,
+    prompts: Sequence[str] | None = None,
+    score_name: str = "python-score",
 ) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Discovers a rig (armature, skin weights, one action) from a mesh's
-    animation `frames` f32[F,V,3] (F >= 2); returns (payload for
-    scene_write.write_character, report). Releases the GIL."""
+    """Discovers a rig (armature, skin weights, one action per motion) from
+    motion: an animation `frames` f32[F,V,3] (F >= 2); a video's masks
+    `video` f32[F,H,W] in [0, 1] seen by `camera` (camera.json, Blender
+    world; `world_from_mesh` f32[4,4] places the mesh; `video_grey`
+    f32[F,H,W] adds the normal-grey shading term); and/or a video-diffusion
+    `score(frames f32[F,H,W,3], prompt, negative_prompt, t, guidance_scale)
+    -> f32[F,H,W,3]` (d loss / d frames) with one motion per prompt in
+    `prompts`. Returns (payload for scene_write.write_character, report);
+    the report's `sources` names each motion's source. Releases the GIL
+    (taken back only inside `score` calls; its exceptions and malformed
+    answers raise ProviderError)."""
 
 def rig_from_motion_defaults() -> dict[str, Any]: ...
 def read_gltf(path: str | PathLike[str]) -> dict[str, Any]: ...

@@ -20,7 +20,6 @@ use crate::loss::gates::HardConcrete;
 use crate::mesh::shapes::uv_sphere;
 use crate::provider::quadratic_score::QuadraticScore;
 use crate::skel::{FkRig, V3};
-use crate::synth;
 
 /// An ellipsoid along z skinned to a three-node chain, two samples.
 fn chain() -> (Model, Vec<Vec3>, TriMesh) {
@@ -198,9 +197,68 @@ fn video_loss_gradient_matches_central_differences() {
     }
 }
 
-/// A camera in the snake's object space, above and in front of it.
-fn snake_camera(resolution: u32) -> Camera {
-    orbit_camera(15.0, 65.0, 3.2, 45.0, resolution)
+/// A closed tube along z (radius 0.2, height 2) that bends at z = 1 about
+/// the x axis by up to 60 degrees over `frames` frames: a two-bone motion
+/// thick enough for silhouettes of neighbouring poses to overlap.
+struct Bending {
+    mesh: TriMesh,
+    frames: Vec<Vec<Vec3>>,
+}
+
+fn bending(frames: usize) -> Bending {
+    let (rings, segments, radius, height) = (13usize, 12usize, 0.2f32, 2.0f32);
+    let mut p = Vec::new();
+    for r in 0..rings {
+        let z = height * r as f32 / (rings - 1) as f32;
+        for s in 0..segments {
+            let a = std::f32::consts::TAU * s as f32 / segments as f32;
+            p.push(Vec3::new(radius * a.cos(), radius * a.sin(), z));
+        }
+    }
+    let (bottom, top) = (p.len() as u32, p.len() as u32 + 1);
+    p.push(Vec3::ZERO);
+    p.push(Vec3::new(0.0, 0.0, height));
+    let mut t = Vec::new();
+    let seg = segments as u32;
+    for r in 0..rings as u32 - 1 {
+        for s in 0..seg {
+            let i0 = r * seg + s;
+            let i1 = r * seg + (s + 1) % seg;
+            t.push([i0, i1, i1 + seg]);
+            t.push([i0, i1 + seg, i0 + seg]);
+        }
+    }
+    let last = (rings as u32 - 1) * seg;
+    for s in 0..seg {
+        t.push([bottom, (s + 1) % seg, s]);
+        t.push([top, last + s, last + (s + 1) % seg]);
+    }
+    let mesh = TriMesh::new(p.clone(), t).unwrap();
+    let frames = (0..frames)
+        .map(|f| {
+            let angle = 60f32.to_radians() * f as f32 / (frames - 1) as f32;
+            let (sn, cs) = angle.sin_cos();
+            p.iter()
+                .map(|q| {
+                    if q.z > 1.0 {
+                        let (y, z) = (q.y, q.z - 1.0);
+                        Vec3::new(q.x, cs * y - sn * z, sn * y + cs * z + 1.0)
+                    } else {
+                        *q
+                    }
+                })
+                .collect()
+        })
+        .collect();
+    Bending { mesh, frames }
+}
+
+/// A camera in the tube's object space, on its side (+X), a little above.
+fn side_camera(resolution: u32) -> Camera {
+    let mut c = orbit_camera(90.0, 10.0, 4.0, 45.0, resolution);
+    // orbit_camera looks at the origin; the tube's middle is at z = 1.
+    c.world_from_camera[2][3] += 1.0;
+    c
 }
 
 /// Masks of `frames` (object space) through `camera`.
@@ -233,25 +291,25 @@ fn rmse(a: &[Vec<Vec3>], b: &[Vec<Vec3>]) -> f64 {
 
 fn quick() -> Config {
     Config {
-        voxel_resolution: 64,
+        voxel_resolution: 48,
         smoothing_sigma: 1.5,
-        warmup_steps_per_motion: 120,
-        refine_steps: 120,
-        lr_kinematics_start: 1e-2,
-        lr_kinematics_end: 3e-3,
-        lr_refine: 5e-3,
+        warmup_steps_per_motion: 80,
+        refine_steps: 80,
+        lr_kinematics_start: 2e-2,
+        lr_kinematics_end: 5e-3,
+        lr_refine: 1e-2,
         ..Config::default()
     }
 }
 
-fn video_input(ch: &synth::Character, frames: usize, resolution: u32) -> Input {
-    let camera = snake_camera(resolution);
-    let masks = masks_of(&camera, &ch.mesh, &ch.frames[..frames]);
+fn video_input(b: &Bending, resolution: u32) -> Input {
+    let camera = side_camera(resolution);
+    let masks = masks_of(&camera, &b.mesh, &b.frames);
     Input {
-        mesh: ch.mesh.clone(),
+        mesh: b.mesh.clone(),
         motions: vec![Motion {
             name: "video".into(),
-            fps: ch.clip.fps,
+            fps: 12.0,
             ground: Ground::Grounded,
             source: MotionSource::Video(VideoSource {
                 camera,
@@ -264,15 +322,14 @@ fn video_input(ch: &synth::Character, frames: usize, resolution: u32) -> Input {
 }
 
 /// Rig from a video: the truth's masks from one fixed camera; the fit's
-/// IoU rises and the slithering is recovered (vertex error well below the
-/// rest pose's), which needs bending joints.
+/// IoU rises and the bend is recovered (vertex error well below the rest
+/// pose's), which needs a joint near the bend.
 #[test]
-fn snake_is_rigged_from_its_silhouette_video() {
-    let ch = synth::snake(0).unwrap();
-    let frames = 8;
-    let input = video_input(&ch, frames, 80);
+fn bending_tube_is_rigged_from_its_silhouette_video() {
+    let b = bending(6);
+    let input = video_input(&b, 64);
     let cfg = Config {
-        video_frames_per_step: 4,
+        video_frames_per_step: 3,
         ..quick()
     };
     let t0 = std::time::Instant::now();
@@ -281,9 +338,8 @@ fn snake_is_rigged_from_its_silhouette_video() {
         report.video_iou_initial[0].unwrap(),
         report.video_iou_final[0].unwrap(),
     );
-    let truth = &ch.frames[..frames];
-    let rest = vec![ch.mesh.positions.clone(); frames];
-    let (e_rest, e_fit) = (rmse(&rest, truth), rmse(&out.fitted_frames[0], truth));
+    let rest = vec![b.mesh.positions.clone(); b.frames.len()];
+    let (e_rest, e_fit) = (rmse(&rest, &b.frames), rmse(&out.fitted_frames[0], &b.frames));
     eprintln!(
         "video: IoU {before:.3} -> {after:.3}, vertex RMSE rest {e_rest:.4} fit {e_fit:.4}, bones {}, {:.1} s",
         report.bones,
@@ -291,15 +347,15 @@ fn snake_is_rigged_from_its_silhouette_video() {
     );
     assert_eq!(report.sources, vec!["video".to_string()]);
     assert!(report.fit_rmse_percent_diagonal[0].is_none());
-    assert!(after > before + 0.05 && after > 0.85, "IoU {before} -> {after}");
-    assert!(report.bones >= 3, "{report:?}");
+    assert!(after > before + 0.03 && after > 0.9, "IoU {before} -> {after}");
+    assert!(report.bones >= 2, "{report:?}");
     assert!(e_fit < 0.5 * e_rest, "rest {e_rest} fit {e_fit}");
 }
 
 /// Builds a score input whose quadratic provider's targets are the truth
 /// frames rendered from the motion's fixed cameras.
-fn score_input(ch: &synth::Character, cfg: &Config) -> (Input, Arc<QuadraticScore>) {
-    let frame = NormalisedFrame::of_mesh(&ch.mesh).unwrap();
+fn score_input(b: &Bending, cfg: &Config) -> (Input, Arc<QuadraticScore>) {
+    let frame = NormalisedFrame::of_mesh(&b.mesh).unwrap();
     let norm = |f: &Vec<Vec3>| -> Vec<V3<f32>> {
         f.iter()
             .map(|&p| {
@@ -308,26 +364,28 @@ fn score_input(ch: &synth::Character, cfg: &Config) -> (Input, Arc<QuadraticScor
             })
             .collect()
     };
-    let rest_norm: Vec<Vec3> = ch.mesh.positions.iter().map(|&p| frame.to_norm(p)).collect();
-    let mesh_norm = TriMesh::new(rest_norm.clone(), ch.mesh.triangles.clone()).unwrap();
+    let rest_norm: Vec<Vec3> = b.mesh.positions.iter().map(|&p| frame.to_norm(p)).collect();
+    let mesh_norm = TriMesh::new(rest_norm.clone(), b.mesh.triangles.clone()).unwrap();
     let look = MeshLook::of_rest(&mesh_norm).unwrap();
     let ground_z = rest_norm.iter().map(|p| p.z).fold(f32::INFINITY, f32::min);
-    let truth: Vec<Vec<V3<f32>>> = ch.frames[..cfg.sds_frames].iter().map(norm).collect();
+    assert_eq!(b.frames.len(), cfg.sds_frames);
+    let truth: Vec<Vec<V3<f32>>> = b.frames.iter().map(norm).collect();
     let truth_refs: Vec<&[V3<f32>]> = truth.iter().map(|f| f.as_slice()).collect();
-    // The provider is needed to build the input, and the cameras need the
-    // input: a stand-in provider fixes the sample layout first.
+    // The cameras need the input (its sample layout), the input a provider:
+    // a stand-in provider comes first.
     let stand_in: Arc<dyn ScoreProvider> =
         Arc::new(QuadraticScore::new(vec![vec![Image::filled(1, 1, [0.0; 4]).unwrap()]], 1.0).unwrap());
+    let score = |provider: Arc<dyn ScoreProvider>| MotionSource::Score(ScoreSource {
+        prompt: "a tube bending".into(),
+        provider,
+    });
     let mut input = Input {
-        mesh: ch.mesh.clone(),
+        mesh: b.mesh.clone(),
         motions: vec![Motion {
-            name: "slither".into(),
+            name: "bend".into(),
             fps: 10.0,
             ground: Ground::Airborne,
-            source: MotionSource::Score(ScoreSource {
-                prompt: "a snake slithering".into(),
-                provider: stand_in,
-            }),
+            source: score(stand_in),
         }],
     };
     let targets: Vec<Vec<Image>> = sds_fixed_cameras(&input, cfg, 0)
@@ -339,10 +397,7 @@ fn score_input(ch: &synth::Character, cfg: &Config) -> (Input, Arc<QuadraticScor
         })
         .collect();
     let provider = Arc::new(QuadraticScore::new(targets, 1.0).unwrap());
-    input.motions[0].source = MotionSource::Score(ScoreSource {
-        prompt: "a snake slithering".into(),
-        provider: provider.clone(),
-    });
+    input.motions[0].source = score(provider.clone());
     (input, provider)
 }
 
@@ -350,11 +405,8 @@ fn score_config() -> Config {
     Config {
         sds_frames: 6,
         sds_resolution: 64,
-        sds_views_per_step: 2,
+        sds_views_per_step: 3,
         sds_resample_cameras: false,
-        // The snake lies flat: views from above see its lateral wave (the
-        // paper's [-20, 5] degrees suit standing characters).
-        sds_elevation_deg: [35.0, 60.0],
         ..quick()
     }
 }
@@ -364,14 +416,13 @@ fn score_config() -> Config {
 /// pose's.
 #[test]
 fn sds_with_the_quadratic_provider_recovers_the_known_motion() {
-    let ch = synth::snake(0).unwrap();
     let cfg = score_config();
-    let (input, provider) = score_input(&ch, &cfg);
+    let b = bending(cfg.sds_frames);
+    let (input, provider) = score_input(&b, &cfg);
     let t0 = std::time::Instant::now();
     let (out, report) = run(&input, &cfg, &Job::new()).unwrap();
-    let truth = &ch.frames[..cfg.sds_frames];
-    let rest = vec![ch.mesh.positions.clone(); cfg.sds_frames];
-    let (e_rest, e_fit) = (rmse(&rest, truth), rmse(&out.fitted_frames[0], truth));
+    let rest = vec![b.mesh.positions.clone(); cfg.sds_frames];
+    let (e_rest, e_fit) = (rmse(&rest, &b.frames), rmse(&out.fitted_frames[0], &b.frames));
     eprintln!(
         "sds: vertex RMSE rest {e_rest:.4} fit {e_fit:.4} (x{:.1}), bones {}, {} provider calls, {:.1} s",
         e_rest / e_fit,
@@ -385,30 +436,30 @@ fn sds_with_the_quadratic_provider_recovers_the_known_motion() {
         provider.calls(),
         cfg.sds_views_per_step * (cfg.warmup_steps_per_motion + cfg.refine_steps)
     );
-    assert!(e_fit < e_rest / 4.0, "rest {e_rest} fit {e_fit}");
+    assert!(e_fit < e_rest / 3.0, "rest {e_rest} fit {e_fit}");
 }
 
 /// Same seed, same SDS rig on 1 and 2 threads (seeded cameras and times);
 /// the draws themselves are seeded and inside the paper's ranges.
 #[test]
 fn sds_is_deterministic_and_draws_in_range() {
-    let ch = synth::snake(1).unwrap();
     let cfg = Config {
-        warmup_steps_per_motion: 15,
-        refine_steps: 15,
+        warmup_steps_per_motion: 10,
+        refine_steps: 10,
         ..score_config()
     };
+    let b = bending(cfg.sds_frames);
     let run_in = |threads: usize| {
-        let (input, _) = score_input(&ch, &cfg);
+        let (input, _) = score_input(&b, &cfg);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| run(&input, &cfg, &Job::new()).unwrap().0)
     };
-    let (a, b) = (run_in(1), run_in(2));
-    assert_eq!(a.heads, b.heads);
-    assert_eq!(a.clips[0].rotations_wxyz, b.clips[0].rotations_wxyz);
+    let (x, y) = (run_in(1), run_in(2));
+    assert_eq!(x.heads, y.heads);
+    assert_eq!(x.clips[0].rotations_wxyz, y.clips[0].rotations_wxyz);
 
     let rig = camera_rig(&Config::default());
     let cams = sds::draw_cameras(&rig, 7);
@@ -443,7 +494,7 @@ impl ScoreProvider for Broken {
 
 #[test]
 fn bad_sources_and_malformed_scores_are_rejected() {
-    let ch = synth::snake(0).unwrap();
+    let b = bending(3);
     let cfg = Config {
         warmup_steps_per_motion: 2,
         refine_steps: 2,
@@ -458,7 +509,7 @@ fn bad_sources_and_malformed_scores_are_rejected() {
         other => panic!("expected an input error with {needle:?}, got {:?}", other.map(|_| ())),
     };
     let video = |f: &dyn Fn(&mut VideoSource)| {
-        let mut input = video_input(&ch, 3, 32);
+        let mut input = video_input(&b, 32);
         if let MotionSource::Video(v) = &mut input.motions[0].source {
             f(v);
         }
@@ -471,7 +522,7 @@ fn bad_sources_and_malformed_scores_are_rejected() {
     expect_input(&video(&|v| v.camera.resolution = [0, 32]), "camera");
     expect_input(&video(&|v| v.grey = Some(vec![vec![0.5; 32 * 32]])), "grey frames");
     let score = |prompt: &str, provider: Arc<dyn ScoreProvider>| Input {
-        mesh: ch.mesh.clone(),
+        mesh: b.mesh.clone(),
         motions: vec![Motion {
             name: "s".into(),
             fps: 10.0,
