@@ -80,7 +80,7 @@ def masks_of(frames, triangles):
 
 @pytest.fixture(scope="module")
 def bending():
-    positions, triangles = tube(rings=13, segments=12)
+    positions, triangles = tube()
     frames = np.stack(
         [bend(positions, math.radians(70) * f / (FRAMES - 1)) for f in range(FRAMES)]
     ).astype(np.float32)

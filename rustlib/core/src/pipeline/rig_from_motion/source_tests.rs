@@ -206,7 +206,9 @@ struct Bending {
 }
 
 fn bending(frames: usize) -> Bending {
-    let (rings, segments, radius, height) = (13usize, 12usize, 0.2f32, 2.0f32);
+    // The tube of tests/test_rig_operator.py, which the pipeline is known
+    // to voxelise and thin at these settings.
+    let (rings, segments, radius, height) = (25usize, 20usize, 0.2f32, 2.0f32);
     let mut p = Vec::new();
     for r in 0..rings {
         let z = height * r as f32 / (rings - 1) as f32;
@@ -291,7 +293,7 @@ fn rmse(a: &[Vec<Vec3>], b: &[Vec<Vec3>]) -> f64 {
 
 fn quick() -> Config {
     Config {
-        voxel_resolution: 48,
+        voxel_resolution: 64,
         smoothing_sigma: 1.5,
         warmup_steps_per_motion: 80,
         refine_steps: 80,
