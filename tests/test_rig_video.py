@@ -89,7 +89,9 @@ def bending():
 
 def test_binding_rigs_a_tube_from_its_silhouettes(bending):
     positions, triangles, _, masks = bending
-    assert masks[-1].sum() < masks[0].sum()  # the bend shows from the side
+    # The bend shows from the side: the last frame's mask differs clearly.
+    overlap = (masks[0] * masks[-1]).sum() / np.maximum(masks[0], masks[-1]).sum()
+    assert overlap < 0.8, overlap
     payload, report = limber_core.rig_from_motion(
         positions=positions, triangles=triangles, video=masks, camera=json.dumps(side_camera()),
         name="tube", config=FAST,

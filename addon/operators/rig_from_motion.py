@@ -189,13 +189,15 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
                 obj, context.evaluated_depsgraph_get(), start, end, context
             )
         elif self.source == "VIDEO":
-            camera = self._camera_object(context)
             masks, grey = read_video(bpy.path.abspath(self.video_dir), bool(self.video_shaded))
+            camera = self._camera_object(context)
             cam = camera_json(camera, scene)
             inputs["video"] = masks
             inputs["camera"] = cam
             inputs["fps"] = cam["fps"]
-            inputs["world_from_mesh"] = np.array(obj.matrix_world, dtype=np.float32)
+            inputs["world_from_mesh"] = np.array(
+                [list(row) for row in obj.matrix_world], dtype=np.float32
+            )
             if grey is not None:
                 inputs["video_grey"] = grey
         else:
