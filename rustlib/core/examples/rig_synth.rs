@@ -37,12 +37,12 @@ fn main() {
     };
     let input = rfm::Input {
         mesh: ch.mesh.clone(),
-        motions: vec![rfm::Motion {
-            name: "clip".into(),
-            fps: ch.clip.fps,
-            ground: rfm::Ground::Grounded,
-            frames: ch.frames.clone(),
-        }],
+        motions: vec![rfm::Motion::example(
+            "clip",
+            ch.clip.fps,
+            rfm::Ground::Grounded,
+            ch.frames.clone(),
+        )],
     };
     let t = std::time::Instant::now();
     match rfm::run(&input, &config, &Job::new()) {

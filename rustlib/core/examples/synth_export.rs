@@ -134,11 +134,14 @@ fn scene_of(ch: &Character) -> Scene {
 fn roundtrip_error(path: &Path, ch: &Character) -> Result<f32, String> {
     let scene = gltf::read_path(path).map_err(|e| e.to_string())?;
     let found = input_from_scene(&scene, usize::MAX).map_err(|e| e.to_string())?;
-    let m = found.input.motions.first().ok_or("no motion read back")?;
-    if m.frames.len() != ch.frames.len() {
+    let m = match found.input.motions.first().map(|m| &m.source) {
+        Some(limber_core::pipeline::rig_from_motion::MotionSource::Example { frames }) => frames,
+        _ => return Err("no example motion read back".into()),
+    };
+    if m.len() != ch.frames.len() {
         return Err(format!(
             "{} frames read back, {} expected",
-            m.frames.len(),
+            m.len(),
             ch.frames.len()
         ));
     }
@@ -146,7 +149,7 @@ fn roundtrip_error(path: &Path, ch: &Character) -> Result<f32, String> {
     for (a, b) in found.input.mesh.positions.iter().zip(&ch.mesh.positions) {
         err = err.max((*a - *b).length());
     }
-    for (fa, fb) in m.frames.iter().zip(&ch.frames) {
+    for (fa, fb) in m.iter().zip(&ch.frames) {
         if fa.len() != fb.len() {
             return Err(format!(
                 "{} vertices read back, {} expected",
