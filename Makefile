@@ -47,6 +47,7 @@ extension: $(EXT_STAMP)
 
 cli:
 	cargo build --release -p limber-cli
+	cargo build --release -p limber-core --example sheet_synth
 
 # Runs the main job through the installed extension in background Blender:
 # out/demo.blend, out/demo.glb (the core's glTF writer), out/demo.png.
