@@ -37,12 +37,13 @@ def pct(x):
 def quality_row(d):
     iou = d["iou_mean"]
     decal = d["decal_error"]
+    decal_text = "-" if decal is None else f"{100 * decal['mean_fraction']:.2f} / {100 * decal['max_fraction']:.2f}"
     return (
         f"| {d['variant']} | {d['views']} | {iou['base']:.3f} | {iou['cameras']:.3f} | "
         f"{iou['deformation']:.3f} | {iou['ray_warps']:.3f} | {pct(d['label_accuracy_seen'])} | "
         f"{pct(d['label_accuracy_unseen'])} | {d['palette']['found']}/{d['palette']['true']} | "
         f"{d['palette']['mean_delta_e']:.2f} | "
-        f"{'-' if decal is None else f'{100 * decal['mean_fraction']:.2f} / {100 * decal['max_fraction']:.2f}'} |"
+        f"{decal_text} |"
     )
 
 
