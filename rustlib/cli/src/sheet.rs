@@ -159,14 +159,17 @@ fn read_drawing(path: &Path) -> Result<(Image, bool), Error> {
     ))
 }
 
-/// A mask file: alpha > 0.5 where it has alpha, else luminance > 0.5.
+/// A mask file: alpha > 0.5 where the file has transparent pixels, else
+/// (no alpha, or alpha opaque everywhere, as in a white-on-black mask)
+/// luminance > 0.5.
 fn read_mask(path: &Path) -> Result<Mask, Error> {
     let (image, has_alpha) = read_drawing(path)?;
+    let use_alpha = has_alpha && image.data.iter().any(|p| p[3] < 0.5);
     let data = image
         .data
         .iter()
         .map(|p| {
-            let on = if has_alpha {
+            let on = if use_alpha {
                 p[3] > 0.5
             } else {
                 0.2126 * p[0] + 0.7152 * p[1] + 0.0722 * p[2] > 0.5

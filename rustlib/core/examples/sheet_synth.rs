@@ -82,7 +82,7 @@ fn run() -> Result<(), String> {
             })
             .collect();
         write_png(&path, v.image.width as u32, v.image.height as u32, &rgba).map_err(e)?;
-        view_entries.push(json!({"file": name, "yaw_deg": v.yaw_deg}));
+        view_entries.push(json!({"file": name, "yaw": v.yaw_deg}));
     }
     let mut decal_entries = Vec::new();
     for (i, (m, d)) in sheet.decal_masks.iter().zip(&sheet.true_decals).enumerate() {
