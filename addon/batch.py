@@ -8,13 +8,10 @@ out``, what ``make demo`` does) or with a Blender binary::
 Commands:
 
 ``demo --out DIR [--fixture FILE.glb]``
-    Imports a character (default: the bundled CesiumMan), runs the main job,
-    rig from motion, through the ``limber.rig_from_motion`` operator on the
-    character's own walk (its skin ignored: the skeleton and weights are
-    discovered), and writes ``DIR/demo.blend``, ``DIR/demo.glb`` (the
-    rigged copy exported by Blender's glTF exporter), ``DIR/demo.png`` (a
-    small Cycles CPU render of the rigged copy posed by the discovered
-    action) and ``DIR/demo_report.json``.
+    Imports a character (default: the bundled CesiumMan), runs the main job
+    through the ``limber.roundtrip`` operator, and writes ``DIR/demo.blend``,
+    ``DIR/demo.glb`` (the job's output, written by the core's glTF writer),
+    ``DIR/demo.png`` (a small Cycles CPU render) and ``DIR/demo_report.json``.
 
 ``roundtrip --input FILE.glb --out DIR [--render]``
     The same job on any glTF character, writing ``DIR/<stem>.blend`` and
@@ -103,39 +100,6 @@ def _run_job(source, gltf_path):
     return bpy.data.objects[last["object"]], last
 
 
-def _run_rig(source, seed=0):
-    """The main job: rig from motion on the source's own animation."""
-    context = bpy.context
-    for obj in context.view_layer.objects:
-        obj.select_set(False)
-    source.select_set(True)
-    context.view_layer.objects.active = source
-    started = time.perf_counter()
-    result = bpy.ops.limber.rig_from_motion(source="EXAMPLE", seed=seed)
-    seconds = time.perf_counter() - started
-    if result != {"FINISHED"}:
-        raise BatchError(f"limber.rig_from_motion returned {result}; see the messages above")
-    last = json.loads(context.window_manager["limber_last_report"])
-    last["operator_seconds"] = seconds
-    target = bpy.data.objects[last["object"]]
-    source.hide_render = True
-    source.hide_set(True)
-    return target, last
-
-
-def _export_glb(path, target):
-    """The rigged copy and its armature through Blender's own glTF exporter."""
-    context = bpy.context
-    for obj in context.view_layer.objects:
-        obj.select_set(False)
-    target.select_set(True)
-    if target.parent is not None:
-        target.parent.select_set(True)
-    bpy.ops.export_scene.gltf(filepath=str(path), use_selection=True, export_animations=True)
-    if not pathlib.Path(path).is_file():
-        raise BatchError(f"the glTF export did not write {path}")
-
-
 def _frame_camera(scene, target, resolution):
     """A camera in front of the character (on -Y, looking along +Y, DESIGN.md
     section 3) framing its world bounding box, a sun and a grey world."""
@@ -181,6 +145,21 @@ def _frame_camera(scene, target, resolution):
     scene.cycles.use_denoising = False
 
 
+def _normal_grey_material(target):
+    """Shows the core's POINT colour attribute (RfM Eq. S1 normal grey) on
+    the rebuilt mesh, in place of the copied materials."""
+    material = bpy.data.materials.new("limber_normal_grey")
+    material.use_nodes = True
+    nodes = material.node_tree.nodes
+    principled = nodes.get("Principled BSDF")
+    attribute = nodes.new("ShaderNodeAttribute")
+    attribute.attribute_name = "limber_normal_grey"
+    material.node_tree.links.new(attribute.outputs["Color"], principled.inputs["Base Color"])
+    principled.inputs["Roughness"].default_value = 0.6
+    target.data.materials.clear()
+    target.data.materials.append(material)
+
+
 def _render(path, target, resolution=256, frame=None):
     scene = bpy.context.scene
     # The surface point cloud samples the rest pose and does not follow the
@@ -206,19 +185,19 @@ def cmd_demo(args):
     out.mkdir(parents=True, exist_ok=True)
     fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
     source = _import(fixture)
-    target, last = _run_rig(source)
-    _export_glb(out / "demo.glb", target)
+    target, last = _run_job(source, out / "demo.glb")
+    if args.shading == "normal-grey":
+        _normal_grey_material(target)
     _render(out / "demo.png", target, resolution=args.resolution, frame=args.frame)
     _save(out / "demo.blend")
     last["fixture"] = str(fixture)
     last["outputs"] = {name: str(out / name) for name in ("demo.blend", "demo.glb", "demo.png")}
-    (out / "demo_report.json").write_text(json.dumps(last, indent=2, default=str) + "\n")
+    (out / "demo_report.json").write_text(json.dumps(last, indent=2) + "\n")
     report = last["report"]
-    rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
     print(
-        f"limber demo: rigged {last['source']} -> {last['object']}: {report['bones']} bones "
-        f"discovered from {report['frames']} frames, fit RMSE {rmse:.2f}% of the diagonal, "
-        f"{last['operator_seconds']:.1f} s; wrote {out}/demo.blend, demo.glb, demo.png"
+        f"limber demo: rebuilt {last['source']} -> {last['object']}: {report['vertices']} vertices, "
+        f"{report['bones']} bones, {report['action_frames']} action frames, "
+        f"{report['surface_points']} surface points; wrote {out}/demo.blend, demo.glb, demo.png"
     )
     return 0
 
@@ -258,11 +237,13 @@ def cmd_rig(args):
 def parser():
     p = argparse.ArgumentParser(prog="limber batch", description="Limber background commands")
     sub = p.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="rig the bundled character from its own motion (the main job)")
+    demo = sub.add_parser("demo", help="run the main job on the bundled character")
     demo.add_argument("--out", required=True, help="output folder")
     demo.add_argument("--fixture", help="glTF character (default: tests/fixtures/CesiumMan.glb)")
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
+    demo.add_argument("--shading", choices=("normal-grey", "original"), default="normal-grey",
+                      help="render the core's Eq. S1 colour attribute or the copied materials")
     demo.set_defaults(func=cmd_demo)
     rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
     rt.add_argument("--input", required=True)

@@ -1,10 +1,8 @@
-"""`make demo`'s outputs exist and load. The demo is the main job, rig from
-motion on the bundled CesiumMan's own walk: the .blend reopens with the
-rigged copy (discovered armature, vertex groups, Armature modifier, one
-action), the .glb exported by Blender's glTF exporter passes the Khronos
-glTF-Validator with the discovered skin and clip, and the PNG is a real
-render. `make test` runs `make demo` first; run it by hand before calling
-pytest on this file alone."""
+"""`make demo`'s outputs exist and load: the .blend reopens with the rebuilt
+character (armature, skin, action, colours, point cloud), the .glb written by
+the core's glTF writer reads back and passes the Khronos glTF-Validator, and
+the PNG is a real render. `make test` runs `make demo` first; run it by hand
+before calling pytest on this file alone."""
 
 import json
 import shutil
@@ -30,41 +28,38 @@ def need(name):
 
 def test_demo_report_names_every_output():
     report = json.loads(need("demo_report.json").read_text())
-    assert report["source"] == "Cesium_Man" and report["object"] == "Cesium_Man_limber"
-    rig = report["report"]
-    # A discovered skeleton: pruned from the dense medial candidates, and
-    # fitting the walk closely (bench/RESULTS.md has the quality table).
-    assert 8 <= rig["bones"] < rig["dense_joints"]
-    assert rig["fit_rmse_percent_diagonal"][0] < 1.0
+    assert report["source"] == "Cesium_Man" and report["report"]["bones"] == 19
     for name in ("demo.blend", "demo.glb", "demo.png"):
         assert report["outputs"][name].endswith(name)
 
 
-def test_demo_blend_reloads_with_the_rigged_character(extension_zip):
-    report = json.loads(need("demo_report.json").read_text())
-    bones = report["report"]["bones"]
+def test_demo_blend_reloads_with_the_rebuilt_character(extension_zip):
     bpy.ops.wm.open_mainfile(filepath=str(need("demo.blend")))
     target = bpy.data.objects["Cesium_Man_limber"]
     rig = target.parent
-    assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == bones
-    assert any(m.type == "ARMATURE" and m.object == rig for m in target.modifiers)
-    assert len(target.vertex_groups) == bones
+    assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == 19
+    assert target.modifiers[0].type == "ARMATURE" and target.modifiers[0].object == rig
+    assert len(target.vertex_groups) == 19
     action = rig.animation_data.action
     assert action is not None and action.frame_range[1] - action.frame_range[0] >= 40
+    assert target.data.color_attributes["limber_normal_grey"].domain == "POINT"
+    clouds = [o for o in bpy.data.objects if o.type == "POINTCLOUD" and o.parent == target]
+    assert len(clouds) == 1 and len(clouds[0].data.points) == 2048
     source = bpy.data.objects["Cesium_Man"]
     assert source.hide_render and not target.hide_render
 
 
 def test_demo_glb_reads_back_and_is_valid():
-    report = json.loads(need("demo_report.json").read_text())
     path = need("demo.glb")
     scene = limber_core.read_gltf(str(path))
-    meshes = [m for m in scene["meshes"] if m["skin"] is not None]
-    assert meshes, "the exported mesh has no skin"
-    np.testing.assert_allclose(meshes[0]["skin"]["weights"].sum(1), 1.0, atol=1e-3)
+    (mesh,) = scene["meshes"]
+    assert mesh["positions"].shape[0] == 3273
+    assert mesh["colors"] is not None and mesh["skin"] is not None
+    np.testing.assert_allclose(mesh["skin"]["weights"].sum(1), 1.0, atol=1e-4)
     (skeleton,) = scene["skeletons"]
-    assert len(skeleton["joint_names"]) >= report["report"]["bones"]
-    assert len(scene["clips"]) >= 1
+    assert len(skeleton["joint_names"]) == 19
+    assert len(scene["clips"]) == 1 and len(scene["clips"][0]["times"]) == 49
+    assert len(scene["point_sets"]) == 1
     if shutil.which("node") is None or not (REPO / "node_modules" / "gltf-validator").exists():
         pytest.fail("the glTF-Validator is not installed: run `make setup` (npm install)")
     result = subprocess.run(

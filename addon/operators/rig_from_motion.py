@@ -20,6 +20,7 @@ as it was. Progress shows in the status bar; Esc cancels (``jobs``).
 """
 
 import json
+import math
 import os
 
 import bpy
@@ -134,11 +135,16 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         return obj is not None and obj.type == "MESH" and context.mode == "OBJECT"
 
     def _default_range(self, context):
+        # The action that moves the mesh gives the range (a glTF import keeps
+        # the scene's 1-250 however short its clip); a mesh cache or a
+        # driver-only rig has no action, so the scene's range is used.
         scene = context.scene
+        found = _animation_range(context.active_object)
+        start, end = found if found is not None else (scene.frame_start, scene.frame_end)
         if not self.properties.is_property_set("frame_start"):
-            self.frame_start = scene.frame_start
+            self.frame_start = start
         if not self.properties.is_property_set("frame_end"):
-            self.frame_end = scene.frame_end
+            self.frame_end = end
 
     def invoke(self, context, event):
         self._default_range(context)
@@ -265,6 +271,26 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
             f"{report['frames']} frames, {quality}"
         )
+
+
+def _animation_range(obj):
+    """(start, end) frames of the action moving `obj`: its armature's, its
+    shape keys' or its own, in that order; None when no action moves it."""
+    if obj is None or obj.type != "MESH":
+        return None
+    holders = [m.object for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None]
+    if obj.parent is not None and obj.parent.type == "ARMATURE":
+        holders.append(obj.parent)
+    if obj.data.shape_keys is not None:
+        holders.append(obj.data.shape_keys)
+    holders.append(obj)
+    for holder in holders:
+        data = getattr(holder, "animation_data", None)
+        if data is not None and data.action is not None:
+            start, end = data.action.frame_range
+            if end > start:
+                return int(math.floor(start)), int(math.ceil(end))
+    return None
 
 
 def camera_json(camera, scene):
