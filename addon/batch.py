@@ -8,10 +8,12 @@ out``, what ``make demo`` does) or with a Blender binary::
 Commands:
 
 ``demo --out DIR [--fixture FILE.glb]``
-    Imports a character (default: the bundled CesiumMan), runs the main job
-    through the ``limber.roundtrip`` operator, and writes ``DIR/demo.blend``,
-    ``DIR/demo.glb`` (the job's output, written by the core's glTF writer),
-    ``DIR/demo.png`` (a small Cycles CPU render) and ``DIR/demo_report.json``.
+    The main job: imports an animated character (default: the bundled
+    CesiumMan walk), rigs it from its own animation with the
+    ``limber.rig_from_motion`` operator (RfM, paper 001), and writes
+    ``DIR/demo.blend`` (source and rigged copy), ``DIR/demo.glb`` (the rigged
+    copy through Blender's glTF exporter), ``DIR/demo.png`` (a small Cycles
+    CPU render of the rigged copy mid-walk) and ``DIR/demo_report.json``.
 
 ``roundtrip --input FILE.glb --out DIR [--render]``
     The same job on any glTF character, writing ``DIR/<stem>.blend`` and
@@ -84,6 +86,107 @@ def _import(path):
     return _character_mesh()
 
 
+def _bone_of(data_path):
+    """The pose bone a data path animates ('pose.bones["hip"].location' ->
+    'hip'), None for anything else."""
+    prefix = 'pose.bones["'
+    if not data_path.startswith(prefix):
+        return None
+    end = data_path.find('"]', len(prefix))
+    return data_path[len(prefix):end] if end > 0 else None
+
+
+def _animated_bones(action):
+    bones = set()
+    for layer in action.layers:
+        for strip in layer.strips:
+            if strip.type != "KEYFRAME":
+                continue
+            for channelbag in strip.channelbags:
+                for fcurve in channelbag.fcurves:
+                    bones.add(_bone_of(fcurve.data_path))
+    return bones
+
+
+def _play_split_clips(mesh_obj):
+    """Plays a clip that the glTF file split into one animation per joint.
+
+    COLLADA2GLTF-era files (CesiumMan among them) store one walk as one
+    unnamed animation per joint; Blender's importer makes each an action on
+    its own NLA track, muted, with only the first active, so the timeline
+    shows one joint moving. The core's glTF reader merges such animations
+    into one clip (io::gltf); this does the same in the scene: when every
+    action animates bones no other action animates, the active action goes
+    onto a track like the others (so all start on the same frame) and every
+    track is unmuted. Returns the number of actions now playing together
+    (0: nothing changed)."""
+    armatures = [m.object for m in mesh_obj.modifiers if m.type == "ARMATURE" and m.object is not None]
+    if not armatures or armatures[0].animation_data is None:
+        return 0
+    data = armatures[0].animation_data
+    actions = []
+    for track in data.nla_tracks:
+        actions.extend(strip.action for strip in track.strips if strip.action and strip.action not in actions)
+    if len(actions) + (data.action is not None and data.action not in actions) < 2:
+        return 0
+    seen = set()
+    for action in [*actions, *([data.action] if data.action and data.action not in actions else [])]:
+        bones = _animated_bones(action)
+        if not bones or None in bones or bones & seen:
+            return 0
+        seen |= bones
+    if data.action is not None and data.action not in actions:
+        start = min(strip.frame_start for track in data.nla_tracks for strip in track.strips)
+        active, slot = data.action, data.action_slot
+        track = data.nla_tracks.new()
+        track.name = active.name
+        strip = track.strips.new(active.name, int(start), active)
+        if slot is not None and hasattr(strip, "action_slot"):
+            strip.action_slot = slot
+        actions.append(active)
+    # The importer also keeps the first action active on top of its own
+    # track (one frame apart): the tracks alone play the clip.
+    data.action = None
+    for track in data.nla_tracks:
+        track.mute = False
+    return len(actions)
+
+
+def _rig_from_motion(source):
+    """Runs ``limber.rig_from_motion`` on `source` with its defaults; returns
+    the rigged copy and the operator's report."""
+    context = bpy.context
+    for obj in context.view_layer.objects:
+        obj.select_set(False)
+    source.select_set(True)
+    context.view_layer.objects.active = source
+    started = time.perf_counter()
+    result = bpy.ops.limber.rig_from_motion(source="EXAMPLE")
+    seconds = time.perf_counter() - started
+    if result != {"FINISHED"}:
+        raise BatchError(f"limber.rig_from_motion returned {result}; see the messages above")
+    last = json.loads(context.window_manager["limber_last_report"])
+    last["operator_seconds"] = seconds
+    return bpy.data.objects[last["object"]], last
+
+
+def _export_rigged(path, target):
+    """The rigged copy and its armature through Blender's glTF exporter."""
+    context = bpy.context
+    for obj in context.view_layer.objects:
+        obj.select_set(False)
+    target.select_set(True)
+    if target.parent is not None:
+        target.parent.select_set(True)
+    context.view_layer.objects.active = target
+    bpy.ops.export_scene.gltf(
+        filepath=str(path), export_format="GLB", use_selection=True, export_animations=True,
+        export_animation_mode="ACTIVE_ACTIONS",
+    )
+    if not pathlib.Path(path).is_file():
+        raise BatchError(f"the glTF exporter did not write {path}")
+
+
 def _run_job(source, gltf_path):
     context = bpy.context
     for obj in context.view_layer.objects:
@@ -145,21 +248,6 @@ def _frame_camera(scene, target, resolution):
     scene.cycles.use_denoising = False
 
 
-def _normal_grey_material(target):
-    """Shows the core's POINT colour attribute (RfM Eq. S1 normal grey) on
-    the rebuilt mesh, in place of the copied materials."""
-    material = bpy.data.materials.new("limber_normal_grey")
-    material.use_nodes = True
-    nodes = material.node_tree.nodes
-    principled = nodes.get("Principled BSDF")
-    attribute = nodes.new("ShaderNodeAttribute")
-    attribute.attribute_name = "limber_normal_grey"
-    material.node_tree.links.new(attribute.outputs["Color"], principled.inputs["Base Color"])
-    principled.inputs["Roughness"].default_value = 0.6
-    target.data.materials.clear()
-    target.data.materials.append(material)
-
-
 def _render(path, target, resolution=256, frame=None):
     scene = bpy.context.scene
     # The surface point cloud samples the rest pose and does not follow the
@@ -185,19 +273,24 @@ def cmd_demo(args):
     out.mkdir(parents=True, exist_ok=True)
     fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
     source = _import(fixture)
-    target, last = _run_job(source, out / "demo.glb")
-    if args.shading == "normal-grey":
-        _normal_grey_material(target)
+    merged = _play_split_clips(source)
+    target, last = _rig_from_motion(source)
+    # The copy sits where the source stands: show the rig alone.
+    source.hide_render = True
+    source.hide_set(True)
     _render(out / "demo.png", target, resolution=args.resolution, frame=args.frame)
     _save(out / "demo.blend")
+    _export_rigged(out / "demo.glb", target)
     last["fixture"] = str(fixture)
+    last["split_clips_merged"] = merged
     last["outputs"] = {name: str(out / name) for name in ("demo.blend", "demo.glb", "demo.png")}
     (out / "demo_report.json").write_text(json.dumps(last, indent=2) + "\n")
     report = last["report"]
+    rmse = report["fit_rmse_percent_diagonal"][0]
     print(
-        f"limber demo: rebuilt {last['source']} -> {last['object']}: {report['vertices']} vertices, "
-        f"{report['bones']} bones, {report['action_frames']} action frames, "
-        f"{report['surface_points']} surface points; wrote {out}/demo.blend, demo.glb, demo.png"
+        f"limber demo: rigged {last['source']} -> {last['object']} from {report['frames']} frames: "
+        f"{report['dense_joints']} dense joints -> {report['bones']} bones, fit RMSE {rmse:.2f}% of "
+        f"the diagonal, {last['operator_seconds']:.0f} s; wrote {out}/demo.blend, demo.glb, demo.png"
     )
     return 0
 
@@ -237,13 +330,11 @@ def cmd_rig(args):
 def parser():
     p = argparse.ArgumentParser(prog="limber batch", description="Limber background commands")
     sub = p.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="run the main job on the bundled character")
+    demo = sub.add_parser("demo", help="rig the bundled character from its animation (the main job)")
     demo.add_argument("--out", required=True, help="output folder")
-    demo.add_argument("--fixture", help="glTF character (default: tests/fixtures/CesiumMan.glb)")
+    demo.add_argument("--fixture", help="animated glTF character (default: tests/fixtures/CesiumMan.glb)")
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
-    demo.add_argument("--shading", choices=("normal-grey", "original"), default="normal-grey",
-                      help="render the core's Eq. S1 colour attribute or the copied materials")
     demo.set_defaults(func=cmd_demo)
     rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
     rt.add_argument("--input", required=True)

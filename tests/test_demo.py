@@ -1,7 +1,9 @@
-"""`make demo`'s outputs exist and load: the .blend reopens with the rebuilt
-character (armature, skin, action, colours, point cloud), the .glb written by
-the core's glTF writer reads back and passes the Khronos glTF-Validator, and
-the PNG is a real render. `make test` runs `make demo` first; run it by hand
+"""`make demo`'s outputs exist and load: the main job (rig from motion on
+CesiumMan's walk, through the installed extension) wrote a .blend that
+reopens with the rigged copy (armature, vertex groups, Armature modifier,
+action) whose motion reproduces the source's walk, a .glb from Blender's
+exporter that reads back and passes the Khronos glTF-Validator, and a PNG
+that is a real render. `make test` runs `make demo` first; run it by hand
 before calling pytest on this file alone."""
 
 import json
@@ -26,40 +28,76 @@ def need(name):
     return path
 
 
-def test_demo_report_names_every_output():
-    report = json.loads(need("demo_report.json").read_text())
-    assert report["source"] == "Cesium_Man" and report["report"]["bones"] == 19
+def report():
+    return json.loads(need("demo_report.json").read_text())
+
+
+def test_demo_report_names_every_output_and_a_real_fit():
+    last = report()
+    assert last["source"] == "Cesium_Man" and last["object"] == "Cesium_Man_limber"
+    # CesiumMan's walk is 19 single-joint animations; the demo plays them together.
+    assert last["split_clips_merged"] == 19
+    rig = last["report"]
+    assert rig["frames"] == 49
+    assert rig["dense_joints"] > rig["bones"] >= 10, "pruning kept too few bones for a walking man"
+    assert rig["fit_rmse_percent_diagonal"][0] < 1.0
     for name in ("demo.blend", "demo.glb", "demo.png"):
-        assert report["outputs"][name].endswith(name)
+        assert last["outputs"][name].endswith(name)
 
 
-def test_demo_blend_reloads_with_the_rebuilt_character(extension_zip):
+def _evaluated(obj):
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    evaluated = obj.evaluated_get(depsgraph)
+    mesh = evaluated.to_mesh()
+    try:
+        co = np.empty(len(mesh.vertices) * 3, np.float32)
+        mesh.vertices.foreach_get("co", co)
+        matrix = np.array(evaluated.matrix_world, dtype=np.float64)
+    finally:
+        evaluated.to_mesh_clear()
+    co = co.reshape(-1, 3).astype(np.float64)
+    return co @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+def test_demo_blend_reloads_with_a_rig_that_walks_like_the_source(extension_zip):
+    bones = report()["report"]["bones"]
     bpy.ops.wm.open_mainfile(filepath=str(need("demo.blend")))
     target = bpy.data.objects["Cesium_Man_limber"]
+    source = bpy.data.objects["Cesium_Man"]
     rig = target.parent
-    assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == 19
+    assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == bones
     assert target.modifiers[0].type == "ARMATURE" and target.modifiers[0].object == rig
-    assert len(target.vertex_groups) == 19
+    assert len(target.vertex_groups) == bones
     action = rig.animation_data.action
     assert action is not None and action.frame_range[1] - action.frame_range[0] >= 40
-    assert target.data.color_attributes["limber_normal_grey"].domain == "POINT"
-    clouds = [o for o in bpy.data.objects if o.type == "POINTCLOUD" and o.parent == target]
-    assert len(clouds) == 1 and len(clouds[0].data.points) == 2048
-    source = bpy.data.objects["Cesium_Man"]
     assert source.hide_render and not target.hide_render
+    # The rig replays the walk: the copy's evaluated vertices follow the
+    # source's (same vertex order) across the clip.
+    scene = bpy.context.scene
+    diagonal = None
+    errors = []
+    for frame in (5, 15, 25, 35, 45):
+        scene.frame_set(frame)
+        a, b = _evaluated(target), _evaluated(source)
+        if diagonal is None:
+            diagonal = float(np.linalg.norm(b.max(0) - b.min(0)))
+        errors.append(np.linalg.norm(a - b, axis=1))
+    rmse = 100 * float(np.sqrt(np.mean(np.concatenate(errors) ** 2))) / diagonal
+    assert rmse < 1.5, f"the rigged copy departs from the walk by {rmse:.2f}% of the diagonal"
 
 
 def test_demo_glb_reads_back_and_is_valid():
+    bones = report()["report"]["bones"]
     path = need("demo.glb")
     scene = limber_core.read_gltf(str(path))
     (mesh,) = scene["meshes"]
-    assert mesh["positions"].shape[0] == 3273
-    assert mesh["colors"] is not None and mesh["skin"] is not None
-    np.testing.assert_allclose(mesh["skin"]["weights"].sum(1), 1.0, atol=1e-4)
+    # Blender's exporter splits vertices along UV seams: at least the source's 3273.
+    assert mesh["positions"].shape[0] >= 3273
+    assert mesh["skin"] is not None
+    np.testing.assert_allclose(mesh["skin"]["weights"].sum(1), 1.0, atol=1e-3)
     (skeleton,) = scene["skeletons"]
-    assert len(skeleton["joint_names"]) == 19
-    assert len(scene["clips"]) == 1 and len(scene["clips"][0]["times"]) == 49
-    assert len(scene["point_sets"]) == 1
+    assert len(skeleton["joint_names"]) == bones
+    assert len(scene["clips"]) == 1 and len(scene["clips"][0]["times"]) >= 40
     if shutil.which("node") is None or not (REPO / "node_modules" / "gltf-validator").exists():
         pytest.fail("the glTF-Validator is not installed: run `make setup` (npm install)")
     result = subprocess.run(
@@ -67,8 +105,8 @@ def test_demo_glb_reads_back_and_is_valid():
         capture_output=True, text=True, timeout=300, cwd=REPO,
     )
     assert result.returncode == 0, result.stderr
-    report = json.loads(result.stdout.splitlines()[0])
-    assert report["errors"] == 0, report["messages"][:10]
+    report_json = json.loads(result.stdout.splitlines()[0])
+    assert report_json["errors"] == 0, report_json["messages"][:10]
 
 
 def test_demo_png_is_a_real_render(extension_zip):

@@ -14,7 +14,8 @@ The motion comes from one of three sources (the ``source`` property):
 
 It runs ``limber_core.rig_from_motion`` (a skeleton, skin weights and an
 action learned from that motion, RfM paper 001) and writes the result onto a
-bare copy of the mesh at its rest shape: an armature, one vertex group per
+bare copy of the mesh at its rest shape (the mesh's own vertices: an
+armature's bind pose, the shape-key basis): an armature, one vertex group per
 bone, an Armature modifier and the fitted action. The source object is left
 as it was. Progress shows in the status bar; Esc cancels (``jobs``).
 """
@@ -182,6 +183,11 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
                 f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
                 f"{rest['positions'].shape[0]}); apply or disable them first"
             )
+        # The rest shape is the mesh's own vertices (an armature's bind pose,
+        # the shape-key basis), as `limber rig` takes a glTF skin's rest
+        # pose: a posed first frame would put limbs off their mirror
+        # images, and the symmetry term and .L/.R names need them on.
+        rest["positions"] = scene_read.rest_positions(obj)
         inputs = {
             "positions": rest["positions"],
             "triangles": rest["triangles"],
@@ -274,8 +280,10 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
 
 
 def _animation_range(obj):
-    """(start, end) frames of the action moving `obj`: its armature's, its
-    shape keys' or its own, in that order; None when no action moves it."""
+    """(start, end) frames of the animation moving `obj`: of its armature's,
+    its shape keys' or its own animation data, the first that has any, over
+    the active action and the unmuted NLA strips together; None when no
+    action moves it."""
     if obj is None or obj.type != "MESH":
         return None
     holders = [m.object for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None]
@@ -286,8 +294,17 @@ def _animation_range(obj):
     holders.append(obj)
     for holder in holders:
         data = getattr(holder, "animation_data", None)
-        if data is not None and data.action is not None:
-            start, end = data.action.frame_range
+        if data is None:
+            continue
+        spans = []
+        if data.action is not None:
+            spans.append(tuple(data.action.frame_range))
+        for track in data.nla_tracks:
+            if track.mute:
+                continue
+            spans.extend((s.frame_start, s.frame_end) for s in track.strips if not s.mute)
+        if spans:
+            start, end = min(s[0] for s in spans), max(s[1] for s in spans)
             if end > start:
                 return int(math.floor(start)), int(math.ceil(end))
     return None

@@ -1,14 +1,32 @@
 //! Rigs one procedural character from its own animation and prints the
 //! report and skeleton scores as JSON:
-//! `cargo run --release -p limber-core --example rig_synth -- biped [config.json]`.
+//! `cargo run --release -p limber-core --example rig_synth -- biped [config.json]
+//! [--detail D] [--frames F]`.
 
 use limber_core::pipeline::rig_from_motion::{self as rfm, metrics};
 use limber_core::{synth, Job};
 
+/// `rig_synth NAME [CONFIG.json] [--detail D] [--frames F]`: the character
+/// at mesh detail D (segment and ring counts times D) and a clip of F frames.
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let which = args.get(1).map(String::as_str).unwrap_or("snake");
-    let config: rfm::Config = match args.get(2) {
+    let mut positional = Vec::new();
+    let mut spec = synth::Spec::new(0);
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let value = |args: &mut dyn Iterator<Item = String>| {
+            args.next().unwrap_or_else(|| {
+                eprintln!("{a} needs a value");
+                std::process::exit(2)
+            })
+        };
+        match a.as_str() {
+            "--detail" => spec.detail = parse_or_exit(&value(&mut args), "--detail"),
+            "--frames" => spec.frames = parse_or_exit(&value(&mut args), "--frames"),
+            _ => positional.push(a),
+        }
+    }
+    let which = positional.first().map(String::as_str).unwrap_or("snake");
+    let config: rfm::Config = match positional.get(1) {
         Some(p) => match std::fs::read_to_string(p)
             .map_err(|e| e.to_string())
             .and_then(|s| serde_json::from_str(&s).map_err(|e| e.to_string()))
@@ -21,18 +39,15 @@ fn main() {
         },
         None => rfm::Config::default(),
     };
-    let ch = match which {
-        "biped" => synth::biped(0),
-        "snake" => synth::snake(0),
-        "quadruped" => synth::quadruped(0),
-        "flyer" => synth::flyer(0),
-        _ => synth::hinged_box(0),
-    };
-    let ch = match ch {
-        Ok(c) => c,
-        Err(e) => {
+    let ch = match synth::character(which, &spec) {
+        Some(Ok(c)) => c,
+        Some(Err(e)) => {
             eprintln!("{e}");
             std::process::exit(1);
+        }
+        None => {
+            eprintln!("unknown character '{which}' (biped, snake, quadruped, flyer, hinged_box)");
+            std::process::exit(2);
         }
     };
     let input = rfm::Input {
@@ -69,6 +84,8 @@ fn main() {
                 "{}",
                 serde_json::json!({
                     "character": which,
+                    "vertices": ch.mesh.vertex_count(),
+                    "frames": ch.frames.len(),
                     "seconds": t.elapsed().as_secs_f64(),
                     "scores": scores,
                     "bones": out.bone_names,
@@ -84,4 +101,11 @@ fn main() {
             std::process::exit(1);
         }
     }
+}
+
+fn parse_or_exit<T: std::str::FromStr>(text: &str, flag: &str) -> T {
+    text.parse().unwrap_or_else(|_| {
+        eprintln!("{flag}: cannot read '{text}'");
+        std::process::exit(2)
+    })
 }

@@ -77,6 +77,41 @@ pub struct Character {
 /// Frames per loop of every procedural clip.
 pub const FRAMES: usize = 24;
 
+/// Size of a procedural character: its seed, a mesh detail factor (segment
+/// and ring counts are multiplied by it, so the vertex count grows about as
+/// its square; 1 is the default characters) and the clip's frame count (one
+/// motion cycle over the clip).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spec {
+    pub seed: u64,
+    pub detail: f32,
+    pub frames: usize,
+}
+
+impl Spec {
+    /// The default character for `seed`: detail 1, [`FRAMES`] frames.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            seed,
+            detail: 1.0,
+            frames: FRAMES,
+        }
+    }
+}
+
+/// The procedural character called `name` (biped, snake, quadruped, flyer,
+/// hinged_box) at `spec`; `None` for an unknown name.
+pub fn character(name: &str, spec: &Spec) -> Option<Result<Character>> {
+    Some(match name {
+        "biped" => biped_with(spec),
+        "snake" => snake_with(spec),
+        "quadruped" => quadruped_with(spec),
+        "flyer" => flyer_with(spec),
+        "hinged_box" => hinged_box_with(spec),
+        _ => return None,
+    })
+}
+
 struct Variation {
     scale: f32,
     phase: f32,
@@ -120,15 +155,15 @@ fn finish(name: &str, b: Builder, clip: Clip) -> Result<Character> {
     })
 }
 
-fn phase(t: usize, v: &Variation) -> f32 {
-    std::f32::consts::TAU * t as f32 / FRAMES as f32 + v.phase
+fn phase(t: usize, frames: usize, v: &Variation) -> f32 {
+    std::f32::consts::TAU * t as f32 / frames.max(1) as f32 + v.phase
 }
 
-fn empty_clip(bones: usize) -> Clip {
+fn empty_clip(bones: usize, frames: usize) -> Clip {
     Clip {
-        rotations: vec![vec![[0.0; 3]; bones]; FRAMES],
-        root_rotation: vec![[0.0; 3]; FRAMES],
-        root_translation: vec![[0.0; 3]; FRAMES],
+        rotations: vec![vec![[0.0; 3]; bones]; frames],
+        root_rotation: vec![[0.0; 3]; frames],
+        root_translation: vec![[0.0; 3]; frames],
         fps: 24.0,
     }
 }
@@ -137,10 +172,15 @@ fn empty_clip(bones: usize) -> Clip {
 /// shoulder / upper_arm / forearm / hand and thigh / shin / foot, `.L` and
 /// `.R`), capsule limbs (~4k vertices), walking toward −Y.
 pub fn biped(seed: u64) -> Result<Character> {
-    let v = variation(seed, 1);
+    biped_with(&Spec::new(seed))
+}
+
+/// [`biped`] at the mesh detail and clip length of `spec`.
+pub fn biped_with(spec: &Spec) -> Result<Character> {
+    let v = variation(spec.seed, 1);
     let s = v.scale;
     let p = |x: f32, y: f32, z: f32| Vec3::new(x, y, z) * s;
-    let mut b = Builder::default();
+    let mut b = Builder::with_detail(spec.detail);
     let hips = b.bone("hips", None, p(0.0, 0.0, 1.0));
     let spine = b.bone("spine", Some(hips), p(0.0, 0.0, 1.12));
     let chest = b.bone("chest", Some(spine), p(0.0, 0.0, 1.3));
@@ -311,10 +351,10 @@ pub fn biped(seed: u64) -> Result<Character> {
             rings,
         );
     }
-    let mut clip = empty_clip(b.bone_count());
+    let mut clip = empty_clip(b.bone_count(), spec.frames);
     let a = v.amplitude;
-    for t in 0..FRAMES {
-        let ph = phase(t, &v);
+    for t in 0..spec.frames {
+        let ph = phase(t, spec.frames, &v);
         let r = &mut clip.rotations[t];
         for (i, &(th, sn, ft, _)) in legs.iter().enumerate() {
             let q = ph + std::f32::consts::PI * i as f32;
@@ -340,10 +380,15 @@ pub fn biped(seed: u64) -> Result<Character> {
 /// A snake of 12 bones lying on the ground along the Y axis, head (root) at
 /// −Y, one smooth tube (~2.5k vertices), slithering with a lateral wave.
 pub fn snake(seed: u64) -> Result<Character> {
-    let v = variation(seed, 2);
+    snake_with(&Spec::new(seed))
+}
+
+/// [`snake`] at the mesh detail and clip length of `spec`.
+pub fn snake_with(spec: &Spec) -> Result<Character> {
+    let v = variation(spec.seed, 2);
     let (n, seg_len) = (12usize, 0.12 * v.scale);
     let r = 0.05 * v.scale;
-    let mut b = Builder::default();
+    let mut b = Builder::with_detail(spec.detail);
     let mut chain = Vec::new();
     for i in 0..n {
         let parent = chain.last().copied();
@@ -360,9 +405,9 @@ pub fn snake(seed: u64) -> Result<Character> {
     }
     let tip = Vec3::new(0.0, -0.6 * v.scale + seg_len * n as f32, r);
     b.tube(&chain, tip, r, r * 0.3, 16, 12);
-    let mut clip = empty_clip(b.bone_count());
-    for t in 0..FRAMES {
-        let ph = phase(t, &v);
+    let mut clip = empty_clip(b.bone_count(), spec.frames);
+    for t in 0..spec.frames {
+        let ph = phase(t, spec.frames, &v);
         for (i, &bone) in chain.iter().enumerate().skip(1) {
             clip.rotations[t][bone] = [0.0, 0.0, 0.3 * v.amplitude * (ph - 0.7 * i as f32).sin()];
         }
@@ -376,10 +421,15 @@ pub fn snake(seed: u64) -> Result<Character> {
 /// head, two tail bones, and `upper_leg` / `lower_leg` front and back,
 /// `.L` / `.R`), trotting with diagonal leg pairs.
 pub fn quadruped(seed: u64) -> Result<Character> {
-    let v = variation(seed, 3);
+    quadruped_with(&Spec::new(seed))
+}
+
+/// [`quadruped`] at the mesh detail and clip length of `spec`.
+pub fn quadruped_with(spec: &Spec) -> Result<Character> {
+    let v = variation(spec.seed, 3);
     let s = v.scale;
     let p = |x: f32, y: f32, z: f32| Vec3::new(x, y, z) * s;
-    let mut b = Builder::default();
+    let mut b = Builder::with_detail(spec.detail);
     let hips = b.bone("hips", None, p(0.0, 0.3, 0.7));
     let spine = b.bone("spine", Some(hips), p(0.0, 0.0, 0.72));
     let chest = b.bone("chest", Some(spine), p(0.0, -0.3, 0.72));
@@ -507,9 +557,9 @@ pub fn quadruped(seed: u64) -> Result<Character> {
             rings,
         );
     }
-    let mut clip = empty_clip(b.bone_count());
-    for t in 0..FRAMES {
-        let ph = phase(t, &v);
+    let mut clip = empty_clip(b.bone_count(), spec.frames);
+    for t in 0..spec.frames {
+        let ph = phase(t, spec.frames, &v);
         for (i, &(up, lo, sx, _, front)) in legs.iter().enumerate() {
             // Trot: front-left with back-right, front-right with back-left.
             let diagonal = (front as usize + (sx < 0.0) as usize) % 2;
@@ -532,10 +582,15 @@ pub fn quadruped(seed: u64) -> Result<Character> {
 /// flapping while flying forward. 8 bones; its rest pose floats at z ≈ 1 (a
 /// flying motion, for which RfM skips the ground and gravity terms).
 pub fn flyer(seed: u64) -> Result<Character> {
-    let v = variation(seed, 4);
+    flyer_with(&Spec::new(seed))
+}
+
+/// [`flyer`] at the mesh detail and clip length of `spec`.
+pub fn flyer_with(spec: &Spec) -> Result<Character> {
+    let v = variation(spec.seed, 4);
     let s = v.scale;
     let p = |x: f32, y: f32, z: f32| Vec3::new(x, y, z) * s;
-    let mut b = Builder::default();
+    let mut b = Builder::with_detail(spec.detail);
     let body = b.bone("body", None, p(0.0, 0.15, 1.0));
     let neck = b.bone("neck", Some(body), p(0.0, -0.2, 1.02));
     let head = b.bone("head", Some(neck), p(0.0, -0.3, 1.08));
@@ -623,9 +678,9 @@ pub fn flyer(seed: u64) -> Result<Character> {
             rings,
         );
     }
-    let mut clip = empty_clip(b.bone_count());
-    for t in 0..FRAMES {
-        let ph = phase(t, &v);
+    let mut clip = empty_clip(b.bone_count(), spec.frames);
+    for t in 0..spec.frames {
+        let ph = phase(t, spec.frames, &v);
         for &(inner, outer, sx) in &wings {
             // Rotation about +Y lowers a +X wing: mirror the sign for .R.
             clip.rotations[t][inner] = [0.0, 0.7 * v.amplitude * ph.sin() * sx, 0.0];
@@ -643,10 +698,15 @@ pub fn flyer(seed: u64) -> Result<Character> {
 /// back top edge and two doors (`door.L` / `.R`) hinged on the front
 /// vertical edges. Weights are 0/1; bone heads sit on the hinge lines.
 pub fn hinged_box(seed: u64) -> Result<Character> {
-    let v = variation(seed, 5);
+    hinged_box_with(&Spec::new(seed))
+}
+
+/// [`hinged_box`] at the mesh detail and clip length of `spec`.
+pub fn hinged_box_with(spec: &Spec) -> Result<Character> {
+    let v = variation(spec.seed, 5);
     let s = v.scale;
     let p = |x: f32, y: f32, z: f32| Vec3::new(x, y, z) * s;
-    let mut b = Builder::default();
+    let mut b = Builder::with_detail(spec.detail);
     let base = b.bone("base", None, p(0.0, 0.0, 0.0));
     let lid = b.bone("lid", Some(base), p(0.0, 0.25, 0.6));
     let door_l = b.bone("door.L", Some(base), p(0.3, -0.26, 0.3));
@@ -656,9 +716,9 @@ pub fn hinged_box(seed: u64) -> Result<Character> {
     b.rigid_box(lid, p(0.0, 0.0, 0.62), p(0.31, 0.26, 0.02), n);
     b.rigid_box(door_l, p(0.15, -0.265, 0.3), p(0.145, 0.01, 0.28), n);
     b.rigid_box(door_r, p(-0.15, -0.265, 0.3), p(0.145, 0.01, 0.28), n);
-    let mut clip = empty_clip(b.bone_count());
-    for t in 0..FRAMES {
-        let ph = phase(t, &v);
+    let mut clip = empty_clip(b.bone_count(), spec.frames);
+    for t in 0..spec.frames {
+        let ph = phase(t, spec.frames, &v);
         let open = 0.5 * (1.0 - ph.cos()) * v.amplitude;
         // Lid opens upward about its back hinge (−X lifts the front edge).
         clip.rotations[t][lid] = [-1.1 * open, 0.0, 0.0];
@@ -733,6 +793,32 @@ mod tests {
             assert_eq!(a.mesh, b.mesh);
         }
         assert_ne!(biped(8).unwrap().mesh.positions, chars[0].mesh.positions);
+    }
+
+    #[test]
+    fn spec_scales_mesh_detail_and_clip_length() {
+        for name in ["biped", "snake", "quadruped", "flyer", "hinged_box"] {
+            let base = character(name, &Spec::new(3)).unwrap().unwrap();
+            let fine = character(
+                name,
+                &Spec {
+                    seed: 3,
+                    detail: 2.0,
+                    frames: 30,
+                },
+            )
+            .unwrap()
+            .unwrap();
+            let ratio = fine.mesh.vertex_count() as f32 / base.mesh.vertex_count() as f32;
+            assert!((3.0..5.0).contains(&ratio), "{name}: x{ratio} vertices at detail 2");
+            assert_eq!(fine.frames.len(), 30, "{name}");
+            assert_eq!(fine.skeleton, base.skeleton, "{name}: detail must not change the skeleton");
+            // The default spec is the default character, bit for bit.
+            let again = all(3).unwrap().into_iter().find(|c| c.name == name).unwrap();
+            assert_eq!(again.mesh, base.mesh, "{name}");
+            assert_eq!(again.frames, base.frames, "{name}");
+        }
+        assert!(character("dragon", &Spec::new(0)).is_none());
     }
 
     #[test]

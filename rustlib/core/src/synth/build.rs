@@ -13,8 +13,10 @@ use crate::mesh::TriMesh;
 use crate::skel::{Skeleton, SparseWeights};
 
 /// Accumulates bones, mesh shells and per-vertex weights (top-4, sum 1).
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Builder {
+    /// Multiplier of every shell's segment and ring counts (1: as given).
+    detail: f32,
     names: Vec<String>,
     parents: Vec<Option<usize>>,
     heads: Vec<Vec3>,
@@ -33,7 +35,34 @@ fn perpendicular(axis: Vec3, hint: Vec3) -> Vec3 {
     }
 }
 
+impl Default for Builder {
+    fn default() -> Self {
+        Self::with_detail(1.0)
+    }
+}
+
 impl Builder {
+    /// An empty builder whose shells get `detail` times the segment and ring
+    /// counts they are given (rounded, at least the given count's minimum
+    /// of 3 around and 1 along); 1 keeps them as given, and a non-finite or
+    /// non-positive `detail` counts as 1.
+    pub fn with_detail(detail: f32) -> Self {
+        Self {
+            detail: if detail.is_finite() && detail > 0.0 { detail } else { 1.0 },
+            names: Vec::new(),
+            parents: Vec::new(),
+            heads: Vec::new(),
+            positions: Vec::new(),
+            triangles: Vec::new(),
+            weights: Vec::new(),
+        }
+    }
+
+    /// `n` scaled by the detail factor, at least `min`.
+    fn scaled(&self, n: usize, min: usize) -> usize {
+        ((n as f32 * self.detail).round() as usize).max(min)
+    }
+
     /// Adds a bone whose rest frame is axis-aligned with its head at `head`
     /// (local rotations of procedural clips are therefore in armature axes).
     pub fn bone(&mut self, name: &str, parent: Option<usize>, head: Vec3) -> usize {
@@ -83,8 +112,9 @@ impl Builder {
         let u = perpendicular(axis, hint);
         let v = axis.cross(u);
         let r_max = ru.max(rv);
+        let (segments, rings) = (self.scaled(segments, 3), self.scaled(rings, 1));
         // Latitude profile: (offset along axis from a, radius factor).
-        let cap = 4;
+        let cap = self.scaled(4, 1);
         let mut profile: Vec<(f32, f32)> = Vec::new();
         for i in 1..=cap {
             let th = std::f32::consts::FRAC_PI_2 * (1.0 - i as f32 / cap as f32);
@@ -157,6 +187,7 @@ impl Builder {
         let mut pts: Vec<Vec3> = chain.iter().map(|&b| self.heads[b]).collect();
         pts.push(tip);
         let nb = chain.len();
+        let (segments, rings_per_bone) = (self.scaled(segments, 3), self.scaled(rings_per_bone, 1));
         let total = nb * rings_per_bone;
         let first = self.positions.len() as u32;
         let seg = segments as u32;
@@ -219,6 +250,7 @@ impl Builder {
     /// A rigid box (all weight on `bone`) centred at `center` with half
     /// extents `half`, each face an `n x n` grid (shells are not welded).
     pub fn rigid_box(&mut self, bone: usize, center: Vec3, half: Vec3, n: usize) {
+        let n = self.scaled(n, 1);
         let w = [(bone as u32, 1.0), (0, 0.0), (0, 0.0), (0, 0.0)];
         for axis in 0..3 {
             for sign in [-1.0f32, 1.0] {
