@@ -50,7 +50,7 @@ cli:
 	cargo build --release -p limber-core --example sheet_synth
 
 # Runs the main job through the installed extension in background Blender:
-# out/demo.blend, out/demo.glb (the core's glTF writer), out/demo.png.
+# rig from motion on CesiumMan's walk: out/demo.blend, out/demo.glb, out/demo.png.
 demo: setup extension cli
 	$(PY) .ci/with_extension.py --extension-dir $(BUILD)/extension -- demo --out $(OUT) --fixture $(FIXTURE)
 
