@@ -68,6 +68,11 @@ def test_demo_blend_reloads_with_a_rig_that_walks_like_the_source(extension_zip)
     assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == bones
     assert target.modifiers[0].type == "ARMATURE" and target.modifiers[0].object == rig
     assert len(target.vertex_groups) == bones
+    # CesiumMan's data is mirror-symmetric across its object z (a turned
+    # Y-up glTF): the core finds that plane and pairs the limbs' bones.
+    left = {b.name[:-2] for b in rig.data.bones if b.name.endswith(".L")}
+    right = {b.name[:-2] for b in rig.data.bones if b.name.endswith(".R")}
+    assert len(left) >= 4 and left == right, (sorted(left), sorted(right))
     action = rig.animation_data.action
     assert action is not None and action.frame_range[1] - action.frame_range[0] >= 40
     assert source.hide_render and not target.hide_render

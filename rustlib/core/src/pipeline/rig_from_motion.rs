@@ -793,7 +793,7 @@ fn video_ious(
 /// Object space from normalised units, for a transform: `N^-1 S N`.
 fn to_object_space(frame: &NormalisedFrame, s: &crate::skel::Affine<f32>) -> Mat4 {
     let m = output::mat4_of(s);
-    let n = Mat4::from_scale(Vec3::splat(frame.scale)) * Mat4::from_translation(-frame.centre);
+    let n = frame.norm_from_object_mat4();
     n.inverse() * m * n
 }
 
@@ -822,13 +822,10 @@ fn build_output(
             )
         })
         .collect();
-    let names = bones::name_bones(
-        &heads,
-        &tails,
-        &fin.parents,
-        frame.centre.x,
-        0.05 / frame.scale * 2.0,
-    );
+    // Named in normalised units, whose x = 0 is the mesh's mirror plane
+    // (`NormalisedFrame::of_mesh`); pairs match within 0.1 (5 % of the
+    // longest side).
+    let names = bones::name_bones(&fin.heads, &fin.tails, &fin.parents, 0.0, 0.1);
 
     // Skin: dense RBF weights summed per bone (Sec. 4.3), top influences.
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();

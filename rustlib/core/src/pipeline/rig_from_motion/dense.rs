@@ -4,7 +4,7 @@
 //! spanning tree, root the tree at the joint nearest the centre of mass and
 //! resample chains to a minimum spacing `d_min`.
 
-use glam::Vec3;
+use glam::{Mat3, Mat4, Vec3};
 
 use super::resample::{resample_chains, JointTree};
 use super::Config;
@@ -18,16 +18,44 @@ use crate::volume::{smooth_and_binarize, thin_lee, GaussianConfig, VoxelGrid};
 /// would dominate the run; the user is told to lower the resolution.
 const MAX_SKELETON_VOXELS: usize = 60_000;
 
-/// The normalised frame of the paper: `p_norm = (p - centre) * scale`, the
+/// The normalised frame of the paper: `p_norm = R (p - centre) * scale`, the
 /// mesh's longest bounding-box side spanning 2 (the [-1, 1] cube).
+///
+/// `R` (`norm_from_object`) puts the mesh's mirror plane on normalised
+/// `x = 0`, where Eq. 14's mirror pairs and the `.L`/`.R` names look for it:
+/// the identity when the mesh is most symmetric across object x (Blender's
+/// convention for characters), a quarter turn about z when across y, and the
+/// cyclic axis permutation (normalised x, y, z = object z, x, y) when across
+/// z, as in a glTF character whose node turns its Y-up data. Every `R` is a
+/// proper rotation, so skinning and cross products keep their handedness.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NormalisedFrame {
     pub centre: Vec3,
     pub scale: f32,
+    pub norm_from_object: Mat3,
 }
 
+/// Vertices whose mirror images are looked up when choosing the mirror
+/// plane (an even stride through the mesh; all vertices are the targets).
+const SYMMETRY_SAMPLES: usize = 1000;
+
+/// Another axis replaces x as the mirror axis only when its mean mirror
+/// error is below this fraction of x's: Blender's x wins near-ties.
+const SYMMETRY_PREFERENCE: f32 = 0.5;
+
 impl NormalisedFrame {
-    /// The frame of a mesh. Fails on a mesh with zero extent.
+    /// A frame with axes as in object space.
+    pub fn new(centre: Vec3, scale: f32) -> Self {
+        Self {
+            centre,
+            scale,
+            norm_from_object: Mat3::IDENTITY,
+        }
+    }
+
+    /// The frame of a mesh: bounding-box centre and scale, axes turned so
+    /// the mirror plane that fits the rest mesh best is normalised x = 0
+    /// ([`mirror_axis`]). Fails on a mesh with zero extent.
     pub fn of_mesh(mesh: &TriMesh) -> Result<Self> {
         let (lo, hi) = mesh.bounds();
         let side = (hi - lo).max_element();
@@ -36,18 +64,71 @@ impl NormalisedFrame {
                 "the mesh has zero size: all vertices coincide",
             ));
         }
+        let centre = (lo + hi) * 0.5;
+        let norm_from_object = match mirror_axis(&mesh.positions, centre) {
+            1 => Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::X, Vec3::Z),
+            2 => Mat3::from_cols(Vec3::Y, Vec3::Z, Vec3::X),
+            _ => Mat3::IDENTITY,
+        };
         Ok(Self {
-            centre: (lo + hi) * 0.5,
+            centre,
             scale: 2.0 / side,
+            norm_from_object,
         })
     }
     /// Object space to normalised units.
     pub fn to_norm(&self, p: Vec3) -> Vec3 {
-        (p - self.centre) * self.scale
+        self.norm_from_object * (p - self.centre) * self.scale
     }
     /// Normalised units back to object space.
     pub fn from_norm(&self, p: Vec3) -> Vec3 {
-        p / self.scale + self.centre
+        self.norm_from_object.transpose() * p / self.scale + self.centre
+    }
+    /// [`Self::to_norm`] as a matrix.
+    pub fn norm_from_object_mat4(&self) -> Mat4 {
+        Mat4::from_mat3(self.norm_from_object)
+            * Mat4::from_scale(Vec3::splat(self.scale))
+            * Mat4::from_translation(-self.centre)
+    }
+    /// Pulls an object-space gradient back to normalised units: the
+    /// transpose of `d from_norm / d p_norm = R^T / scale`.
+    pub fn gradient_to_norm(&self, d_object: Vec3) -> Vec3 {
+        self.norm_from_object * d_object / self.scale
+    }
+}
+
+/// The object axis (0 x, 1 y, 2 z) across which `positions` are most
+/// mirror-symmetric about the plane through `centre`: for each axis, the
+/// mean distance from the mirror image of evenly strided sample vertices to
+/// the nearest vertex; x unless another axis scores below
+/// `SYMMETRY_PREFERENCE` times x's.
+pub fn mirror_axis(positions: &[Vec3], centre: Vec3) -> usize {
+    if positions.is_empty() {
+        return 0;
+    }
+    let stride = positions.len().div_ceil(SYMMETRY_SAMPLES).max(1);
+    let samples: Vec<Vec3> = positions.iter().step_by(stride).copied().collect();
+    let score = |axis: usize| -> f32 {
+        let total: f64 = samples
+            .iter()
+            .map(|&p| {
+                let mut q = p;
+                q[axis] = 2.0 * centre[axis] - p[axis];
+                positions
+                    .iter()
+                    .map(|&r| (r - q).length_squared())
+                    .fold(f32::INFINITY, f32::min)
+                    .sqrt() as f64
+            })
+            .sum();
+        (total / samples.len() as f64) as f32
+    };
+    let scores = [score(0), score(1), score(2)];
+    let (best, best_score) = if scores[1] <= scores[2] { (1, scores[1]) } else { (2, scores[2]) };
+    if best_score < SYMMETRY_PREFERENCE * scores[0] {
+        best
+    } else {
+        0
     }
 }
 
@@ -164,5 +245,75 @@ pub fn reorder_parents_first(points: &[Vec3], parents: &[Option<usize>], root: u
             .iter()
             .map(|&v| parents[v].map(|p| new_index[p]))
             .collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Quat;
+
+    fn turned(mesh: &TriMesh, q: Quat) -> TriMesh {
+        TriMesh::new(
+            mesh.positions.iter().map(|&p| q * p).collect(),
+            mesh.triangles.clone(),
+        )
+        .unwrap()
+    }
+
+    /// The biped (mirror plane x = 0) stays as it is; turned so its mirror
+    /// axis is object y or z, the frame turns it back: the normalised rest
+    /// shapes agree up to the (mirror-preserving) turn, and the mirror plane
+    /// is normalised x = 0 in every case.
+    #[test]
+    fn the_mirror_plane_lands_on_normalised_x() {
+        let biped = crate::synth::biped(0).unwrap().mesh;
+        let cases = [
+            (Quat::IDENTITY, 0usize),
+            // x -> y: mirror axis y.
+            (Quat::from_rotation_z(std::f32::consts::FRAC_PI_2), 1),
+            // x -> z (Y-up glTF data seen in Blender): mirror axis z.
+            (Quat::from_rotation_y(-std::f32::consts::FRAC_PI_2), 2),
+        ];
+        for (q, axis) in cases {
+            let mesh = turned(&biped, q);
+            let (lo, hi) = mesh.bounds();
+            assert_eq!(mirror_axis(&mesh.positions, (lo + hi) * 0.5), axis);
+            let frame = NormalisedFrame::of_mesh(&mesh).unwrap();
+            assert!((frame.norm_from_object.determinant() - 1.0).abs() < 1e-6);
+            let norm: Vec<Vec3> = mesh.positions.iter().map(|&p| frame.to_norm(p)).collect();
+            // Mirror image across normalised x = 0 lands on the mesh.
+            let worst = norm
+                .iter()
+                .step_by(37)
+                .map(|p| {
+                    let m = Vec3::new(-p.x, p.y, p.z);
+                    norm.iter().map(|r| (*r - m).length()).fold(f32::INFINITY, f32::min)
+                })
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-3, "axis {axis}: mirror error {worst}");
+            for &p in mesh.positions.iter().step_by(101) {
+                assert!((frame.from_norm(frame.to_norm(p)) - p).length() < 1e-5);
+                let m = frame.norm_from_object_mat4().transform_point3(p);
+                assert!((m - frame.to_norm(p)).length() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_to_norm_is_the_adjoint_of_from_norm() {
+        let frame = NormalisedFrame {
+            centre: Vec3::new(0.3, -0.2, 0.5),
+            scale: 1.7,
+            norm_from_object: Mat3::from_cols(Vec3::Y, Vec3::Z, Vec3::X),
+        };
+        let (p, d) = (Vec3::new(0.1, 0.4, -0.3), Vec3::new(0.7, -0.2, 0.9));
+        // <d, J dp> = <J^T d, dp> with J = d from_norm / d p_norm.
+        for dp in [Vec3::X, Vec3::Y, Vec3::Z] {
+            let j_dp = frame.from_norm(p + dp) - frame.from_norm(p);
+            let lhs = d.dot(j_dp);
+            let rhs = frame.gradient_to_norm(d).dot(dp);
+            assert!((lhs - rhs).abs() < 1e-5, "{lhs} vs {rhs}");
+        }
     }
 }

@@ -88,8 +88,9 @@ impl CameraSpace {
     }
 
     /// Pulls a world-space gradient back to normalised units:
-    /// `d p_norm = (A / s)^T d p_world` with `A` the linear part of
-    /// `world_from_object` and `s` the normalisation scale.
+    /// `d p_norm = (A R^T / s)^T d p_world` with `A` the linear part of
+    /// `world_from_object`, `R` the frame's `norm_from_object` and `s` its
+    /// scale.
     fn pull_back(self, d: [f32; 3]) -> [f32; 3] {
         match self {
             CameraSpace::Normalised => d,
@@ -97,8 +98,9 @@ impl CameraSpace {
                 frame,
                 world_from_object,
             } => {
-                let g = world_from_object.transpose().transform_vector3(Vec3::from_array(d))
-                    / frame.scale;
+                let g = frame.gradient_to_norm(
+                    world_from_object.transpose().transform_vector3(Vec3::from_array(d)),
+                );
                 [g.x, g.y, g.z]
             }
         }

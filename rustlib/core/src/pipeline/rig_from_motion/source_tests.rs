@@ -93,9 +93,11 @@ fn video_loss_gradient_matches_central_differences() {
     let (model, rest, mesh) = chain();
     let look = MeshLook::of_rest(&mesh).unwrap();
     // Object space differs from normalised units: the Jacobian scale counts.
+    // ... and so does a turned frame (a mesh mirrored across object z).
     let frame = NormalisedFrame {
         centre: Vec3::new(0.05, 0.0, 0.1),
         scale: 1.25,
+        norm_from_object: glam::Mat3::from_cols(Vec3::Y, Vec3::Z, Vec3::X),
     };
     let camera = orbit_camera(20.0, 10.0, 3.0, 45.0, 48);
     let view = camera.view().unwrap();
