@@ -206,6 +206,10 @@ pub struct Report {
     pub skeleton_voxels: usize,
     pub dense_joints: usize,
     pub active_joints_after_pruning: usize,
+    /// The object axis ("x", "y" or "z") across which the rest mesh is
+    /// mirror-symmetric, where Eq. 14 and the `.L`/`.R` names pair bones
+    /// (`NormalisedFrame::of_mesh`).
+    pub mirror_axis: String,
     pub bones: usize,
     pub warmup: fit::StageLog,
     pub refine: fit::StageLog,
@@ -224,6 +228,13 @@ pub struct Report {
     pub timings: Vec<(String, f64)>,
     pub warnings: Vec<String>,
 }
+
+/// Fit error (RMSE, % of the bounding-box diagonal) above which the report
+/// warns that the rig does not reproduce the motion. The procedural
+/// characters with joints inside their volume fit to under 0.5 %
+/// (bench/RESULTS.md); the hinged cabinet, whose hinges lie on its surface,
+/// stays above 10 %.
+const POOR_FIT_PERCENT: f64 = 1.0;
 
 /// Largest per-vertex displacement (normalised units) below which a motion
 /// counts as "no motion".
@@ -391,6 +402,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // Normalised units (Config::d_min).
     let frame = NormalisedFrame::of_mesh(&input.mesh)?;
+    report.mirror_axis = frame.mirror_axis_name().to_string();
     let rest: Vec<Vec3> = input
         .mesh
         .positions
@@ -649,6 +661,17 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     job.stage("output");
     let out = build_output(input, config, &frame, &rest, &refined, &fin, &mut report)?;
     lap("output", &mut report);
+    for (m, rmse) in input.motions.iter().zip(&report.fit_rmse_percent_diagonal) {
+        if let Some(rmse) = rmse.filter(|r| *r > POOR_FIT_PERCENT) {
+            job.warn(format!(
+                "motion '{}': the rig reproduces it only to {rmse:.2}% of the bounding-box diagonal (RMSE, \
+                 above {POOR_FIT_PERCENT}%). Parts that turn about a hinge on their surface (lids, doors) \
+                 or slide have no joint of the medial skeleton at the hinge; check the result, or rig \
+                 such parts by hand",
+                m.name
+            ));
+        }
+    }
     report.warnings = job.warnings();
     Ok((out, report))
 }
@@ -970,6 +993,22 @@ mod tests {
             batch_vertices: 512,
             ..Config::default()
         }
+    }
+
+    /// The documented behaviour on rigid parts hinged on their surface: the
+    /// medial skeleton has no joint on a door's hinge line, the fit stays
+    /// poor, and the report says so.
+    #[test]
+    fn hinged_parts_give_a_poor_fit_warning() {
+        let ch = synth::hinged_box(0).unwrap();
+        let (_, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        let rmse = report.fit_rmse_percent_diagonal[0].unwrap();
+        assert!(rmse > POOR_FIT_PERCENT, "{report:?}");
+        assert!(
+            report.warnings.iter().any(|w| w.contains("hinge") && w.contains("'clip'")),
+            "{:?}",
+            report.warnings
+        );
     }
 
     #[test]

@@ -20,6 +20,14 @@ pub struct Config {
     pub smoothing_sigma: f32,
     /// Binarisation threshold of the smoothed occupancy (Sec. 4.1: 0.5).
     pub binarize_threshold: f32,
+    /// Keep the voxels the smoothing erodes: the closed volume is the union
+    /// of the binarised smoothing and the solid voxels. Ours (on by
+    /// default): Sec. 4.1 smooths to close gaps between shells, but at
+    /// sigma 3 it also erases every part thinner than about 4 voxels (a
+    /// bird's wings, ears, fingers at 256^3), which then get no joints;
+    /// the union closes the same gaps and keeps those parts. Off: the
+    /// paper's smoothing alone.
+    pub keep_thin_parts: bool,
     /// Minimum spacing of consecutive joints along a chain, in normalised
     /// units (Table S3: 2e-2). Normalised units: the mesh is centred on its
     /// bounding box and scaled so its longest side spans 2 (the [-1, 1]
@@ -74,8 +82,10 @@ pub struct Config {
     /// units for example motion). It stands where Eq. 15's SDS term stands,
     /// whose scale has no counterpart here, so its value is ours: it sets
     /// how much fit a joint must buy to survive the sparsity terms. Higher
-    /// keeps more joints and fits tighter (bench/RESULTS.md: biped 31 bones
-    /// at 100, 54 at 1000).
+    /// keeps more joints and fits tighter. 1000 (bench/RESULTS.md, all four
+    /// procedural characters with interior joints): J2B 1.0-1.9 and RMSE
+    /// 0.11-0.17 %, at 47-60 bones; at 100, 27-41 bones but the quadruped
+    /// and flyer miss the goals (RMSE 1.2-1.4 %).
     pub w_data: f32,
 
     // --- Schedule (supplement G) ---
@@ -106,8 +116,8 @@ pub struct Config {
 
     // --- Video source (issue source (b); see `video`) ---
     /// Weight of the silhouette term (mean squared mask error per pixel).
-    /// Ours: the same 100 as `w_data`, so a joint buys survival against the
-    /// sparsity terms with a comparable share of fit.
+    /// Ours: 100, measured on the video tests (a mask error per pixel is
+    /// not a vertex error, so `w_data`'s value does not carry over).
     pub w_video_silhouette: f32,
     /// Weight of the Eq. S1 shading term, used only when the video carries
     /// normal-grey frames (`VideoSource::grey`). Ours, as above.
@@ -162,6 +172,7 @@ impl Default for Config {
             voxel_resolution: 256,
             smoothing_sigma: 3.0,
             binarize_threshold: 0.5,
+            keep_thin_parts: true,
             d_min: 0.02,
             rbf_neighbours: 3,
             initial_radius_factor: 2.0,
@@ -180,7 +191,7 @@ impl Default for Config {
             w_gravity: 1e2,
             w_crossing: 1e5,
             w_sparse: 5.0,
-            w_data: 100.0,
+            w_data: 1000.0,
             warmup_steps_per_motion: 2000,
             refine_steps: 3000,
             lr_kinematics_start: 1e-3,

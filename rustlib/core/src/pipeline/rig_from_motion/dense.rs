@@ -84,6 +84,17 @@ impl NormalisedFrame {
     pub fn from_norm(&self, p: Vec3) -> Vec3 {
         self.norm_from_object.transpose() * p / self.scale + self.centre
     }
+    /// The object axis that normalised x is: "x", "y" or "z".
+    pub fn mirror_axis_name(&self) -> &'static str {
+        let x = self.norm_from_object.transpose() * Vec3::X;
+        if x.y.abs() > 0.5 {
+            "y"
+        } else if x.z.abs() > 0.5 {
+            "z"
+        } else {
+            "x"
+        }
+    }
     /// [`Self::to_norm`] as a matrix.
     pub fn norm_from_object_mat4(&self) -> Mat4 {
         Mat4::from_mat3(self.norm_from_object)
@@ -169,7 +180,14 @@ pub fn build(mesh_norm: &TriMesh, config: &Config, job: &Job) -> Result<DenseSke
         threshold: config.binarize_threshold,
         ..GaussianConfig::default()
     };
-    let closed = smooth_and_binarize(&grid, &gauss, job)?;
+    let mut closed = smooth_and_binarize(&grid, &gauss, job)?;
+    if config.keep_thin_parts {
+        // Smoothing is there to close gaps between shells; the union keeps
+        // what it would erode away (parts thinner than about 1.4 sigma).
+        for (c, &s) in closed.data.iter_mut().zip(&grid.data) {
+            *c |= s;
+        }
+    }
     if closed.count_set() == 0 {
         return Err(Error::input(format!(
             "after Gaussian smoothing (sigma {sigma} voxels) nothing is left: every part of the mesh is \
@@ -280,6 +298,7 @@ mod tests {
             let (lo, hi) = mesh.bounds();
             assert_eq!(mirror_axis(&mesh.positions, (lo + hi) * 0.5), axis);
             let frame = NormalisedFrame::of_mesh(&mesh).unwrap();
+            assert_eq!(frame.mirror_axis_name(), ["x", "y", "z"][axis]);
             assert!((frame.norm_from_object.determinant() - 1.0).abs() < 1e-6);
             let norm: Vec<Vec3> = mesh.positions.iter().map(|&p| frame.to_norm(p)).collect();
             // Mirror image across normalised x = 0 lands on the mesh.
