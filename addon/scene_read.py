@@ -222,17 +222,6 @@ def read_mesh(obj, depsgraph):
         evaluated.to_mesh_clear()
 
 
-def rest_positions(obj):
-    """f32[V,3] object-space positions of `obj`'s own mesh, before any
-    modifier, shape key or armature: the bind pose of a skinned mesh, the
-    basis of a shape-keyed one."""
-    if obj is None or obj.type != "MESH":
-        raise SceneDataError("rest_positions: pass a mesh object")
-    mesh = obj.data
-    positions = _attribute_values(mesh, "position", "vector", len(mesh.vertices), 3, np.float32)
-    return positions if positions is not None else _positions(mesh)
-
-
 def read_shape_keys(obj):
     """Read the shape keys of a mesh object (its original data, not evaluated).
 

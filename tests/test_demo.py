@@ -68,11 +68,23 @@ def test_demo_blend_reloads_with_a_rig_that_walks_like_the_source(extension_zip)
     assert rig is not None and rig.type == "ARMATURE" and len(rig.data.bones) == bones
     assert target.modifiers[0].type == "ARMATURE" and target.modifiers[0].object == rig
     assert len(target.vertex_groups) == bones
-    # CesiumMan's data is mirror-symmetric across its object z (a turned
-    # Y-up glTF): the core finds that plane and pairs the limbs' bones.
-    left = {b.name[:-2] for b in rig.data.bones if b.name.endswith(".L")}
-    right = {b.name[:-2] for b in rig.data.bones if b.name.endswith(".R")}
-    assert len(left) >= 4 and left == right, (sorted(left), sorted(right))
+    # CesiumMan's data is mirror-symmetric across its object z (its object
+    # turns it upright): the core finds that plane and pairs the limbs'
+    # bones, whose heads mirror across it.
+    assert report()["report"]["mirror_axis"] == "z"
+    rest = np.array([v.co[:] for v in source.data.vertices])
+    lo, hi = rest.min(0), rest.max(0)
+    centre_z, side = (lo[2] + hi[2]) / 2, float((hi - lo).max())
+    pairs = 0
+    for bone in rig.data.bones:
+        if not bone.name.endswith(".L"):
+            continue
+        partner = rig.data.bones[bone.name[:-2] + ".R"]
+        mirrored = np.array(partner.head_local)
+        mirrored[2] = 2 * centre_z - mirrored[2]
+        assert np.linalg.norm(np.array(bone.head_local) - mirrored) < 0.05 * side, bone.name
+        pairs += 1
+    assert pairs >= 4, [b.name for b in rig.data.bones]
     action = rig.animation_data.action
     assert action is not None and action.frame_range[1] - action.frame_range[0] >= 40
     assert source.hide_render and not target.hide_render

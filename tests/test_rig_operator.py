@@ -177,3 +177,26 @@ def test_operator_refuses_a_single_frame(addon):
     _shape_key_tube(bpy.context)
     with pytest.raises(RuntimeError, match="at least 2"):
         bpy.ops.limber.rig_from_motion(frame_start=3, frame_end=3)
+
+
+def test_rest_shape_is_the_basis_and_the_scene_is_restored(addon):
+    """Asked for the rest at a frame where the shape key is fully on, the
+    operator's reader still gives the basis, and leaves the object's
+    shape-key display and the current frame as they were."""
+    from bl_ext.user_default.limber.operators.rig_from_motion import read_rest_mesh
+
+    context = bpy.context
+    source = _shape_key_tube(context)
+    positions, _ = tube()
+    context.scene.frame_set(5)
+    source.active_shape_key_index = 1
+    rest = read_rest_mesh(source, context, FRAMES)
+    np.testing.assert_allclose(rest["positions"], positions, atol=1e-5)
+    assert context.scene.frame_current == 5
+    assert source.active_shape_key_index == 1 and not source.show_only_shape_key
+    # At frame FRAMES the evaluated mesh is bent: the reader really ignored it.
+    context.scene.frame_set(FRAMES)
+    evaluated = source.evaluated_get(context.evaluated_depsgraph_get())
+    bent = np.array([v.co[:] for v in evaluated.to_mesh().vertices])
+    evaluated.to_mesh_clear()
+    assert np.abs(bent - positions).max() > 0.1

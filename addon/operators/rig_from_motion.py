@@ -14,8 +14,8 @@ The motion comes from one of three sources (the ``source`` property):
 
 It runs ``limber_core.rig_from_motion`` (a skeleton, skin weights and an
 action learned from that motion, RfM paper 001) and writes the result onto a
-bare copy of the mesh at its rest shape (the mesh's own vertices: an
-armature's bind pose, the shape-key basis): an armature, one vertex group per
+bare copy of the mesh at its rest shape (armatures in their rest position,
+the shape-key basis; see `read_rest_mesh`): an armature, one vertex group per
 bone, an Armature modifier and the fitted action. The source object is left
 as it was. Progress shows in the status bar; Esc cancels (``jobs``).
 """
@@ -170,24 +170,14 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             if not isinstance(extra, dict):
                 raise ValueError("config_json must be a JSON object")
             config.update(extra)
-        saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
-        rest_frame = start if self.source == "EXAMPLE" else saved_frame
-        try:
-            scene.frame_set(rest_frame)
-            rest = scene_read.read_mesh(obj, context.evaluated_depsgraph_get())
-        finally:
-            scene.frame_set(saved_frame, subframe=saved_subframe)
+        rest_frame = start if self.source == "EXAMPLE" else scene.frame_current
+        rest = read_rest_mesh(obj, context, rest_frame)
         vertex_count = len(obj.data.vertices)
         if rest["positions"].shape[0] != vertex_count:
             raise ValueError(
                 f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
                 f"{rest['positions'].shape[0]}); apply or disable them first"
             )
-        # The rest shape is the mesh's own vertices (an armature's bind pose,
-        # the shape-key basis), as `limber rig` takes a glTF skin's rest
-        # pose: a posed first frame would put limbs off their mirror
-        # images, and the symmetry term and .L/.R names need them on.
-        rest["positions"] = scene_read.rest_positions(obj)
         inputs = {
             "positions": rest["positions"],
             "triangles": rest["triangles"],
@@ -277,6 +267,36 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
             f"{report['frames']} frames, {quality}"
         )
+
+
+def read_rest_mesh(obj, context, frame):
+    """`scene_read.read_mesh` of `obj` at `frame` in its rest shape: every
+    armature deforming it in its rest position and only the shape-key basis
+    showing, other modifiers as they are (so a static Displace or Lattice is
+    in the rest as it is in every sampled frame, and a mesh cache gives its
+    frame). As `limber rig` takes a glTF skin's rest pose: a posed first
+    frame would put limbs off their mirror images, which Eq. 14 and the
+    .L/.R names need. The scene is restored afterwards."""
+    scene = context.scene
+    armatures = {m.object.data for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None}
+    if obj.parent is not None and obj.parent.type == "ARMATURE":
+        armatures.add(obj.parent.data)
+    saved_pose = [(data, data.pose_position) for data in armatures]
+    saved_only, saved_index = obj.show_only_shape_key, obj.active_shape_key_index
+    saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
+    try:
+        for data, _ in saved_pose:
+            data.pose_position = "REST"
+        if obj.data.shape_keys is not None:
+            obj.show_only_shape_key = True
+            obj.active_shape_key_index = 0
+        scene.frame_set(frame)
+        return scene_read.read_mesh(obj, context.evaluated_depsgraph_get())
+    finally:
+        for data, position in saved_pose:
+            data.pose_position = position
+        obj.show_only_shape_key, obj.active_shape_key_index = saved_only, saved_index
+        scene.frame_set(saved_frame, subframe=saved_subframe)
 
 
 def _animation_range(obj):

@@ -813,10 +813,17 @@ mod tests {
             assert!((3.0..5.0).contains(&ratio), "{name}: x{ratio} vertices at detail 2");
             assert_eq!(fine.frames.len(), 30, "{name}");
             assert_eq!(fine.skeleton, base.skeleton, "{name}: detail must not change the skeleton");
-            // The default spec is the default character, bit for bit.
-            let again = all(3).unwrap().into_iter().find(|c| c.name == name).unwrap();
-            assert_eq!(again.mesh, base.mesh, "{name}");
-            assert_eq!(again.frames, base.frames, "{name}");
+            // Detail 1 keeps the sizes the characters had before `Spec`
+            // (bench/RESULTS.md's peer table lists them).
+            let before = match name {
+                "biped" => 3496,
+                "snake" => 2322,
+                "quadruped" => 2760,
+                "flyer" => 1936,
+                _ => 1176,
+            };
+            assert_eq!(base.mesh.vertex_count(), before, "{name}");
+            assert_eq!(base.frames.len(), FRAMES, "{name}");
         }
         assert!(character("dragon", &Spec::new(0)).is_none());
     }

@@ -3,8 +3,8 @@
 //! reproduces the motion (RMSE under 0.5 % of the bounding-box diagonal) and
 //! its joints lie near the true ones (J2B under 2.5 by MagicArticulate's
 //! protocol, x100): the goals, which bench/RESULTS.md tabulates with
-//! its peers. The hinged cabinet, whose hinges lie on its surface, is the
-//! documented failure: its fit stays poor and the report warns.
+//! its peers. (The hinged cabinet, whose hinges lie on its surface, is the
+//! documented failure: the library's tests check that its report warns.)
 
 use limber_core::job::Job;
 use limber_core::pipeline::rig_from_motion::{self as rfm, metrics, Config};
@@ -45,12 +45,26 @@ fn check(ch: synth::Character) {
     assert!(rmse < 0.5, "{}: RMSE {rmse:.3}% (goal < 0.5)", ch.name);
     assert!(j2b < 2.5, "{}: J2B {j2b:.2} (goal < 2.5)", ch.name);
     assert!(report.warnings.is_empty(), "{}: {:?}", ch.name, report.warnings);
-    // Mirrored limbs come out as .L/.R pairs (the snake has none).
-    let left = out.bone_names.iter().filter(|n| n.ends_with(".L")).count();
-    let right = out.bone_names.iter().filter(|n| n.ends_with(".R")).count();
-    assert_eq!(left, right, "{}: {:?}", ch.name, out.bone_names);
+    // The characters are mirrored across object x = 0: limbs come out as
+    // .L/.R pairs whose heads mirror across that plane (the snake has none).
+    assert_eq!(report.mirror_axis, "x", "{}", ch.name);
+    let (lo, hi) = ch.mesh.bounds();
+    let side = (hi - lo).max_element();
+    let mut pairs = 0;
+    for (i, name) in out.bone_names.iter().enumerate() {
+        let Some(stem) = name.strip_suffix(".L") else { continue };
+        let j = out
+            .bone_names
+            .iter()
+            .position(|n| *n == format!("{stem}.R"))
+            .unwrap_or_else(|| panic!("{}: {name} has no .R partner", ch.name));
+        let mirrored = out.heads[j] * glam::Vec3::new(-1.0, 1.0, 1.0);
+        assert!(out.heads[i].x > 0.0, "{}: {name} is not on +x", ch.name);
+        assert!((out.heads[i] - mirrored).length() < 0.05 * side, "{}: {name}", ch.name);
+        pairs += 1;
+    }
     if ch.name != "snake" {
-        assert!(left >= 2, "{}: no mirrored pairs in {:?}", ch.name, out.bone_names);
+        assert!(pairs >= 2, "{}: no mirrored pairs in {:?}", ch.name, out.bone_names);
     }
 }
 

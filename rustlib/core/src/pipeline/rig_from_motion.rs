@@ -507,7 +507,9 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
     fit::init_from_example(&mut warm, &rest, &targets)?;
-    let look = MeshLook::of_rest(&mesh_norm)?;
+    // Eq. S1's grey from object-space normals (the normalised frame may be
+    // turned), as Blender and the roundtrip's colour attribute shade it.
+    let look = MeshLook::of_rest(&input.mesh)?;
     let rest3_all: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let slots = motion_slots(input, config);
     for (m, slot) in input.motions.iter().zip(&slots) {
@@ -1009,6 +1011,43 @@ mod tests {
             "{:?}",
             report.warnings
         );
+    }
+
+    /// A biped whose data is turned so its mirror plane is object z = 0 (as
+    /// CesiumMan's in Blender): the frame finds the plane and turns it back
+    /// (this turn, (x, y, z) -> (y, z, x), is exactly the frame's inverse,
+    /// so the fit sees the upright biped), and the limbs' pairs mirror
+    /// across object z.
+    #[test]
+    fn a_turned_biped_is_paired_across_its_own_mirror_plane() {
+        let ch = synth::biped(0).unwrap();
+        let turn = glam::Mat3::from_cols(Vec3::Z, Vec3::X, Vec3::Y);
+        let mut input = example_input(&ch);
+        input.mesh = TriMesh::new(
+            ch.mesh.positions.iter().map(|&p| turn * p).collect(),
+            ch.mesh.triangles.clone(),
+        )
+        .unwrap();
+        for f in example_frames_mut(&mut input).iter_mut() {
+            for p in f.iter_mut() {
+                *p = turn * *p;
+            }
+        }
+        let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
+        assert_eq!(report.mirror_axis, "z");
+        assert!(report.fit_rmse_percent_diagonal[0].unwrap() < 0.5, "{report:?}");
+        let (lo, hi) = input.mesh.bounds();
+        let (centre_z, side) = ((lo.z + hi.z) * 0.5, (hi - lo).max_element());
+        let mut pairs = 0;
+        for (i, name) in out.bone_names.iter().enumerate() {
+            let Some(stem) = name.strip_suffix(".L") else { continue };
+            let j = out.bone_names.iter().position(|n| *n == format!("{stem}.R")).unwrap();
+            let mut m = out.heads[j];
+            m.z = 2.0 * centre_z - m.z;
+            assert!((out.heads[i] - m).length() < 0.05 * side, "{name}");
+            pairs += 1;
+        }
+        assert!(pairs >= 2, "{:?}", out.bone_names);
     }
 
     #[test]

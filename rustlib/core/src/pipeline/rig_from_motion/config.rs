@@ -82,10 +82,11 @@ pub struct Config {
     /// units for example motion). It stands where Eq. 15's SDS term stands,
     /// whose scale has no counterpart here, so its value is ours: it sets
     /// how much fit a joint must buy to survive the sparsity terms. Higher
-    /// keeps more joints and fits tighter. 1000 (bench/RESULTS.md, all four
-    /// procedural characters with interior joints): J2B 1.0-1.9 and RMSE
-    /// 0.11-0.17 %, at 47-60 bones; at 100, 27-41 bones but the quadruped
-    /// and flyer miss the goals (RMSE 1.2-1.4 %).
+    /// keeps more joints and fits tighter. 1000 (bench/RESULTS.md, the four
+    /// procedural characters with interior joints, with `keep_thin_parts`):
+    /// J2B 1.0-1.9 and RMSE 0.11-0.17 % at 19-57 bones; at 100 (without
+    /// `keep_thin_parts`) 8-41 bones, and the quadruped missed the goals
+    /// (J2B 2.58, RMSE 1.36 %; 1.47 and 0.11 % at 1000).
     pub w_data: f32,
 
     // --- Schedule (supplement G) ---

@@ -26,8 +26,13 @@ const MAX_SKELETON_VOXELS: usize = 60_000;
 /// the identity when the mesh is most symmetric across object x (Blender's
 /// convention for characters), a quarter turn about z when across y, and the
 /// cyclic axis permutation (normalised x, y, z = object z, x, y) when across
-/// z, as in a glTF character whose node turns its Y-up data. Every `R` is a
-/// proper rotation, so skinning and cross products keep their handedness.
+/// z, as in CesiumMan imported into Blender (its object turns data whose
+/// up is object -y). Every `R` is a proper rotation, so skinning and cross
+/// products keep their handedness. Only the mirror plane is chosen: the
+/// terms that take normalised +z as up (Eq. 7-8's ground and gravity, the
+/// SDS cameras' orbit) see the object's z (or, in the last case, its y) as
+/// up, as before this turn existed; they are off for example and video
+/// motions by default.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NormalisedFrame {
     pub centre: Vec3,
@@ -42,6 +47,11 @@ const SYMMETRY_SAMPLES: usize = 1000;
 /// Another axis replaces x as the mirror axis only when its mean mirror
 /// error is below this fraction of x's: Blender's x wins near-ties.
 const SYMMETRY_PREFERENCE: f32 = 0.5;
+
+/// Mean mirror errors below this fraction of the longest bounding-box side
+/// count as exact symmetry (float noise), so a mesh symmetric across two
+/// planes (a tube, a snake) keeps x rather than a coin toss.
+const SYMMETRY_EXACT: f32 = 1e-4;
 
 impl NormalisedFrame {
     /// A frame with axes as in object space.
@@ -134,9 +144,17 @@ pub fn mirror_axis(positions: &[Vec3], centre: Vec3) -> usize {
             .sum();
         (total / samples.len() as f64) as f32
     };
-    let scores = [score(0), score(1), score(2)];
+    let side = {
+        let (lo, hi) = positions.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), &p| (lo.min(p), hi.max(p)),
+        );
+        (hi - lo).max_element()
+    };
+    let exact = SYMMETRY_EXACT * side;
+    let scores = [score(0), score(1), score(2)].map(|s| if s < exact { 0.0 } else { s });
     let (best, best_score) = if scores[1] <= scores[2] { (1, scores[1]) } else { (2, scores[2]) };
-    if best_score < SYMMETRY_PREFERENCE * scores[0] {
+    if scores[0] > 0.0 && best_score < SYMMETRY_PREFERENCE * scores[0] {
         best
     } else {
         0
