@@ -152,22 +152,29 @@ def _play_split_clips(mesh_obj):
     return len(actions)
 
 
-def _rig_from_motion(source):
-    """Runs ``limber.rig_from_motion`` on `source` with its defaults; returns
-    the rigged copy and the operator's report."""
+def _run_operator(active, name, **properties):
+    """Runs ``bpy.ops.limber.<name>`` with `active` alone selected and
+    active; returns the object it made and its report (from
+    ``limber_last_report``) with the operator's seconds."""
     context = bpy.context
     for obj in context.view_layer.objects:
         obj.select_set(False)
-    source.select_set(True)
-    context.view_layer.objects.active = source
+    active.select_set(True)
+    context.view_layer.objects.active = active
     started = time.perf_counter()
-    result = bpy.ops.limber.rig_from_motion(source="EXAMPLE")
+    result = getattr(bpy.ops.limber, name)(**properties)
     seconds = time.perf_counter() - started
     if result != {"FINISHED"}:
-        raise BatchError(f"limber.rig_from_motion returned {result}; see the messages above")
+        raise BatchError(f"limber.{name} returned {result}; see the messages above")
     last = json.loads(context.window_manager["limber_last_report"])
     last["operator_seconds"] = seconds
     return bpy.data.objects[last["object"]], last
+
+
+def _rig_from_motion(source):
+    """Runs ``limber.rig_from_motion`` on `source` with its defaults; returns
+    the rigged copy and the operator's report."""
+    return _run_operator(source, "rig_from_motion", source="EXAMPLE")
 
 
 def _export_rigged(path, target):
@@ -188,19 +195,7 @@ def _export_rigged(path, target):
 
 
 def _run_job(source, gltf_path):
-    context = bpy.context
-    for obj in context.view_layer.objects:
-        obj.select_set(False)
-    source.select_set(True)
-    context.view_layer.objects.active = source
-    started = time.perf_counter()
-    result = bpy.ops.limber.roundtrip(gltf_path=str(gltf_path), hide_source=True)
-    seconds = time.perf_counter() - started
-    if result != {"FINISHED"}:
-        raise BatchError(f"limber.roundtrip returned {result}; see the messages above")
-    last = json.loads(context.window_manager["limber_last_report"])
-    last["operator_seconds"] = seconds
-    return bpy.data.objects[last["object"]], last
+    return _run_operator(source, "roundtrip", gltf_path=str(gltf_path), hide_source=True)
 
 
 def _frame_camera(scene, target, resolution):
