@@ -84,7 +84,11 @@ fn parse_view(text: &str) -> Result<ViewArg, Failure> {
 }
 
 fn parse_decal(text: &str) -> Result<DecalArg, Failure> {
-    let bad = || usage_error(format!("--decal needs MASK:VIEW (VIEW = 0-based --view index), got '{text}'"));
+    let bad = || {
+        usage_error(format!(
+            "--decal needs MASK:VIEW (VIEW = 0-based --view index), got '{text}'"
+        ))
+    };
     let (mask, view) = text.rsplit_once(':').ok_or_else(bad)?;
     let view = view.trim().parse::<usize>().map_err(|_| bad())?;
     if mask.is_empty() {
@@ -151,7 +155,14 @@ fn read_drawing(path: &Path) -> Result<(Image, bool), Error> {
     let data = decoded
         .rgba
         .chunks_exact(4)
-        .map(|p| [linear_to_srgb(p[0]), linear_to_srgb(p[1]), linear_to_srgb(p[2]), p[3]])
+        .map(|p| {
+            [
+                linear_to_srgb(p[0]),
+                linear_to_srgb(p[1]),
+                linear_to_srgb(p[2]),
+                p[3],
+            ]
+        })
         .collect();
     Ok((
         Image::new(decoded.width as usize, decoded.height as usize, data)?,
@@ -189,10 +200,10 @@ fn load_views(args: &SheetArgs) -> Result<(Vec<SheetView>, Vec<DecalMask>), Erro
             None if has_alpha => image.alpha_mask(0.5),
             None => {
                 return Err(Error::input(format!(
-                    "{}: the drawing has no alpha channel to use as its mask; save it as an RGBA PNG \
+                "{}: the drawing has no alpha channel to use as its mask; save it as an RGBA PNG \
                      with a transparent background or give the mask as IMAGE:YAW:MASK",
-                    v.image.display()
-                )))
+                v.image.display()
+            )))
             }
         };
         views.push(SheetView {
@@ -235,7 +246,10 @@ pub fn run(args: SheetArgs) -> Result<(), Failure> {
         .chain(args.views.iter().filter_map(|v| v.mask.as_deref()))
         .chain(args.decals.iter().map(|d| d.mask.as_path()))
         .collect();
-    for out in [Some(&args.output), args.report.as_ref()].into_iter().flatten() {
+    for out in [Some(&args.output), args.report.as_ref()]
+        .into_iter()
+        .flatten()
+    {
         if inputs.contains(&out.as_path()) {
             return Err(usage_error(
                 "sheet never overwrites its inputs; give different output paths",
@@ -299,9 +313,22 @@ mod tests {
         .unwrap();
         assert_eq!(a.base, PathBuf::from("base.glb"));
         assert_eq!(a.views.len(), 2);
-        assert_eq!(a.views[0], ViewArg { image: "front.png".into(), yaw_deg: 0.0, mask: None });
+        assert_eq!(
+            a.views[0],
+            ViewArg {
+                image: "front.png".into(),
+                yaw_deg: 0.0,
+                mask: None
+            }
+        );
         assert_eq!(a.views[1].mask, Some(PathBuf::from("side_mask.png")));
-        assert_eq!(a.decals, vec![DecalArg { mask: "eyes.png".into(), view: 0 }]);
+        assert_eq!(
+            a.decals,
+            vec![DecalArg {
+                mask: "eyes.png".into(),
+                view: 0
+            }]
+        );
         assert_eq!(a.seed, Some(3));
         // A colon inside a path.
         let v = parse_view("C:front.png:45").ok().unwrap();

@@ -49,7 +49,9 @@ fn run() -> Result<(), String> {
     };
     let out = PathBuf::from(out);
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let (rest, triangles, frames, true_bones) = if source.ends_with(".glb") || source.ends_with(".gltf") {
+    let (rest, triangles, frames, true_bones) = if source.ends_with(".glb")
+        || source.ends_with(".gltf")
+    {
         let scene = gltf_io::read_path(Path::new(source)).map_err(|e| e.to_string())?;
         let found = rig_gltf::input_from_scene(&scene, MAX_FRAMES).map_err(|e| e.to_string())?;
         let motion = found.input.motions.first().ok_or("no clip")?;
@@ -57,7 +59,12 @@ fn run() -> Result<(), String> {
             return Err("the first motion is not an example motion".into());
         };
         let bones = scene.skeletons.first().map(|s| s.joint_names.len());
-        (found.input.mesh.positions.clone(), found.input.mesh.triangles.clone(), frames.clone(), bones)
+        (
+            found.input.mesh.positions.clone(),
+            found.input.mesh.triangles.clone(),
+            frames.clone(),
+            bones,
+        )
     } else {
         let ch = synth::character(source, &spec)
             .ok_or(format!("unknown character '{source}'"))?
@@ -66,11 +73,26 @@ fn run() -> Result<(), String> {
         (ch.mesh.positions, ch.mesh.triangles, ch.frames, Some(bones))
     };
     let flat = |ps: &[Vec3]| ps.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
-    write_npy(&out.join("rest.npy"), "<f4", &[rest.len(), 3], &to_bytes_f32(&flat(&rest)))?;
+    write_npy(
+        &out.join("rest.npy"),
+        "<f4",
+        &[rest.len(), 3],
+        &to_bytes_f32(&flat(&rest)),
+    )?;
     let tri: Vec<u32> = triangles.iter().flatten().copied().collect();
-    write_npy(&out.join("triangles.npy"), "<u4", &[triangles.len(), 3], &to_bytes_u32(&tri))?;
+    write_npy(
+        &out.join("triangles.npy"),
+        "<u4",
+        &[triangles.len(), 3],
+        &to_bytes_u32(&tri),
+    )?;
     let all: Vec<f32> = frames.iter().flat_map(|f| flat(f)).collect();
-    write_npy(&out.join("frames.npy"), "<f4", &[frames.len(), rest.len(), 3], &to_bytes_f32(&all))?;
+    write_npy(
+        &out.join("frames.npy"),
+        "<f4",
+        &[frames.len(), rest.len(), 3],
+        &to_bytes_f32(&all),
+    )?;
     let meta = serde_json::json!({ "source": source, "true_bones": true_bones });
     std::fs::write(out.join("meta.json"), meta.to_string()).map_err(|e| e.to_string())?;
     Ok(())
@@ -88,8 +110,13 @@ fn to_bytes_u32(v: &[u32]) -> Vec<u8> {
 /// literal padded with spaces to a multiple of 64 bytes ending in '\n', data.
 fn write_npy(path: &Path, dtype: &str, shape: &[usize], data: &[u8]) -> Result<(), String> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let shape_text = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
-    let mut header = format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_text}, }}");
+    let shape_text = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
+    let mut header =
+        format!("{{'descr': '{dtype}', 'fortran_order': False, 'shape': {shape_text}, }}");
     let unpadded = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - unpadded % 64) % 64));
     header.push('\n');
@@ -98,5 +125,6 @@ fn write_npy(path: &Path, dtype: &str, shape: &[usize], data: &[u8]) -> Result<(
     bytes.extend_from_slice(&(header.len() as u16).to_le_bytes());
     bytes.extend_from_slice(header.as_bytes());
     bytes.extend_from_slice(data);
-    f.write_all(&bytes).map_err(|e| format!("{}: {e}", path.display()))
+    f.write_all(&bytes)
+        .map_err(|e| format!("{}: {e}", path.display()))
 }

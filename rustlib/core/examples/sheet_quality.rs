@@ -25,15 +25,30 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 /// Scores one run against the sheet's truth.
-fn score(s: &SyntheticSheet, out: &sheet::Output, report: &sheet::Report) -> limber_core::Result<serde_json::Value> {
+fn score(
+    s: &SyntheticSheet,
+    out: &sheet::Output,
+    report: &sheet::Report,
+) -> limber_core::Result<serde_json::Value> {
     let positions: Vec<Vec3> = out.positions.iter().map(|&p| Vec3::from(p)).collect();
     let triangles = &s.base.triangles;
-    let truth_labels = metrics::transfer_labels(&positions, triangles, &s.truth, &s.truth_face_labels)?;
+    let truth_labels =
+        metrics::transfer_labels(&positions, triangles, &s.truth, &s.truth_face_labels)?;
     let palette = metrics::match_palette(&out.palette, &s.truth_palette)?;
     let seen = metrics::seen_faces(&positions, triangles, &out.cameras)?;
     let unseen: Vec<bool> = seen.iter().map(|&b| !b).collect();
-    let acc_seen = metrics::label_accuracy(&out.face_labels, &truth_labels, &palette.pred_to_truth, &seen)?;
-    let acc_unseen = metrics::label_accuracy(&out.face_labels, &truth_labels, &palette.pred_to_truth, &unseen)?;
+    let acc_seen = metrics::label_accuracy(
+        &out.face_labels,
+        &truth_labels,
+        &palette.pred_to_truth,
+        &seen,
+    )?;
+    let acc_unseen = metrics::label_accuracy(
+        &out.face_labels,
+        &truth_labels,
+        &palette.pred_to_truth,
+        &unseen,
+    )?;
     let diagonal = metrics::bounding_diagonal(&s.truth);
     let truth_points: Vec<Vec3> = s
         .true_decals
@@ -44,8 +59,12 @@ fn score(s: &SyntheticSheet, out: &sheet::Output, report: &sheet::Report) -> lim
     let decal = if points.is_empty() || truth_points.is_empty() {
         serde_json::Value::Null
     } else {
-        serde_json::to_value(metrics::decal_position_error(&points, &truth_points, diagonal)?)
-            .unwrap_or(serde_json::Value::Null)
+        serde_json::to_value(metrics::decal_position_error(
+            &points,
+            &truth_points,
+            diagonal,
+        )?)
+        .unwrap_or(serde_json::Value::Null)
     };
     Ok(json!({
         "iou_mean": {
@@ -98,7 +117,9 @@ fn main() -> limber_core::Result<()> {
         .split(',')
         .filter_map(|v| v.trim().parse().ok())
         .collect();
-    let resolution: u32 = value("--resolution").and_then(|v| v.parse().ok()).unwrap_or(256);
+    let resolution: u32 = value("--resolution")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(256);
     let seeds: u64 = value("--seeds").and_then(|v| v.parse().ok()).unwrap_or(1);
     let base: Config = match value("--config") {
         Some(path) => limber_core::io::read_json(std::path::Path::new(&path))?,
@@ -121,7 +142,8 @@ fn main() -> limber_core::Result<()> {
                 decals: s.decal_masks.clone(),
             };
             for (name, config) in &configs {
-                let (out, report) = sheet::run(&input, config, &DarkStrokes::default(), &Job::new())?;
+                let (out, report) =
+                    sheet::run(&input, config, &DarkStrokes::default(), &Job::new())?;
                 let mut line = score(&s, &out, &report)?;
                 line["variant"] = json!(name);
                 line["views"] = json!(k);

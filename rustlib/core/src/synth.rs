@@ -810,9 +810,15 @@ mod tests {
             .unwrap()
             .unwrap();
             let ratio = fine.mesh.vertex_count() as f32 / base.mesh.vertex_count() as f32;
-            assert!((3.0..5.0).contains(&ratio), "{name}: x{ratio} vertices at detail 2");
+            assert!(
+                (3.0..5.0).contains(&ratio),
+                "{name}: x{ratio} vertices at detail 2"
+            );
             assert_eq!(fine.frames.len(), 30, "{name}");
-            assert_eq!(fine.skeleton, base.skeleton, "{name}: detail must not change the skeleton");
+            assert_eq!(
+                fine.skeleton, base.skeleton,
+                "{name}: detail must not change the skeleton"
+            );
             // Detail 1 keeps the sizes the characters had before `Spec`
             // (bench/RESULTS.md's peer table lists them).
             let before = match name {

@@ -31,7 +31,13 @@ fn small_sheet() -> SyntheticSheet {
 fn synthetic_sheet_is_reconstructed_stage_by_stage() {
     let s = small_sheet();
     let input = sheet_input(&s);
-    let (out, report) = sheet::run(&input, &Config::default(), &DarkStrokes::default(), &Job::new()).unwrap();
+    let (out, report) = sheet::run(
+        &input,
+        &Config::default(),
+        &DarkStrokes::default(),
+        &Job::new(),
+    )
+    .unwrap();
     let iou = &report.iou;
     let (base, cams, deformed, warped) = (
         mean(&iou.base),
@@ -39,34 +45,63 @@ fn synthetic_sheet_is_reconstructed_stage_by_stage() {
         mean(&iou.deformation),
         mean(&iou.ray_warps),
     );
-    eprintln!("IoU base {base:.3} cameras {cams:.3} deformation {deformed:.3} ray warps {warped:.3}");
+    eprintln!(
+        "IoU base {base:.3} cameras {cams:.3} deformation {deformed:.3} ray warps {warped:.3}"
+    );
     // Each stage reduces the misalignment (Fig. 12), and the end result
     // matches the drawings closely.
     assert!(cams >= base - 1e-3, "cameras {cams} < base {base}");
-    assert!(deformed > cams + 0.02, "deformation {deformed} vs cameras {cams}");
-    assert!(warped > deformed, "ray warps {warped} vs deformation {deformed}");
+    assert!(
+        deformed > cams + 0.02,
+        "deformation {deformed} vs cameras {cams}"
+    );
+    assert!(
+        warped > deformed,
+        "ray warps {warped} vs deformation {deformed}"
+    );
     assert!(warped > 0.95, "final IoU {warped}");
 
     // Outputs follow the input mesh.
     assert_eq!(out.positions.len(), s.base.vertex_count());
     assert_eq!(out.face_labels.len(), s.base.triangle_count());
-    assert!(out.face_labels.iter().all(|&l| (l as usize) < out.palette.len()));
+    assert!(out
+        .face_labels
+        .iter()
+        .all(|&l| (l as usize) < out.palette.len()));
 
     // Palette: the five true colours, found exactly.
     let palette = metrics::match_palette(&out.palette, &s.truth_palette).unwrap();
     assert_eq!(out.palette.len(), s.truth_palette.len());
-    assert!(palette.max_delta_e < 3.0, "palette delta E {}", palette.max_delta_e);
+    assert!(
+        palette.max_delta_e < 3.0,
+        "palette delta E {}",
+        palette.max_delta_e
+    );
 
     // Triangle labels against the truth, on seen and unseen triangles.
     let positions: Vec<Vec3> = out.positions.iter().map(|&p| Vec3::from(p)).collect();
-    let truth = metrics::transfer_labels(&positions, &s.base.triangles, &s.truth, &s.truth_face_labels).unwrap();
+    let truth = metrics::transfer_labels(
+        &positions,
+        &s.base.triangles,
+        &s.truth,
+        &s.truth_face_labels,
+    )
+    .unwrap();
     let seen = metrics::seen_faces(&positions, &s.base.triangles, &out.cameras).unwrap();
-    let acc = metrics::label_accuracy(&out.face_labels, &truth, &palette.pred_to_truth, &seen).unwrap();
+    let acc =
+        metrics::label_accuracy(&out.face_labels, &truth, &palette.pred_to_truth, &seen).unwrap();
     let unseen: Vec<bool> = seen.iter().map(|&b| !b).collect();
     let acc_unseen =
         metrics::label_accuracy(&out.face_labels, &truth, &palette.pred_to_truth, &unseen).unwrap();
-    eprintln!("label accuracy seen {:?} unseen {:?}", acc.accuracy, acc_unseen.accuracy);
-    assert!(acc.accuracy.unwrap() > 0.82, "seen accuracy {:?}", acc.accuracy);
+    eprintln!(
+        "label accuracy seen {:?} unseen {:?}",
+        acc.accuracy, acc_unseen.accuracy
+    );
+    assert!(
+        acc.accuracy.unwrap() > 0.82,
+        "seen accuracy {:?}",
+        acc.accuracy
+    );
     if let Some(a) = acc_unseen.accuracy {
         assert!(a > 0.5, "unseen accuracy {a}");
     }
@@ -79,9 +114,18 @@ fn synthetic_sheet_is_reconstructed_stage_by_stage() {
         .collect();
     let points: Vec<Vec3> = out.decals.points.iter().map(|&p| Vec3::from(p)).collect();
     assert!(!points.is_empty());
-    let err = metrics::decal_position_error(&points, &truth_points, metrics::bounding_diagonal(&s.truth)).unwrap();
-    eprintln!("decal error mean {:.4} max {:.4} of the diagonal", err.mean_fraction, err.max_fraction);
-    assert!(err.mean_fraction < 0.04, "decal error {}", err.mean_fraction);
+    let err =
+        metrics::decal_position_error(&points, &truth_points, metrics::bounding_diagonal(&s.truth))
+            .unwrap();
+    eprintln!(
+        "decal error mean {:.4} max {:.4} of the diagonal",
+        err.mean_fraction, err.max_fraction
+    );
+    assert!(
+        err.mean_fraction < 0.04,
+        "decal error {}",
+        err.mean_fraction
+    );
     assert!(!out.boundary_edges.is_empty());
     assert_eq!(out.cameras.len(), 4);
 }
@@ -98,8 +142,12 @@ fn same_input_and_seed_give_the_same_output() {
     assert_eq!(a.positions, b.positions);
     assert_eq!(a.face_labels, b.face_labels);
     assert_eq!(a.decals.points, b.decals.points);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-    let (c, _) = pool.install(|| sheet::run(&input, &config, &DarkStrokes::default(), &Job::new()).unwrap());
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let (c, _) =
+        pool.install(|| sheet::run(&input, &config, &DarkStrokes::default(), &Job::new()).unwrap());
     assert_eq!(a.positions, c.positions, "one thread vs the default pool");
     assert_eq!(a.face_labels, c.face_labels);
 }
@@ -108,10 +156,20 @@ fn same_input_and_seed_give_the_same_output() {
 fn bad_input_is_refused_before_work() {
     let s = synthetic_sheet(&SheetSpec::at_resolution(3, 64, 0)).unwrap();
     let good = sheet_input(&s);
-    let run = |input: &Input| sheet::run(input, &Config::default(), &DarkStrokes::default(), &Job::new());
+    let run = |input: &Input| {
+        sheet::run(
+            input,
+            &Config::default(),
+            &DarkStrokes::default(),
+            &Job::new(),
+        )
+    };
     let is_input = |r: Result<(sheet::Output, sheet::Report), Error>, what: &str| match r {
         Err(Error::Input(m)) => m,
-        other => panic!("{what}: expected an input error, got {:?}", other.map(|_| ())),
+        other => panic!(
+            "{what}: expected an input error, got {:?}",
+            other.map(|_| ())
+        ),
     };
     let mut repeated = good.clone();
     repeated.views[1].yaw_deg = repeated.views[0].yaw_deg;

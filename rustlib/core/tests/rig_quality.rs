@@ -27,7 +27,8 @@ fn rig(ch: &synth::Character) -> (rfm::Output, rfm::Report) {
 fn j2b(ch: &synth::Character, out: &rfm::Output) -> f64 {
     let (lo, hi) = ch.mesh.bounds();
     let frame = metrics::MetricFrame::from_bounds(lo, hi);
-    let truth = metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
+    let truth =
+        metrics::SkeletonGeometry::from_parents(ch.skeleton.rest_heads(), &ch.skeleton.parents);
     let mut joints = out.heads.clone();
     joints.extend(out.tails.iter().copied());
     let n = out.heads.len();
@@ -44,7 +45,12 @@ fn check(ch: synth::Character) {
     let j2b = j2b(&ch, &out);
     assert!(rmse < 0.5, "{}: RMSE {rmse:.3}% (goal < 0.5)", ch.name);
     assert!(j2b < 2.5, "{}: J2B {j2b:.2} (goal < 2.5)", ch.name);
-    assert!(report.warnings.is_empty(), "{}: {:?}", ch.name, report.warnings);
+    assert!(
+        report.warnings.is_empty(),
+        "{}: {:?}",
+        ch.name,
+        report.warnings
+    );
     // The characters are mirrored across object x = 0: limbs come out as
     // .L/.R pairs whose heads mirror across that plane (the snake has none).
     assert_eq!(report.mirror_axis, "x", "{}", ch.name);
@@ -52,7 +58,9 @@ fn check(ch: synth::Character) {
     let side = (hi - lo).max_element();
     let mut pairs = 0;
     for (i, name) in out.bone_names.iter().enumerate() {
-        let Some(stem) = name.strip_suffix(".L") else { continue };
+        let Some(stem) = name.strip_suffix(".L") else {
+            continue;
+        };
         let j = out
             .bone_names
             .iter()
@@ -60,11 +68,20 @@ fn check(ch: synth::Character) {
             .unwrap_or_else(|| panic!("{}: {name} has no .R partner", ch.name));
         let mirrored = out.heads[j] * glam::Vec3::new(-1.0, 1.0, 1.0);
         assert!(out.heads[i].x > 0.0, "{}: {name} is not on +x", ch.name);
-        assert!((out.heads[i] - mirrored).length() < 0.05 * side, "{}: {name}", ch.name);
+        assert!(
+            (out.heads[i] - mirrored).length() < 0.05 * side,
+            "{}: {name}",
+            ch.name
+        );
         pairs += 1;
     }
     if ch.name != "snake" {
-        assert!(pairs >= 2, "{}: no mirrored pairs in {:?}", ch.name, out.bone_names);
+        assert!(
+            pairs >= 2,
+            "{}: no mirrored pairs in {:?}",
+            ch.name,
+            out.bone_names
+        );
     }
 }
 

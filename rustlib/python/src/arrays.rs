@@ -219,7 +219,11 @@ pub fn bools(obj: &Bound<'_, PyAny>, name: &str, count: usize) -> PyResult<Vec<b
 
 /// A mask array: uint8 (values 0 or 1) or bool, C-contiguous, any shape
 /// matching `dims`. Returns the values as 0/1 bytes and the shape.
-pub fn mask_u8s(obj: &Bound<'_, PyAny>, name: &str, dims: &[Dim]) -> PyResult<(Vec<u8>, Vec<usize>)> {
+pub fn mask_u8s(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    dims: &[Dim],
+) -> PyResult<(Vec<u8>, Vec<usize>)> {
     let py = obj.py();
     let (arr, shape) = checked(obj, name, dims, "uint8 or bool")?;
     let data: Vec<u8> = if arr.dtype().is_equiv_to(&dtype::<u8>(py)) {

@@ -114,7 +114,9 @@ impl ScoreProvider for PyScore {
         t: f32,
         guidance_scale: f32,
     ) -> limber_core::Result<Vec<f32>> {
-        let provider = |m: String| limber_core::Error::Provider(format!("score provider {:?}: {m}", self.name));
+        let provider = |m: String| {
+            limber_core::Error::Provider(format!("score provider {:?}: {m}", self.name))
+        };
         let Some(first) = frames.first() else {
             return Err(provider("called with no frames".into()));
         };
@@ -211,8 +213,7 @@ pub fn rig_from_motion<'py>(
         };
         let mut motions = Vec::new();
         if let Some(frames) = frames {
-            let (fr, shape) =
-                arrays::f32s(frames, "frames", &[Dim::Any, Dim::Is(v), Dim::Is(3)])?;
+            let (fr, shape) = arrays::f32s(frames, "frames", &[Dim::Any, Dim::Is(v), Dim::Is(3)])?;
             let frame_list: Vec<_> = (0..shape[0])
                 .map(|f| arrays::vec3s(&fr[f * v * 3..(f + 1) * v * 3]))
                 .collect();
@@ -222,8 +223,7 @@ pub fn rig_from_motion<'py>(
             (Some(video), Some(camera)) => {
                 let camera: Camera = Camera::from_json(&config_json(py, Some(camera))?)
                     .map_err(|e| input(py, format!("camera: {e}")))?;
-                let (m, shape) =
-                    arrays::f32s(video, "video", &[Dim::Any, Dim::Any, Dim::Any])?;
+                let (m, shape) = arrays::f32s(video, "video", &[Dim::Any, Dim::Any, Dim::Any])?;
                 let px = shape[1] * shape[2];
                 let masks: Vec<Vec<f32>> = m.chunks(px.max(1)).map(<[f32]>::to_vec).collect();
                 let grey = match video_grey {
@@ -239,8 +239,7 @@ pub fn rig_from_motion<'py>(
                 };
                 let world_from_mesh = match world_from_mesh {
                     Some(m) => {
-                        let (m, _) =
-                            arrays::f32s(m, "world_from_mesh", &[Dim::Is(4), Dim::Is(4)])?;
+                        let (m, _) = arrays::f32s(m, "world_from_mesh", &[Dim::Is(4), Dim::Is(4)])?;
                         // Rows first (Blender's matrix_world) to glam's columns.
                         glam::Mat4::from_cols_slice(&m).transpose()
                     }
@@ -281,7 +280,10 @@ pub fn rig_from_motion<'py>(
                 }
                 let prompts = arrays::strings(prompts, "prompts", None)?;
                 if prompts.is_empty() {
-                    return Err(input(py, "prompts= is empty; give at least one motion prompt"));
+                    return Err(input(
+                        py,
+                        "prompts= is empty; give at least one motion prompt",
+                    ));
                 }
                 let provider: Arc<dyn ScoreProvider> = Arc::new(PyScore {
                     callable: score.clone().unbind(),
@@ -305,7 +307,10 @@ pub fn rig_from_motion<'py>(
             }
             (None, None) => {}
             (Some(_), None) => {
-                return Err(input(py, "score= needs prompts= (a list of motion prompts)"))
+                return Err(input(
+                    py,
+                    "score= needs prompts= (a list of motion prompts)",
+                ))
             }
             (None, Some(_)) => {
                 return Err(input(

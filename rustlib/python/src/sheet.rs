@@ -3,7 +3,9 @@
 
 use limber_core::image::{Image, Mask};
 use limber_core::mesh::TriMesh;
-use limber_core::pipeline::model_sheet::{self as sheet, Config, DecalMask, Input, Output, SheetView};
+use limber_core::pipeline::model_sheet::{
+    self as sheet, Config, DecalMask, Input, Output, SheetView,
+};
 use limber_core::provider::dark_strokes::DarkStrokes;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
@@ -31,8 +33,14 @@ fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>
         "boundary_edges",
         owned(py, out.boundary_edges.into_flattened(), &[e, 2])?,
     )?;
-    d.set_item("decal_points", owned(py, flat3(out.decals.points), &[p, 3])?)?;
-    d.set_item("decal_colours", owned(py, flat3(out.decals.colours), &[p, 3])?)?;
+    d.set_item(
+        "decal_points",
+        owned(py, flat3(out.decals.points), &[p, 3])?,
+    )?;
+    d.set_item(
+        "decal_colours",
+        owned(py, flat3(out.decals.colours), &[p, 3])?,
+    )?;
     d.set_item("decal_views", owned(py, out.decals.views, &[p])?)?;
     let cameras = PyList::empty(py);
     for c in &out.cameras {
@@ -53,28 +61,52 @@ fn view_of(py: Python<'_>, obj: &Bound<'_, PyAny>, k: usize) -> PyResult<SheetVi
         &[Dim::Any, Dim::Any, Dim::Is(4)],
     )?;
     let (h, w) = (shape[0], shape[1]);
-    let data = pixels.chunks_exact(4).map(|c| [c[0], c[1], c[2], c[3]]).collect();
+    let data = pixels
+        .chunks_exact(4)
+        .map(|c| [c[0], c[1], c[2], c[3]])
+        .collect();
     let image = Image::new(w, h, data).map_err(|e| input(py, format!("{name}['image']: {e}")))?;
     let mask = match arrays::opt_item(&d, "mask")? {
         Some(m) => {
-            let (bytes, _) = arrays::mask_u8s(&m, &format!("{name}['mask']"), &[Dim::Is(h), Dim::Is(w)])?;
+            let (bytes, _) =
+                arrays::mask_u8s(&m, &format!("{name}['mask']"), &[Dim::Is(h), Dim::Is(w)])?;
             Mask::new(w, h, bytes).map_err(|e| input(py, format!("{name}['mask']: {e}")))?
         }
         None => image.alpha_mask(0.5),
     };
-    let yaw_deg: f64 = arrays::scalar(&arrays::item(&d, &name, "yaw")?, &format!("{name}['yaw']"), "a number of degrees")?;
+    let yaw_deg: f64 = arrays::scalar(
+        &arrays::item(&d, &name, "yaw")?,
+        &format!("{name}['yaw']"),
+        "a number of degrees",
+    )?;
     if !yaw_deg.is_finite() {
-        return Err(input(py, format!("{name}['yaw'] must be finite, got {yaw_deg}")));
+        return Err(input(
+            py,
+            format!("{name}['yaw'] must be finite, got {yaw_deg}"),
+        ));
     }
-    Ok(SheetView { image, mask, yaw_deg })
+    Ok(SheetView {
+        image,
+        mask,
+        yaw_deg,
+    })
 }
 
 fn decal_of(py: Python<'_>, obj: &Bound<'_, PyAny>, i: usize) -> PyResult<DecalMask> {
     let name = format!("decals[{i}]");
     let d = arrays::dict(obj, &name)?;
-    let view: usize = arrays::scalar(&arrays::item(&d, &name, "view")?, &format!("{name}['view']"), "a view index (int >= 0)")?;
-    let (bytes, shape) = arrays::mask_u8s(&arrays::item(&d, &name, "mask")?, &format!("{name}['mask']"), &[Dim::Any, Dim::Any])?;
-    let mask = Mask::new(shape[1], shape[0], bytes).map_err(|e| input(py, format!("{name}['mask']: {e}")))?;
+    let view: usize = arrays::scalar(
+        &arrays::item(&d, &name, "view")?,
+        &format!("{name}['view']"),
+        "a view index (int >= 0)",
+    )?;
+    let (bytes, shape) = arrays::mask_u8s(
+        &arrays::item(&d, &name, "mask")?,
+        &format!("{name}['mask']"),
+        &[Dim::Any, Dim::Any],
+    )?;
+    let mask = Mask::new(shape[1], shape[0], bytes)
+        .map_err(|e| input(py, format!("{name}['mask']: {e}")))?;
     Ok(DecalMask { view, mask })
 }
 

@@ -17,17 +17,17 @@
 //! Shared data between stages lives in [`types`].
 
 pub mod cameras;
-pub mod config;
 pub mod colouring;
+pub mod config;
 pub mod decals;
 pub mod decompose;
 pub mod deform;
+pub mod gltf_io;
 pub mod layers;
 pub mod manifold;
 pub mod metrics;
 pub mod types;
 pub mod warps;
-pub mod gltf_io;
 
 use std::path::Path;
 use std::time::Instant;
@@ -136,7 +136,9 @@ fn check_input(input: &Input) -> Result<()> {
             )));
         }
         if c.iter().flatten().any(|v| !v.is_finite()) {
-            return Err(Error::input("the base mesh's vertex colours hold NaN or infinite values"));
+            return Err(Error::input(
+                "the base mesh's vertex colours hold NaN or infinite values",
+            ));
         }
     }
     decompose::validate_views(&input.views, &input.decals)
@@ -243,9 +245,16 @@ pub fn run(
     tick("manifold", &mut lap);
 
     let masks: Vec<Mask> = input.views.iter().map(|v| v.mask.clone()).collect();
-    let flat: Vec<crate::image::Image> =
-        decomposition.views.iter().map(|v| v.colour.clone()).collect();
-    let labels: Vec<Vec<u32>> = decomposition.views.iter().map(|v| v.labels.clone()).collect();
+    let flat: Vec<crate::image::Image> = decomposition
+        .views
+        .iter()
+        .map(|v| v.colour.clone())
+        .collect();
+    let labels: Vec<Vec<u32>> = decomposition
+        .views
+        .iter()
+        .map(|v| v.labels.clone())
+        .collect();
     let yaws: Vec<f64> = input.views.iter().map(|v| v.yaw_deg).collect();
     let base_positions: Vec<[f32; 3]> = mesh.positions.iter().map(|p| p.to_array()).collect();
 
@@ -255,14 +264,35 @@ pub fn run(
         antialias_iterations: 0,
         ..config.cameras.clone()
     };
-    let (initial, _) = cameras::fit_cameras(&mesh, colours, &masks, Some(&flat), &yaws, &initial_config, job)?;
+    let (initial, _) = cameras::fit_cameras(
+        &mesh,
+        colours,
+        &masks,
+        Some(&flat),
+        &yaws,
+        &initial_config,
+        job,
+    )?;
     let initial: Vec<Camera> = initial.into_iter().map(|v| v.camera).collect();
-    let (fitted, camera_log) =
-        cameras::fit_cameras(&mesh, colours, &masks, Some(&flat), &yaws, &config.cameras, job)?;
+    let (fitted, camera_log) = cameras::fit_cameras(
+        &mesh,
+        colours,
+        &masks,
+        Some(&flat),
+        &yaws,
+        &config.cameras,
+        job,
+    )?;
     let cameras_fitted: Vec<Camera> = fitted.iter().map(|v| v.camera.clone()).collect();
     let mut iou = StageIou {
         base: silhouettes_iou(&base_positions, &mesh.triangles, &initial, &masks, None)?,
-        cameras: silhouettes_iou(&base_positions, &mesh.triangles, &cameras_fitted, &masks, None)?,
+        cameras: silhouettes_iou(
+            &base_positions,
+            &mesh.triangles,
+            &cameras_fitted,
+            &masks,
+            None,
+        )?,
         ..Default::default()
     };
     tick("cameras", &mut lap);
@@ -270,8 +300,15 @@ pub fn run(
 
     let (positions, deform_log) = if config.stages.deformation {
         job.stage("deforming the mesh");
-        let (p, log) =
-            deform::deform(&mesh, colours, &masks, Some(&flat), &fitted, &config.deform, job)?;
+        let (p, log) = deform::deform(
+            &mesh,
+            colours,
+            &masks,
+            Some(&flat),
+            &fitted,
+            &config.deform,
+            job,
+        )?;
         (p, Some(log))
     } else {
         (base_positions.clone(), None)
@@ -307,7 +344,13 @@ pub fn run(
             .collect::<Result<Vec<_>>>()?;
         (zero, None)
     };
-    iou.ray_warps = silhouettes_iou(&positions, &mesh.triangles, &cameras_fitted, &masks, Some(&grids))?;
+    iou.ray_warps = silhouettes_iou(
+        &positions,
+        &mesh.triangles,
+        &cameras_fitted,
+        &masks,
+        Some(&grids),
+    )?;
     tick("ray_warps", &mut lap);
     job.checkpoint()?;
 
@@ -350,7 +393,13 @@ pub fn run(
     );
     let face_colours = face_labels
         .iter()
-        .map(|&l| decomposition.palette.get(l as usize).copied().unwrap_or([0.0; 3]))
+        .map(|&l| {
+            decomposition
+                .palette
+                .get(l as usize)
+                .copied()
+                .unwrap_or([0.0; 3])
+        })
         .collect();
     let mut boundary_edges: Vec<[u32; 2]> = colouring
         .boundary_edges
@@ -407,7 +456,14 @@ fn write_srgb_png(path: &Path, image: &crate::image::Image) -> Result<()> {
     let rgba: Vec<f32> = image
         .data
         .iter()
-        .flat_map(|p| [srgb_to_linear(p[0]), srgb_to_linear(p[1]), srgb_to_linear(p[2]), p[3]])
+        .flat_map(|p| {
+            [
+                srgb_to_linear(p[0]),
+                srgb_to_linear(p[1]),
+                srgb_to_linear(p[2]),
+                p[3],
+            ]
+        })
         .collect();
     crate::io::images::write_png(path, image.width as u32, image.height as u32, &rgba)
 }

@@ -102,7 +102,9 @@ impl std::fmt::Debug for ScoreSource {
 pub enum MotionSource {
     /// Example motion: vertex positions per frame, same count and order as
     /// the rest mesh, in the mesh's object space.
-    Example { frames: Vec<Vec<Vec3>> },
+    Example {
+        frames: Vec<Vec<Vec3>>,
+    },
     Video(VideoSource),
     /// `Config::sds_frames` frames distilled from the score.
     Score(ScoreSource),
@@ -130,7 +132,12 @@ pub struct Motion {
 
 impl Motion {
     /// An example motion (vertex positions per frame, object space).
-    pub fn example(name: impl Into<String>, fps: f32, ground: Ground, frames: Vec<Vec<Vec3>>) -> Self {
+    pub fn example(
+        name: impl Into<String>,
+        fps: f32,
+        ground: Ground,
+        frames: Vec<Vec<Vec3>>,
+    ) -> Self {
         Self {
             name: name.into(),
             fps,
@@ -264,7 +271,10 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
                         m.name
                     )));
                 }
-                if config.sds_frames < 2 || config.sds_resolution < 8 || config.sds_views_per_step == 0 {
+                if config.sds_frames < 2
+                    || config.sds_resolution < 8
+                    || config.sds_views_per_step == 0
+                {
                     return Err(Error::input(
                         "sds_frames must be at least 2, sds_resolution at least 8 and sds_views_per_step at least 1",
                     ));
@@ -353,7 +363,10 @@ fn validate_video(name: &str, v: &VideoSource) -> Result<()> {
                 view.height
             )));
         }
-        if let Some(p) = mask.iter().position(|x| !(x.is_finite() && (0.0..=1.0).contains(x))) {
+        if let Some(p) = mask
+            .iter()
+            .position(|x| !(x.is_finite() && (0.0..=1.0).contains(x)))
+        {
             return Err(Error::input(format!(
                 "video {name:?} mask {f} pixel {p} is {}; mask values must lie in [0, 1]",
                 mask[p]
@@ -771,12 +784,20 @@ fn image_terms<'a>(
 pub fn sds_fixed_cameras(input: &Input, config: &Config, motion: usize) -> Result<Vec<Camera>> {
     let slots = motion_slots(input, config);
     match (input.motions.get(motion), slots.get(motion)) {
-        (Some(Motion { source: MotionSource::Score(_), .. }), Some(slot)) => Ok(sds::motion_cameras(
+        (
+            Some(Motion {
+                source: MotionSource::Score(_),
+                ..
+            }),
+            Some(slot),
+        ) => Ok(sds::motion_cameras(
             &camera_rig(config),
             sds::motion_camera_seed(config.seed, motion),
             slot.first,
         )),
-        _ => Err(Error::input(format!("motion {motion} is not a score motion"))),
+        _ => Err(Error::input(format!(
+            "motion {motion} is not a score motion"
+        ))),
     }
 }
 
@@ -807,8 +828,14 @@ fn video_ious(
                 let frames: Vec<&[V3<f32>]> = (slot.first..slot.first + slot.frames)
                     .map(|s| posed[s].as_slice())
                     .collect();
-                video::mean_iou(&v.camera.view()?, video_space(v, frame), look, &frames, &v.masks)
-                    .map(Some)
+                video::mean_iou(
+                    &v.camera.view()?,
+                    video_space(v, frame),
+                    look,
+                    &frames,
+                    &v.masks,
+                )
+                .map(Some)
             }
             _ => Ok(None),
         })
@@ -1007,7 +1034,10 @@ mod tests {
         let rmse = report.fit_rmse_percent_diagonal[0].unwrap();
         assert!(rmse > POOR_FIT_PERCENT, "{report:?}");
         assert!(
-            report.warnings.iter().any(|w| w.contains("hinge") && w.contains("'clip'")),
+            report
+                .warnings
+                .iter()
+                .any(|w| w.contains("hinge") && w.contains("'clip'")),
             "{:?}",
             report.warnings
         );
@@ -1035,13 +1065,22 @@ mod tests {
         }
         let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
         assert_eq!(report.mirror_axis, "z");
-        assert!(report.fit_rmse_percent_diagonal[0].unwrap() < 0.5, "{report:?}");
+        assert!(
+            report.fit_rmse_percent_diagonal[0].unwrap() < 0.5,
+            "{report:?}"
+        );
         let (lo, hi) = input.mesh.bounds();
         let (centre_z, side) = ((lo.z + hi.z) * 0.5, (hi - lo).max_element());
         let mut pairs = 0;
         for (i, name) in out.bone_names.iter().enumerate() {
-            let Some(stem) = name.strip_suffix(".L") else { continue };
-            let j = out.bone_names.iter().position(|n| *n == format!("{stem}.R")).unwrap();
+            let Some(stem) = name.strip_suffix(".L") else {
+                continue;
+            };
+            let j = out
+                .bone_names
+                .iter()
+                .position(|n| *n == format!("{stem}.R"))
+                .unwrap();
             let mut m = out.heads[j];
             m.z = 2.0 * centre_z - m.z;
             assert!((out.heads[i] - m).length() < 0.05 * side, "{name}");
@@ -1056,7 +1095,10 @@ mod tests {
         let (out, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
         // A smoke test at a tenth of the default steps; the quality table in
         // bench/RESULTS.md measures the default schedule.
-        assert!(report.fit_rmse_percent_diagonal[0].unwrap() < 2.0, "{report:?}");
+        assert!(
+            report.fit_rmse_percent_diagonal[0].unwrap() < 2.0,
+            "{report:?}"
+        );
         assert!(
             report.bones < report.dense_joints,
             "pruning removed nothing: {report:?}"

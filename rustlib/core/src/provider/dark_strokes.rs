@@ -194,7 +194,11 @@ impl DarkStrokes {
                 image.data.len()
             )));
         }
-        if let Some(i) = image.data.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+        if let Some(i) = image
+            .data
+            .iter()
+            .position(|p| p.iter().any(|v| !v.is_finite()))
+        {
             return Err(Error::input(format!(
                 "dark strokes: pixel ({}, {}) is not finite",
                 i % w,

@@ -48,7 +48,11 @@ impl Builder {
     /// non-positive `detail` counts as 1.
     pub fn with_detail(detail: f32) -> Self {
         Self {
-            detail: if detail.is_finite() && detail > 0.0 { detail } else { 1.0 },
+            detail: if detail.is_finite() && detail > 0.0 {
+                detail
+            } else {
+                1.0
+            },
             names: Vec::new(),
             parents: Vec::new(),
             heads: Vec::new(),

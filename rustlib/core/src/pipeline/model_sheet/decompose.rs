@@ -55,7 +55,7 @@ use super::types::{DecalLayer, DecalMask, DecomposedView, Decomposition, SheetVi
 use crate::error::{Error, Result};
 use crate::graph::{alpha_expansion, hdbscan, HdbscanConfig, PottsEdge};
 use crate::image::{
-    delta_e76, dilate, distance_transform, label_components, lab_to_srgb, srgb_to_lab,
+    delta_e76, dilate, distance_transform, lab_to_srgb, label_components, srgb_to_lab,
     Connectivity, Footprint, Image, Mask,
 };
 use crate::job::Job;
@@ -194,7 +194,10 @@ impl DecomposeConfig {
         pos(self.quantise_delta_e as f64, "quantise_delta_e")?;
         pos(self.merge_delta_e as f64, "merge_delta_e")?;
         pos(self.distinct_delta_e as f64, "distinct_delta_e")?;
-        pos(self.palette_tolerance_delta_e as f64, "palette_tolerance_delta_e")?;
+        pos(
+            self.palette_tolerance_delta_e as f64,
+            "palette_tolerance_delta_e",
+        )?;
         pos(self.unary_cap_delta_e as f64, "unary_cap_delta_e")?;
         pos(self.potts_weight, "potts_weight")?;
         pos(self.decal_delta_e as f64, "decal_delta_e")?;
@@ -300,11 +303,11 @@ pub fn validate_views(views: &[SheetView], decals: &[DecalMask]) -> Result<()> {
                 img.data.len()
             )));
         }
-        if let Some(i) = img
-            .data
-            .iter()
-            .position(|p| p[..3].iter().any(|c| !c.is_finite() || !(0.0..=1.0).contains(c)))
-        {
+        if let Some(i) = img.data.iter().position(|p| {
+            p[..3]
+                .iter()
+                .any(|c| !c.is_finite() || !(0.0..=1.0).contains(c))
+        }) {
             return Err(Error::input(format!(
                 "drawing {k} pixel ({}, {}) has colour {:?}; colours must be finite sRGB values in [0, 1]",
                 i % w,
@@ -337,7 +340,10 @@ pub fn validate_views(views: &[SheetView], decals: &[DecalMask]) -> Result<()> {
                 v.yaw_deg
             )));
         }
-        if let Some(j) = views[..k].iter().position(|o| same_yaw(o.yaw_deg, v.yaw_deg)) {
+        if let Some(j) = views[..k]
+            .iter()
+            .position(|o| same_yaw(o.yaw_deg, v.yaw_deg))
+        {
             return Err(Error::input(format!(
                 "drawings {j} and {k} have the same yaw ({} and {} degrees); each drawing must show a different view",
                 views[j].yaw_deg, v.yaw_deg
@@ -392,7 +398,10 @@ fn line_layer(
             map.len()
         )));
     }
-    if let Some(i) = map.iter().position(|v| !(v.is_finite() && (0.0..=1.0).contains(v))) {
+    if let Some(i) = map
+        .iter()
+        .position(|v| !(v.is_finite() && (0.0..=1.0).contains(v)))
+    {
         return Err(Error::Provider(format!(
             "line provider '{}' returned {} at pixel ({}, {}) of drawing {k}; values must lie in [0, 1]",
             lines.name(),
@@ -401,7 +410,11 @@ fn line_layer(
             i / w
         )));
     }
-    let raw = Mask::new(w, h, map.iter().map(|&v| (v > LINE_THRESHOLD) as u8).collect())?;
+    let raw = Mask::new(
+        w,
+        h,
+        map.iter().map(|&v| (v > LINE_THRESHOLD) as u8).collect(),
+    )?;
     let clean = clean_line_mask(&raw, cfg.line_close_radius, cfg.line_min_speck_px)?;
     let data = clean
         .data
@@ -422,7 +435,12 @@ struct ViewPixels {
     flat: Vec<bool>,
 }
 
-fn view_pixels(view: &SheetView, lines: &Mask, decal_union: &[bool], cfg: &DecomposeConfig) -> ViewPixels {
+fn view_pixels(
+    view: &SheetView,
+    lines: &Mask,
+    decal_union: &[bool],
+    cfg: &DecomposeConfig,
+) -> ViewPixels {
     let (w, h) = (view.image.width, view.image.height);
     let lab: Vec<[f32; 3]> = view
         .image
@@ -442,14 +460,21 @@ fn view_pixels(view: &SheetView, lines: &Mask, decal_union: &[bool], cfg: &Decom
             }
             let (x, y) = (i % w, i / w);
             let near = |j: usize| ordinary[j] && delta_e76(lab[i], lab[j]) <= cfg.flat_delta_e;
-            x > 0 && x + 1 < w && y > 0 && y + 1 < h
+            x > 0
+                && x + 1 < w
+                && y > 0
+                && y + 1 < h
                 && near(i - 1)
                 && near(i + 1)
                 && near(i - w)
                 && near(i + w)
         })
         .collect();
-    ViewPixels { lab, ordinary, flat }
+    ViewPixels {
+        lab,
+        ordinary,
+        flat,
+    }
 }
 
 /// One quantised colour: the sum of its pixels' CIELAB and their count.
@@ -476,11 +501,26 @@ struct Palette {
 }
 
 /// Eq. 1: the global palette from the flat pixels of all views.
-fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut DecomposeLog, job: &Job) -> Result<Palette> {
-    let ordinary: usize = pixels.iter().map(|p| p.ordinary.iter().filter(|&&o| o).count()).sum();
-    let flat: usize = pixels.iter().map(|p| p.flat.iter().filter(|&&f| f).count()).sum();
+fn global_palette(
+    pixels: &[ViewPixels],
+    cfg: &DecomposeConfig,
+    log: &mut DecomposeLog,
+    job: &Job,
+) -> Result<Palette> {
+    let ordinary: usize = pixels
+        .iter()
+        .map(|p| p.ordinary.iter().filter(|&&o| o).count())
+        .sum();
+    let flat: usize = pixels
+        .iter()
+        .map(|p| p.flat.iter().filter(|&&f| f).count())
+        .sum();
     log.flat_pixels = flat;
-    log.flat_fraction = if ordinary == 0 { 0.0 } else { flat as f64 / ordinary as f64 };
+    log.flat_fraction = if ordinary == 0 {
+        0.0
+    } else {
+        flat as f64 / ordinary as f64
+    };
     if ordinary == 0 {
         return Err(Error::input(
             "every pixel inside the masks is a line or a decal; nothing is left to take the palette from (check the masks and the line provider)",
@@ -525,7 +565,8 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
     let clustered = cubes.len().min(cfg.max_cluster_cubes);
     log.clustered_colours = clustered;
     let total = flat as f64;
-    let min_cluster_size = ((cfg.min_cluster_fraction * total).ceil() as usize).max(cfg.min_cluster_px);
+    let min_cluster_size =
+        ((cfg.min_cluster_fraction * total).ceil() as usize).max(cfg.min_cluster_px);
     log.min_cluster_size = min_cluster_size;
     if flat < min_cluster_size {
         return Err(Error::input(format!(
@@ -581,7 +622,10 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
             sum: [0.0; 3],
             count: 0,
         };
-        for (_, c) in cubes.iter().filter(|(_, c)| delta_e76(c.mean(), top) <= cfg.palette_tolerance_delta_e) {
+        for (_, c) in cubes
+            .iter()
+            .filter(|(_, c)| delta_e76(c.mean(), top) <= cfg.palette_tolerance_delta_e)
+        {
             for i in 0..3 {
                 one.sum[i] += c.sum[i];
             }
@@ -599,7 +643,8 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
             for j in i + 1..clusters.len() {
                 let d = delta_e76(means[i], means[j]);
                 let smaller = clusters[i].count.min(clusters[j].count) as f64;
-                let qualifies = d < cfg.distinct_delta_e || (d < cfg.merge_delta_e && smaller < small);
+                let qualifies =
+                    d < cfg.distinct_delta_e || (d < cfg.merge_delta_e && smaller < small);
                 if qualifies && best.is_none_or(|(bd, _, _)| d < bd) {
                     best = Some((d, i, j));
                 }
@@ -614,9 +659,11 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
         log.merges += 1;
     }
     clusters.sort_by(|a, b| {
-        b.count
-            .cmp(&a.count)
-            .then_with(|| a.mean().partial_cmp(&b.mean()).unwrap_or(std::cmp::Ordering::Equal))
+        b.count.cmp(&a.count).then_with(|| {
+            a.mean()
+                .partial_cmp(&b.mean())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
     });
     if clusters.len() > cfg.max_palette_colours {
         return Err(Error::input(format!(
@@ -632,7 +679,8 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
         .iter()
         .filter(|(_, c)| {
             let m = c.mean();
-            lab.iter().any(|&p| delta_e76(m, p) <= cfg.palette_tolerance_delta_e)
+            lab.iter()
+                .any(|&p| delta_e76(m, p) <= cfg.palette_tolerance_delta_e)
         })
         .map(|(_, c)| c.count)
         .sum();
@@ -646,7 +694,10 @@ fn global_palette(pixels: &[ViewPixels], cfg: &DecomposeConfig, log: &mut Decomp
             100.0 * cfg.min_palette_coverage
         )));
     }
-    let srgb = lab.iter().map(|&c| lab_to_srgb(c).map(|v| v.clamp(0.0, 1.0))).collect();
+    let srgb = lab
+        .iter()
+        .map(|&c| lab_to_srgb(c).map(|v| v.clamp(0.0, 1.0)))
+        .collect();
     Ok(Palette { lab, srgb })
 }
 
@@ -742,11 +793,16 @@ fn label_view(
                     .map(|i| {
                         (px.ordinary[i]
                             && cheapest[i].0 == k as u32
-                            && cheapest[i].1 <= cfg.palette_tolerance_delta_e) as u8
+                            && cheapest[i].1 <= cfg.palette_tolerance_delta_e)
+                            as u8
                     })
                     .collect();
                 let dist = Mask::new(w, h, seeds).map(|m| distance_transform(&m).distance);
-                dist.map(|d| d.into_iter().map(|v| v.min(cfg.fill_distance_cap_px)).collect())
+                dist.map(|d| {
+                    d.into_iter()
+                        .map(|v| v.min(cfg.fill_distance_cap_px))
+                        .collect()
+                })
             })
             .collect::<Result<Vec<_>>>()?
     } else {
@@ -762,7 +818,11 @@ fn label_view(
                 .map_or(0.0, |&d| cfg.fill_distance_weight * d as f64)
         }
     };
-    let band = Mask::new(w, h, (0..n).map(|i| (inside(i) && !fixed[i]) as u8).collect())?;
+    let band = Mask::new(
+        w,
+        h,
+        (0..n).map(|i| (inside(i) && !fixed[i]) as u8).collect(),
+    )?;
     let band_count = band.count();
     let comps = label_components(&band, Connectivity::Four);
     let mut members: Vec<Vec<u32>> = vec![Vec::new(); comps.count];
@@ -833,7 +893,9 @@ fn solve_component(
     used.retain(|&k| (k as usize) < label_count);
     let labels: Vec<u32> = used.into_iter().collect();
     if labels.is_empty() {
-        return Err(Error::numerical("decompose: a band component has no candidate label"));
+        return Err(Error::numerical(
+            "decompose: a band component has no candidate label",
+        ));
     }
     let m = labels.len();
     let local_of = |k: u32| labels.iter().position(|&x| x == k);
@@ -985,9 +1047,17 @@ pub fn decompose(
     let mut layers = Vec::with_capacity(decals.len());
     for (d, decal) in decals.iter().enumerate() {
         job.step(d, decals.len())?;
-        let (view, dv, px) = match (views.get(decal.view), out_views.get(decal.view), pixels.get(decal.view)) {
+        let (view, dv, px) = match (
+            views.get(decal.view),
+            out_views.get(decal.view),
+            pixels.get(decal.view),
+        ) {
             (Some(a), Some(b), Some(c)) => (a, b, c),
-            _ => return Err(Error::input(format!("decal mask {d} refers to a missing drawing"))),
+            _ => {
+                return Err(Error::input(format!(
+                    "decal mask {d} refers to a missing drawing"
+                )))
+            }
         };
         let inside: Vec<usize> = (0..w * h)
             .filter(|&i| decal.mask.data[i] != 0 && view.mask.data[i] != 0)
@@ -999,7 +1069,8 @@ pub fn decompose(
             }
         }
         // Most votes, ties to the smaller label.
-        let background = (0..votes.len()).fold(0usize, |b, k| if votes[k] > votes[b] { k } else { b });
+        let background =
+            (0..votes.len()).fold(0usize, |b, k| if votes[k] > votes[b] { k } else { b });
         let key = palette.lab[background];
         let kept: Vec<([u32; 2], [f32; 3])> = inside
             .iter()
@@ -1047,10 +1118,27 @@ mod tests {
 
     #[derive(Clone, Copy)]
     enum Shape {
-        Ellipse { cx: f32, cy: f32, rx: f32, ry: f32 },
-        Rect { x0: f32, y0: f32, x1: f32, y1: f32 },
+        Ellipse {
+            cx: f32,
+            cy: f32,
+            rx: f32,
+            ry: f32,
+        },
+        Rect {
+            x0: f32,
+            y0: f32,
+            x1: f32,
+            y1: f32,
+        },
         /// The rows `y0..y1` of an ellipse (a belt drawn across the body).
-        Band { y0: f32, y1: f32, cx: f32, cy: f32, rx: f32, ry: f32 },
+        Band {
+            y0: f32,
+            y1: f32,
+            cx: f32,
+            cy: f32,
+            rx: f32,
+            ry: f32,
+        },
     }
 
     impl Shape {
@@ -1067,7 +1155,14 @@ mod tests {
                     let out = (dx.max(0.0).powi(2) + dy.max(0.0).powi(2)).sqrt();
                     out + dx.max(dy).min(0.0)
                 }
-                Shape::Band { y0, y1, cx, cy, rx, ry } => {
+                Shape::Band {
+                    y0,
+                    y1,
+                    cx,
+                    cy,
+                    rx,
+                    ry,
+                } => {
                     let body = Shape::Ellipse { cx, cy, rx, ry }.sdf(x, y);
                     body.max((y0 - y).max(y - y1))
                 }
@@ -1126,12 +1221,26 @@ mod tests {
     }
 
     /// What a point of view `k` shows: (region, on a line, in an eye, min sdf).
-    fn probe(shapes: &[(Shape, u32)], eyes: &[Shape], hw: f32, x: f32, y: f32) -> (Option<u32>, bool, bool, u32, f32) {
+    fn probe(
+        shapes: &[(Shape, u32)],
+        eyes: &[Shape],
+        hw: f32,
+        x: f32,
+        y: f32,
+    ) -> (Option<u32>, bool, bool, u32, f32) {
         let d: Vec<f32> = shapes.iter().map(|(s, _)| s.sdf(x, y)).collect();
-        let top = (0..shapes.len()).rev().find(|&i| d[i] < 0.0).map(|i| shapes[i].1);
-        let line = (0..shapes.len()).any(|i| d[i].abs() < hw && !(i + 1..shapes.len()).any(|j| d[j] < -hw));
+        let top = (0..shapes.len())
+            .rev()
+            .find(|&i| d[i] < 0.0)
+            .map(|i| shapes[i].1);
+        let line = (0..shapes.len())
+            .any(|i| d[i].abs() < hw && !(i + 1..shapes.len()).any(|j| d[j] < -hw));
         let eye = eyes.iter().any(|e| e.sdf(x, y) < 0.0);
-        let (nearest, dmin) = (0..shapes.len()).fold((0, f32::INFINITY), |b, i| if d[i] <= b.1 { (i, d[i]) } else { b });
+        let (nearest, dmin) =
+            (0..shapes.len()).fold(
+                (0, f32::INFINITY),
+                |b, i| if d[i] <= b.1 { (i, d[i]) } else { b },
+            );
         (top, line, eye, shapes[nearest].1, dmin)
     }
 
@@ -1154,7 +1263,10 @@ mod tests {
                 let mut acc = [0.0f32; 3];
                 for sy in 0..4 {
                     for sx in 0..4 {
-                        let (px, py) = (x as f32 + (sx as f32 + 0.5) / 4.0, y as f32 + (sy as f32 + 0.5) / 4.0);
+                        let (px, py) = (
+                            x as f32 + (sx as f32 + 0.5) / 4.0,
+                            y as f32 + (sy as f32 + 0.5) / 4.0,
+                        );
                         let (top, line, eye, _, _) = probe(&sh, &eyes, hw, px, py);
                         let c = if line {
                             INK
@@ -1172,10 +1284,15 @@ mod tests {
                 }
                 let noisy = acc.map(|c| (c + rng.random_range(-0.02f32..0.02)).clamp(0.0, 1.0));
                 img.push([noisy[0], noisy[1], noisy[2], 1.0]);
-                let (top, line, eye, nearest, dmin) = probe(&sh, &eyes, hw, x as f32 + 0.5, y as f32 + 0.5);
+                let (top, line, eye, nearest, dmin) =
+                    probe(&sh, &eyes, hw, x as f32 + 0.5, y as f32 + 0.5);
                 let inside = dmin < hw;
                 mask.push(inside as u8);
-                t.labels.push(if !inside { BACKGROUND } else { top.unwrap_or(nearest) });
+                t.labels.push(if !inside {
+                    BACKGROUND
+                } else {
+                    top.unwrap_or(nearest)
+                });
                 t.lines.push(inside && line);
                 t.eyes.push(eye);
             }
@@ -1223,7 +1340,14 @@ mod tests {
         let n = 192;
         let (views, truths, decals) = sheet(n);
         let job = Job::new();
-        let (dec, log) = decompose(&views, &decals, &DarkStrokes::default(), &DecomposeConfig::default(), &job).unwrap();
+        let (dec, log) = decompose(
+            &views,
+            &decals,
+            &DarkStrokes::default(),
+            &DecomposeConfig::default(),
+            &job,
+        )
+        .unwrap();
         eprintln!("log: {log:?}");
         // Palette: four colours, one per true colour, each within delta E 3.
         let matched = match_palette(&dec.palette);
@@ -1275,13 +1399,20 @@ mod tests {
             let recall = tp as f64 / (tp + fn_) as f64;
             let precision = tp as f64 / (tp + fp) as f64;
             eprintln!("view {k}: line recall {recall:.4} precision {precision:.4}");
-            assert!(recall > 0.98 && precision > 0.95, "view {k}: {recall} {precision}");
+            assert!(
+                recall > 0.98 && precision > 0.95,
+                "view {k}: {recall} {precision}"
+            );
         }
         // Decal: background = head, eye centres recovered, nothing far from
         // the eyes kept.
         let d = &dec.decals[0];
         assert_eq!(matched[d.background_label as usize].0, 1);
-        let kept: BTreeSet<usize> = d.pixels.iter().map(|(p, _)| p[0] as usize + n * p[1] as usize).collect();
+        let kept: BTreeSet<usize> = d
+            .pixels
+            .iter()
+            .map(|(p, _)| p[0] as usize + n * p[1] as usize)
+            .collect();
         let eyes = &truths[0].eyes;
         let eye_count = eyes.iter().filter(|&&e| e).count();
         let found = (0..n * n).filter(|&i| eyes[i] && kept.contains(&i)).count();
@@ -1290,7 +1421,10 @@ mod tests {
             (-1..=1).any(|dy| (-1..=1).any(|dx| eyes[(x + dx) as usize + n * (y + dy) as usize]))
         };
         let stray = kept.iter().filter(|&&i| !near_eye(i)).count();
-        eprintln!("decal: {found}/{eye_count} eye pixels, {} kept, {stray} stray", kept.len());
+        eprintln!(
+            "decal: {found}/{eye_count} eye pixels, {} kept, {stray} stray",
+            kept.len()
+        );
         assert!(found as f64 >= 0.95 * eye_count as f64);
         assert_eq!(stray, 0);
         for (p, c) in &d.pixels {
@@ -1302,9 +1436,23 @@ mod tests {
     #[test]
     fn deterministic_across_runs_and_thread_counts() {
         let (views, _, decals) = sheet(96);
-        let run = || decompose(&views, &decals, &DarkStrokes::default(), &DecomposeConfig::default(), &Job::new()).unwrap().0;
+        let run = || {
+            decompose(
+                &views,
+                &decals,
+                &DarkStrokes::default(),
+                &DecomposeConfig::default(),
+                &Job::new(),
+            )
+            .unwrap()
+            .0
+        };
         let a = run();
-        let b = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(run);
+        let b = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap()
+            .install(run);
         assert_eq!(a.palette, b.palette);
         for (x, y) in a.views.iter().zip(&b.views) {
             assert_eq!(x.labels, y.labels);
@@ -1341,8 +1489,15 @@ mod tests {
         let (views, _, _) = sheet(n);
         let cfg = DecomposeConfig::default();
         let job = Job::new();
-        assert_eq!(decompose(&views, &[], &Canceller(&job), &cfg, &job).unwrap_err(), Error::Cancelled);
-        for bad in [vec![0.0; n * n - 1], vec![f32::NAN; n * n], vec![2.0; n * n]] {
+        assert_eq!(
+            decompose(&views, &[], &Canceller(&job), &cfg, &job).unwrap_err(),
+            Error::Cancelled
+        );
+        for bad in [
+            vec![0.0; n * n - 1],
+            vec![f32::NAN; n * n],
+            vec![2.0; n * n],
+        ] {
             let e = decompose(&views, &[], &Fixed(bad), &cfg, &Job::new()).unwrap_err();
             assert!(matches!(e, Error::Provider(_)), "{e}");
         }
@@ -1365,7 +1520,10 @@ mod tests {
         }
         let e = decompose(&ramp, &[], &none, &cfg, &Job::new()).unwrap_err();
         eprintln!("ramp: {e}");
-        assert!(matches!(e, Error::Input(ref m) if m.contains("flat")), "{e}");
+        assert!(
+            matches!(e, Error::Input(ref m) if m.contains("flat")),
+            "{e}"
+        );
         // Photographic noise.
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let mut photo = views.clone();
@@ -1376,7 +1534,10 @@ mod tests {
         }
         let e = decompose(&photo, &[], &none, &cfg, &Job::new()).unwrap_err();
         eprintln!("photo: {e}");
-        assert!(matches!(e, Error::Input(ref m) if m.contains("flat")), "{e}");
+        assert!(
+            matches!(e, Error::Input(ref m) if m.contains("flat")),
+            "{e}"
+        );
     }
 
     #[test]
@@ -1432,7 +1593,18 @@ mod tests {
     fn time_1024() {
         let (v, _) = drawing(1024, 0, 1);
         let t = Instant::now();
-        let (dec, log) = decompose(&[v], &[], &DarkStrokes::default(), &DecomposeConfig::default(), &Job::new()).unwrap();
-        eprintln!("1024^2: {:.2} s total, palette {}, log {log:?}", t.elapsed().as_secs_f64(), dec.palette.len());
+        let (dec, log) = decompose(
+            &[v],
+            &[],
+            &DarkStrokes::default(),
+            &DecomposeConfig::default(),
+            &Job::new(),
+        )
+        .unwrap();
+        eprintln!(
+            "1024^2: {:.2} s total, palette {}, log {log:?}",
+            t.elapsed().as_secs_f64(),
+            dec.palette.len()
+        );
     }
 }

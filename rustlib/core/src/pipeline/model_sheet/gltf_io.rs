@@ -48,7 +48,13 @@ pub fn base_from_scene(scene: &Scene) -> Result<BaseMesh> {
     let vertex_colours = data.colors.as_ref().map(|colours| {
         colours
             .iter()
-            .map(|c| [linear_to_srgb(c[0]), linear_to_srgb(c[1]), linear_to_srgb(c[2])])
+            .map(|c| {
+                [
+                    linear_to_srgb(c[0]),
+                    linear_to_srgb(c[1]),
+                    linear_to_srgb(c[2]),
+                ]
+            })
             .collect()
     });
     Ok(BaseMesh {
@@ -88,7 +94,9 @@ pub fn split_by_label(
         for (slot, &v) in new_tri.iter_mut().zip(tri) {
             let vi = v as usize;
             let first = first_label.get_mut(vi).ok_or_else(|| {
-                Error::input(format!("triangle index {v} out of range ({vertex_count} vertices)"))
+                Error::input(format!(
+                    "triangle index {v} out of range ({vertex_count} vertices)"
+                ))
             })?;
             *slot = match *first {
                 None => {
@@ -148,9 +156,17 @@ pub fn output_scene(base: &BaseMesh, out: &Output) -> Result<Scene> {
             name: format!("{}_decals", base.name),
             positions: out.decals.points.iter().map(|&p| Vec3::from(p)).collect(),
             colors: Some(
-                out.decals.colours
+                out.decals
+                    .colours
                     .iter()
-                    .map(|c| [srgb_to_linear(c[0]), srgb_to_linear(c[1]), srgb_to_linear(c[2]), 1.0])
+                    .map(|c| {
+                        [
+                            srgb_to_linear(c[0]),
+                            srgb_to_linear(c[1]),
+                            srgb_to_linear(c[2]),
+                            1.0,
+                        ]
+                    })
                     .collect(),
             ),
             parent_mesh: Some(0),
@@ -170,10 +186,21 @@ mod tests {
         let tris = [[0, 1, 2], [2, 1, 3]];
         let (sources, out) = split_by_label(4, &tris, &[0, 1]).unwrap();
         assert_eq!(&sources[..4], &[0, 1, 2, 3]);
-        assert_eq!(sources.len(), 6, "the shared edge's two vertices are duplicated");
+        assert_eq!(
+            sources.len(),
+            6,
+            "the shared edge's two vertices are duplicated"
+        );
         assert_eq!(out[0], [0, 1, 2]);
         let [a, b, c] = out[1];
-        assert_eq!([sources[a as usize], sources[b as usize], sources[c as usize]], [2, 1, 3]);
+        assert_eq!(
+            [
+                sources[a as usize],
+                sources[b as usize],
+                sources[c as usize]
+            ],
+            [2, 1, 3]
+        );
         assert!(a >= 4 && b >= 4 && c == 3);
         // Same labels: nothing is split.
         let (sources, out) = split_by_label(4, &tris, &[5, 5]).unwrap();

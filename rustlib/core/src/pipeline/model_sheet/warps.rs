@@ -148,14 +148,18 @@ impl WarpConfig {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::input(format!("warp {name} is {v}; it must be a positive number")))
+                Err(Error::input(format!(
+                    "warp {name} is {v}; it must be a positive number"
+                )))
             }
         };
         let non_negative = |name: &str, v: f64| {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(Error::input(format!("warp {name} is {v}; it must be finite and >= 0")))
+                Err(Error::input(format!(
+                    "warp {name} is {v}; it must be finite and >= 0"
+                )))
             }
         };
         positive("learning_rate", self.learning_rate)?;
@@ -306,10 +310,18 @@ impl Inputs<'_> {
             }
         }
         if self.positions.is_empty() || self.triangles.is_empty() {
-            return Err(Error::input("fit_warps needs a mesh with vertices and triangles"));
+            return Err(Error::input(
+                "fit_warps needs a mesh with vertices and triangles",
+            ));
         }
-        if let Some(i) = self.positions.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-            return Err(Error::input(format!("mesh vertex {i} has a NaN or infinite coordinate")));
+        if let Some(i) = self
+            .positions
+            .iter()
+            .position(|p| p.iter().any(|v| !v.is_finite()))
+        {
+            return Err(Error::input(format!(
+                "mesh vertex {i} has a NaN or infinite coordinate"
+            )));
         }
         let nv = self.positions.len();
         if let Some(t) = self
@@ -330,11 +342,15 @@ impl Inputs<'_> {
                 )));
             }
             if let Some(i) = c.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-                return Err(Error::input(format!("vertex colour {i} is NaN or infinite")));
+                return Err(Error::input(format!(
+                    "vertex colour {i} is NaN or infinite"
+                )));
             }
         }
         if self.label_count == 0 {
-            return Err(Error::input("label_count is 0; pass the palette size (at least 1)"));
+            return Err(Error::input(
+                "label_count is 0; pass the palette size (at least 1)",
+            ));
         }
         for v in 0..k {
             let cam = &self.cameras[v];
@@ -405,7 +421,8 @@ fn prepare<T: Real>(inputs: &Inputs, cfg: &WarpConfig) -> Result<Prepared<T>> {
             size,
         };
         let raster = view.rasterize(inputs.positions, inputs.triangles)?;
-        let (source, drawn) = problem::drawing_raster::<T>(&inputs.colours[v], m, &size, with_colour);
+        let (source, drawn) =
+            problem::drawing_raster::<T>(&inputs.colours[v], m, &size, with_colour);
         let target = problem::render_raster::<T>(&raster, inputs.triangles, inputs.vertex_colours)?;
         images.push(ImagePair::new(source, target)?);
         image_norm.push(1.0 / drawn.max(1) as f64);
@@ -463,7 +480,12 @@ fn prepare<T: Real>(inputs: &Inputs, cfg: &WarpConfig) -> Result<Prepared<T>> {
 
 /// Fraction of consistency terms whose two projections, each moved by its
 /// view's warp, land on the same palette label (nearest working pixel).
-fn label_agreement(terms: &[PairTerm], labels: &[Vec<u32>], sizes: &[WorkingSize], grids: &[BsplineGrid<f32>]) -> f64 {
+fn label_agreement(
+    terms: &[PairTerm],
+    labels: &[Vec<u32>],
+    sizes: &[WorkingSize],
+    grids: &[BsplineGrid<f32>],
+) -> f64 {
     if terms.is_empty() {
         return 0.0;
     }
@@ -490,7 +512,10 @@ fn label_agreement(terms: &[PairTerm], labels: &[Vec<u32>], sizes: &[WorkingSize
 }
 
 fn flatten(grids: &[BsplineGrid<f32>]) -> Vec<f32> {
-    grids.iter().flat_map(|g| g.control.iter().flatten().copied()).collect()
+    grids
+        .iter()
+        .flat_map(|g| g.control.iter().flatten().copied())
+        .collect()
 }
 
 /// Sec. 5.3: fits one deformable-ray warp per view (Eq. 6-7) by minimising
@@ -546,7 +571,12 @@ pub fn fit_warps(
     let blurred = |sigma: f64| -> Result<Vec<ImagePair<f32>>> {
         prep.images
             .iter()
-            .map(|im| ImagePair::new(problem::blur(&im.source, sigma)?, problem::blur(&im.target, sigma)?))
+            .map(|im| {
+                ImagePair::new(
+                    problem::blur(&im.source, sigma)?,
+                    problem::blur(&im.target, sigma)?,
+                )
+            })
             .collect()
     };
     objective.images = blurred(sharp)?;
@@ -555,11 +585,14 @@ pub fn fit_warps(
     let setup_seconds = start.elapsed().as_secs_f64();
 
     let start = Instant::now();
-    let mut adam = Adam::new(vec![ParamGroupConfig::new("warp_control_points", cfg.learning_rate)
-        .with_schedule(Schedule::Linear {
-            final_lr: cfg.final_learning_rate,
-            steps: cfg.steps.max(1) as u64,
-        })])?;
+    let mut adam = Adam::new(vec![ParamGroupConfig::new(
+        "warp_control_points",
+        cfg.learning_rate,
+    )
+    .with_schedule(Schedule::Linear {
+        final_lr: cfg.final_learning_rate,
+        steps: cfg.steps.max(1) as u64,
+    })])?;
     let mut params = flatten(&grids);
     let mut history = Vec::new();
     let levels = cfg.blur_sigmas.len();
@@ -586,7 +619,10 @@ pub fn fit_warps(
                     loss,
                 });
             }
-            let flat_grad: Vec<f32> = grads.iter().flat_map(|g| g.iter().flatten().copied()).collect();
+            let flat_grad: Vec<f32> = grads
+                .iter()
+                .flat_map(|g| g.iter().flatten().copied())
+                .collect();
             adam.step(0, &mut params, &flat_grad)?;
             let per = n * n * 2;
             for (g, chunk) in grids.iter_mut().zip(params.chunks(per)) {
@@ -633,7 +669,13 @@ pub fn fit_warps(
         let jac = g
             .jacobian()
             .iter()
-            .map(|j| j.iter().flatten().map(|&x| (x as f64).powi(2)).sum::<f64>().sqrt())
+            .map(|j| {
+                j.iter()
+                    .flatten()
+                    .map(|&x| (x as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
             .fold(0f64, f64::max);
         if jac >= 1.0 {
             job.warn(format!(

@@ -153,7 +153,11 @@ pub fn mirror_axis(positions: &[Vec3], centre: Vec3) -> usize {
     };
     let exact = SYMMETRY_EXACT * side;
     let scores = [score(0), score(1), score(2)].map(|s| if s < exact { 0.0 } else { s });
-    let (best, best_score) = if scores[1] <= scores[2] { (1, scores[1]) } else { (2, scores[2]) };
+    let (best, best_score) = if scores[1] <= scores[2] {
+        (1, scores[1])
+    } else {
+        (2, scores[2])
+    };
     if scores[0] > 0.0 && best_score < SYMMETRY_PREFERENCE * scores[0] {
         best
     } else {
@@ -325,7 +329,9 @@ mod tests {
                 .step_by(37)
                 .map(|p| {
                     let m = Vec3::new(-p.x, p.y, p.z);
-                    norm.iter().map(|r| (*r - m).length()).fold(f32::INFINITY, f32::min)
+                    norm.iter()
+                        .map(|r| (*r - m).length())
+                        .fold(f32::INFINITY, f32::min)
                 })
                 .fold(0.0f32, f32::max);
             assert!(worst < 1e-3, "axis {axis}: mirror error {worst}");

@@ -246,7 +246,8 @@ pub fn optimise(
             sym: 0.0,
             ..stage.weights
         };
-        let (mut loss, grads) = model.evaluate(rest, &step_target, &batch, &weights, gates, &crossing)?;
+        let (mut loss, grads) =
+            model.evaluate(rest, &step_target, &batch, &weights, gates, &crossing)?;
         if gated && stage.weights.sym > 0.0 {
             let (v, _) = crate::loss::gates::symmetry_loss(&model.logits, &model.mirror)?;
             loss.sym = v as f64;

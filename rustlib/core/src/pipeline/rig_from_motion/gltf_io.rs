@@ -170,7 +170,12 @@ pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion>
         } else {
             30.0
         };
-        motions.push(Motion::example(clip.name.clone(), fps, Ground::Grounded, frames));
+        motions.push(Motion::example(
+            clip.name.clone(),
+            fps,
+            Ground::Grounded,
+            frames,
+        ));
         times.push(t);
     }
     // The rest shape is the mesh as its file poses it without animation: for

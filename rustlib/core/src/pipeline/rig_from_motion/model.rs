@@ -377,7 +377,8 @@ impl Model {
             out.data = sum * inv;
         }
         if !target.images.is_empty() && weights.image > 0.0 {
-            let all_in_order = nv == rest.len() && batch.vertex_ids.iter().enumerate().all(|(j, &v)| j == v);
+            let all_in_order =
+                nv == rest.len() && batch.vertex_ids.iter().enumerate().all(|(j, &v)| j == v);
             if !all_in_order {
                 return Err(Error::input(
                     "rendered data terms need every vertex in the batch, in mesh order",

@@ -99,7 +99,9 @@ impl CameraSpace {
                 world_from_object,
             } => {
                 let g = frame.gradient_to_norm(
-                    world_from_object.transpose().transform_vector3(Vec3::from_array(d)),
+                    world_from_object
+                        .transpose()
+                        .transform_vector3(Vec3::from_array(d)),
                 );
                 [g.x, g.y, g.z]
             }
@@ -225,8 +227,14 @@ impl ViewRender {
             if dg.len() != n {
                 return Err(Error::input("grey gradient does not match the render size"));
             }
-            let (d_flat, d_edge) =
-                antialias_backward(&self.flat_grey, 1, &self.events, screen, &look.triangles, dg)?;
+            let (d_flat, d_edge) = antialias_backward(
+                &self.flat_grey,
+                1,
+                &self.events,
+                screen,
+                &look.triangles,
+                dg,
+            )?;
             add(&d_edge);
             // Only mesh pixels reach the interpolation (background is fixed).
             let d_mesh: Vec<f32> = (0..n)
@@ -274,7 +282,10 @@ impl ViewRender {
             }
         }
         let d_world = view.project_backward(&self.proj, &d_screen)?;
-        Ok(d_world.into_iter().map(|d| self.space.pull_back(d)).collect())
+        Ok(d_world
+            .into_iter()
+            .map(|d| self.space.pull_back(d))
+            .collect())
     }
 }
 

@@ -8,7 +8,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::dense::NormalisedFrame;
-use super::model::{axis_aligned_skeleton, Batch, DataTarget, GateMode, ImageTerm, Model, MotionSlot, Weights};
+use super::model::{
+    axis_aligned_skeleton, Batch, DataTarget, GateMode, ImageTerm, Model, MotionSlot, Weights,
+};
 use super::render_view::{render, CameraSpace, MeshLook, SilhouetteMode};
 use super::sds::{self, orbit_camera};
 use super::video::VideoTerm;
@@ -111,19 +113,18 @@ fn video_loss_gradient_matches_central_differences() {
     for (i, r) in truth.rotations.iter_mut().enumerate() {
         *r += if i % 2 == 0 { 0.25 } else { -0.15 };
     }
-    let posed = truth.posed_vertices(&rest, GateMode::Deterministic).unwrap();
+    let posed = truth
+        .posed_vertices(&rest, GateMode::Deterministic)
+        .unwrap();
     let (mut masks, mut greys) = (Vec::new(), Vec::new());
     for p in &posed {
-        let r = render(
-            &view,
-            space,
-            p,
-            &look,
-            None,
-            SilhouetteMode::Antialiased,
-        )
-        .unwrap();
-        masks.push(r.silhouette.iter().map(|&s| if s > 0.5 { 1.0 } else { 0.0 }).collect::<Vec<f32>>());
+        let r = render(&view, space, p, &look, None, SilhouetteMode::Antialiased).unwrap();
+        masks.push(
+            r.silhouette
+                .iter()
+                .map(|&s| if s > 0.5 { 1.0 } else { 0.0 })
+                .collect::<Vec<f32>>(),
+        );
         greys.push(r.grey.clone());
     }
     let term = VideoTerm {
@@ -148,18 +149,39 @@ fn video_loss_gradient_matches_central_differences() {
             ..DataTarget::vertices(&empty)
         };
         let value = |m: &Model| {
-            m.evaluate(&rest, &target, &batch, &image_only(), GateMode::Deterministic, &[])
-                .unwrap()
-                .0
-                .total
+            m.evaluate(
+                &rest,
+                &target,
+                &batch,
+                &image_only(),
+                GateMode::Deterministic,
+                &[],
+            )
+            .unwrap()
+            .0
+            .total
         };
         let (b, g) = model
-            .evaluate(&rest, &target, &batch, &image_only(), GateMode::Deterministic, &[])
+            .evaluate(
+                &rest,
+                &target,
+                &batch,
+                &image_only(),
+                GateMode::Deterministic,
+                &[],
+            )
             .unwrap();
         assert!(b.image > 1e-4, "the test poses must differ: {b:?}");
-        for (what, v) in [("rotations", &g.rotations), ("root", &g.root), ("radii", &g.radii)] {
+        for (what, v) in [
+            ("rotations", &g.rotations),
+            ("root", &g.root),
+            ("radii", &g.radii),
+        ] {
             let peak = v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
-            assert!(peak > 1e-4, "{what} gradient is ~0 ({peak}) with soft={soft}");
+            assert!(
+                peak > 1e-4,
+                "{what} gradient is ~0 ({peak}) with soft={soft}"
+            );
         }
         let h = 1e-3f32;
         let mut worst = 0.0f32;
@@ -177,7 +199,12 @@ fn video_loss_gradient_matches_central_differences() {
             let (mut a, mut m) = (model.clone(), model.clone());
             a.rotations[i] += h;
             m.rotations[i] -= h;
-            check(g.rotations[i], value(&a), value(&m), format!("rotation {i}"));
+            check(
+                g.rotations[i],
+                value(&a),
+                value(&m),
+                format!("rotation {i}"),
+            );
         }
         for i in [0, 3, 5, 7, 10] {
             let (mut a, mut m) = (model.clone(), model.clone());
@@ -273,9 +300,19 @@ fn masks_of(camera: &Camera, mesh: &TriMesh, frames: &[Vec<Vec3>]) -> Vec<Vec<f3
         .iter()
         .map(|f| {
             let p: Vec<V3<f32>> = f.iter().map(|v| [v.x, v.y, v.z]).collect();
-            let r = render(&view, CameraSpace::Normalised, &p, &look, None, SilhouetteMode::Antialiased)
-                .unwrap();
-            r.silhouette.iter().map(|&s| if s > 0.5 { 1.0 } else { 0.0 }).collect()
+            let r = render(
+                &view,
+                CameraSpace::Normalised,
+                &p,
+                &look,
+                None,
+                SilhouetteMode::Antialiased,
+            )
+            .unwrap();
+            r.silhouette
+                .iter()
+                .map(|&s| if s > 0.5 { 1.0 } else { 0.0 })
+                .collect()
         })
         .collect()
 }
@@ -343,7 +380,10 @@ fn bending_tube_is_rigged_from_its_silhouette_video() {
         report.video_iou_final[0].unwrap(),
     );
     let rest = vec![b.mesh.positions.clone(); b.frames.len()];
-    let (e_rest, e_fit) = (rmse(&rest, &b.frames), rmse(&out.fitted_frames[0], &b.frames));
+    let (e_rest, e_fit) = (
+        rmse(&rest, &b.frames),
+        rmse(&out.fitted_frames[0], &b.frames),
+    );
     eprintln!(
         "video: IoU {before:.3} -> {after:.3}, vertex RMSE rest {e_rest:.4} fit {e_fit:.4}, bones {}, {:.1} s",
         report.bones,
@@ -351,7 +391,10 @@ fn bending_tube_is_rigged_from_its_silhouette_video() {
     );
     assert_eq!(report.sources, vec!["video".to_string()]);
     assert!(report.fit_rmse_percent_diagonal[0].is_none());
-    assert!(after > before + 0.03 && after > 0.9, "IoU {before} -> {after}");
+    assert!(
+        after > before + 0.03 && after > 0.9,
+        "IoU {before} -> {after}"
+    );
     assert!(report.bones >= 2, "{report:?}");
     assert!(e_fit < 0.5 * e_rest, "rest {e_rest} fit {e_fit}");
 }
@@ -377,12 +420,15 @@ fn score_input(b: &Bending, cfg: &Config) -> (Input, Arc<QuadraticScore>) {
     let truth_refs: Vec<&[V3<f32>]> = truth.iter().map(|f| f.as_slice()).collect();
     // The cameras need the input (its sample layout), the input a provider:
     // a stand-in provider comes first.
-    let stand_in: Arc<dyn ScoreProvider> =
-        Arc::new(QuadraticScore::new(vec![vec![Image::filled(1, 1, [0.0; 4]).unwrap()]], 1.0).unwrap());
-    let score = |provider: Arc<dyn ScoreProvider>| MotionSource::Score(ScoreSource {
-        prompt: "a tube bending".into(),
-        provider,
-    });
+    let stand_in: Arc<dyn ScoreProvider> = Arc::new(
+        QuadraticScore::new(vec![vec![Image::filled(1, 1, [0.0; 4]).unwrap()]], 1.0).unwrap(),
+    );
+    let score = |provider: Arc<dyn ScoreProvider>| {
+        MotionSource::Score(ScoreSource {
+            prompt: "a tube bending".into(),
+            provider,
+        })
+    };
     let mut input = Input {
         mesh: b.mesh.clone(),
         motions: vec![Motion {
@@ -397,7 +443,8 @@ fn score_input(b: &Bending, cfg: &Config) -> (Input, Arc<QuadraticScore>) {
         .iter()
         .map(|cam| {
             let view = cam.view().unwrap();
-            sds::clip_images(&sds::render_clip(&view, &truth_refs, &look, ground_z).unwrap()).unwrap()
+            sds::clip_images(&sds::render_clip(&view, &truth_refs, &look, ground_z).unwrap())
+                .unwrap()
         })
         .collect();
     let provider = Arc::new(QuadraticScore::new(targets, 1.0).unwrap());
@@ -426,7 +473,10 @@ fn sds_with_the_quadratic_provider_recovers_the_known_motion() {
     let t0 = std::time::Instant::now();
     let (out, report) = run(&input, &cfg, &Job::new()).unwrap();
     let rest = vec![b.mesh.positions.clone(); cfg.sds_frames];
-    let (e_rest, e_fit) = (rmse(&rest, &b.frames), rmse(&out.fitted_frames[0], &b.frames));
+    let (e_rest, e_fit) = (
+        rmse(&rest, &b.frames),
+        rmse(&out.fitted_frames[0], &b.frames),
+    );
     eprintln!(
         "sds: vertex RMSE rest {e_rest:.4} fit {e_fit:.4} (x{:.1}), bones {}, {} provider calls, {:.1} s",
         e_rest / e_fit,
@@ -471,17 +521,27 @@ fn sds_is_deterministic_and_draws_in_range() {
     assert_ne!(cams, sds::draw_cameras(&rig, 8));
     assert_eq!(cams.len(), 3);
     for c in &cams {
-        let eye = [c.world_from_camera[0][3], c.world_from_camera[1][3], c.world_from_camera[2][3]];
+        let eye = [
+            c.world_from_camera[0][3],
+            c.world_from_camera[1][3],
+            c.world_from_camera[2][3],
+        ];
         let d = (eye[0] * eye[0] + eye[1] * eye[1] + eye[2] * eye[2]).sqrt();
         let el = (eye[2] / d).asin().to_degrees();
-        assert!((3.0..=4.0).contains(&d) && (-20.0..=5.0).contains(&el), "{d} {el}");
+        assert!(
+            (3.0..=4.0).contains(&d) && (-20.0..=5.0).contains(&el),
+            "{d} {el}"
+        );
         assert_eq!(c.resolution, [256, 256]);
         // 45 degrees horizontal field of view.
         let fov = 2.0 * (c.sensor_width_mm * 0.5 / c.lens_mm).atan().to_degrees();
         assert!((fov - 45.0).abs() < 1e-9);
         // The camera looks at the character: the origin projects to the centre.
         let p = c.view().unwrap().project_point([0.0, 0.0, 0.0]);
-        assert!((p[0] - 128.0).abs() < 1e-6 && (p[1] - 128.0).abs() < 1e-6, "{p:?}");
+        assert!(
+            (p[0] - 128.0).abs() < 1e-6 && (p[1] - 128.0).abs() < 1e-6,
+            "{p:?}"
+        );
     }
 }
 
@@ -491,7 +551,14 @@ impl ScoreProvider for Broken {
     fn name(&self) -> &str {
         "broken"
     }
-    fn score(&self, _: &[Image], _: &str, _: &str, _: f32, _: f32) -> crate::error::Result<Vec<f32>> {
+    fn score(
+        &self,
+        _: &[Image],
+        _: &str,
+        _: &str,
+        _: f32,
+        _: f32,
+    ) -> crate::error::Result<Vec<f32>> {
         Ok(self.0.clone())
     }
 }
@@ -510,7 +577,10 @@ fn bad_sources_and_malformed_scores_are_rejected() {
     let job = Job::new();
     let expect_input = |input: &Input, needle: &str| match run(input, &cfg, &job) {
         Err(Error::Input(m)) => assert!(m.contains(needle), "{m:?} lacks {needle:?}"),
-        other => panic!("expected an input error with {needle:?}, got {:?}", other.map(|_| ())),
+        other => panic!(
+            "expected an input error with {needle:?}, got {:?}",
+            other.map(|_| ())
+        ),
     };
     let video = |f: &dyn Fn(&mut VideoSource)| {
         let mut input = video_input(&b, 32);
@@ -519,12 +589,21 @@ fn bad_sources_and_malformed_scores_are_rejected() {
         }
         input
     };
-    expect_input(&video(&|v| v.masks[1].pop().map(|_| ()).unwrap_or(())), "must match camera.json's resolution");
+    expect_input(
+        &video(&|v| v.masks[1].pop().map(|_| ()).unwrap_or(())),
+        "must match camera.json's resolution",
+    );
     expect_input(&video(&|v| v.masks[2].fill(0.0)), "mask 2 is empty");
     expect_input(&video(&|v| v.masks.truncate(1)), "at least 2 frames");
-    expect_input(&video(&|v| v.masks[0][5] = f32::NAN), "mask values must lie in [0, 1]");
+    expect_input(
+        &video(&|v| v.masks[0][5] = f32::NAN),
+        "mask values must lie in [0, 1]",
+    );
     expect_input(&video(&|v| v.camera.resolution = [0, 32]), "camera");
-    expect_input(&video(&|v| v.grey = Some(vec![vec![0.5; 32 * 32]])), "grey frames");
+    expect_input(
+        &video(&|v| v.grey = Some(vec![vec![0.5; 32 * 32]])),
+        "grey frames",
+    );
     let score = |prompt: &str, provider: Arc<dyn ScoreProvider>| Input {
         mesh: b.mesh.clone(),
         motions: vec![Motion {
@@ -541,10 +620,21 @@ fn bad_sources_and_malformed_scores_are_rejected() {
     // Nothing ran for any of these.
     assert_eq!(job.progress().0, "");
     // A provider answer of the wrong size or with NaN is a provider error.
-    let e = run(&score("walk", Arc::new(Broken(vec![0.0; 5]))), &cfg, &Job::new()).unwrap_err();
-    assert!(matches!(&e, Error::Provider(m) if m.contains("returned 5 values")), "{e}");
+    let e = run(
+        &score("walk", Arc::new(Broken(vec![0.0; 5]))),
+        &cfg,
+        &Job::new(),
+    )
+    .unwrap_err();
+    assert!(
+        matches!(&e, Error::Provider(m) if m.contains("returned 5 values")),
+        "{e}"
+    );
     let mut nan = vec![0.0; 3 * 16 * 16 * 3];
     nan[16 * 16 * 3 + 4] = f32::NAN;
     let e = run(&score("walk", Arc::new(Broken(nan))), &cfg, &Job::new()).unwrap_err();
-    assert!(matches!(&e, Error::Provider(m) if m.contains("non-finite") && m.contains("frame 1")), "{e}");
+    assert!(
+        matches!(&e, Error::Provider(m) if m.contains("non-finite") && m.contains("frame 1")),
+        "{e}"
+    );
 }

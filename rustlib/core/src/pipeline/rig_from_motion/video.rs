@@ -155,14 +155,7 @@ pub fn mean_iou(
     posed: &[&[V3<f32>]],
     masks: &[Vec<f32>],
 ) -> Result<f64> {
-    let renders = render_frames(
-        view,
-        space,
-        posed,
-        look,
-        None,
-        SilhouetteMode::Antialiased,
-    )?;
+    let renders = render_frames(view, space, posed, look, None, SilhouetteMode::Antialiased)?;
     let n = renders.len().max(1) as f64;
     Ok(renders
         .iter()
@@ -228,13 +221,15 @@ pub fn fit_root_translation(
             ));
         };
         // The mesh centre (normalised origin + t) in camera space.
-        let centre = world_from_object.transform_point3(frame.from_norm(glam::Vec3::from_array(t_norm)));
+        let centre =
+            world_from_object.transform_point3(frame.from_norm(glam::Vec3::from_array(t_norm)));
         let d = [
             centre.x as f64 - view.eye[0],
             centre.y as f64 - view.eye[1],
             centre.z as f64 - view.eye[2],
         ];
-        let pc: [f64; 3] = std::array::from_fn(|i| rot[i][0] * d[0] + rot[i][1] * d[1] + rot[i][2] * d[2]);
+        let pc: [f64; 3] =
+            std::array::from_fn(|i| rot[i][0] * d[0] + rot[i][1] * d[1] + rot[i][2] * d[2]);
         let k = view.px_per_unit;
         let new_pc = if view.perspective {
             let depth = -pc[2];
@@ -256,7 +251,11 @@ pub fn fit_root_translation(
         });
         let object = world_from_object
             .inverse()
-            .transform_point3(glam::Vec3::new(world[0] as f32, world[1] as f32, world[2] as f32));
+            .transform_point3(glam::Vec3::new(
+                world[0] as f32,
+                world[1] as f32,
+                world[2] as f32,
+            ));
         let n = frame.to_norm(object);
         t_norm = [n.x, n.y, n.z];
         if !t_norm.iter().all(|v| v.is_finite()) {

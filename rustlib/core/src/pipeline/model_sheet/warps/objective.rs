@@ -7,7 +7,9 @@
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::image::{distance_transform, sample_bilinear, sample_bilinear_backward, BsplineGrid, Mask, Raster};
+use crate::image::{
+    distance_transform, sample_bilinear, sample_bilinear_backward, BsplineGrid, Mask, Raster,
+};
 use crate::real::Real;
 
 /// One axis of the cubic B-spline at a continuous coordinate: the first of
@@ -49,7 +51,10 @@ pub(crate) struct PointBasis<T> {
 
 /// Eq. 6 at a continuous pixel position `p` (not only at pixel centres):
 /// `D(p) = sum_ij B_i(u) B_j(v) C_ij`, and the basis for the backward.
-pub(crate) fn displacement_at<T: Real>(grid: &BsplineGrid<T>, p: [T; 2]) -> ([T; 2], PointBasis<T>) {
+pub(crate) fn displacement_at<T: Real>(
+    grid: &BsplineGrid<T>,
+    p: [T; 2],
+) -> ([T; 2], PointBasis<T>) {
     let n = grid.n;
     let (fu, wu) = axis_weights(p[0], grid.width, n);
     let (fv, wv) = axis_weights(p[1], grid.height, n);
@@ -74,7 +79,12 @@ pub(crate) fn displacement_at<T: Real>(grid: &BsplineGrid<T>, p: [T; 2]) -> ([T;
 
 /// Backward of [`displacement_at`]: adds `d loss / d C` for `g = d loss /
 /// d D(p)` into `grad` (one entry per control point).
-fn displacement_at_backward<T: Real>(n: usize, basis: &PointBasis<T>, g: [T; 2], grad: &mut [[T; 2]]) {
+fn displacement_at_backward<T: Real>(
+    n: usize,
+    basis: &PointBasis<T>,
+    g: [T; 2],
+    grad: &mut [[T; 2]],
+) {
     for (b, &v) in basis.wv.iter().enumerate() {
         for (a, &u) in basis.wu.iter().enumerate() {
             let w = u * v;
@@ -111,7 +121,8 @@ impl<T: Real> ImagePair<T> {
             .chunks(c)
             .map(|p| p.iter().any(|&v| v != T::zero()) as u8)
             .collect();
-        let source_reach = distance_transform(&Mask::new(source.width, source.height, support)?).distance;
+        let source_reach =
+            distance_transform(&Mask::new(source.width, source.height, support)?).distance;
         Ok(Self {
             source,
             target,
@@ -194,7 +205,9 @@ fn image_term<T: Real>(
         grad.par_chunks_mut(w)
             .zip(disp.par_chunks(w))
             .enumerate()
-            .map(|(y, (g_row, d_row))| image_row(pair, channel_weight, norm, reach, y, d_row, Some(g_row), c))
+            .map(|(y, (g_row, d_row))| {
+                image_row(pair, channel_weight, norm, reach, y, d_row, Some(g_row), c)
+            })
             .collect()
     } else {
         disp.par_chunks(w)
@@ -251,7 +264,11 @@ fn image_row<T: Real>(
 /// much as the image loss). A lattice of `w' x h'` points is the grid with
 /// the same control points over a `w' x h'` image, whose per-pixel
 /// derivatives are the true ones times `w / w'` and `h / h'`.
-fn regulariser_term<T: Real>(grid: &BsplineGrid<T>, lattice: usize, want_grad: bool) -> Result<(f64, Vec<[T; 2]>)> {
+fn regulariser_term<T: Real>(
+    grid: &BsplineGrid<T>,
+    lattice: usize,
+    want_grad: bool,
+) -> Result<(f64, Vec<[T; 2]>)> {
     let nc = grid.control.len() as f64;
     let ctrl: f64 = grid
         .control
@@ -276,7 +293,9 @@ fn regulariser_term<T: Real>(grid: &BsplineGrid<T>, lattice: usize, want_grad: b
         .iter()
         .map(|j| {
             (0..2)
-                .map(|axis| a[axis] * a[axis] * (j[axis][0].to64().powi(2) + j[axis][1].to64().powi(2)))
+                .map(|axis| {
+                    a[axis] * a[axis] * (j[axis][0].to64().powi(2) + j[axis][1].to64().powi(2))
+                })
                 .sum::<f64>()
         })
         .sum::<f64>()
@@ -321,7 +340,11 @@ impl<T: Real> Objective<T> {
 
     /// Eq. 13 and, if `want_grad`, its gradient with respect to every
     /// view's control points (one `Vec` per view, empty otherwise).
-    pub fn evaluate(&self, grids: &[BsplineGrid<T>], want_grad: bool) -> Result<(LossTerms, Vec<Vec<[T; 2]>>)> {
+    pub fn evaluate(
+        &self,
+        grids: &[BsplineGrid<T>],
+        want_grad: bool,
+    ) -> Result<(LossTerms, Vec<Vec<[T; 2]>>)> {
         self.check(grids)?;
         let mut grads: Vec<Vec<[T; 2]>> = grids
             .iter()
@@ -376,7 +399,12 @@ impl<T: Real> Objective<T> {
     /// is read by bilinear sampling of the precomputed soft masks. The L1
     /// kink takes the subgradient 0 at equality. Sequential over terms
     /// (cheap next to the image term), so the sum order is fixed.
-    fn consistency(&self, grids: &[BsplineGrid<T>], grads: &mut [Vec<[T; 2]>], want_grad: bool) -> f64 {
+    fn consistency(
+        &self,
+        grids: &[BsplineGrid<T>],
+        grads: &mut [Vec<[T; 2]>],
+        want_grad: bool,
+    ) -> f64 {
         let labels = self.soft.first().map_or(0, |s| s.channels);
         let mut va = vec![T::zero(); labels];
         let mut vb = vec![T::zero(); labels];

@@ -114,7 +114,12 @@ pub(crate) fn drawing_raster<T: Real>(
 /// `Y^k` at working resolution: the label of the full-resolution pixel
 /// under each working pixel's centre (labels are categorical, so they are
 /// picked, not averaged).
-pub(crate) fn working_labels(labels: &[u32], full_width: usize, full_height: usize, ws: &WorkingSize) -> Vec<u32> {
+pub(crate) fn working_labels(
+    labels: &[u32],
+    full_width: usize,
+    full_height: usize,
+    ws: &WorkingSize,
+) -> Vec<u32> {
     let mut out = Vec::with_capacity(ws.width * ws.height);
     for y in 0..ws.height {
         let fy = (((y as f64 + 0.5) / ws.scale[1]) as usize).min(full_height - 1);
@@ -143,7 +148,11 @@ impl WorkingView {
 
     /// Rasterises the mesh at working resolution (front triangle, its
     /// barycentrics and depth per pixel).
-    pub fn rasterize(&self, positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<render::Raster<f32>> {
+    pub fn rasterize(
+        &self,
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+    ) -> Result<render::Raster<f32>> {
         let proj = self.view.project::<f32>(positions)?;
         let mut screen = proj.screen;
         let (sx, sy) = (self.size.scale[0] as f32, self.size.scale[1] as f32);
@@ -382,7 +391,12 @@ pub(crate) fn blur<T: Real>(raster: &Raster<T>, sigma: f64) -> Result<Raster<T>>
 }
 
 /// Errors unless every label is below `label_count` or [`BACKGROUND`].
-pub(crate) fn check_labels(labels: &[u32], label_count: usize, view: usize, width: usize) -> Result<()> {
+pub(crate) fn check_labels(
+    labels: &[u32],
+    label_count: usize,
+    view: usize,
+    width: usize,
+) -> Result<()> {
     if let Some(i) = labels
         .iter()
         .position(|&l| l != BACKGROUND && l as usize >= label_count)

@@ -39,13 +39,31 @@ fn character() -> Character {
         [0.95, 0.85, 0.1],
     ];
     let parts: Vec<(TriMesh, u32)> = vec![
-        (block(Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.3, 0.2, 0.35)), 0),
+        (
+            block(Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.3, 0.2, 0.35)),
+            0,
+        ),
         (uv_sphere(Vec3::new(0.0, 0.0, 1.6), 0.22, 16, 10), 1),
-        (block(Vec3::new(0.45, 0.0, 1.05), Vec3::new(0.1, 0.1, 0.3)), 2),
-        (block(Vec3::new(-0.45, 0.0, 1.05), Vec3::new(0.1, 0.1, 0.3)), 2),
-        (block(Vec3::new(0.15, 0.0, 0.35), Vec3::new(0.11, 0.11, 0.33)), 3),
-        (block(Vec3::new(-0.15, 0.0, 0.35), Vec3::new(0.11, 0.11, 0.33)), 3),
-        (block(Vec3::new(0.0, 0.0, 0.92), Vec3::new(0.31, 0.21, 0.07)), 4),
+        (
+            block(Vec3::new(0.45, 0.0, 1.05), Vec3::new(0.1, 0.1, 0.3)),
+            2,
+        ),
+        (
+            block(Vec3::new(-0.45, 0.0, 1.05), Vec3::new(0.1, 0.1, 0.3)),
+            2,
+        ),
+        (
+            block(Vec3::new(0.15, 0.0, 0.35), Vec3::new(0.11, 0.11, 0.33)),
+            3,
+        ),
+        (
+            block(Vec3::new(-0.15, 0.0, 0.35), Vec3::new(0.11, 0.11, 0.33)),
+            3,
+        ),
+        (
+            block(Vec3::new(0.0, 0.0, 0.92), Vec3::new(0.31, 0.21, 0.07)),
+            4,
+        ),
     ];
     let meshes: Vec<TriMesh> = parts.iter().map(|(m, _)| m.clone()).collect();
     let all = concat(&meshes);
@@ -112,7 +130,12 @@ fn label_at(labels: &[u32], res: usize, q: [f32; 2]) -> u32 {
 /// A drawing whose content is the render displaced by `truth`: the mesh
 /// point rendered at `p` is drawn at `p + D(p)`, i.e. drawing(q) =
 /// render(unwarp(q)). Returns (labels, I_col, mask).
-fn distorted_drawing(ch: &Character, render: &[u32], res: usize, truth: &BsplineGrid<f32>) -> (Vec<u32>, Image, Mask) {
+fn distorted_drawing(
+    ch: &Character,
+    render: &[u32],
+    res: usize,
+    truth: &BsplineGrid<f32>,
+) -> (Vec<u32>, Image, Mask) {
     let mut labels = Vec::with_capacity(res * res);
     for y in 0..res {
         for x in 0..res {
@@ -136,7 +159,12 @@ fn distorted_drawing(ch: &Character, render: &[u32], res: usize, truth: &Bspline
             .collect(),
     )
     .unwrap();
-    let mask = Mask::from_bools(res, res, &labels.iter().map(|&l| l != BACKGROUND).collect::<Vec<_>>()).unwrap();
+    let mask = Mask::from_bools(
+        res,
+        res,
+        &labels.iter().map(|&l| l != BACKGROUND).collect::<Vec<_>>(),
+    )
+    .unwrap();
     (labels, colour, mask)
 }
 
@@ -248,7 +276,10 @@ fn point_displacement_matches_the_grid_and_unwarp_inverts_warp() {
     for _ in 0..200 {
         let p = [rng.random::<f32>() * 40.0, rng.random::<f32>() * 40.0];
         let back = unwarp_point(&g, warp_point(&g, p));
-        assert!((back[0] - p[0]).abs() < 1e-3 && (back[1] - p[1]).abs() < 1e-3, "{p:?} -> {back:?}");
+        assert!(
+            (back[0] - p[0]).abs() < 1e-3 && (back[1] - p[1]).abs() < 1e-3,
+            "{p:?} -> {back:?}"
+        );
     }
     // Beyond the border the field is held constant.
     let edge = warp_point(&g, [40.0, 20.0]);
@@ -260,7 +291,10 @@ fn point_displacement_matches_the_grid_and_unwarp_inverts_warp() {
 fn view_pairs_follow_yaw_order_and_close_the_loop_below_180() {
     assert_eq!(problem::view_pairs(&[0.0]), vec![]);
     assert_eq!(problem::view_pairs(&[0.0, 90.0]), vec![(0, 1)]);
-    assert_eq!(problem::view_pairs(&[180.0, 0.0, 90.0]), vec![(1, 2), (0, 2)]);
+    assert_eq!(
+        problem::view_pairs(&[180.0, 0.0, 90.0]),
+        vec![(1, 2), (0, 2)]
+    );
     assert_eq!(
         problem::view_pairs(&[270.0, 0.0, 90.0, 180.0]),
         vec![(1, 2), (2, 3), (0, 3), (0, 1)]
@@ -298,11 +332,21 @@ fn gradient_check_of_the_full_objective() {
     };
     let mut prep = prepare::<f64>(&inputs, &cfg).unwrap();
     prep.objective.reg_lattice = 12;
-    assert!(prep.objective.pairs.len() > 10, "{} terms", prep.objective.pairs.len());
+    assert!(
+        prep.objective.pairs.len() > 10,
+        "{} terms",
+        prep.objective.pairs.len()
+    );
     prep.objective.images = prep
         .images
         .iter()
-        .map(|im| ImagePair::new(problem::blur(&im.source, 0.8).unwrap(), problem::blur(&im.target, 0.8).unwrap()).unwrap())
+        .map(|im| {
+            ImagePair::new(
+                problem::blur(&im.source, 0.8).unwrap(),
+                problem::blur(&im.target, 0.8).unwrap(),
+            )
+            .unwrap()
+        })
         .collect();
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let grids: Vec<BsplineGrid<f64>> = (0..2)
@@ -312,22 +356,39 @@ fn gradient_check_of_the_full_objective() {
                 32,
                 32,
                 (0..25)
-                    .map(|_| [2.0 * rng.random::<f64>() - 1.0, 2.0 * rng.random::<f64>() - 1.0])
+                    .map(|_| {
+                        [
+                            2.0 * rng.random::<f64>() - 1.0,
+                            2.0 * rng.random::<f64>() - 1.0,
+                        ]
+                    })
                     .collect(),
             )
             .unwrap()
         })
         .collect();
     let (terms, grads) = prep.objective.evaluate(&grids, true).unwrap();
-    assert!(terms.image > 0.0 && terms.consistency > 0.0 && terms.regulariser > 0.0, "{terms:?}");
-    let x0: Vec<f64> = grids.iter().flat_map(|g| g.control.iter().flatten().copied()).collect();
-    let analytic: Vec<f64> = grads.iter().flat_map(|g| g.iter().flatten().copied()).collect();
+    assert!(
+        terms.image > 0.0 && terms.consistency > 0.0 && terms.regulariser > 0.0,
+        "{terms:?}"
+    );
+    let x0: Vec<f64> = grids
+        .iter()
+        .flat_map(|g| g.control.iter().flatten().copied())
+        .collect();
+    let analytic: Vec<f64> = grads
+        .iter()
+        .flat_map(|g| g.iter().flatten().copied())
+        .collect();
     let objective = &prep.objective;
     let numeric = numeric_gradient(
         &mut |x| {
             let gs: Vec<BsplineGrid<f64>> = x
                 .chunks(50)
-                .map(|c| BsplineGrid::new(5, 32, 32, c.chunks(2).map(|v| [v[0], v[1]]).collect()).unwrap())
+                .map(|c| {
+                    BsplineGrid::new(5, 32, 32, c.chunks(2).map(|v| [v[0], v[1]]).collect())
+                        .unwrap()
+                })
                 .collect();
             objective.evaluate(&gs, false).unwrap().0.total
         },
@@ -369,7 +430,15 @@ fn rejects_bad_inputs_with_named_culprits() {
     bad[0][5] = 17;
     let e = run(&s.cameras, &bad, &s.yaws, &cfg);
     assert!(e.contains("label 17") && e.contains("(5, 0)"), "{e}");
-    let e = run(&s.cameras, &s.labels, &s.yaws, &WarpConfig { grid_size: 3, ..cfg.clone() });
+    let e = run(
+        &s.cameras,
+        &s.labels,
+        &s.yaws,
+        &WarpConfig {
+            grid_size: 3,
+            ..cfg.clone()
+        },
+    );
     assert!(e.contains("grid_size"), "{e}");
     let mut small = s.cameras.clone();
     small[0].resolution = [16, 32];
@@ -417,7 +486,9 @@ fn recovers_known_drawing_distortions() {
     // pull the drawings back onto the renders and recover the warps.
     let res = 128;
     let s = sheet(&[0.0, 90.0, 180.0, 270.0], res, 3.0);
-    let zeros: Vec<BsplineGrid<f32>> = (0..4).map(|_| BsplineGrid::zeros(6, res, res).unwrap()).collect();
+    let zeros: Vec<BsplineGrid<f32>> = (0..4)
+        .map(|_| BsplineGrid::zeros(6, res, res).unwrap())
+        .collect();
     let before = mismatch(&s, &zeros, res);
     let err_before = displacement_error(&s, &zeros);
     let t = Instant::now();
@@ -431,10 +502,17 @@ fn recovers_known_drawing_distortions() {
         log.label_agreement_before, log.label_agreement_after, log.initial, log.final_loss
     );
     assert!(after < 0.3 * before, "mismatch {before} -> {after}");
-    assert!(err_after < 1.0, "displacement error {err_before} -> {err_after}");
+    assert!(
+        err_after < 1.0,
+        "displacement error {err_before} -> {err_after}"
+    );
     assert!(log.final_loss.total < log.initial.total);
     assert!(log.label_agreement_after > log.label_agreement_before);
-    assert!(log.max_jacobian_norm.iter().all(|&j| j < 1.0), "{:?}", log.max_jacobian_norm);
+    assert!(
+        log.max_jacobian_norm.iter().all(|&j| j < 1.0),
+        "{:?}",
+        log.max_jacobian_norm
+    );
 }
 
 #[test]
@@ -446,8 +524,20 @@ fn loss_ablation_of_fig_11() {
     let s = sheet(&[0.0, 90.0, 180.0, 270.0], res, 2.5);
     let base = WarpConfig::default();
     let runs = [
-        ("image only", WarpConfig { lambda_cons: 0.0, ..base.clone() }),
-        ("consistency only", WarpConfig { lambda_img: 0.0, ..base.clone() }),
+        (
+            "image only",
+            WarpConfig {
+                lambda_cons: 0.0,
+                ..base.clone()
+            },
+        ),
+        (
+            "consistency only",
+            WarpConfig {
+                lambda_img: 0.0,
+                ..base.clone()
+            },
+        ),
         ("both", base.clone()),
     ];
     // Every run is scored on the same point set (that of the full objective).
@@ -466,8 +556,12 @@ fn loss_ablation_of_fig_11() {
     // The sheet is below the working resolution, so the returned grids are
     // the working ones.
     assert_eq!(prep.sizes[0].width, res);
-    let score = |grids: &[BsplineGrid<f32>]| label_agreement(&prep.objective.pairs, &prep.labels, &prep.sizes, grids);
-    let zeros: Vec<BsplineGrid<f32>> = (0..4).map(|_| BsplineGrid::zeros(base.grid_size, res, res).unwrap()).collect();
+    let score = |grids: &[BsplineGrid<f32>]| {
+        label_agreement(&prep.objective.pairs, &prep.labels, &prep.sizes, grids)
+    };
+    let zeros: Vec<BsplineGrid<f32>> = (0..4)
+        .map(|_| BsplineGrid::zeros(base.grid_size, res, res).unwrap())
+        .collect();
     let none = score(&zeros);
     // Diagnostic: how often the undistorted renders agree at the terms.
     let render_agree = prep
@@ -476,17 +570,34 @@ fn loss_ablation_of_fig_11() {
         .iter()
         .filter(|t| {
             let la = label_at(&s.renders[t.a], res, [t.pa[0] as f32, t.pa[1] as f32]);
-            la != BACKGROUND && la == label_at(&s.renders[t.b], res, [t.pb[0] as f32, t.pb[1] as f32])
+            la != BACKGROUND
+                && la == label_at(&s.renders[t.b], res, [t.pb[0] as f32, t.pb[1] as f32])
         })
         .count() as f64
         / prep.objective.pairs.len() as f64;
     let per_pair: Vec<(usize, usize, usize)> = prep
         .pairs
         .iter()
-        .map(|&(a, b)| (a, b, prep.objective.pairs.iter().filter(|t| t.a == a && t.b == b).count()))
+        .map(|&(a, b)| {
+            (
+                a,
+                b,
+                prep.objective
+                    .pairs
+                    .iter()
+                    .filter(|t| t.a == a && t.b == b)
+                    .count(),
+            )
+        })
         .collect();
-    eprintln!("ablation renders agree at {render_agree:.4} of {} terms, per pair {per_pair:?}", prep.objective.pairs.len());
-    eprintln!("ablation no warps: agreement {none:.4}, render mismatch {:.4}", mismatch(&s, &zeros, res));
+    eprintln!(
+        "ablation renders agree at {render_agree:.4} of {} terms, per pair {per_pair:?}",
+        prep.objective.pairs.len()
+    );
+    eprintln!(
+        "ablation no warps: agreement {none:.4}, render mismatch {:.4}",
+        mismatch(&s, &zeros, res)
+    );
     let mut out = Vec::new();
     for (name, cfg) in &runs {
         let (grids, log) = fit(&s, cfg);
