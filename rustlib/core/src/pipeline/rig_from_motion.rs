@@ -25,9 +25,11 @@ pub mod gltf_io;
 pub mod metrics;
 pub mod model;
 pub mod output;
+pub mod pivots;
 pub mod postprocess;
 pub mod render_view;
 pub mod resample;
+pub mod rigid_parts;
 pub mod sds;
 pub mod video;
 
@@ -213,6 +215,16 @@ pub struct Report {
     pub skeleton_voxels: usize,
     pub dense_joints: usize,
     pub active_joints_after_pruning: usize,
+    /// Joints moved from the medial skeleton to where their two rigid
+    /// segments turn against each other (`Config::relocate_joints`,
+    /// [`pivots`]).
+    pub relocated_joints: usize,
+    /// Where the bones come from: "medial_skeleton" (RfM) or "rigid_parts"
+    /// (parts segmented by motion, when the medial rig fits poorly and the
+    /// parts fit much better; [`rigid_parts`]).
+    pub joint_source: String,
+    /// Rigid parts of the rigid-part rig (0 when not used).
+    pub rigid_parts: usize,
     /// The object axis ("x", "y" or "z") across which the rest mesh is
     /// mirror-symmetric, where Eq. 14 and the `.L`/`.R` names pair bones
     /// (`NormalisedFrame::of_mesh`).
@@ -242,6 +254,19 @@ pub struct Report {
 /// (bench/RESULTS.md); the hinged cabinet, whose hinges lie on its surface,
 /// stays above 10 %.
 const POOR_FIT_PERCENT: f64 = 1.0;
+
+/// Segmentation into rigid parts stops once the parts explain the motion
+/// to this RMSE (% of the bounding-box diagonal).
+const RIGID_PART_TOLERANCE_PERCENT: f64 = 0.05;
+
+/// The rigid-part rig replaces the medial one only when its worst RMSE is
+/// under this fraction of the medial rig's.
+const RIGID_PART_ACCEPT: f64 = 0.5;
+
+/// Distance (normalised units) within which a bone's mirror image must
+/// match another bone at both ends for the two to be a `.L`/`.R` pair: 5 %
+/// of the longest side.
+const MIRROR_TOLERANCE: f32 = 0.1;
 
 /// Largest per-vertex displacement (normalised units) below which a motion
 /// counts as "no motion".
@@ -578,7 +603,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // --- Post-process: prune, merge, bones.
     job.stage("post-process");
-    let fin = postprocess::finalise(&dense.tree, &warm.logits, config)?;
+    let mut fin = postprocess::finalise(&dense.tree, &warm.logits, config)?;
     report.active_joints_after_pruning = fin.active_after_pruning;
     report.bones = fin.heads.len();
 
@@ -604,6 +629,28 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sparsity_radius: config.sparsity_radius as f64,
         neighbours,
     };
+    if config.relocate_joints && input.motions.iter().any(|m| m.example_frames().is_some()) {
+        job.stage("post-process: joints from rigid segments");
+        let segments = fit::rigid_bone_motions(&refined, &rest, &targets)?;
+        let partners = bones::mirror_partners(&fin.heads, &fin.tails, 0.0, MIRROR_TOLERANCE);
+        let old_heads = fin.heads.clone();
+        let moves = pivots::relocate(&mut fin.heads, &fin.parents, &segments, &partners);
+        for m in &moves {
+            // A parent whose tail sat on the moved joint follows it.
+            if let Some(p) = fin.parents[m.bone] {
+                if (fin.tails[p] - old_heads[m.bone]).length() < 1e-6 {
+                    fin.tails[p] = fin.heads[m.bone];
+                }
+            }
+        }
+        for b in 0..fin.heads.len() {
+            if (fin.tails[b] - fin.heads[b]).length() < 1e-4 {
+                fin.tails[b] = fin.heads[b] + Vec3::Z * config.d_min;
+            }
+        }
+        report.relocated_joints = moves.len();
+        refined.rig = FkRig::<f32>::new(&axis_aligned_skeleton(&fin.heads, &fin.parents)?)?;
+    }
     // The pruned rig starts from whichever fits the example better: the
     // warm-up's own motion (each bone moving as a dense node of its chain,
     // under the deterministic gates) or fresh rigid fits of the pruned bones
@@ -674,8 +721,44 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // --- Output in object space.
     job.stage("output");
-    let out = build_output(input, config, &frame, &rest, &refined, &fin, &mut report)?;
+    let mut out = build_output(input, config, &frame, &rest, &refined, &fin, &mut report)?;
+    report.joint_source = "medial_skeleton".into();
     lap("output", &mut report);
+    let worst = |r: &Report| {
+        r.fit_rmse_percent_diagonal
+            .iter()
+            .flatten()
+            .fold(0.0f64, |a, &b| a.max(b))
+    };
+    let medial_worst = worst(&report);
+    if config.rigid_parts && all_examples && medial_worst > POOR_FIT_PERCENT {
+        // The medial skeleton has no joint on hinges at the surface: try
+        // the motion's rigid parts and keep them if they fit much better.
+        job.stage("rigid parts by motion");
+        let mut trial = Report {
+            fit_rmse_percent_diagonal: Vec::new(),
+            fit_mae_percent_diagonal: Vec::new(),
+            ..report.clone()
+        };
+        match rigid_part_output(input, config, &frame, &rest, &targets, &mut trial) {
+            Ok(parts) if worst(&trial) < RIGID_PART_ACCEPT * medial_worst => {
+                job.warn(format!(
+                    "the medial skeleton reproduces the motion only to {medial_worst:.2}% of the diagonal (RMSE); \
+                     it moves as {} rigid parts, rigged by motion segmentation instead ({:.3}%)",
+                    trial.rigid_parts,
+                    worst(&trial)
+                ));
+                out = parts;
+                report = trial;
+                report.joint_source = "rigid_parts".into();
+            }
+            Ok(_) => {}
+            // Too small a mesh to segment: the medial rig stands.
+            Err(Error::Input(_)) => {}
+            Err(e) => return Err(e),
+        }
+        lap("rigid parts", &mut report);
+    }
     for (m, rmse) in input.motions.iter().zip(&report.fit_rmse_percent_diagonal) {
         if let Some(rmse) = rmse.filter(|r| *r > POOR_FIT_PERCENT) {
             job.warn(format!(
@@ -849,6 +932,8 @@ fn to_object_space(frame: &NormalisedFrame, s: &crate::skel::Affine<f32>) -> Mat
     n.inverse() * m * n
 }
 
+/// The output of the medial rig: dense RBF weights summed per bone
+/// (Sec. 4.3), the model's fitted motion.
 fn build_output(
     input: &Input,
     config: &Config,
@@ -858,28 +943,6 @@ fn build_output(
     fin: &postprocess::FinalSkeleton,
     report: &mut Report,
 ) -> Result<Output> {
-    let nb = model.bone_count;
-    let heads: Vec<Vec3> = fin.heads.iter().map(|&p| frame.from_norm(p)).collect();
-    let tails: Vec<Vec3> = fin.tails.iter().map(|&p| frame.from_norm(p)).collect();
-    let rolls: Vec<f32> = heads
-        .iter()
-        .zip(&tails)
-        .map(|(h, t)| output::sensible_roll(*t - *h))
-        .collect();
-    let armature_from_bone_rest: Vec<Mat4> = (0..nb)
-        .map(|b| {
-            Mat4::from_rotation_translation(
-                Quat::from_mat3(&output::bone_rotation(tails[b] - heads[b], rolls[b])),
-                heads[b],
-            )
-        })
-        .collect();
-    // Named in normalised units, whose x = 0 is the mesh's mirror plane
-    // (`NormalisedFrame::of_mesh`); pairs match within 0.1 (5 % of the
-    // longest side).
-    let names = bones::name_bones(&fin.heads, &fin.tails, &fin.parents, 0.0, 0.1);
-
-    // Skin: dense RBF weights summed per bone (Sec. 4.3), top influences.
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let rbf =
         crate::skel::rbf::rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
@@ -912,9 +975,108 @@ fn build_output(
             });
         }
     }
+    let world = model.world_skinning(GateMode::Deterministic)?;
+    let skin = Skin {
+        influences,
+        indices: weight_indices,
+        values: weight_values,
+    };
+    assemble_output(input, config, frame, &fin.heads, &fin.tails, &fin.parents, skin, &world, report)
+}
+
+/// Skin weights: `influences` (bone, weight) pairs per vertex.
+struct Skin {
+    influences: usize,
+    indices: Vec<u32>,
+    values: Vec<f32>,
+}
+
+/// The rig of rigid parts found by motion ([`rigid_parts`]): one bone per
+/// part, weight 1 on its vertices, moving with the part's fitted motion.
+/// Needs vertex targets for every sample.
+fn rigid_part_output(
+    input: &Input,
+    config: &Config,
+    frame: &NormalisedFrame,
+    rest: &[Vec3],
+    targets: &[Vec<Vec3>],
+    report: &mut Report,
+) -> Result<Output> {
+    let (lo, hi) = rest
+        .iter()
+        .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| {
+            (lo.min(p), hi.max(p))
+        });
+    let tolerance = RIGID_PART_TOLERANCE_PERCENT / 100.0 * (hi - lo).length() as f64;
+    let seg = rigid_parts::segment(rest, targets, config.rigid_parts_max, tolerance)?;
+    let tree = rigid_parts::part_tree(rest, &seg, postprocess::ROOT_BONE_LENGTH)?;
+    let mut bone_of_part = vec![0u32; seg.parts];
+    for (bone, &part) in tree.part.iter().enumerate() {
+        bone_of_part[part] = bone as u32;
+    }
+    let influences = config.max_influences;
+    let mut skin = Skin {
+        influences,
+        indices: vec![0; rest.len() * influences],
+        values: vec![0.0; rest.len() * influences],
+    };
+    for (v, &part) in seg.part_of.iter().enumerate() {
+        skin.indices[v * influences] = bone_of_part[part as usize];
+        skin.values[v * influences] = 1.0;
+    }
+    let world: Vec<crate::skel::Affine<f32>> = seg
+        .motions
+        .iter()
+        .flat_map(|m| tree.part.iter().map(move |&p| fit::affine_from(m[p].0, m[p].1)))
+        .collect();
+    report.rigid_parts = seg.parts;
+    report.bones = tree.part.len();
+    assemble_output(input, config, frame, &tree.heads, &tree.tails, &tree.parents, skin, &world, report)
+}
+
+/// Bones in object space with Blender rest frames and names, the skin, and
+/// per motion the pose-bone clip and the fitted animation (scored against
+/// example motions into `report`), from a rig in normalised units: bone
+/// `heads`, `tails`, `parents` (parents first) and `world`, the skinning
+/// transform of every bone in every sample (`s * bones + b`).
+#[allow(clippy::too_many_arguments)]
+fn assemble_output(
+    input: &Input,
+    config: &Config,
+    frame: &NormalisedFrame,
+    heads_norm: &[Vec3],
+    tails_norm: &[Vec3],
+    parents: &[Option<usize>],
+    skin: Skin,
+    world: &[crate::skel::Affine<f32>],
+    report: &mut Report,
+) -> Result<Output> {
+    let nb = heads_norm.len();
+    let heads: Vec<Vec3> = heads_norm.iter().map(|&p| frame.from_norm(p)).collect();
+    let tails: Vec<Vec3> = tails_norm.iter().map(|&p| frame.from_norm(p)).collect();
+    let rolls: Vec<f32> = heads
+        .iter()
+        .zip(&tails)
+        .map(|(h, t)| output::sensible_roll(*t - *h))
+        .collect();
+    let armature_from_bone_rest: Vec<Mat4> = (0..nb)
+        .map(|b| {
+            Mat4::from_rotation_translation(
+                Quat::from_mat3(&output::bone_rotation(tails[b] - heads[b], rolls[b])),
+                heads[b],
+            )
+        })
+        .collect();
+    // Named in normalised units, whose x = 0 is the mesh's mirror plane
+    // (`NormalisedFrame::of_mesh`).
+    let names = bones::name_bones(heads_norm, tails_norm, parents, 0.0, MIRROR_TOLERANCE);
+    let Skin {
+        influences,
+        indices: weight_indices,
+        values: weight_values,
+    } = skin;
 
     // Clips and the fitted animation.
-    let world = model.world_skinning(GateMode::Deterministic)?;
     let mut clips = Vec::new();
     let mut fitted_frames = Vec::new();
     let mut first = 0;
@@ -932,11 +1094,11 @@ fn build_output(
             let skin_obj: Vec<Mat4> = (0..nb)
                 .map(|b| to_object_space(frame, &world[s * nb + b]))
                 .collect();
-            for (q, t) in output::pose_basis(&armature_from_bone_rest, &fin.parents, &skin_obj) {
+            for (q, t) in output::pose_basis(&armature_from_bone_rest, parents, &skin_obj) {
                 rotations_wxyz.push([q.w, q.x, q.y, q.z]);
                 locations.push([t.x, t.y, t.z]);
             }
-            let posed: Vec<Vec3> = (0..rest.len())
+            let posed: Vec<Vec3> = (0..input.mesh.vertex_count())
                 .map(|v| {
                     (0..influences).fold(Vec3::ZERO, |acc, i| {
                         let w = weight_values[v * influences + i];
@@ -972,7 +1134,7 @@ fn build_output(
     }
     Ok(Output {
         bone_names: names,
-        parents: fin.parents.clone(),
+        parents: parents.to_vec(),
         heads,
         tails,
         rolls,
@@ -1024,13 +1186,51 @@ mod tests {
         }
     }
 
-    /// The documented behaviour on rigid parts hinged on their surface: the
-    /// medial skeleton has no joint on a door's hinge line, the fit stays
-    /// poor, and the report says so.
+    /// Rigid parts hinged on their surface (a cabinet's lid and doors): the
+    /// medial skeleton has no joint on the hinge lines and fits poorly, so
+    /// the rig is made of the motion's rigid parts instead, with each joint
+    /// on its hinge line, mirrored doors named as a pair, and the report
+    /// says which source the bones came from.
     #[test]
-    fn hinged_parts_give_a_poor_fit_warning() {
+    fn hinged_parts_are_rigged_as_rigid_parts_on_their_hinges() {
         let ch = synth::hinged_box(0).unwrap();
-        let (_, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        let (out, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        assert_eq!(report.joint_source, "rigid_parts", "{report:?}");
+        assert_eq!((report.rigid_parts, out.heads.len()), (4, 4), "{report:?}");
+        let rmse = report.fit_rmse_percent_diagonal[0].unwrap();
+        assert!(rmse < 0.01, "{rmse}");
+        assert!(report.warnings.iter().any(|w| w.contains("rigid parts")), "{:?}", report.warnings);
+        // Every true hinge has a bone head on its hinge line (the lid's
+        // runs along x, the doors' along z).
+        let true_heads = ch.skeleton.rest_heads();
+        let names = &ch.skeleton.names;
+        for (name, off_axis) in [("lid", [1usize, 2]), ("door.L", [0, 1]), ("door.R", [0, 1])] {
+            let t = true_heads[names.iter().position(|n| n == name).unwrap()];
+            let best = out
+                .heads
+                .iter()
+                .map(|h| off_axis.iter().map(|&a| (h[a] - t[a]).abs()).fold(0.0f32, f32::max))
+                .fold(f32::INFINITY, f32::min);
+            assert!(best < 2e-3, "{name}: nearest head off its hinge line by {best}");
+        }
+        assert_eq!(out.bone_names.iter().filter(|n| n.ends_with(".L")).count(), 1, "{:?}", out.bone_names);
+        assert_eq!(out.bone_names.iter().filter(|n| n.ends_with(".R")).count(), 1, "{:?}", out.bone_names);
+        // Rigid parts: one influence of weight 1 per vertex.
+        let k = out.influences;
+        assert!((0..ch.mesh.vertex_count()).all(|v| out.weight_values[v * k] == 1.0));
+    }
+
+    /// With the rigid-part source off, the documented behaviour on hinges:
+    /// the fit stays poor and the report says so.
+    #[test]
+    fn hinged_parts_without_rigid_parts_give_a_poor_fit_warning() {
+        let ch = synth::hinged_box(0).unwrap();
+        let config = Config {
+            rigid_parts: false,
+            ..quick()
+        };
+        let (_, report) = run(&example_input(&ch), &config, &Job::new()).unwrap();
+        assert_eq!(report.joint_source, "medial_skeleton");
         let rmse = report.fit_rmse_percent_diagonal[0].unwrap();
         assert!(rmse > POOR_FIT_PERCENT, "{report:?}");
         assert!(

@@ -77,25 +77,20 @@ pub fn split_chains(parents: &[Option<usize>], active: &[bool]) -> Vec<Chain> {
     chains
 }
 
-/// Names for bones given their head and tail positions in a frame whose
-/// symmetry plane is x = `mirror_x` (characters' left side on +X).
-///
-/// A bone whose mirror image (x reflected) matches another bone within
-/// `tolerance` (both ends) forms a pair named `<base>.L` (on +X) and
-/// `<base>.R`; other bones are central. Base names are `root` for the
-/// parentless bones and otherwise `bone.<depth>.<index>` by depth in the bone
-/// tree and order of appearance, so names are stable for the same input.
-pub fn name_bones(
+/// Mirrored pairs among bones given their head and tail positions in a
+/// frame whose symmetry plane is x = `mirror_x`: a bone on +X whose mirror
+/// image (x reflected) matches a bone on -X within `tolerance` at both ends
+/// is paired with the closest such bone. `partner[b]` is `b`'s pair, or
+/// `None` for central and unpaired bones; pairing is symmetric.
+pub fn mirror_partners(
     heads: &[Vec3],
     tails: &[Vec3],
-    parents: &[Option<usize>],
     mirror_x: f32,
     tolerance: f32,
-) -> Vec<String> {
+) -> Vec<Option<usize>> {
     let n = heads.len();
     let mirror = |p: Vec3| Vec3::new(2.0 * mirror_x - p.x, p.y, p.z);
     let mid = |i: usize| (heads[i] + tails[i]) * 0.5;
-    // Pair each off-plane bone on +X with its best mirrored partner.
     let mut partner: Vec<Option<usize>> = vec![None; n];
     for i in 0..n {
         if mid(i).x - mirror_x <= tolerance * 0.5 {
@@ -112,6 +107,26 @@ pub fn name_bones(
             partner[j] = Some(i);
         }
     }
+    partner
+}
+
+/// Names for bones given their head and tail positions in a frame whose
+/// symmetry plane is x = `mirror_x` (characters' left side on +X).
+///
+/// Pairs from [`mirror_partners`] are named `<base>.L` (on +X) and
+/// `<base>.R`; other bones are central. Base names are `root` for the
+/// parentless bones and otherwise `bone.<depth>.<index>` by depth in the bone
+/// tree and order of appearance, so names are stable for the same input.
+pub fn name_bones(
+    heads: &[Vec3],
+    tails: &[Vec3],
+    parents: &[Option<usize>],
+    mirror_x: f32,
+    tolerance: f32,
+) -> Vec<String> {
+    let n = heads.len();
+    let mid = |i: usize| (heads[i] + tails[i]) * 0.5;
+    let partner = mirror_partners(heads, tails, mirror_x, tolerance);
     let depth: Vec<usize> = {
         let mut d = vec![0usize; n];
         for i in 0..n {

@@ -112,6 +112,19 @@ pub struct Config {
     pub dbscan_eps: f32,
     /// Junction-merging distance (Table S3: 0.3, normalised units).
     pub d_junction: f32,
+    /// Move each joint to the point its two rigid segments carry to the
+    /// same place in every frame of the example motions, where that makes
+    /// them agree much better than the medial joint does (`pivots`; ours,
+    /// beyond the paper, which keeps the medial joints). Puts the joints of
+    /// lids and doors on their hinges, which lie on the surface where the
+    /// medial skeleton has none. Example motions only.
+    pub relocate_joints: bool,
+    /// When an example motion's medial rig fits poorly (over 1 % RMSE),
+    /// also rig the mesh as rigid parts segmented by motion (`rigid_parts`;
+    /// ours, beyond the paper) and keep that rig if it fits much better.
+    pub rigid_parts: bool,
+    /// Most parts the rigid-part segmentation may find.
+    pub rigid_parts_max: usize,
     /// Largest number of bone influences per vertex in the output.
     pub max_influences: usize,
 
@@ -202,6 +215,9 @@ impl Default for Config {
             prune_logit: 0.0,
             dbscan_eps: 0.02,
             d_junction: 0.3,
+            relocate_joints: true,
+            rigid_parts: true,
+            rigid_parts_max: 32,
             max_influences: 4,
             w_video_silhouette: 100.0,
             w_video_shading: 100.0,

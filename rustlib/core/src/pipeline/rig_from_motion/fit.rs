@@ -13,7 +13,8 @@ use crate::skel::rbf::rbf_weights_forward;
 use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
 use crate::skel::{Affine, V3};
 
-fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
+/// The affine map `x -> q x + t`.
+pub fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
     let m = Mat3::from_quat(q);
     // Affine stores rows: m[r][c].
     Affine {
@@ -97,15 +98,17 @@ fn orthonormalise(m: &M3<f32>) -> M3<f32> {
     std::array::from_fn(|row| std::array::from_fn(|c| r.col(c)[row]))
 }
 
-/// Initialises an example-motion model by rigid fits: every bone's motion
-/// is the weighted least-squares rigid transform (Horn's method) of the
-/// vertices its nodes' RBF kernels cover, weighted by the summed skin
-/// weight; bones without enough support inherit their parent's. Then
-/// [`set_from_world`] turns those into rotations. (The paper optimises from
-/// rest under SDS; with an example motion the data term is known, and
-/// starting near its optimum saves most of the optimisation.) Samples with
-/// no vertex targets (an empty `frames[s]`) get the rest pose.
-pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>]) -> Result<()> {
+/// Per sample and bone, the weighted least-squares rigid motion (Horn's
+/// method) of the vertices the bone's dense nodes' RBF kernels cover,
+/// weighted by the summed skin weight (`motions[s][b]`). `None` where the
+/// bone has too little support (under four vertices or half a vertex of
+/// summed weight) or the sample has no vertex targets (an empty
+/// `frames[s]`).
+pub fn rigid_bone_motions(
+    model: &Model,
+    rest: &[Vec3],
+    frames: &[Vec<Vec3>],
+) -> Result<Vec<Vec<Option<(Quat, Vec3)>>>> {
     let nb = model.bone_count;
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let rbf = rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
@@ -128,37 +131,52 @@ pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>])
         }
     }
     let samples = model.sample_count();
-    let parents = model.rig.parents.clone();
-    let world: Vec<Vec<Affine<f32>>> = (0..samples)
+    Ok((0..samples)
         .into_par_iter()
         .map(|s| {
-            let mut bone_world = vec![Affine::<f32>::identity(); nb];
-            // Samples without vertex targets (videos, scores) start at rest.
             let frame = match frames.get(s) {
                 Some(f) if f.len() == rest.len() => f,
-                _ => return bone_world,
+                _ => return vec![None; nb],
             };
-            for b in 0..nb {
-                let sup = &support[b];
-                let total: f32 = sup.iter().map(|x| x.1).sum();
-                let fitted = if sup.len() >= 4 && total > 0.5 {
+            (0..nb)
+                .map(|b| {
+                    let sup = &support[b];
+                    let total: f32 = sup.iter().map(|x| x.1).sum();
+                    if sup.len() < 4 || total <= 0.5 {
+                        return None;
+                    }
                     let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
                     let q: Vec<Vec3> = sup.iter().map(|&(v, _)| frame[v]).collect();
                     let w: Vec<f32> = sup.iter().map(|x| x.1).collect();
                     fit_rigid(&a, &q, &w)
-                } else {
-                    None
-                };
-                bone_world[b] = match (fitted, parents[b]) {
-                    (Some((q, t)), _) => affine_from(q, t),
-                    (None, Some(p)) => bone_world[p],
-                    (None, None) => Affine::identity(),
-                };
-            }
-            bone_world
+                })
+                .collect()
         })
-        .collect();
-    let flat: Vec<Affine<f32>> = world.into_iter().flatten().collect();
+        .collect())
+}
+
+/// Initialises an example-motion model by rigid fits: every bone's motion
+/// is its [`rigid_bone_motions`] fit; bones without enough support inherit
+/// their parent's. Then [`set_from_world`] turns those into rotations. (The
+/// paper optimises from rest under SDS; with an example motion the data
+/// term is known, and starting near its optimum saves most of the
+/// optimisation.) Samples with no vertex targets get the rest pose.
+pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>]) -> Result<()> {
+    let nb = model.bone_count;
+    let motions = rigid_bone_motions(model, rest, frames)?;
+    let parents = &model.rig.parents;
+    let mut flat: Vec<Affine<f32>> = Vec::with_capacity(motions.len() * nb);
+    for sample in &motions {
+        let first = flat.len();
+        for b in 0..nb {
+            let world = match (sample[b], parents[b]) {
+                (Some((q, t)), _) => affine_from(q, t),
+                (None, Some(p)) => flat[first + p],
+                (None, None) => Affine::identity(),
+            };
+            flat.push(world);
+        }
+    }
     set_from_world(model, &flat)
 }
 

@@ -30,7 +30,7 @@ pub struct FinalSkeleton {
 
 /// Length of the root bone (normalised units): it only carries the root
 /// motion, so any short length pointing up will do.
-const ROOT_BONE_LENGTH: f32 = 0.1;
+pub const ROOT_BONE_LENGTH: f32 = 0.1;
 
 struct Region {
     head: usize,
