@@ -26,6 +26,7 @@ import os
 
 import bpy
 import numpy as np
+from mathutils import Vector
 
 from .. import jobs, scene_read, scene_write
 from .roundtrip import _rebuilt_copy, name_payload
@@ -186,6 +187,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             "grounded": bool(self.grounded),
             "config": config,
         }
+        up = object_up(obj)
+        if up is not None:
+            inputs["up"] = up
         if self.source == "EXAMPLE":
             inputs["frames"] = scene_read.sample_mesh_animation(
                 obj, context.evaluated_depsgraph_get(), start, end, context
@@ -267,6 +271,20 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
             f"{report['frames']} frames, {quality}"
         )
+
+
+def object_up(obj):
+    """The world's up (+Z) as a unit direction in `obj`'s object space, as
+    float32[3]: where the core's ground, gravity and SDS cameras look for
+    up. None when the object's matrix is singular (up unknown)."""
+    linear = obj.matrix_world.to_3x3()
+    if abs(linear.determinant()) < 1e-12:
+        return None
+    up = linear.inverted() @ Vector((0.0, 0.0, 1.0))
+    if up.length < 1e-12:
+        return None
+    up.normalize()
+    return np.array(up, dtype=np.float32)
 
 
 def read_rest_mesh(obj, context, frame):

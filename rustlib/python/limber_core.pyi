@@ -68,6 +68,7 @@ def rig_from_motion(
     ] | None = None,
     prompts: Sequence[str] | None = None,
     score_name: str = "python-score",
+    up: npt.NDArray[np.float32] | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Discovers a rig (armature, skin weights, one action per motion) from
     motion: an animation `frames` f32[F,V,3] (F >= 2); a video's masks

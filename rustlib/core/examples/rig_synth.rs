@@ -58,6 +58,7 @@ fn main() {
             rfm::Ground::Grounded,
             ch.frames.clone(),
         )],
+        up: None,
     };
     let t = std::time::Instant::now();
     match rfm::run(&input, &config, &Job::new()) {

@@ -171,6 +171,51 @@ impl VoxelGrid<u8> {
     }
 }
 
+impl VoxelGrid<u8> {
+    /// Connected components of the set voxels under 26-connectivity: a
+    /// label per voxel (0 for unset voxels, components numbered from 1 in
+    /// order of their first voxel in storage order) and the count.
+    pub fn components_26(&self) -> (Vec<u32>, usize) {
+        let [nx, ny, nz] = self.dims;
+        let mut labels = vec![0u32; self.data.len()];
+        let mut count = 0u32;
+        let mut stack = Vec::new();
+        for start in 0..self.data.len() {
+            if self.data[start] == 0 || labels[start] != 0 {
+                continue;
+            }
+            count += 1;
+            labels[start] = count;
+            stack.push(start);
+            while let Some(i) = stack.pop() {
+                let [x, y, z] = self.coords(i);
+                for dz in -1i64..=1 {
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            let (xx, yy, zz) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
+                            if xx < 0
+                                || yy < 0
+                                || zz < 0
+                                || xx >= nx as i64
+                                || yy >= ny as i64
+                                || zz >= nz as i64
+                            {
+                                continue;
+                            }
+                            let j = self.index(xx as usize, yy as usize, zz as usize);
+                            if self.data[j] != 0 && labels[j] == 0 {
+                                labels[j] = count;
+                                stack.push(j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        (labels, count as usize)
+    }
+}
+
 impl From<crate::mesh::VoxelGrid> for VoxelGrid<u8> {
     /// Takes over the mesh voxeliser's occupancy without copying: both use
     /// the same layout (x fastest, origin at the centre of voxel (0, 0, 0)).
@@ -240,5 +285,20 @@ mod tests {
             g.set_voxel_centres(),
             vec![Vec3::new(-0.75, 0.0, 0.0), Vec3::new(-1.0, 0.25, 0.25)]
         );
+    }
+
+    #[test]
+    fn components_26_joins_diagonal_neighbours_and_splits_gaps() {
+        let mut g = VoxelGrid::filled([5, 3, 3], Vec3::ZERO, 1.0, 0u8).unwrap();
+        let a = g.index(0, 0, 0);
+        let b = g.index(1, 1, 1); // diagonal to a: same component
+        let c = g.index(4, 2, 2); // two voxels away: its own
+        for i in [a, b, c] {
+            g.data[i] = 1;
+        }
+        let (labels, count) = g.components_26();
+        assert_eq!(count, 2);
+        assert_eq!((labels[a], labels[b], labels[c]), (1, 1, 2));
+        assert_eq!(labels.iter().filter(|&&l| l != 0).count(), 3);
     }
 }

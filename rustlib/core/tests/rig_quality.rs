@@ -19,6 +19,8 @@ fn rig(ch: &synth::Character) -> (rfm::Output, rfm::Report) {
             rfm::Ground::Grounded,
             ch.frames.clone(),
         )],
+        // The procedural characters stand with +z up.
+        up: Some(glam::Vec3::Z),
     };
     rfm::run(&input, &Config::default(), &Job::new()).unwrap()
 }

@@ -163,6 +163,10 @@ impl ScoreProvider for PyScore {
 ///   a list of motion prompts; `score_name` names it in reports;
 /// - `fps` the frame rate; `name` the motion's (and action's) name;
 ///   `grounded` False for swimming/flying (no ground terms);
+/// - `up` float32[3]: the world's up as an object-space direction (Blender:
+///   `matrix_world.to_3x3().inverted() @ Z`), turned onto the normalised
+///   frame's +z where the ground, gravity and SDS cameras take up to be;
+///   None: unknown (object +z, or +y when the mirror plane is object z);
 /// - `config`: JSON string or dict of `pipeline::rig_from_motion::Config`;
 /// - `job`: a `limber_core.Job` to poll and cancel.
 ///
@@ -175,7 +179,7 @@ impl ScoreProvider for PyScore {
 #[pyo3(signature = (
     *, positions, triangles, frames=None, fps=24.0, name="motion", grounded=true, config=None,
     job=None, video=None, camera=None, world_from_mesh=None, video_grey=None, score=None,
-    prompts=None, score_name="python-score"
+    prompts=None, score_name="python-score", up=None
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn rig_from_motion<'py>(
@@ -195,6 +199,7 @@ pub fn rig_from_motion<'py>(
     score: Option<&Bound<'py, PyAny>>,
     prompts: Option<&Bound<'py, PyAny>>,
     score_name: &str,
+    up: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
         let (p, t, v) = arrays::mesh(py, positions, triangles)?;
@@ -210,6 +215,13 @@ pub fn rig_from_motion<'py>(
             Ground::Grounded
         } else {
             Ground::Airborne
+        };
+        let up = match up {
+            Some(u) => {
+                let (u, _) = arrays::f32s(u, "up", &[Dim::Is(3)])?;
+                Some(glam::Vec3::new(u[0], u[1], u[2]))
+            }
+            None => None,
         };
         let mut motions = Vec::new();
         if let Some(frames) = frames {
@@ -332,6 +344,7 @@ pub fn rig_from_motion<'py>(
                 let input_data = Input {
                     mesh: TriMesh::new(positions, triangles)?,
                     motions,
+                    up,
                 };
                 rfm::run(&input_data, &config, &job)
             })

@@ -171,6 +171,12 @@ pub struct Input {
     /// The rest (canonical) mesh, object space.
     pub mesh: TriMesh,
     pub motions: Vec<Motion>,
+    /// The world's up as a direction in object space (Blender: the inverse
+    /// of `matrix_world`'s 3x3 applied to world +Z). The normalised frame
+    /// turns it onto +z, where Eq. 7-8's ground and gravity and the SDS
+    /// cameras look for up. `None`: unknown, object +z (object +y when the
+    /// mesh's mirror plane is object z = 0).
+    pub up: Option<Vec3>,
 }
 
 /// One clip of the output, in Blender pose-bone terms.
@@ -439,7 +445,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     };
 
     // Normalised units (Config::d_min).
-    let frame = NormalisedFrame::of_mesh(&input.mesh)?;
+    let frame = NormalisedFrame::of_mesh_with_up(&input.mesh, input.up)?;
     report.mirror_axis = frame.mirror_axis_name().to_string();
     let rest: Vec<Vec3> = input
         .mesh
@@ -981,7 +987,17 @@ fn build_output(
         indices: weight_indices,
         values: weight_values,
     };
-    assemble_output(input, config, frame, &fin.heads, &fin.tails, &fin.parents, skin, &world, report)
+    assemble_output(
+        input,
+        config,
+        frame,
+        &fin.heads,
+        &fin.tails,
+        &fin.parents,
+        skin,
+        &world,
+        report,
+    )
 }
 
 /// Skin weights: `influences` (bone, weight) pairs per vertex.
@@ -1002,11 +1018,10 @@ fn rigid_part_output(
     targets: &[Vec<Vec3>],
     report: &mut Report,
 ) -> Result<Output> {
-    let (lo, hi) = rest
-        .iter()
-        .fold((Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)), |(lo, hi), &p| {
-            (lo.min(p), hi.max(p))
-        });
+    let (lo, hi) = rest.iter().fold(
+        (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+        |(lo, hi), &p| (lo.min(p), hi.max(p)),
+    );
     let tolerance = RIGID_PART_TOLERANCE_PERCENT / 100.0 * (hi - lo).length() as f64;
     let seg = rigid_parts::segment(rest, targets, config.rigid_parts_max, tolerance)?;
     let tree = rigid_parts::part_tree(rest, &seg, postprocess::ROOT_BONE_LENGTH)?;
@@ -1027,11 +1042,25 @@ fn rigid_part_output(
     let world: Vec<crate::skel::Affine<f32>> = seg
         .motions
         .iter()
-        .flat_map(|m| tree.part.iter().map(move |&p| fit::affine_from(m[p].0, m[p].1)))
+        .flat_map(|m| {
+            tree.part
+                .iter()
+                .map(move |&p| fit::affine_from(m[p].0, m[p].1))
+        })
         .collect();
     report.rigid_parts = seg.parts;
     report.bones = tree.part.len();
-    assemble_output(input, config, frame, &tree.heads, &tree.tails, &tree.parents, skin, &world, report)
+    assemble_output(
+        input,
+        config,
+        frame,
+        &tree.heads,
+        &tree.tails,
+        &tree.parents,
+        skin,
+        &world,
+        report,
+    )
 }
 
 /// Bones in object space with Blender rest frames and names, the skin, and
@@ -1164,6 +1193,7 @@ mod tests {
                 Ground::Grounded,
                 ch.frames.clone(),
             )],
+            up: None,
         }
     }
 
@@ -1199,7 +1229,11 @@ mod tests {
         assert_eq!((report.rigid_parts, out.heads.len()), (4, 4), "{report:?}");
         let rmse = report.fit_rmse_percent_diagonal[0].unwrap();
         assert!(rmse < 0.01, "{rmse}");
-        assert!(report.warnings.iter().any(|w| w.contains("rigid parts")), "{:?}", report.warnings);
+        assert!(
+            report.warnings.iter().any(|w| w.contains("rigid parts")),
+            "{:?}",
+            report.warnings
+        );
         // Every true hinge has a bone head on its hinge line (the lid's
         // runs along x, the doors' along z).
         let true_heads = ch.skeleton.rest_heads();
@@ -1209,15 +1243,121 @@ mod tests {
             let best = out
                 .heads
                 .iter()
-                .map(|h| off_axis.iter().map(|&a| (h[a] - t[a]).abs()).fold(0.0f32, f32::max))
+                .map(|h| {
+                    off_axis
+                        .iter()
+                        .map(|&a| (h[a] - t[a]).abs())
+                        .fold(0.0f32, f32::max)
+                })
                 .fold(f32::INFINITY, f32::min);
-            assert!(best < 2e-3, "{name}: nearest head off its hinge line by {best}");
+            assert!(
+                best < 2e-3,
+                "{name}: nearest head off its hinge line by {best}"
+            );
         }
-        assert_eq!(out.bone_names.iter().filter(|n| n.ends_with(".L")).count(), 1, "{:?}", out.bone_names);
-        assert_eq!(out.bone_names.iter().filter(|n| n.ends_with(".R")).count(), 1, "{:?}", out.bone_names);
+        assert_eq!(
+            out.bone_names.iter().filter(|n| n.ends_with(".L")).count(),
+            1,
+            "{:?}",
+            out.bone_names
+        );
+        assert_eq!(
+            out.bone_names.iter().filter(|n| n.ends_with(".R")).count(),
+            1,
+            "{:?}",
+            out.bone_names
+        );
         // Rigid parts: one influence of weight 1 per vertex.
         let k = out.influences;
         assert!((0..ch.mesh.vertex_count()).all(|v| out.weight_values[v * k] == 1.0));
+    }
+
+    /// Disconnected parts that never move together (two balls sliding apart
+    /// along different axes): no rotation about a joint between them can
+    /// reproduce two independent slides, so the medial rig fits poorly and
+    /// the rig is made of the two parts, each bone following its ball.
+    #[test]
+    fn disconnected_parts_that_never_move_together_get_a_bone_each() {
+        use crate::mesh::shapes::{concat, uv_sphere};
+        let left = uv_sphere(Vec3::new(-0.6, 0.0, 0.3), 0.3, 12, 8);
+        let right = uv_sphere(Vec3::new(0.6, 0.0, 0.3), 0.3, 12, 8);
+        let split = left.vertex_count();
+        let mesh = concat(&[left, right]);
+        let frames: Vec<Vec<Vec3>> = (0..12)
+            .map(|t| {
+                let a = (t as f32 * 0.5).sin() * 0.2;
+                mesh.positions
+                    .iter()
+                    .enumerate()
+                    .map(|(v, &p)| {
+                        if v < split {
+                            p + Vec3::Z * a
+                        } else {
+                            p + Vec3::Y * a
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let input = Input {
+            mesh,
+            motions: vec![Motion::example("slides", 12.0, Ground::Grounded, frames)],
+            up: Some(Vec3::Z),
+        };
+        let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
+        assert_eq!(report.joint_source, "rigid_parts", "{report:?}");
+        assert_eq!(out.heads.len(), 2);
+        assert!(
+            report.fit_rmse_percent_diagonal[0].unwrap() < 0.01,
+            "{report:?}"
+        );
+        let k = out.influences;
+        let bone = |v: usize| out.weight_indices[v * k];
+        assert!((0..split).all(|v| bone(v) == bone(0)));
+        assert!((split..input.mesh.vertex_count()).all(|v| bone(v) != bone(0)));
+    }
+
+    /// The documented behaviour on an open sheet (no volume): voxelised by
+    /// winding numbers as a shell about a voxel thick, it is rigged like any
+    /// other mesh and reproduces its motion.
+    #[test]
+    fn an_open_sheet_is_rigged_as_a_thin_shell() {
+        let n = 10;
+        let positions: Vec<Vec3> = (0..n * n)
+            .map(|i| Vec3::new((i % n) as f32 / 9.0, (i / n) as f32 / 9.0, 0.0))
+            .collect();
+        let mut triangles = Vec::new();
+        for y in 0..n - 1 {
+            for x in 0..n - 1 {
+                let i = (y * n + x) as u32;
+                let n = n as u32;
+                triangles.push([i, i + 1, i + n + 1]);
+                triangles.push([i, i + n + 1, i + n]);
+            }
+        }
+        let mesh = TriMesh::new(positions, triangles).unwrap();
+        let frames: Vec<Vec<Vec3>> = (0..3)
+            .map(|t| {
+                mesh.positions
+                    .iter()
+                    .map(|&p| p + Vec3::Z * (p.x * t as f32 * 0.1))
+                    .collect()
+            })
+            .collect();
+        let input = Input {
+            mesh,
+            motions: vec![Motion::example("wave", 12.0, Ground::Grounded, frames)],
+            up: None,
+        };
+        let (_, report) = run(&input, &quick(), &Job::new()).unwrap();
+        assert!(
+            report.occupied_voxels > 0 && report.dense_joints > 1,
+            "{report:?}"
+        );
+        assert!(
+            report.fit_rmse_percent_diagonal[0].unwrap() < 1.0,
+            "{report:?}"
+        );
     }
 
     /// With the rigid-part source off, the documented behaviour on hinges:

@@ -28,11 +28,11 @@ const MAX_SKELETON_VOXELS: usize = 60_000;
 /// cyclic axis permutation (normalised x, y, z = object z, x, y) when across
 /// z, as in CesiumMan imported into Blender (its object turns data whose
 /// up is object -y). Every `R` is a proper rotation, so skinning and cross
-/// products keep their handedness. Only the mirror plane is chosen: the
-/// terms that take normalised +z as up (Eq. 7-8's ground and gravity, the
-/// SDS cameras' orbit) see the object's z (or, in the last case, its y) as
-/// up, as before this turn existed; they are off for example and video
-/// motions by default.
+/// products keep their handedness. When the world's up is known
+/// ([`NormalisedFrame::of_mesh_with_up`], `Input::up`) `R` also turns it
+/// onto normalised +z, which Eq. 7-8's ground and gravity and the SDS
+/// cameras' orbit take as up; without it they see object z (or, with the
+/// mirror plane on object z, object y) as up.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NormalisedFrame {
     pub centre: Vec3,
@@ -67,6 +67,18 @@ impl NormalisedFrame {
     /// the mirror plane that fits the rest mesh best is normalised x = 0
     /// ([`mirror_axis`]). Fails on a mesh with zero extent.
     pub fn of_mesh(mesh: &TriMesh) -> Result<Self> {
+        Self::of_mesh_with_up(mesh, None)
+    }
+
+    /// [`Self::of_mesh`] for a mesh whose world up is the object-space
+    /// direction `up`: the mirror plane is chosen among the object axes
+    /// within 60 degrees of perpendicular to `up` (the one most nearly
+    /// perpendicular when none is) and turned onto normalised x = 0, and
+    /// `up`, made perpendicular to the mirror axis, onto normalised +z.
+    /// `None`: up unknown, the axis choice of [`Self::of_mesh`]'s docs.
+    /// Fails on a mesh with zero extent or an `up` that is zero or not
+    /// finite.
+    pub fn of_mesh_with_up(mesh: &TriMesh, up: Option<Vec3>) -> Result<Self> {
         let (lo, hi) = mesh.bounds();
         let side = (hi - lo).max_element();
         if !(side > 0.0 && side.is_finite()) {
@@ -75,10 +87,31 @@ impl NormalisedFrame {
             ));
         }
         let centre = (lo + hi) * 0.5;
-        let norm_from_object = match mirror_axis(&mesh.positions, centre) {
-            1 => Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::X, Vec3::Z),
-            2 => Mat3::from_cols(Vec3::Y, Vec3::Z, Vec3::X),
-            _ => Mat3::IDENTITY,
+        let norm_from_object = match up {
+            None => match mirror_axis(&mesh.positions, centre, [true; 3]) {
+                1 => Mat3::from_cols(Vec3::new(0.0, -1.0, 0.0), Vec3::X, Vec3::Z),
+                2 => Mat3::from_cols(Vec3::Y, Vec3::Z, Vec3::X),
+                _ => Mat3::IDENTITY,
+            },
+            Some(up) => {
+                let up = up
+                    .try_normalize()
+                    .filter(|u| u.is_finite())
+                    .ok_or_else(|| {
+                        Error::input("the up direction must be a finite, non-zero vector")
+                    })?;
+                let tilt = up.abs();
+                let mut allowed = [tilt.x < 0.5, tilt.y < 0.5, tilt.z < 0.5];
+                if !allowed.contains(&true) {
+                    allowed[tilt.min_position()] = true;
+                }
+                let axis = mirror_axis(&mesh.positions, centre, allowed);
+                let x = Vec3::AXES[axis];
+                let z = (up - x * up.dot(x)).normalize();
+                let y = z.cross(x);
+                // Rows x, y, z: normalised coordinates are projections.
+                Mat3::from_cols(x, y, z).transpose()
+            }
         };
         Ok(Self {
             centre,
@@ -121,11 +154,13 @@ impl NormalisedFrame {
 /// The object axis (0 x, 1 y, 2 z) across which `positions` are most
 /// mirror-symmetric about the plane through `centre`: for each axis, the
 /// mean distance from the mirror image of evenly strided sample vertices to
-/// the nearest vertex; x unless another axis scores below
-/// `SYMMETRY_PREFERENCE` times x's.
-pub fn mirror_axis(positions: &[Vec3], centre: Vec3) -> usize {
+/// the nearest vertex. Only `allowed` axes compete; the first allowed one
+/// (x when allowed) wins unless another scores below `SYMMETRY_PREFERENCE`
+/// times its score.
+pub fn mirror_axis(positions: &[Vec3], centre: Vec3, allowed: [bool; 3]) -> usize {
+    let first_allowed = allowed.iter().position(|&a| a).unwrap_or(0);
     if positions.is_empty() {
-        return 0;
+        return first_allowed;
     }
     let stride = positions.len().div_ceil(SYMMETRY_SAMPLES).max(1);
     let samples: Vec<Vec3> = positions.iter().step_by(stride).copied().collect();
@@ -152,17 +187,87 @@ pub fn mirror_axis(positions: &[Vec3], centre: Vec3) -> usize {
         (hi - lo).max_element()
     };
     let exact = SYMMETRY_EXACT * side;
-    let scores = [score(0), score(1), score(2)].map(|s| if s < exact { 0.0 } else { s });
-    let (best, best_score) = if scores[1] <= scores[2] {
-        (1, scores[1])
-    } else {
-        (2, scores[2])
-    };
-    if scores[0] > 0.0 && best_score < SYMMETRY_PREFERENCE * scores[0] {
+    let scores: [f32; 3] = std::array::from_fn(|a| {
+        if !allowed[a] {
+            f32::INFINITY
+        } else {
+            let s = score(a);
+            if s < exact {
+                0.0
+            } else {
+                s
+            }
+        }
+    });
+    let preferred = first_allowed;
+    let (best, best_score) = (0..3)
+        .filter(|&a| a != preferred && allowed[a])
+        .map(|a| (a, scores[a]))
+        .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+        .unwrap_or((preferred, scores[preferred]));
+    if scores[preferred] > 0.0 && best_score < SYMMETRY_PREFERENCE * scores[preferred] {
         best
     } else {
-        0
+        preferred
     }
+}
+
+/// Puts back, for every connected part of `closed` that thinning emptied,
+/// the part's voxel nearest its centroid. Thinning preserves topology, so
+/// each part should keep at least one voxel, but Lee-Kashyap-Chu thinning
+/// with parallel candidate passes (and scikit-image's implementation, which
+/// ours matches voxel for voxel) deletes every voxel of some symmetric
+/// blobs (a ball, a box; scikit-image issue 3757). A blob's medial point is
+/// its centre, which is what this restores.
+fn keep_a_voxel_per_component(closed: &VoxelGrid<u8>, skeleton: &mut VoxelGrid<u8>) {
+    let (labels, count) = closed.components_26();
+    let mut kept = vec![false; count + 1];
+    let mut sum = vec![[0.0f64; 3]; count + 1];
+    let mut size = vec![0usize; count + 1];
+    for (i, &l) in labels.iter().enumerate() {
+        if l == 0 {
+            continue;
+        }
+        let l = l as usize;
+        kept[l] |= skeleton.data[i] != 0;
+        let [x, y, z] = closed.coords(i);
+        sum[l][0] += x as f64;
+        sum[l][1] += y as f64;
+        sum[l][2] += z as f64;
+        size[l] += 1;
+    }
+    let mut nearest: Vec<(f64, usize)> = vec![(f64::INFINITY, usize::MAX); count + 1];
+    for (i, &l) in labels.iter().enumerate() {
+        let l = l as usize;
+        if l == 0 || kept[l] {
+            continue;
+        }
+        let [x, y, z] = closed.coords(i);
+        let n = size[l] as f64;
+        let d = (x as f64 - sum[l][0] / n).powi(2)
+            + (y as f64 - sum[l][1] / n).powi(2)
+            + (z as f64 - sum[l][2] / n).powi(2);
+        if d < nearest[l].0 {
+            nearest[l] = (d, i);
+        }
+    }
+    for &(_, i) in nearest.iter().skip(1) {
+        if i != usize::MAX {
+            skeleton.data[i] = 1;
+        }
+    }
+}
+
+/// The error for a medial skeleton of more than `cap` voxels, whose joint
+/// tree (Prim over the complete graph) would dominate the run.
+fn check_skeleton_size(voxels: usize, cap: usize) -> Result<()> {
+    if voxels > cap {
+        return Err(Error::input(format!(
+            "the medial skeleton has {voxels} voxels (more than {cap}): the mesh is too large or too \
+             flat for this resolution (a wide slab's medial skeleton is a surface); lower voxel_resolution"
+        )));
+    }
+    Ok(())
 }
 
 /// The dense skeleton and what it took to build it (for the report).
@@ -219,17 +324,13 @@ pub fn build(mesh_norm: &TriMesh, config: &Config, job: &Job) -> Result<DenseSke
         )));
     }
     job.stage("dense skeleton: medial thinning");
-    let skeleton = thin_lee(&closed, job)?;
+    let mut skeleton = thin_lee(&closed, job)?;
+    keep_a_voxel_per_component(&closed, &mut skeleton);
     let points = skeleton.set_voxel_centres();
     if points.is_empty() {
         return Err(Error::numerical("medial thinning left no voxels"));
     }
-    if points.len() > MAX_SKELETON_VOXELS {
-        return Err(Error::input(format!(
-            "the medial skeleton has {} voxels (more than {MAX_SKELETON_VOXELS}); lower voxel_resolution",
-            points.len()
-        )));
-    }
+    check_skeleton_size(points.len(), MAX_SKELETON_VOXELS)?;
     job.stage("dense skeleton: spanning tree");
     let root = points
         .iter()
@@ -318,7 +419,10 @@ mod tests {
         for (q, axis) in cases {
             let mesh = turned(&biped, q);
             let (lo, hi) = mesh.bounds();
-            assert_eq!(mirror_axis(&mesh.positions, (lo + hi) * 0.5), axis);
+            assert_eq!(
+                mirror_axis(&mesh.positions, (lo + hi) * 0.5, [true; 3]),
+                axis
+            );
             let frame = NormalisedFrame::of_mesh(&mesh).unwrap();
             assert_eq!(frame.mirror_axis_name(), ["x", "y", "z"][axis]);
             assert!((frame.norm_from_object.determinant() - 1.0).abs() < 1e-6);
@@ -341,6 +445,102 @@ mod tests {
                 assert!((m - frame.to_norm(p)).length() < 1e-5);
             }
         }
+    }
+
+    /// With the world's up known, the frame turns the mirror plane onto
+    /// normalised x = 0 and up onto +z, for any proper turn of the biped
+    /// (whose up is +z and mirror plane x = 0), axis-aligned or not.
+    #[test]
+    fn a_known_up_lands_on_normalised_z() {
+        let biped = crate::synth::biped(0).unwrap().mesh;
+        let half = std::f32::consts::FRAC_PI_2;
+        let turns = [
+            Quat::IDENTITY,
+            // Y-up data (glTF) turned into Blender: up is object -y... or +y.
+            Quat::from_rotation_x(half),
+            Quat::from_rotation_x(-half),
+            // Mirror plane on object z and up on object -y, as CesiumMan
+            // in Blender: without up the frame would take +y as up.
+            Quat::from_rotation_x(half) * Quat::from_rotation_y(-half),
+            Quat::from_rotation_z(half),
+            Quat::from_rotation_y(std::f32::consts::PI),
+        ];
+        for (i, &q) in turns.iter().enumerate() {
+            let mesh = turned(&biped, q);
+            let frame = NormalisedFrame::of_mesh_with_up(&mesh, Some(q * Vec3::Z)).unwrap();
+            let n = frame.norm_from_object;
+            assert!((n.determinant() - 1.0).abs() < 1e-5, "turn {i}");
+            // Up lands on +z; the mirror normal (q x) on +-x.
+            assert!(
+                (n * (q * Vec3::Z) - Vec3::Z).length() < 1e-5,
+                "turn {i}: {}",
+                n * (q * Vec3::Z)
+            );
+            assert!((n * (q * Vec3::X)).x.abs() > 1.0 - 1e-5, "turn {i}");
+        }
+        // A tilted up (no object axis is up) still lands on +z.
+        let tilt = Quat::from_rotation_x(0.3);
+        let mesh = turned(&biped, tilt);
+        let frame = NormalisedFrame::of_mesh_with_up(&mesh, Some(tilt * Vec3::Z)).unwrap();
+        assert_eq!(frame.mirror_axis_name(), "x");
+        assert!((frame.norm_from_object * (tilt * Vec3::Z) - Vec3::Z).length() < 1e-5);
+        for bad in [Vec3::ZERO, Vec3::new(f32::NAN, 0.0, 1.0)] {
+            assert!(matches!(
+                NormalisedFrame::of_mesh_with_up(&biped, Some(bad)),
+                Err(Error::Input(_))
+            ));
+        }
+    }
+
+    /// A ball thins to nothing under Lee's parallel passes (as in
+    /// scikit-image); the dense skeleton keeps its centre voxel, one per
+    /// ball.
+    #[test]
+    fn balls_keep_a_centre_joint_each() {
+        use crate::mesh::shapes::{concat, uv_sphere};
+        let mesh = concat(&[
+            uv_sphere(Vec3::new(-0.6, 0.0, 0.0), 0.3, 16, 10),
+            uv_sphere(Vec3::new(0.6, 0.0, 0.0), 0.3, 16, 10),
+        ]);
+        let frame = NormalisedFrame::of_mesh(&mesh).unwrap();
+        let norm = TriMesh::new(
+            mesh.positions.iter().map(|&p| frame.to_norm(p)).collect(),
+            mesh.triangles.clone(),
+        )
+        .unwrap();
+        let config = Config {
+            voxel_resolution: 64,
+            smoothing_sigma: 1.0,
+            ..Config::default()
+        };
+        let dense = build(&norm, &config, &Job::new()).unwrap();
+        let centres = [
+            frame.to_norm(Vec3::new(-0.6, 0.0, 0.0)),
+            frame.to_norm(Vec3::new(0.6, 0.0, 0.0)),
+        ];
+        for c in centres {
+            let d = dense
+                .tree
+                .positions
+                .iter()
+                .map(|p| (*p - c).length())
+                .fold(f32::INFINITY, f32::min);
+            assert!(
+                d < 0.05,
+                "no joint near ball centre {c}: {d} ({:?})",
+                dense.tree.positions
+            );
+        }
+    }
+
+    #[test]
+    fn too_large_a_skeleton_names_the_fix() {
+        assert!(check_skeleton_size(10, 10).is_ok());
+        let err = check_skeleton_size(11, 10).unwrap_err();
+        assert!(
+            matches!(&err, Error::Input(m) if m.contains("lower voxel_resolution")),
+            "{err}"
+        );
     }
 
     #[test]

@@ -188,6 +188,7 @@ pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion>
         input: Input {
             mesh: rest,
             motions,
+            up: object_up(mesh),
         },
         mesh_index,
         times,
@@ -212,10 +213,25 @@ pub fn rest_from_scene(scene: &Scene) -> Result<SceneMotion> {
         input: Input {
             mesh: TriMesh::new(rest_positions, mesh.triangles.clone())?,
             motions: Vec::new(),
+            up: object_up(mesh),
         },
         mesh_index,
         times: Vec::new(),
     })
+}
+
+/// World up (+Z after io's Y-up to Z-up turn) in the space the mesh's
+/// sampled positions are in: a skinned mesh is sampled in world space
+/// (joint world matrices), an unskinned one in its node's space.
+fn object_up(mesh: &MeshData) -> Option<Vec3> {
+    if mesh.skin.is_some() {
+        return Some(Vec3::Z);
+    }
+    let m = glam::Mat3::from_mat4(mesh.world_from_mesh);
+    if !(m.is_finite() && m.determinant().abs() > 1e-12) {
+        return None;
+    }
+    (m.inverse() * Vec3::Z).try_normalize()
 }
 
 fn trs_of(m: Mat4) -> Trs {

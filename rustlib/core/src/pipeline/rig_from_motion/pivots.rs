@@ -29,7 +29,7 @@ pub type Rigid = (Quat, Vec3);
 /// Separation (RMS over frames, normalised units) of the two segments'
 /// images of the medial joint below which it stays: the characters with
 /// interior joints separate by well under 0.01 (bench/RESULTS.md).
-pub const MIN_GAP: f64 = 0.02;
+pub const MIN_GAP: f64 = 0.003;
 
 /// A joint moves only when its new place separates the segments by less
 /// than this fraction of the medial joint's separation.
@@ -85,7 +85,10 @@ pub fn solve_pivot(
     let h = medial.as_dvec3();
     let trace = normal.x_axis.x + normal.y_axis.y + normal.z_axis.z;
     let gap = |x: DVec3| {
-        let sum: f64 = pairs.iter().map(|(a, r)| (*a * x - *r).length_squared()).sum();
+        let sum: f64 = pairs
+            .iter()
+            .map(|(a, r)| (*a * x - *r).length_squared())
+            .sum();
         (sum / pairs.len() as f64).sqrt()
     };
     if trace < 1e-12 {
@@ -180,7 +183,10 @@ mod tests {
         let medial = Vec3::new(0.6, -0.1, 0.1);
         let (c, before, after) = solve_pivot(&child, &parent, medial).unwrap();
         // The hinge axis is x through `hinge`: c lies on it, at medial's x.
-        assert!((c.y - hinge.y).abs() < 1e-3 && (c.z - hinge.z).abs() < 1e-3, "{c}");
+        assert!(
+            (c.y - hinge.y).abs() < 1e-3 && (c.z - hinge.z).abs() < 1e-3,
+            "{c}"
+        );
         assert!((c.x - medial.x).abs() < 1e-3, "{c}");
         assert!(before > 0.1 && after < 1e-3, "{before} {after}");
     }
@@ -193,7 +199,9 @@ mod tests {
         let moves = relocate(
             &mut heads,
             &[None, Some(0)],
-            &(0..20).map(|t| vec![parent[t], child[t]]).collect::<Vec<_>>(),
+            &(0..20)
+                .map(|t| vec![parent[t], child[t]])
+                .collect::<Vec<_>>(),
             &[None, None],
         );
         assert!(moves.is_empty(), "{moves:?}");
@@ -213,15 +221,33 @@ mod tests {
         // Two doors hinged at x = +-0.3, medial joints off the hinges.
         let (cl, p) = hinged(Vec3::new(0.3, -0.5, 0.0), 20);
         let (cr, _) = hinged(Vec3::new(-0.3, -0.5, 0.0), 20);
-        let mut heads = vec![Vec3::ZERO, Vec3::new(0.5, -0.3, 0.0), Vec3::new(-0.52, -0.3, 0.0)];
+        let mut heads = vec![
+            Vec3::ZERO,
+            Vec3::new(0.5, -0.3, 0.0),
+            Vec3::new(-0.52, -0.3, 0.0),
+        ];
         let motions: Vec<Vec<Option<Rigid>>> = (0..20).map(|t| vec![p[t], cl[t], cr[t]]).collect();
-        let moves = relocate(&mut heads, &[None, Some(0), Some(0)], &motions, &[None, Some(2), Some(1)]);
+        let moves = relocate(
+            &mut heads,
+            &[None, Some(0), Some(0)],
+            &motions,
+            &[None, Some(2), Some(1)],
+        );
         assert_eq!(moves.len(), 2, "{moves:?}");
         assert!((heads[1] - Vec3::new(-heads[2].x, heads[2].y, heads[2].z)).length() < 1e-5);
         assert!((heads[1].y + 0.5).abs() < 1e-3, "{:?}", heads[1]);
         // One side alone never moves.
-        let mut heads = vec![Vec3::ZERO, Vec3::new(0.5, -0.3, 0.0), Vec3::new(-0.3, -0.5, 0.0)];
-        let moves = relocate(&mut heads, &[None, Some(0), Some(0)], &motions, &[None, Some(2), Some(1)]);
+        let mut heads = vec![
+            Vec3::ZERO,
+            Vec3::new(0.5, -0.3, 0.0),
+            Vec3::new(-0.3, -0.5, 0.0),
+        ];
+        let moves = relocate(
+            &mut heads,
+            &[None, Some(0), Some(0)],
+            &motions,
+            &[None, Some(2), Some(1)],
+        );
         assert!(moves.is_empty(), "{moves:?}");
     }
 

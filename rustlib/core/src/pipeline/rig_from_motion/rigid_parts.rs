@@ -106,10 +106,20 @@ fn lloyd(rest: &[Vec3], frames: &[Vec<Vec3>], mut part_of: Vec<u32>) -> Result<F
     for iteration in 0..LLOYD_ITERATIONS + 4 {
         let parts = compact(&mut part_of);
         let motions = fit_parts(rest, frames, &part_of, parts)?;
-        let usable: Vec<bool> = (0..parts).map(|j| motions.iter().all(|m| m[j].is_some())).collect();
+        let usable: Vec<bool> = (0..parts)
+            .map(|j| motions.iter().all(|m| m[j].is_some()))
+            .collect();
         let transforms: Vec<Vec<(Mat3, Vec3)>> = motions
             .iter()
-            .map(|m| m.iter().map(|r| r.map_or((Mat3::IDENTITY, Vec3::ZERO), |(q, t)| (Mat3::from_quat(q), t))).collect())
+            .map(|m| {
+                m.iter()
+                    .map(|r| {
+                        r.map_or((Mat3::IDENTITY, Vec3::ZERO), |(q, t)| {
+                            (Mat3::from_quat(q), t)
+                        })
+                    })
+                    .collect()
+            })
             .collect();
         let cost = |v: usize, j: usize| -> f64 {
             (0..samples)
@@ -241,9 +251,16 @@ pub fn part_tree(rest: &[Vec3], seg: &Segmentation, min_length: f32) -> Result<P
         sum[p] += rest[v];
         count[p] += 1;
     }
-    let centroid: Vec<Vec3> = (0..parts).map(|p| sum[p] / count[p].max(1) as f32).collect();
+    let centroid: Vec<Vec3> = (0..parts)
+        .map(|p| sum[p] / count[p].max(1) as f32)
+        .collect();
     let root = (0..parts)
-        .max_by(|&a, &b| (hi[a] - lo[a]).length().total_cmp(&(hi[b] - lo[b]).length()).then(b.cmp(&a)))
+        .max_by(|&a, &b| {
+            (hi[a] - lo[a])
+                .length()
+                .total_cmp(&(hi[b] - lo[b]).length())
+                .then(b.cmp(&a))
+        })
         .ok_or_else(|| Error::input("no parts to build a tree from"))?;
     // Touching parts: the closest rest pair across each boundary.
     let k = TOUCH_NEIGHBOURS.min(rest.len());
@@ -264,7 +281,8 @@ pub fn part_tree(rest: &[Vec3], seg: &Segmentation, min_length: f32) -> Result<P
             }
         }
     }
-    let track = |p: usize| -> Vec<Option<Rigid>> { seg.motions.iter().map(|m| Some(m[p])).collect() };
+    let track =
+        |p: usize| -> Vec<Option<Rigid>> { seg.motions.iter().map(|m| Some(m[p])).collect() };
     let joint = |a: usize, b: usize, medial: Vec3| -> (Vec3, f64) {
         match solve_pivot(&track(b), &track(a), medial) {
             Some((c, _, after)) => (c, after),
@@ -348,7 +366,11 @@ mod tests {
                 for j in 0..4 {
                     for k in 0..4 {
                         let h = if part == 0 { 1.0 } else { 0.1 };
-                        rest.push(Vec3::new(i as f32 / 3.0 - 0.5, j as f32 / 3.0 - 0.5, z0 + k as f32 / 3.0 * h));
+                        rest.push(Vec3::new(
+                            i as f32 / 3.0 - 0.5,
+                            j as f32 / 3.0 - 0.5,
+                            z0 + k as f32 / 3.0 * h,
+                        ));
                         truth.push(part);
                     }
                 }
@@ -360,7 +382,13 @@ mod tests {
                 let q = Quat::from_rotation_x(-1.0 * t as f32 / frames as f32);
                 rest.iter()
                     .zip(&truth)
-                    .map(|(&p, &part)| if part == 1 { q * (p - hinge) + hinge } else { p })
+                    .map(|(&p, &part)| {
+                        if part == 1 {
+                            q * (p - hinge) + hinge
+                        } else {
+                            p
+                        }
+                    })
                     .collect()
             })
             .collect();
@@ -375,7 +403,11 @@ mod tests {
         assert!(seg.rmse < 1e-4, "{}", seg.rmse);
         // Same partition as the truth, up to the labels.
         let flip = seg.part_of[0] != truth[0];
-        assert!(seg.part_of.iter().zip(&truth).all(|(&a, &b)| (a != b) == flip));
+        assert!(seg
+            .part_of
+            .iter()
+            .zip(&truth)
+            .all(|(&a, &b)| (a != b) == flip));
         let tree = part_tree(&rest, &seg, 0.05).unwrap();
         assert_eq!(tree.parents, vec![None, Some(0)]);
         // The base is the larger part and the root; the lid's joint lies on
@@ -399,7 +431,10 @@ mod tests {
     #[test]
     fn segmentation_is_deterministic_across_thread_counts() {
         let (rest, frames, _) = base_and_lid(12);
-        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
         let a = one.install(|| segment(&rest, &frames, 8, 1e-6).unwrap());
         let b = segment(&rest, &frames, 8, 1e-6).unwrap();
         assert_eq!(a.part_of, b.part_of);
@@ -409,6 +444,9 @@ mod tests {
     #[test]
     fn too_few_vertices_is_an_input_error() {
         let rest = vec![Vec3::ZERO; 3];
-        assert!(matches!(segment(&rest, &[rest.clone()], 4, 1e-3), Err(Error::Input(_))));
+        assert!(matches!(
+            segment(&rest, &[rest.clone()], 4, 1e-3),
+            Err(Error::Input(_))
+        ));
     }
 }

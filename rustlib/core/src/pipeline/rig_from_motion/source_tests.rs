@@ -359,6 +359,7 @@ fn video_input(b: &Bending, resolution: u32) -> Input {
                 grey: None,
             }),
         }],
+        up: None,
     }
 }
 
@@ -437,6 +438,7 @@ fn score_input(b: &Bending, cfg: &Config) -> (Input, Arc<QuadraticScore>) {
             ground: Ground::Airborne,
             source: score(stand_in),
         }],
+        up: None,
     };
     let targets: Vec<Vec<Image>> = sds_fixed_cameras(&input, cfg, 0)
         .unwrap()
@@ -615,6 +617,7 @@ fn bad_sources_and_malformed_scores_are_rejected() {
                 provider,
             }),
         }],
+        up: None,
     };
     expect_input(&score("  ", Arc::new(Broken(vec![]))), "empty prompt");
     // Nothing ran for any of these.
