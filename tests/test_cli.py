@@ -198,3 +198,27 @@ def test_rig_rejects_a_bad_config(tmp_path):
     r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", tmp_path / "o.glb", "--config", cfg)
     assert r.returncode == 2, r.stderr
     assert "voxel_resolutoin" in r.stderr
+
+
+def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
+    """RobotExpressive (../shared/assets, CC0) is rigid parts, each skinned
+    to one joint: its torso moves rigidly through all 14 clips, which the
+    rig must reproduce almost exactly (first animated mesh: a foot)."""
+    out = tmp_path / "torso.glb"
+    report = tmp_path / "report.json"
+    cfg = tmp_path / "quick.json"
+    cfg.write_text(json.dumps({"voxel_resolution": 96, "smoothing_sigma": 1.5,
+                               "warmup_steps_per_motion": 20, "refine_steps": 100}))
+    r = limber("rig", FIXTURES / "RobotExpressive.glb", "--mesh", "Torso", "-o", out,
+               "--report", report, "--config", cfg)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert len(rep["fit_rmse_percent_diagonal"]) == 14
+    assert max(rep["fit_rmse_percent_diagonal"]) < 0.05, rep["fit_rmse_percent_diagonal"]
+    info = json.loads(limber("info", out).stdout)
+    torso = next(m for m in info["meshes"] if m["name"] == "Torso")
+    assert torso["vertices"] == 1912
+    assert len(info["clips"]) == 14
+    missing = limber("rig", FIXTURES / "RobotExpressive.glb", "--mesh", "Tail", "-o", tmp_path / "x.glb")
+    assert missing.returncode == 2 and "no mesh named \"Tail\"" in missing.stderr and "Torso" in missing.stderr
+    assert not (tmp_path / "x.glb").exists()

@@ -200,3 +200,34 @@ def test_rest_shape_is_the_basis_and_the_scene_is_restored(addon):
     bent = np.array([v.co[:] for v in evaluated.to_mesh().vertices])
     evaluated.to_mesh_clear()
     assert np.abs(bent - positions).max() > 0.1
+
+
+def test_binding_turns_the_given_up_onto_the_fit_and_refuses_bad_ups(motion):
+    positions, triangles, frames = motion
+    kwargs = dict(positions=positions, triangles=triangles, frames=frames, config=FAST)
+    _, report = limber_core.rig_from_motion(**kwargs)
+    np.testing.assert_allclose(report["up"], [0, 0, 1], atol=1e-6)
+    # The tube stands along object z; told that world up is object -y (an
+    # object turned a quarter about x), the fit takes -y as up.
+    _, report = limber_core.rig_from_motion(**kwargs, up=np.array([0, -1, 0], np.float32))
+    np.testing.assert_allclose(report["up"], [0, -1, 0], atol=1e-6)
+    assert report["mirror_axis"] in ("x", "z")
+    for bad in (np.zeros(3, np.float32), np.array([np.nan, 0, 1], np.float32), np.ones(2, np.float32)):
+        with pytest.raises(limber_core.InputError):
+            limber_core.rig_from_motion(**kwargs, up=bad)
+
+
+def test_object_up_is_world_z_in_object_space(addon):
+    from bl_ext.user_default.limber.operators.rig_from_motion import object_up
+
+    obj = _shape_key_tube(bpy.context)
+    np.testing.assert_allclose(object_up(obj), [0, 0, 1], atol=1e-6)
+    # Turned a quarter about x, with a non-uniform scale: world +Z is
+    # object -y (a direction: the scale does not tilt it).
+    obj.rotation_euler = (np.pi / 2, 0.0, 0.0)
+    obj.scale = (1.0, 3.0, 0.5)
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(object_up(obj), [0, -1, 0], atol=1e-6)
+    obj.scale = (0.0, 1.0, 1.0)
+    bpy.context.view_layer.update()
+    assert object_up(obj) is None

@@ -27,9 +27,10 @@ commands:
   convert IN.glb -o OUT.glb   read and re-write a glTF file through Limber's core
                               (.gltf output embeds its buffer)
   rig IN.glb -o OUT.glb [--report REPORT.json] [--config CONFIG.json] [--seed N]
-      [--video DIR --camera CAMERA.json [--masks DIR] [--video-shaded]]
+      [--mesh NAME] [--video DIR --camera CAMERA.json [--masks DIR] [--video-shaded]]
                               discover a skeleton and skin weights from the first
-                              animated mesh's clips (rig from motion); OUT keeps
+                              animated mesh's clips (rig from motion; --mesh picks
+                              another mesh by name); OUT keeps
                               the mesh's vertices and gets the skin and one
                               skeletal clip per input clip. With --video, the
                               motion comes from DIR/frame_0000.png, ... seen by
@@ -90,6 +91,8 @@ struct RigArgs {
     report: Option<PathBuf>,
     config: Option<PathBuf>,
     seed: Option<u64>,
+    /// The mesh to rig (`--mesh`); the first animated one when `None`.
+    mesh: Option<String>,
     video: Option<VideoArgs>,
 }
 
@@ -176,7 +179,7 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                 &rest,
                 &[
                     "-o", "--output", "--report", "--config", "--seed", "--video", "--camera",
-                    "--masks",
+                    "--masks", "--mesh",
                 ],
             )?;
             let get = |names: &[&str]| {
@@ -216,6 +219,7 @@ fn parse(args: &[String]) -> Result<Command, Failure> {
                     report: get(&["--report"]).map(PathBuf::from),
                     config: get(&["--config"]).map(PathBuf::from),
                     seed,
+                    mesh: get(&["--mesh"]),
                     video,
                 })),
                 [] => Err(usage_error("rig needs an input IN.glb")),
@@ -377,6 +381,7 @@ fn rig(args: RigArgs) -> Result<(), Failure> {
         &args.output,
         args.report.as_deref(),
         &config,
+        args.mesh.as_deref(),
         args.video.as_ref(),
     )?;
     for w in &warnings {
@@ -415,7 +420,7 @@ fn rig_one(
     report_path: Option<&Path>,
     config: &limber_core::pipeline::rig_from_motion::Config,
 ) -> Result<Vec<String>, Error> {
-    rig_with(input, output, report_path, config, None)
+    rig_with(input, output, report_path, config, None, None)
 }
 
 /// The video motion of `--video`: masks from the frames' alpha (or the mask
@@ -473,14 +478,15 @@ fn rig_with(
     output: &Path,
     report_path: Option<&Path>,
     config: &limber_core::pipeline::rig_from_motion::Config,
+    mesh: Option<&str>,
     video: Option<&VideoArgs>,
 ) -> Result<Vec<String>, Error> {
     use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
     let scene = gltf::read_path(input)?;
     let found = match video {
-        None => gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES)?,
+        None => gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES, mesh)?,
         Some(v) => {
-            let mut found = gltf_io::rest_from_scene(&scene)?;
+            let mut found = gltf_io::rest_from_scene(&scene, mesh)?;
             let mesh = scene
                 .meshes
                 .get(found.mesh_index)

@@ -49,29 +49,29 @@ fn run() -> Result<(), String> {
     };
     let out = PathBuf::from(out);
     std::fs::create_dir_all(&out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let (rest, triangles, frames, true_bones) = if source.ends_with(".glb")
-        || source.ends_with(".gltf")
-    {
-        let scene = gltf_io::read_path(Path::new(source)).map_err(|e| e.to_string())?;
-        let found = rig_gltf::input_from_scene(&scene, MAX_FRAMES).map_err(|e| e.to_string())?;
-        let motion = found.input.motions.first().ok_or("no clip")?;
-        let MotionSource::Example { frames } = &motion.source else {
-            return Err("the first motion is not an example motion".into());
+    let (rest, triangles, frames, true_bones) =
+        if source.ends_with(".glb") || source.ends_with(".gltf") {
+            let scene = gltf_io::read_path(Path::new(source)).map_err(|e| e.to_string())?;
+            let found =
+                rig_gltf::input_from_scene(&scene, MAX_FRAMES, None).map_err(|e| e.to_string())?;
+            let motion = found.input.motions.first().ok_or("no clip")?;
+            let MotionSource::Example { frames } = &motion.source else {
+                return Err("the first motion is not an example motion".into());
+            };
+            let bones = scene.skeletons.first().map(|s| s.joint_names.len());
+            (
+                found.input.mesh.positions.clone(),
+                found.input.mesh.triangles.clone(),
+                frames.clone(),
+                bones,
+            )
+        } else {
+            let ch = synth::character(source, &spec)
+                .ok_or(format!("unknown character '{source}'"))?
+                .map_err(|e| e.to_string())?;
+            let bones = ch.skeleton.len();
+            (ch.mesh.positions, ch.mesh.triangles, ch.frames, Some(bones))
         };
-        let bones = scene.skeletons.first().map(|s| s.joint_names.len());
-        (
-            found.input.mesh.positions.clone(),
-            found.input.mesh.triangles.clone(),
-            frames.clone(),
-            bones,
-        )
-    } else {
-        let ch = synth::character(source, &spec)
-            .ok_or(format!("unknown character '{source}'"))?
-            .map_err(|e| e.to_string())?;
-        let bones = ch.skeleton.len();
-        (ch.mesh.positions, ch.mesh.triangles, ch.frames, Some(bones))
-    };
     let flat = |ps: &[Vec3]| ps.iter().flat_map(|p| p.to_array()).collect::<Vec<f32>>();
     write_npy(
         &out.join("rest.npy"),

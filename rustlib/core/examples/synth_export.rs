@@ -133,7 +133,7 @@ fn scene_of(ch: &Character) -> Scene {
 /// Largest distance between the file's LBS-sampled frames and the truth.
 fn roundtrip_error(path: &Path, ch: &Character) -> Result<f32, String> {
     let scene = gltf::read_path(path).map_err(|e| e.to_string())?;
-    let found = input_from_scene(&scene, usize::MAX).map_err(|e| e.to_string())?;
+    let found = input_from_scene(&scene, usize::MAX, None).map_err(|e| e.to_string())?;
     let m = match found.input.motions.first().map(|m| &m.source) {
         Some(limber_core::pipeline::rig_from_motion::MotionSource::Example { frames }) => frames,
         _ => return Err("no example motion read back".into()),

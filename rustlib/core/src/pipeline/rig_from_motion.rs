@@ -235,9 +235,16 @@ pub struct Report {
     /// mirror-symmetric, where Eq. 14 and the `.L`/`.R` names pair bones
     /// (`NormalisedFrame::of_mesh`).
     pub mirror_axis: String,
+    /// The object-space direction the fit took as up (normalised +z): the
+    /// given `Input::up` made perpendicular to the mirror axis, else the
+    /// frame's own choice.
+    pub up: [f32; 3],
     pub bones: usize,
     pub warmup: fit::StageLog,
     pub refine: fit::StageLog,
+    /// False when the refined rig fitted the example motions worse than
+    /// its starting point and the start was kept.
+    pub refinement_kept: bool,
     /// Per motion: its source ("example", "video", "score:<provider>").
     pub sources: Vec<String>,
     /// Per motion: RMSE and MAE of the final rig's fit, % of the rest
@@ -434,6 +441,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let mut report = Report {
         vertices: input.mesh.vertex_count(),
         motions: input.motions.len(),
+        refinement_kept: true,
         ..Report::default()
     };
     let mut clock = Instant::now();
@@ -447,6 +455,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     // Normalised units (Config::d_min).
     let frame = NormalisedFrame::of_mesh_with_up(&input.mesh, input.up)?;
     report.mirror_axis = frame.mirror_axis_name().to_string();
+    report.up = (frame.norm_from_object.transpose() * Vec3::Z).to_array();
     let rest: Vec<Vec3> = input
         .mesh
         .positions
@@ -721,7 +730,28 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         seed: config.seed ^ 0x5EED,
         soft_fraction: 0.0,
     };
+    let before_refinement = all_examples.then(|| refined.clone());
     report.refine = fit::optimise(&mut refined, &rest, &target, &refine_stage, job)?;
+    if let Some(start) = before_refinement {
+        // Adam's steps are about the learning rate whatever the gradient, so
+        // from an exact start (a rigid part's rigid fit) refinement can only
+        // add error: keep the start when it fits the probe vertices better.
+        let score = |m: &Model| {
+            m.evaluate(
+                &rest,
+                &DataTarget::vertices(&targets),
+                &probe,
+                &data_only,
+                GateMode::Deterministic,
+                &[],
+            )
+            .map(|(b, _)| b.data)
+        };
+        if score(&start)? < score(&refined)? {
+            refined = start;
+            report.refinement_kept = false;
+        }
+    }
     lap("refinement", &mut report);
     report.video_iou_final = video_ious(input, &rest, &slots, &refined, &look, frame)?;
 
@@ -748,10 +778,13 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         };
         match rigid_part_output(input, config, &frame, &rest, &targets, &mut trial) {
             Ok(parts) if worst(&trial) < RIGID_PART_ACCEPT * medial_worst => {
+                let how = match trial.rigid_parts {
+                    1 => "moves rigidly, rigged as one bone".to_string(),
+                    n => format!("moves as {n} rigid parts, rigged by motion segmentation"),
+                };
                 job.warn(format!(
-                    "the medial skeleton reproduces the motion only to {medial_worst:.2}% of the diagonal (RMSE); \
-                     it moves as {} rigid parts, rigged by motion segmentation instead ({:.3}%)",
-                    trial.rigid_parts,
+                    "the medial skeleton reproduces the motion only to {medial_worst:.2}% of the diagonal \
+                     (RMSE); the mesh {how} instead ({:.3}%)",
                     worst(&trial)
                 ));
                 out = parts;
@@ -1537,5 +1570,37 @@ mod tests {
             run(&example_input(&ch), &quick(), &job).unwrap_err(),
             Error::Cancelled
         );
+    }
+}
+
+#[cfg(test)]
+mod asset_tests {
+    use super::*;
+
+    /// RobotExpressive is made of rigid parts, each skinned to one joint;
+    /// its torso's clips are rigid motions, whose rigid initial fit is exact
+    /// (its seam-duplicated vertices once gave bones a support on one line
+    /// and a free turn, 8 % RMSE) and which refinement must not spoil.
+    #[test]
+    fn a_robot_part_moving_rigidly_is_reproduced_exactly() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/fixtures/RobotExpressive.glb");
+        let scene = crate::io::gltf::read_path(&path).unwrap();
+        let found = gltf_io::input_from_scene(&scene, 60, Some("Torso")).unwrap();
+        let mut input = found.input.clone();
+        input.motions.truncate(2);
+        let config = Config {
+            voxel_resolution: 96,
+            smoothing_sigma: 1.5,
+            warmup_steps_per_motion: 50,
+            refine_steps: 50,
+            rigid_parts: false,
+            ..Config::default()
+        };
+        let (_, report) = run(&input, &config, &Job::new()).unwrap();
+        for rmse in &report.fit_rmse_percent_diagonal {
+            assert!(rmse.unwrap() < 0.01, "{report:?}");
+        }
+        assert!(report.warnings.is_empty(), "{:?}", report.warnings);
     }
 }

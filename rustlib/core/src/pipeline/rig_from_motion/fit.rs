@@ -5,7 +5,7 @@ use glam::{Mat3, Quat, Vec3};
 use rayon::prelude::*;
 
 use super::model::{Batch, Breakdown, DataTarget, GateMode, Model, Weights};
-use super::rigid_fit::fit_rigid;
+use super::rigid_fit::{fit_rigid, is_well_posed};
 use crate::error::{Error, Result};
 use crate::job::Job;
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
@@ -98,12 +98,16 @@ fn orthonormalise(m: &M3<f32>) -> M3<f32> {
     std::array::from_fn(|row| std::array::from_fn(|c| r.col(c)[row]))
 }
 
+/// Least spread across its main axis (about `l2 / l1` of the weighted
+/// covariance) that a bone's support must have for a rigid fit.
+const WELL_POSED_RATIO: f64 = 1e-4;
+
 /// Per sample and bone, the weighted least-squares rigid motion (Horn's
 /// method) of the vertices the bone's dense nodes' RBF kernels cover,
 /// weighted by the summed skin weight (`motions[s][b]`). `None` where the
-/// bone has too little support (under four vertices or half a vertex of
-/// summed weight) or the sample has no vertex targets (an empty
-/// `frames[s]`).
+/// bone has too little support (under four vertices, half a vertex of
+/// summed weight, or all on one line) or the sample has no vertex targets
+/// (an empty `frames[s]`).
 pub fn rigid_bone_motions(
     model: &Model,
     rest: &[Vec3],
@@ -130,6 +134,17 @@ pub fn rigid_bone_motions(
             }
         }
     }
+    // Bones whose support would leave their turn undetermined (all on a
+    // line) get no motion of their own; their children's and parents' fits
+    // stand.
+    let posed: Vec<bool> = support
+        .iter()
+        .map(|sup| {
+            let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
+            let w: Vec<f32> = sup.iter().map(|x| x.1).collect();
+            is_well_posed(&a, &w, WELL_POSED_RATIO)
+        })
+        .collect();
     let samples = model.sample_count();
     Ok((0..samples)
         .into_par_iter()
@@ -142,7 +157,7 @@ pub fn rigid_bone_motions(
                 .map(|b| {
                     let sup = &support[b];
                     let total: f32 = sup.iter().map(|x| x.1).sum();
-                    if sup.len() < 4 || total <= 0.5 {
+                    if sup.len() < 4 || total <= 0.5 || !posed[b] {
                         return None;
                     }
                     let a: Vec<Vec3> = sup.iter().map(|&(v, _)| rest[v]).collect();
@@ -157,7 +172,7 @@ pub fn rigid_bone_motions(
 
 /// Initialises an example-motion model by rigid fits: every bone's motion
 /// is its [`rigid_bone_motions`] fit; bones without enough support inherit
-/// their parent's. Then [`set_from_world`] turns those into rotations. (The
+/// their parent's, a root without support the whole mesh's. Then [`set_from_world`] turns those into rotations. (The
 /// paper optimises from rest under SDS; with an example motion the data
 /// term is known, and starting near its optimum saves most of the
 /// optimisation.) Samples with no vertex targets get the rest pose.
@@ -165,14 +180,25 @@ pub fn init_from_example(model: &mut Model, rest: &[Vec3], frames: &[Vec<Vec3>])
     let nb = model.bone_count;
     let motions = rigid_bone_motions(model, rest, frames)?;
     let parents = &model.rig.parents;
+    let all = vec![1.0f32; rest.len()];
     let mut flat: Vec<Affine<f32>> = Vec::with_capacity(motions.len() * nb);
-    for sample in &motions {
+    for (s, sample) in motions.iter().enumerate() {
         let first = flat.len();
+        // A root without support of its own takes the whole mesh's rigid
+        // motion: left at rest, it would leave every bone to chase a
+        // travelling mesh by gradient steps.
+        let whole = || {
+            frames
+                .get(s)
+                .filter(|f| f.len() == rest.len())
+                .and_then(|f| fit_rigid(rest, f, &all))
+                .map_or(Affine::identity(), |(q, t)| affine_from(q, t))
+        };
         for b in 0..nb {
             let world = match (sample[b], parents[b]) {
                 (Some((q, t)), _) => affine_from(q, t),
                 (None, Some(p)) => flat[first + p],
-                (None, None) => Affine::identity(),
+                (None, None) => whole(),
             };
             flat.push(world);
         }

@@ -138,14 +138,45 @@ fn sample_frame(scene: &Scene, mesh_index: usize, clip: &Clip, k: usize) -> Resu
         .collect())
 }
 
-/// Finds the first mesh that a clip animates and samples every clip that
-/// animates it (at its key times, evenly subsampled to `max_frames`).
-pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion> {
-    let found = scene
+/// The mesh called `name`, or an error listing the file's mesh names.
+fn mesh_named(scene: &Scene, name: &str) -> Result<usize> {
+    scene
         .meshes
         .iter()
-        .enumerate()
-        .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c)));
+        .position(|m| m.name == name)
+        .ok_or_else(|| {
+            let names: Vec<&str> = scene.meshes.iter().map(|m| m.name.as_str()).collect();
+            Error::input(format!(
+                "the file has no mesh named {name:?}; its meshes: {names:?}"
+            ))
+        })
+}
+
+/// Finds the mesh called `mesh_name` (default: the first mesh that a clip
+/// animates) and samples every clip that animates it (at its key times,
+/// evenly subsampled to `max_frames`).
+pub fn input_from_scene(
+    scene: &Scene,
+    max_frames: usize,
+    mesh_name: Option<&str>,
+) -> Result<SceneMotion> {
+    let found = match mesh_name {
+        Some(name) => {
+            let i = mesh_named(scene, name)?;
+            let m = &scene.meshes[i];
+            if !scene.clips.iter().any(|c| clip_animates(i, m, c)) {
+                return Err(Error::input(format!(
+                    "mesh {name:?} is not animated (no morph-target or skinned clip moves it): rig from motion needs an example motion"
+                )));
+            }
+            Some((i, m))
+        }
+        None => scene
+            .meshes
+            .iter()
+            .enumerate()
+            .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c))),
+    };
     let Some((mesh_index, mesh)) = found else {
         return Err(Error::input(
             "no mesh in this file is animated (no morph-target or skinned clip): rig from motion needs an example motion",
@@ -196,15 +227,19 @@ pub fn input_from_scene(scene: &Scene, max_frames: usize) -> Result<SceneMotion>
 }
 
 /// The rest mesh of a file for motions from elsewhere (a video, a score):
-/// its first animated mesh if any, else its first mesh, with no motions (the
-/// caller adds them). Clip times come from each motion's fps.
-pub fn rest_from_scene(scene: &Scene) -> Result<SceneMotion> {
-    let mesh_index = scene
-        .meshes
-        .iter()
-        .enumerate()
-        .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c)))
-        .map_or(0, |(i, _)| i);
+/// the mesh called `mesh_name`, by default its first animated mesh if any,
+/// else its first mesh, with no motions (the caller adds them). Clip times
+/// come from each motion's fps.
+pub fn rest_from_scene(scene: &Scene, mesh_name: Option<&str>) -> Result<SceneMotion> {
+    let mesh_index = match mesh_name {
+        Some(name) => mesh_named(scene, name)?,
+        None => scene
+            .meshes
+            .iter()
+            .enumerate()
+            .find(|(i, m)| scene.clips.iter().any(|c| clip_animates(*i, m, c)))
+            .map_or(0, |(i, _)| i),
+    };
     let Some(mesh) = scene.meshes.get(mesh_index) else {
         return Err(Error::input("the file has no mesh to rig"));
     };

@@ -49,6 +49,36 @@ pub fn fit_rigid(a: &[Vec3], b: &[Vec3], w: &[f32]) -> Option<(Quat, Vec3)> {
     Some((q.as_quat(), t.as_vec3()))
 }
 
+/// Whether `points` (weights `w`) fix a rigid motion: their weighted
+/// covariance has rank two or more, i.e. they are not all on one line (nor
+/// one point), which would leave the turn about that line free (seam
+/// duplicates make four vertices two points). With covariance eigenvalues
+/// `l1 >= l2 >= l3`, `l1 l2 + l1 l3 + l2 l3 = ((tr C)^2 - |C|_F^2) / 2`
+/// must reach `min_ratio * l1^2` (scale-free; about `l2 / l1`).
+pub fn is_well_posed(points: &[Vec3], w: &[f32], min_ratio: f64) -> bool {
+    let total: f64 = w.iter().map(|&x| x.max(0.0) as f64).sum();
+    if !(total > 0.0) || points.len() != w.len() {
+        return false;
+    }
+    let mean = points.iter().zip(w).fold(DVec3::ZERO, |a, (p, &wi)| {
+        a + p.as_dvec3() * wi.max(0.0) as f64
+    }) / total;
+    let mut c = [[0.0f64; 3]; 3];
+    for (p, &wi) in points.iter().zip(w) {
+        let d = (p.as_dvec3() - mean).to_array();
+        for r in 0..3 {
+            for k in 0..3 {
+                c[r][k] += wi.max(0.0) as f64 * d[r] * d[k];
+            }
+        }
+    }
+    let trace = c[0][0] + c[1][1] + c[2][2];
+    let frobenius: f64 = c.iter().flatten().map(|x| x * x).sum();
+    let pairs = 0.5 * (trace * trace - frobenius);
+    // l1 <= trace, so this asks at least as much as the ratio says.
+    trace > 0.0 && pairs >= min_ratio * trace * trace
+}
+
 /// Eigenvector of the largest eigenvalue of a symmetric 4x4 matrix, by
 /// cyclic Jacobi rotations (deterministic, converges quadratically).
 fn largest_eigenvector_4(mut a: [[f64; 4]; 4]) -> [f64; 4] {
@@ -123,6 +153,28 @@ mod tests {
                 assert!((qf * *pa + tf - *pb).length() < 1e-4, "trial {trial}");
             }
         }
+    }
+
+    #[test]
+    fn points_on_a_line_do_not_fix_a_rigid_motion() {
+        let line: Vec<Vec3> = (0..6)
+            .map(|i| Vec3::new(i as f32, 2.0 * i as f32, 0.5))
+            .collect();
+        let w = vec![1.0; 6];
+        assert!(!is_well_posed(&line, &w, 1e-4));
+        // Seam duplicates: four vertices at two places.
+        let pair = [Vec3::ZERO, Vec3::ZERO, Vec3::X, Vec3::X];
+        assert!(!is_well_posed(&pair, &[1.0; 4], 1e-4));
+        // A flat triangle fixes it; so does a thin but real spread.
+        assert!(is_well_posed(
+            &[Vec3::ZERO, Vec3::X, Vec3::Y],
+            &[1.0; 3],
+            1e-4
+        ));
+        let mut thin = line.clone();
+        thin.push(Vec3::new(2.0, 4.0, 1.0));
+        assert!(is_well_posed(&thin, &[1.0; 7], 1e-4));
+        assert!(!is_well_posed(&[], &[], 1e-4));
     }
 
     #[test]
