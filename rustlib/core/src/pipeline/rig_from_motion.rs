@@ -1462,6 +1462,47 @@ mod tests {
         assert!(pairs >= 2, "{:?}", out.bone_names);
     }
 
+    /// The biped laid on its back (object +y is its up). Without `up` the
+    /// frame keeps object z as up and the fit at these quick settings is
+    /// much worse than upright (4.1 % against 0.18 % RMSE, measured before
+    /// `up` existed); told
+    /// its up, the frame stands it upright and the fit matches the upright
+    /// one.
+    #[test]
+    fn a_known_up_stands_a_lying_biped_upright() {
+        let ch = synth::biped(0).unwrap();
+        let turn = glam::Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
+        let mut input = example_input(&ch);
+        input.mesh = TriMesh::new(
+            ch.mesh.positions.iter().map(|&p| turn * p).collect(),
+            ch.mesh.triangles.clone(),
+        )
+        .unwrap();
+        for f in example_frames_mut(&mut input).iter_mut() {
+            for p in f.iter_mut() {
+                *p = turn * *p;
+            }
+        }
+        input.up = Some(turn * Vec3::Z);
+        let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
+        assert_eq!(report.mirror_axis, "x");
+        assert!(
+            (Vec3::from_array(report.up) - turn * Vec3::Z).length() < 1e-5,
+            "{:?}",
+            report.up
+        );
+        let upright = run(&example_input(&ch), &quick(), &Job::new()).unwrap().1;
+        let (lying, standing) = (
+            report.fit_rmse_percent_diagonal[0].unwrap(),
+            upright.fit_rmse_percent_diagonal[0].unwrap(),
+        );
+        assert!(
+            lying < 0.5 && (lying - standing).abs() < 0.02,
+            "{lying} vs {standing}"
+        );
+        assert_eq!(out.bone_names.len(), upright.bones);
+    }
+
     #[test]
     fn snake_is_rigged_from_its_wave_with_joints_on_the_true_chain() {
         let ch = synth::snake(0).unwrap();
