@@ -1230,6 +1230,22 @@ mod tests {
         }
     }
 
+    /// [`example_input`] with the mesh and every frame turned by `turn`.
+    fn turned_example_input(ch: &synth::Character, turn: impl Fn(Vec3) -> Vec3) -> Input {
+        let mut input = example_input(ch);
+        input.mesh = TriMesh::new(
+            ch.mesh.positions.iter().map(|&p| turn(p)).collect(),
+            ch.mesh.triangles.clone(),
+        )
+        .unwrap();
+        for f in example_frames_mut(&mut input).iter_mut() {
+            for p in f.iter_mut() {
+                *p = turn(*p);
+            }
+        }
+        input
+    }
+
     fn example_frames_mut(input: &mut Input) -> &mut Vec<Vec<Vec3>> {
         match &mut input.motions[0].source {
             MotionSource::Example { frames } => frames,
@@ -1425,17 +1441,7 @@ mod tests {
     fn a_turned_biped_is_paired_across_its_own_mirror_plane() {
         let ch = synth::biped(0).unwrap();
         let turn = glam::Mat3::from_cols(Vec3::Z, Vec3::X, Vec3::Y);
-        let mut input = example_input(&ch);
-        input.mesh = TriMesh::new(
-            ch.mesh.positions.iter().map(|&p| turn * p).collect(),
-            ch.mesh.triangles.clone(),
-        )
-        .unwrap();
-        for f in example_frames_mut(&mut input).iter_mut() {
-            for p in f.iter_mut() {
-                *p = turn * *p;
-            }
-        }
+        let input = turned_example_input(&ch, |p| turn * p);
         let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
         assert_eq!(report.mirror_axis, "z");
         assert!(
@@ -1472,17 +1478,7 @@ mod tests {
     fn a_known_up_stands_a_lying_biped_upright() {
         let ch = synth::biped(0).unwrap();
         let turn = glam::Quat::from_rotation_x(std::f32::consts::FRAC_PI_2);
-        let mut input = example_input(&ch);
-        input.mesh = TriMesh::new(
-            ch.mesh.positions.iter().map(|&p| turn * p).collect(),
-            ch.mesh.triangles.clone(),
-        )
-        .unwrap();
-        for f in example_frames_mut(&mut input).iter_mut() {
-            for p in f.iter_mut() {
-                *p = turn * *p;
-            }
-        }
+        let mut input = turned_example_input(&ch, |p| turn * p);
         input.up = Some(turn * Vec3::Z);
         let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
         assert_eq!(report.mirror_axis, "x");

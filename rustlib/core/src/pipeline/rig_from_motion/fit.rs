@@ -112,7 +112,7 @@ pub fn rigid_bone_motions(
     model: &Model,
     rest: &[Vec3],
     frames: &[Vec<Vec3>],
-) -> Result<Vec<Vec<Option<(Quat, Vec3)>>>> {
+) -> Result<Vec<Vec<Option<super::pivots::Rigid>>>> {
     let nb = model.bone_count;
     let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let rbf = rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;

@@ -379,7 +379,7 @@ mod tests {
         let hinge = Vec3::new(0.0, 0.5, 1.05);
         let motion: Vec<Vec<Vec3>> = (0..frames)
             .map(|t| {
-                let q = Quat::from_rotation_x(-1.0 * t as f32 / frames as f32);
+                let q = Quat::from_rotation_x(-(t as f32) / frames as f32);
                 rest.iter()
                     .zip(&truth)
                     .map(|(&p, &part)| {
@@ -445,7 +445,7 @@ mod tests {
     fn too_few_vertices_is_an_input_error() {
         let rest = vec![Vec3::ZERO; 3];
         assert!(matches!(
-            segment(&rest, &[rest.clone()], 4, 1e-3),
+            segment(&rest, std::slice::from_ref(&rest), 4, 1e-3),
             Err(Error::Input(_))
         ));
     }
