@@ -201,7 +201,7 @@ def test_rig_rejects_a_bad_config(tmp_path):
 
 
 def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
-    """RobotExpressive (../shared/assets, CC0) is rigid parts, each skinned
+    """RobotExpressive (from ../shared/assets, CC0, in tests/fixtures) is rigid parts, each skinned
     to one joint: its torso moves rigidly through all 14 clips, which the
     rig must reproduce almost exactly (first animated mesh: a foot)."""
     out = tmp_path / "torso.glb"

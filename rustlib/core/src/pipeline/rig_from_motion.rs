@@ -776,7 +776,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             fit_mae_percent_diagonal: Vec::new(),
             ..report.clone()
         };
-        match rigid_part_output(input, config, &frame, &rest, &targets, &mut trial) {
+        match rigid_part_output(input, config, &frame, &rest, &targets, &mut trial, job) {
             Ok(parts) if worst(&trial) < RIGID_PART_ACCEPT * medial_worst => {
                 let how = match trial.rigid_parts {
                     1 => "moves rigidly, rigged as one bone".to_string(),
@@ -790,10 +790,17 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
                 out = parts;
                 report = trial;
                 report.joint_source = "rigid_parts".into();
+                // These described the medial rig, now discarded.
+                report.relocated_joints = 0;
+                report.refinement_kept = true;
             }
             Ok(_) => {}
-            // Too small a mesh to segment: the medial rig stands.
-            Err(Error::Input(_)) => {}
+            // The medial rig stands, and the user hears why no other came.
+            Err(e @ (Error::Input(_) | Error::Numerical(_))) => {
+                job.warn(format!(
+                    "rigid parts by motion were not tried to the end: {e}; the medial rig stands"
+                ));
+            }
             Err(e) => return Err(e),
         }
         lap("rigid parts", &mut report);
@@ -1050,13 +1057,14 @@ fn rigid_part_output(
     rest: &[Vec3],
     targets: &[Vec<Vec3>],
     report: &mut Report,
+    job: &Job,
 ) -> Result<Output> {
     let (lo, hi) = rest.iter().fold(
         (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
         |(lo, hi), &p| (lo.min(p), hi.max(p)),
     );
     let tolerance = RIGID_PART_TOLERANCE_PERCENT / 100.0 * (hi - lo).length() as f64;
-    let seg = rigid_parts::segment(rest, targets, config.rigid_parts_max, tolerance)?;
+    let seg = rigid_parts::segment(rest, targets, config.rigid_parts_max, tolerance, job)?;
     let tree = rigid_parts::part_tree(rest, &seg, postprocess::ROOT_BONE_LENGTH)?;
     let mut bone_of_part = vec![0u32; seg.parts];
     for (bone, &part) in tree.part.iter().enumerate() {
@@ -1356,6 +1364,15 @@ mod tests {
         let (out, report) = run(&input, &quick(), &Job::new()).unwrap();
         assert_eq!(report.joint_source, "rigid_parts", "{report:?}");
         assert_eq!(out.heads.len(), 2);
+        // Sliding parts have no pivot: the joint stays where they meet,
+        // between the balls, never far off.
+        let (lo, hi) = input.mesh.bounds();
+        for h in &out.heads {
+            assert!(
+                h.cmpge(lo - 0.05).all() && h.cmple(hi + 0.05).all(),
+                "{h} outside {lo} {hi}"
+            );
+        }
         assert!(
             report.fit_rmse_percent_diagonal[0].unwrap() < 0.01,
             "{report:?}"
@@ -1399,6 +1416,7 @@ mod tests {
             up: None,
         };
         let (_, report) = run(&input, &quick(), &Job::new()).unwrap();
+        assert_eq!(report.joint_source, "medial_skeleton");
         assert!(
             report.occupied_voxels > 0 && report.dense_joints > 1,
             "{report:?}"
@@ -1468,7 +1486,7 @@ mod tests {
         assert!(pairs >= 2, "{:?}", out.bone_names);
     }
 
-    /// The biped laid on its back (object +y is its up). Without `up` the
+    /// The biped laid on its back (its up is object -y). Without `up` the
     /// frame keeps object z as up and the fit at these quick settings is
     /// much worse than upright (4.1 % against 0.18 % RMSE, measured before
     /// `up` existed); told

@@ -119,9 +119,10 @@ pub struct Config {
     /// lids and doors on their hinges, which lie on the surface where the
     /// medial skeleton has none. Example motions only.
     pub relocate_joints: bool,
-    /// When an example motion's medial rig fits poorly (over 1 % RMSE),
-    /// also rig the mesh as rigid parts segmented by motion (`rigid_parts`;
-    /// ours, beyond the paper) and keep that rig if it fits much better.
+    /// When every motion is an example motion and the medial rig fits one
+    /// of them poorly (over 1 % RMSE), also rig the mesh as rigid parts
+    /// segmented by motion (`rigid_parts`; ours, beyond the paper) and keep
+    /// that rig if its worst fit is under half the medial rig's.
     pub rigid_parts: bool,
     /// Most parts the rigid-part segmentation may find.
     pub rigid_parts_max: usize,

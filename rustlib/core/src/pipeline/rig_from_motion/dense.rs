@@ -72,7 +72,7 @@ impl NormalisedFrame {
 
     /// [`Self::of_mesh`] for a mesh whose world up is the object-space
     /// direction `up`: the mirror plane is chosen among the object axes
-    /// within 60 degrees of perpendicular to `up` (the one most nearly
+    /// within 30 degrees of perpendicular to `up` (the one most nearly
     /// perpendicular when none is) and turned onto normalised x = 0, and
     /// `up`, made perpendicular to the mirror axis, onto normalised +z.
     /// `None`: up unknown, the axis choice of [`Self::of_mesh`]'s docs.

@@ -41,7 +41,12 @@ const LAMBDA_FRACTION: f64 = 1e-3;
 
 /// How far outside the normalised cube ([-1, 1] on the longest side) a
 /// joint may move: a hinge lies on the surface, never far beyond it.
-const BOUND: f32 = 1.05;
+pub const BOUND: f32 = 1.05;
+
+/// Mean `|R_b - R_p|_F^2` per frame below which two segments count as not
+/// turning against each other: about 1e-4 rad, far above the rounding of
+/// f32 rigid fits (1e-7 to 1e-6 rad) and far below any real hinge.
+const MIN_TURN: f64 = 1e-8;
 
 /// One relocated joint.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -49,7 +54,9 @@ pub struct PivotMove {
     pub bone: usize,
     pub from: [f32; 3],
     pub to: [f32; 3],
-    /// RMS separation of the segments' images of the joint, before and after.
+    /// RMS separation of the segments' images of the joint at the medial
+    /// place and at the bone's own solution (for a mirrored pair the joint
+    /// goes to the mean of that and its partner's mirror image).
     pub gap_before: f64,
     pub gap_after: f64,
 }
@@ -91,9 +98,10 @@ pub fn solve_pivot(
             .sum();
         (sum / pairs.len() as f64).sqrt()
     };
-    if trace < 1e-12 {
-        // The segments never turn against each other: no point is singled
-        // out, and the medial joint is as good as any.
+    if trace < MIN_TURN * pairs.len() as f64 {
+        // The segments never turn against each other (beyond the rounding
+        // of their fits): no point is singled out, and the medial joint is
+        // as good as any; solving would put the joint at r / rounding.
         return Some((medial, gap(h), gap(h)));
     }
     let lambda = LAMBDA_FRACTION * trace / 3.0;

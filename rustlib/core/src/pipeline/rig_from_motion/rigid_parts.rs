@@ -21,9 +21,10 @@
 use glam::{Mat3, Vec3};
 use rayon::prelude::*;
 
-use super::pivots::{solve_pivot, Rigid};
+use super::pivots::{solve_pivot, Rigid, BOUND};
 use super::rigid_fit::fit_rigid;
 use crate::error::{Error, Result};
+use crate::job::Job;
 use crate::mesh::KdTree;
 
 /// Vertices seeding a new part (the worst-explained vertex and its nearest
@@ -61,6 +62,7 @@ pub fn segment(
     frames: &[Vec<Vec3>],
     max_parts: usize,
     tolerance: f64,
+    job: &Job,
 ) -> Result<Segmentation> {
     let n = rest.len();
     if n < SEED_SIZE || frames.is_empty() || frames.iter().any(|f| f.len() != n) {
@@ -71,6 +73,8 @@ pub fn segment(
     let tree = KdTree::build(rest)?;
     let mut best = lloyd(rest, frames, vec![0; n])?;
     while best.rmse > tolerance && best.parts < max_parts.max(1) {
+        job.checkpoint()?;
+        job.set_fraction(best.parts as f32 / max_parts.max(1) as f32);
         let worst = (0..n)
             .max_by(|&a, &b| best.errors[a].total_cmp(&best.errors[b]).then(b.cmp(&a)))
             .unwrap_or(0);
@@ -283,9 +287,12 @@ pub fn part_tree(rest: &[Vec3], seg: &Segmentation, min_length: f32) -> Result<P
     }
     let track =
         |p: usize| -> Vec<Option<Rigid>> { seg.motions.iter().map(|m| Some(m[p])).collect() };
+    // A joint outside the normalised cube (parts that slide rather than
+    // turn, seen through noise) stays at the parts' meeting point.
     let joint = |a: usize, b: usize, medial: Vec3| -> (Vec3, f64) {
         match solve_pivot(&track(b), &track(a), medial) {
-            Some((c, _, after)) => (c, after),
+            Some((c, _, after)) if c.abs().max_element() <= BOUND => (c, after),
+            Some((_, before, _)) => (medial, before),
             None => (medial, f64::INFINITY),
         }
     };
@@ -398,7 +405,7 @@ mod tests {
     #[test]
     fn finds_a_lid_and_its_hinge() {
         let (rest, frames, truth) = base_and_lid(12);
-        let seg = segment(&rest, &frames, 8, 1e-4).unwrap();
+        let seg = segment(&rest, &frames, 8, 1e-4, &Job::new()).unwrap();
         assert_eq!(seg.parts, 2, "{seg:?}");
         assert!(seg.rmse < 1e-4, "{}", seg.rmse);
         // Same partition as the truth, up to the labels.
@@ -422,7 +429,7 @@ mod tests {
         let (rest, _, _) = base_and_lid(2);
         let q = Quat::from_rotation_z(0.4);
         let frames = vec![rest.iter().map(|&p| q * p + Vec3::X).collect::<Vec<_>>(); 3];
-        let seg = segment(&rest, &frames, 8, 1e-4).unwrap();
+        let seg = segment(&rest, &frames, 8, 1e-4, &Job::new()).unwrap();
         assert_eq!(seg.parts, 1);
         let tree = part_tree(&rest, &seg, 0.05).unwrap();
         assert_eq!(tree.parents, vec![None]);
@@ -435,8 +442,12 @@ mod tests {
             .num_threads(1)
             .build()
             .unwrap();
-        let a = one.install(|| segment(&rest, &frames, 8, 1e-6).unwrap());
-        let b = segment(&rest, &frames, 8, 1e-6).unwrap();
+        let a = one.install(|| segment(&rest, &frames, 8, 1e-6, &Job::new()).unwrap());
+        let four = rayon::ThreadPoolBuilder::new()
+            .num_threads(4)
+            .build()
+            .unwrap();
+        let b = four.install(|| segment(&rest, &frames, 8, 1e-6, &Job::new()).unwrap());
         assert_eq!(a.part_of, b.part_of);
         assert_eq!(a.rmse.to_bits(), b.rmse.to_bits());
     }
@@ -445,7 +456,7 @@ mod tests {
     fn too_few_vertices_is_an_input_error() {
         let rest = vec![Vec3::ZERO; 3];
         assert!(matches!(
-            segment(&rest, std::slice::from_ref(&rest), 4, 1e-3),
+            segment(&rest, std::slice::from_ref(&rest), 4, 1e-3, &Job::new()),
             Err(Error::Input(_))
         ));
     }
