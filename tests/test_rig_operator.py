@@ -222,10 +222,14 @@ def test_object_up_is_world_z_in_object_space(addon):
 
     obj = _shape_key_tube(bpy.context)
     np.testing.assert_allclose(object_up(obj), [0, 0, 1], atol=1e-6)
-    # Turned a quarter about x, with a non-uniform scale: world +Z is
-    # object -y (a direction: the scale does not tilt it).
+    # Turned a quarter about x, object +y points along world +Z, so world up
+    # is object +y; a non-uniform scale does not tilt the direction.
     obj.rotation_euler = (np.pi / 2, 0.0, 0.0)
     obj.scale = (1.0, 3.0, 0.5)
+    bpy.context.view_layer.update()
+    np.testing.assert_allclose(object_up(obj), [0, 1, 0], atol=1e-6)
+    # Turned the other way, world up is object -y.
+    obj.rotation_euler = (-np.pi / 2, 0.0, 0.0)
     bpy.context.view_layer.update()
     np.testing.assert_allclose(object_up(obj), [0, -1, 0], atol=1e-6)
     obj.scale = (0.0, 1.0, 1.0)
