@@ -689,27 +689,23 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sym: 0.0,
     };
     fit::set_from_world(&mut refined, &seed_world)?;
+    // Mean squared vertex error on the probe vertices (example motions).
+    let probe_data = |m: &Model| -> Result<f64> {
+        m.evaluate(
+            &rest,
+            &DataTarget::vertices(&targets),
+            &probe,
+            &data_only,
+            GateMode::Deterministic,
+            &[],
+        )
+        .map(|(b, _)| b.data)
+    };
     // A rigid alternative exists only where every sample has vertex targets.
     if all_examples {
-        let (from_warmup, _) = refined.evaluate(
-            &rest,
-            &DataTarget::vertices(&targets),
-            &probe,
-            &data_only,
-            GateMode::Deterministic,
-            &[],
-        )?;
         let mut rigid = refined.clone();
         fit::init_from_example(&mut rigid, &rest, &targets)?;
-        let (from_rigid, _) = rigid.evaluate(
-            &rest,
-            &DataTarget::vertices(&targets),
-            &probe,
-            &data_only,
-            GateMode::Deterministic,
-            &[],
-        )?;
-        if from_rigid.data < from_warmup.data {
+        if probe_data(&rigid)? < probe_data(&refined)? {
             refined = rigid;
         }
     }
@@ -736,18 +732,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         // Adam's steps are about the learning rate whatever the gradient, so
         // from an exact start (a rigid part's rigid fit) refinement can only
         // add error: keep the start when it fits the probe vertices better.
-        let score = |m: &Model| {
-            m.evaluate(
-                &rest,
-                &DataTarget::vertices(&targets),
-                &probe,
-                &data_only,
-                GateMode::Deterministic,
-                &[],
-            )
-            .map(|(b, _)| b.data)
-        };
-        if score(&start)? < score(&refined)? {
+        if probe_data(&start)? < probe_data(&refined)? {
             refined = start;
             report.refinement_kept = false;
         }
