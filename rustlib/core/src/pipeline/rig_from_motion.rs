@@ -974,23 +974,10 @@ fn build_output(
     fin: &postprocess::FinalSkeleton,
     report: &mut Report,
 ) -> Result<Output> {
-    let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let rbf =
-        crate::skel::rbf::rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
-    let k = model.rbf_k;
     let influences = config.max_influences;
     let mut weight_indices = Vec::with_capacity(rest.len() * influences);
     let mut weight_values = Vec::with_capacity(rest.len() * influences);
-    for v in 0..rest.len() {
-        let mut per_bone: Vec<(u32, f32)> = Vec::with_capacity(k);
-        for slot in 0..k {
-            let b = model.node_bone[rbf.weights.indices[v * k + slot] as usize];
-            let w = rbf.weights.values[v * k + slot];
-            match per_bone.iter_mut().find(|e| e.0 == b) {
-                Some(e) => e.1 += w,
-                None => per_bone.push((b, w)),
-            }
-        }
+    for mut per_bone in model.bone_weights(rest)? {
         per_bone.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
         per_bone.truncate(influences);
         let sum: f32 = per_bone.iter().map(|e| e.1).sum();

@@ -9,9 +9,8 @@ use super::rigid_fit::{fit_rigid, is_well_posed};
 use crate::error::{Error, Result};
 use crate::job::Job;
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
-use crate::skel::rbf::rbf_weights_forward;
 use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
-use crate::skel::{Affine, V3};
+use crate::skel::Affine;
 
 /// The affine map `x -> q x + t`.
 pub fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
@@ -114,23 +113,11 @@ pub fn rigid_bone_motions(
     frames: &[Vec<Vec3>],
 ) -> Result<Vec<Vec<Option<super::pivots::Rigid>>>> {
     let nb = model.bone_count;
-    let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
-    let rbf = rbf_weights_forward(&rest3, &model.nodes, &model.radii, model.rbf_k)?;
-    let k = model.rbf_k;
     let mut support: Vec<Vec<(usize, f32)>> = vec![Vec::new(); nb];
-    for v in 0..rest.len() {
-        let mut per_bone: Vec<(usize, f32)> = Vec::with_capacity(k);
-        for slot in 0..k {
-            let b = model.node_bone[rbf.weights.indices[v * k + slot] as usize] as usize;
-            let w = rbf.weights.values[v * k + slot];
-            match per_bone.iter_mut().find(|e| e.0 == b) {
-                Some(e) => e.1 += w,
-                None => per_bone.push((b, w)),
-            }
-        }
+    for (v, per_bone) in model.bone_weights(rest)?.into_iter().enumerate() {
         for (b, w) in per_bone {
             if w > 1e-3 {
-                support[b].push((v, w));
+                support[b as usize].push((v, w));
             }
         }
     }

@@ -628,6 +628,31 @@ impl Model {
             .collect())
     }
 
+    /// Per rest vertex, its skin weight on each bone: the Eq. 6 RBF
+    /// weights of its nearest dense nodes summed by the bone each node
+    /// moves with (Sec. 4.3's post-process), as (bone, weight) pairs in
+    /// order of first appearance.
+    pub fn bone_weights(&self, rest: &[Vec3]) -> Result<Vec<Vec<(u32, f32)>>> {
+        let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
+        let rbf =
+            crate::skel::rbf::rbf_weights_forward(&rest3, &self.nodes, &self.radii, self.rbf_k)?;
+        let k = self.rbf_k;
+        Ok((0..rest.len())
+            .map(|v| {
+                let mut per_bone: Vec<(u32, f32)> = Vec::with_capacity(k);
+                for slot in 0..k {
+                    let b = self.node_bone[rbf.weights.indices[v * k + slot] as usize];
+                    let w = rbf.weights.values[v * k + slot];
+                    match per_bone.iter_mut().find(|e| e.0 == b) {
+                        Some(e) => e.1 += w,
+                        None => per_bone.push((b, w)),
+                    }
+                }
+                per_bone
+            })
+            .collect())
+    }
+
     /// Mirror partners from the node positions (Eq. 14).
     pub fn refresh_mirror(&mut self) {
         self.mirror = mirror_pairs(&self.nodes);
