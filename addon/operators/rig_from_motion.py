@@ -101,6 +101,19 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         default=3000,
         min=0,
     )
+    max_bones: bpy.props.IntProperty(
+        name="Max Bones",
+        description="Most bones the rig may have (0: as many as the motion asks for); "
+        "the joints the fit is least sure of go first",
+        default=0,
+        min=0,
+    )
+    solve_skin: bpy.props.BoolProperty(
+        name="Skin from Motion",
+        description="Solve each vertex's weights against the example motion "
+        "(off: the smooth distance-based weights of the paper)",
+        default=True,
+    )
     grounded: bpy.props.BoolProperty(
         name="Grounded",
         description="The motion touches the ground (off for swimming or flying)",
@@ -129,6 +142,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         layout.prop(self, "seed")
         layout.prop(self, "warmup_steps")
         layout.prop(self, "refine_steps")
+        layout.prop(self, "max_bones")
+        if self.source == "EXAMPLE":
+            layout.prop(self, "solve_skin")
         layout.prop(self, "grounded")
 
     @classmethod
@@ -165,6 +181,8 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             "seed": int(self.seed),
             "warmup_steps_per_motion": int(self.warmup_steps),
             "refine_steps": int(self.refine_steps),
+            "max_bones": int(self.max_bones),
+            "solve_skin_weights": bool(self.solve_skin),
         }
         if self.config_json.strip():
             extra = json.loads(self.config_json)

@@ -3,11 +3,13 @@
 //! with a reverse Cuthill-McKee fill-reducing ordering (factor once, solve
 //! many), conjugate gradients as its twin, the per-face gradient operator of a
 //! triangle mesh and the Poisson solve from per-face Jacobians with its
-//! adjoint.
+//! adjoint; and small dense quadratic programs over the simplex (skin-weight
+//! solves).
 
 pub mod cg;
 pub mod cholesky;
 pub mod poisson;
+pub mod simplex_qp;
 pub mod sparse;
 
 pub use cg::conjugate_gradient;

@@ -31,6 +31,7 @@ pub mod render_view;
 pub mod resample;
 pub mod rigid_parts;
 pub mod sds;
+pub mod skin_solve;
 pub mod video;
 
 pub mod rigid_fit;
@@ -221,6 +222,9 @@ pub struct Report {
     pub skeleton_voxels: usize,
     pub dense_joints: usize,
     pub active_joints_after_pruning: usize,
+    /// Gate logit below which joints were pruned: `Config::prune_logit`,
+    /// or higher to meet `Config::max_bones`.
+    pub prune_logit: f32,
     /// Joints moved from the medial skeleton to where their two rigid
     /// segments turn against each other (`Config::relocate_joints`,
     /// [`pivots`]).
@@ -252,6 +256,16 @@ pub struct Report {
     /// have no per-vertex truth).
     pub fit_rmse_percent_diagonal: Vec<Option<f64>>,
     pub fit_mae_percent_diagonal: Vec<Option<f64>>,
+    /// How the skin weights were made: "rbf" (Sec. 4.3's summed RBF
+    /// weights), "solved" (`Config::solve_skin_weights`) or "rigid_parts"
+    /// (weight 1 on each part's bone).
+    pub skin_weights: String,
+    /// Per motion, when the weights were solved: the RMSE the RBF weights
+    /// gave (same units as `fit_rmse_percent_diagonal`); empty otherwise.
+    pub rbf_skin_rmse_percent_diagonal: Vec<Option<f64>>,
+    /// Rounds of bone-motion refit and skin re-solve kept after the first
+    /// solve (`Config::skin_solve_rounds`).
+    pub skin_rounds: usize,
     /// Per motion: mean silhouette IoU over the video's frames after the
     /// initial placement and after the fit (video motions; `None` else).
     pub video_iou_initial: Vec<Option<f64>>,
@@ -346,6 +360,16 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
     if !(config.d_min > 0.0 && config.smoothing_sigma > 0.0 && config.initial_radius_factor > 0.0) {
         return Err(Error::input(
             "d_min, smoothing_sigma and initial_radius_factor must be positive",
+        ));
+    }
+    if config.solve_skin_weights
+        && !(config.skin_solve_regularisation > 0.0
+            && config.skin_solve_regularisation.is_finite()
+            && (1..=32).contains(&config.skin_solve_nodes)
+            && config.skin_solve_rounds >= 1)
+    {
+        return Err(Error::input(
+            "skin_solve_regularisation must be positive, skin_solve_nodes lie in 1..=32 and skin_solve_rounds be at least 1",
         ));
     }
     Ok(())
@@ -556,6 +580,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         ground_z,
         sparsity_radius: config.sparsity_radius as f64,
         neighbours: neighbours.clone(),
+        fixed_skin: None,
     };
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
@@ -618,7 +643,17 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // --- Post-process: prune, merge, bones.
     job.stage("post-process");
-    let mut fin = postprocess::finalise(&dense.tree, &warm.logits, config)?;
+    let (mut fin, budget) =
+        postprocess::finalise_within(&dense.tree, &warm.logits, config, config.max_bones)?;
+    report.prune_logit = budget.prune_logit;
+    if !budget.met {
+        job.warn(format!(
+            "max_bones {}: even keeping only the most certain joints leaves {} bones (the root's \
+             branches each need one)",
+            config.max_bones,
+            fin.heads.len()
+        ));
+    }
     report.active_joints_after_pruning = fin.active_after_pruning;
     report.bones = fin.heads.len();
 
@@ -643,6 +678,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         ground_z,
         sparsity_radius: config.sparsity_radius as f64,
         neighbours,
+        fixed_skin: None,
     };
     if config.relocate_joints && input.motions.iter().any(|m| m.example_frames().is_some()) {
         job.stage("post-process: joints from rigid segments");
@@ -742,7 +778,59 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // --- Output in object space.
     job.stage("output");
-    let mut out = build_output(input, config, &frame, &rest, &refined, &fin, &mut report)?;
+    let rbf_weights = refined.bone_weights(&rest)?;
+    report.skin_weights = "rbf".into();
+    let mut out = build_output(
+        input,
+        config,
+        &frame,
+        &refined,
+        &fin,
+        &rbf_weights,
+        &mut report,
+    )?;
+    if config.solve_skin_weights && all_examples {
+        job.stage("skin weights from the motion");
+        let mut solved = solve_skin(config, &rest, &targets, &refined, &rbf_weights)?;
+        // Skinning decomposition's alternation (Le & Deng 2012): refit the
+        // bone motion under the solved skin, then solve the skin again;
+        // each round is kept only if it fits the probe vertices better.
+        for round in 1..config.skin_solve_rounds {
+            job.checkpoint()?;
+            let mut current = refined.clone();
+            current.fixed_skin = Some(model::FixedSkin::from_lists(
+                &solved,
+                config.max_influences,
+                bone_count,
+            )?);
+            let mut next = current.clone();
+            let stage = fit::Stage {
+                name: "skin rounds: bone motion",
+                steps: config.skin_round_steps,
+                seed: config.seed ^ 0x5EED ^ round as u64,
+                ..refine_stage.clone()
+            };
+            fit::optimise(
+                &mut next,
+                &rest,
+                &DataTarget::vertices(&targets),
+                &stage,
+                job,
+            )?;
+            if probe_data(&next)? >= probe_data(&current)? {
+                break;
+            }
+            solved = solve_skin(config, &rest, &targets, &next, &rbf_weights)?;
+            refined = next;
+            report.skin_rounds = round;
+        }
+        let rbf_rmse = std::mem::take(&mut report.fit_rmse_percent_diagonal);
+        report.fit_mae_percent_diagonal.clear();
+        out = build_output(input, config, &frame, &refined, &fin, &solved, &mut report)?;
+        report.rbf_skin_rmse_percent_diagonal = rbf_rmse;
+        report.skin_weights = "solved".into();
+        lap("skin weights", &mut report);
+    }
     report.joint_source = "medial_skeleton".into();
     lap("output", &mut report);
     let worst = |r: &Report| {
@@ -778,6 +866,8 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
                 // These described the medial rig, now discarded.
                 report.relocated_joints = 0;
                 report.refinement_kept = true;
+                report.skin_weights = "rigid_parts".into();
+                report.rbf_skin_rmse_percent_diagonal.clear();
             }
             Ok(_) => {}
             // The medial rig stands, and the user hears why no other came.
@@ -963,21 +1053,56 @@ fn to_object_space(frame: &NormalisedFrame, s: &crate::skel::Affine<f32>) -> Mat
     n.inverse() * m * n
 }
 
-/// The output of the medial rig: dense RBF weights summed per bone
-/// (Sec. 4.3), the model's fitted motion.
+/// Per vertex skin weights solved against the example motions with the
+/// refined bone motion fixed ([`skin_solve`]), starting from and pulled
+/// towards `rbf` ([`Model::bone_weights`]).
+fn solve_skin(
+    config: &Config,
+    rest: &[Vec3],
+    targets: &[Vec<Vec3>],
+    model: &Model,
+    rbf: &[Vec<(u32, f32)>],
+) -> Result<Vec<Vec<(u32, f32)>>> {
+    let mut candidates = model.candidate_bones(rest, config.skin_solve_nodes)?;
+    for (c, prior) in candidates.iter_mut().zip(rbf) {
+        for &(b, _) in prior {
+            if !c.contains(&b) {
+                c.push(b);
+            }
+        }
+    }
+    let world = model.world_skinning(GateMode::Deterministic)?;
+    skin_solve::solve(
+        rest,
+        targets,
+        &world,
+        model.bone_count,
+        rbf,
+        &candidates,
+        skin_solve::SkinSolveSettings {
+            regularisation: config.skin_solve_regularisation as f64,
+            max_influences: config.max_influences,
+        },
+    )
+}
+
+/// The output of the medial rig: skin weights `per_vertex` ((bone, weight)
+/// pairs, cut to the largest `max_influences` and renormalised), the
+/// model's fitted motion.
 fn build_output(
     input: &Input,
     config: &Config,
     frame: &NormalisedFrame,
-    rest: &[Vec3],
     model: &Model,
     fin: &postprocess::FinalSkeleton,
+    per_vertex: &[Vec<(u32, f32)>],
     report: &mut Report,
 ) -> Result<Output> {
     let influences = config.max_influences;
-    let mut weight_indices = Vec::with_capacity(rest.len() * influences);
-    let mut weight_values = Vec::with_capacity(rest.len() * influences);
-    for mut per_bone in model.bone_weights(rest)? {
+    let mut weight_indices = Vec::with_capacity(per_vertex.len() * influences);
+    let mut weight_values = Vec::with_capacity(per_vertex.len() * influences);
+    for per_bone in per_vertex {
+        let mut per_bone = per_bone.clone();
         per_bone.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
         per_bone.truncate(influences);
         let sum: f32 = per_bone.iter().map(|e| e.1).sum();

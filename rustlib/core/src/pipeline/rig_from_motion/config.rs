@@ -112,6 +112,11 @@ pub struct Config {
     pub dbscan_eps: f32,
     /// Junction-merging distance (Table S3: 0.3, normalised units).
     pub d_junction: f32,
+    /// Most bones the rig may have, root bone included (0: no limit, the
+    /// paper's pruning alone). Ours: when the gates keep more, the pruning
+    /// threshold rises until the rig fits the budget, dropping the joints
+    /// with the lowest logits first.
+    pub max_bones: usize,
     /// Move each joint to the point its two rigid segments carry to the
     /// same place in every frame of the example motions, where that makes
     /// them agree much better than the medial joint does (`pivots`; ours,
@@ -128,6 +133,26 @@ pub struct Config {
     pub rigid_parts_max: usize,
     /// Largest number of bone influences per vertex in the output.
     pub max_influences: usize,
+    /// When every motion is an example motion, solve each vertex's skin
+    /// weights against it with the fitted bone motion fixed (`skin_solve`;
+    /// ours, beyond the paper, whose skin is the summed RBF weights): the
+    /// weight update of skinning decomposition (Le & Deng 2012),
+    /// regularised towards the RBF weights.
+    pub solve_skin_weights: bool,
+    /// The solve's pull towards the RBF weights, normalised units squared:
+    /// moving a unit of weight must buy this much mean squared vertex
+    /// error. Ours: 1e-6 (a unit of weight for a 0.001-unit, about 0.04 %
+    /// of the diagonal, better fit).
+    pub skin_solve_regularisation: f32,
+    /// Candidate bones of a vertex in the solve: those of its nearest
+    /// dense nodes (this many) and their parents.
+    pub skin_solve_nodes: usize,
+    /// Solves of the skin in all: after each, the bone motion is refitted
+    /// under the solved skin (`skin_round_steps` Adam steps at the
+    /// refinement's settings) before the next, as skinning decomposition
+    /// alternates. 1: a single solve.
+    pub skin_solve_rounds: usize,
+    pub skin_round_steps: usize,
 
     // --- Video source (issue source (b); see `video`) ---
     /// Weight of the silhouette term (mean squared mask error per pixel).
@@ -216,10 +241,16 @@ impl Default for Config {
             prune_logit: 0.0,
             dbscan_eps: 0.02,
             d_junction: 0.3,
+            max_bones: 0,
             relocate_joints: true,
             rigid_parts: true,
             rigid_parts_max: 32,
             max_influences: 4,
+            solve_skin_weights: true,
+            skin_solve_regularisation: 1e-6,
+            skin_solve_nodes: 16,
+            skin_solve_rounds: 3,
+            skin_round_steps: 1000,
             w_video_silhouette: 100.0,
             w_video_shading: 100.0,
             video_soft_fraction: 0.3,

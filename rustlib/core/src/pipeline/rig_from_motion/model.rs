@@ -164,6 +164,56 @@ pub struct Model {
     /// Eq. 6's K nearest nodes of every rest vertex (`v * rbf_k + m`): nodes
     /// do not move during optimisation, so the sets are computed once.
     pub neighbours: Vec<u32>,
+    /// Per-vertex bone weights that replace Eq. 6's RBF skin (after a
+    /// skin-weight solve, `skin_solve`); the radii then get no gradient.
+    pub fixed_skin: Option<FixedSkin>,
+}
+
+/// Bone weights per rest vertex: `slots` (bone, weight) pairs each,
+/// `indices[v * slots + i]`, summing to 1 (unused slots weight 0).
+#[derive(Debug, Clone)]
+pub struct FixedSkin {
+    pub slots: usize,
+    pub indices: Vec<u32>,
+    pub values: Vec<f32>,
+}
+
+impl FixedSkin {
+    /// Packs per-vertex (bone, weight) lists into `slots` pairs each.
+    /// Fails if a list is longer than `slots` or names a bone outside
+    /// `bone_count`.
+    pub fn from_lists(lists: &[Vec<(u32, f32)>], slots: usize, bone_count: usize) -> Result<Self> {
+        let mut indices = vec![0u32; lists.len() * slots];
+        let mut values = vec![0.0f32; lists.len() * slots];
+        for (v, list) in lists.iter().enumerate() {
+            if list.len() > slots || list.iter().any(|e| e.0 as usize >= bone_count) {
+                return Err(Error::input(format!(
+                    "skin of vertex {v}: {} influences (at most {slots}) on bones below {bone_count}",
+                    list.len()
+                )));
+            }
+            for (i, &(b, w)) in list.iter().enumerate() {
+                indices[v * slots + i] = b;
+                values[v * slots + i] = w;
+            }
+        }
+        Ok(Self {
+            slots,
+            indices,
+            values,
+        })
+    }
+
+    /// Vertex `v`'s (bone, weight) pairs with non-zero weight.
+    pub fn of_vertex(&self, v: usize) -> Vec<(u32, f32)> {
+        let range = v * self.slots..(v + 1) * self.slots;
+        self.indices[range.clone()]
+            .iter()
+            .zip(&self.values[range])
+            .filter(|(_, &w)| w != 0.0)
+            .map(|(&b, &w)| (b, w))
+            .collect()
+    }
 }
 
 /// Loss values of one evaluation (unweighted terms and the weighted total).
@@ -285,28 +335,55 @@ impl Model {
             _ => rot_raw.clone(),
         };
 
-        // --- Skin weights of the batch (Eq. 6) plus one-hot node rows.
+        // --- Skin weights of the batch (Eq. 6, or the fixed skin) plus
+        // one-hot node rows.
         let batch_rest: Vec<V3<f32>> = batch.vertex_ids.iter().map(|&i| v3(rest[i])).collect();
-        let k = self.rbf_k;
-        let batch_neighbours: Vec<u32> = batch
-            .vertex_ids
-            .iter()
-            .flat_map(|&i| self.neighbours[i * k..(i + 1) * k].iter().copied())
-            .collect();
-        let rbf = rbf_weights_with_neighbours(
-            &batch_rest,
-            &self.nodes,
-            &self.radii,
-            k,
-            &batch_neighbours,
-        )?;
-        let mut indices: Vec<u32> = rbf
-            .weights
-            .indices
-            .iter()
-            .map(|&n| self.node_bone[n as usize])
-            .collect();
-        let mut values = rbf.weights.values.clone();
+        let (k, mut indices, mut values, rbf) = match &self.fixed_skin {
+            Some(fixed) => {
+                let k = fixed.slots;
+                if fixed.indices.len() != rest.len() * k {
+                    return Err(Error::input(
+                        "the model's fixed skin was built for another mesh",
+                    ));
+                }
+                let rows = |src: &[u32]| -> Vec<u32> {
+                    batch
+                        .vertex_ids
+                        .iter()
+                        .flat_map(|&i| src[i * k..(i + 1) * k].iter().copied())
+                        .collect()
+                };
+                let values: Vec<f32> = batch
+                    .vertex_ids
+                    .iter()
+                    .flat_map(|&i| fixed.values[i * k..(i + 1) * k].iter().copied())
+                    .collect();
+                (k, rows(&fixed.indices), values, None)
+            }
+            None => {
+                let k = self.rbf_k;
+                let batch_neighbours: Vec<u32> = batch
+                    .vertex_ids
+                    .iter()
+                    .flat_map(|&i| self.neighbours[i * k..(i + 1) * k].iter().copied())
+                    .collect();
+                let rbf = rbf_weights_with_neighbours(
+                    &batch_rest,
+                    &self.nodes,
+                    &self.radii,
+                    k,
+                    &batch_neighbours,
+                )?;
+                let indices: Vec<u32> = rbf
+                    .weights
+                    .indices
+                    .iter()
+                    .map(|&n| self.node_bone[n as usize])
+                    .collect();
+                let values = rbf.weights.values.clone();
+                (k, indices, values, Some(rbf))
+            }
+        };
         for n in 0..nn {
             for slot in 0..k {
                 indices.push(self.node_bone[n]);
@@ -512,8 +589,13 @@ impl Model {
                 }
             }
         }
-        let d_w_batch = &lg.weights[..nv * k];
-        let rg = rbf_weights_backward(&batch_rest, &self.nodes, &self.radii, &rbf, d_w_batch)?;
+        let d_radii = match &rbf {
+            Some(rbf) => {
+                let d_w_batch = &lg.weights[..nv * k];
+                rbf_weights_backward(&batch_rest, &self.nodes, &self.radii, rbf, d_w_batch)?.radii
+            }
+            None => vec![0.0; self.radii.len()],
+        };
 
         // --- Gate regularisers (Eq. 11-14).
         let mut d_logits = d_logits;
@@ -550,7 +632,7 @@ impl Model {
             Grads {
                 rotations: d_rotations,
                 root: d_root,
-                radii: rg.radii,
+                radii: d_radii,
                 logits: d_logits,
             },
         ))
@@ -594,15 +676,8 @@ impl Model {
     /// weights and [`Model::world_skinning`]), `[sample][vertex]`.
     pub fn posed_vertices(&self, rest: &[Vec3], gates: GateMode) -> Result<Vec<Vec<V3<f32>>>> {
         let nb = self.bone_count;
-        let k = self.rbf_k;
         let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
-        if self.neighbours.len() != rest.len() * k {
-            return Err(Error::input(
-                "the model's neighbour sets were built for another mesh",
-            ));
-        }
-        let rbf =
-            rbf_weights_with_neighbours(&rest3, &self.nodes, &self.radii, k, &self.neighbours)?;
+        let skin = self.bone_weights(rest)?;
         let world = self.world_skinning(gates)?;
         Ok((0..self.sample_count())
             .into_par_iter()
@@ -610,13 +685,11 @@ impl Model {
                 let m = &world[s * nb..(s + 1) * nb];
                 rest3
                     .iter()
-                    .enumerate()
-                    .map(|(v, &p)| {
+                    .zip(&skin)
+                    .map(|(&p, per_bone)| {
                         let mut acc = [0.0f32; 3];
-                        for slot in 0..k {
-                            let n = rbf.weights.indices[v * k + slot] as usize;
-                            let w = rbf.weights.values[v * k + slot];
-                            let q = m[self.node_bone[n] as usize].apply(p);
+                        for &(b, w) in per_bone {
+                            let q = m[b as usize].apply(p);
                             for c in 0..3 {
                                 acc[c] += w * q[c];
                             }
@@ -631,12 +704,25 @@ impl Model {
     /// Per rest vertex, its skin weight on each bone: the Eq. 6 RBF
     /// weights of its nearest dense nodes summed by the bone each node
     /// moves with (Sec. 4.3's post-process), as (bone, weight) pairs in
-    /// order of first appearance.
+    /// order of first appearance; or the fixed skin where there is one.
     pub fn bone_weights(&self, rest: &[Vec3]) -> Result<Vec<Vec<(u32, f32)>>> {
+        if let Some(fixed) = &self.fixed_skin {
+            if fixed.indices.len() != rest.len() * fixed.slots {
+                return Err(Error::input(
+                    "the model's fixed skin was built for another mesh",
+                ));
+            }
+            return Ok((0..rest.len()).map(|v| fixed.of_vertex(v)).collect());
+        }
         let rest3: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
-        let rbf =
-            crate::skel::rbf::rbf_weights_forward(&rest3, &self.nodes, &self.radii, self.rbf_k)?;
         let k = self.rbf_k;
+        if self.neighbours.len() != rest.len() * k {
+            return Err(Error::input(
+                "the model's neighbour sets were built for another mesh",
+            ));
+        }
+        let rbf =
+            rbf_weights_with_neighbours(&rest3, &self.nodes, &self.radii, k, &self.neighbours)?;
         Ok((0..rest.len())
             .map(|v| {
                 let mut per_bone: Vec<(u32, f32)> = Vec::with_capacity(k);
@@ -649,6 +735,30 @@ impl Model {
                     }
                 }
                 per_bone
+            })
+            .collect())
+    }
+
+    /// Per rest vertex, the bones of its `nearest` dense nodes and those
+    /// bones' parents, without repeats (candidates of a skin-weight solve).
+    pub fn candidate_bones(&self, rest: &[Vec3], nearest: usize) -> Result<Vec<Vec<u32>>> {
+        let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
+        let k = nearest.clamp(1, self.nodes.len());
+        let near = crate::skel::rbf::rbf_neighbours(&rest3, &self.nodes, k)?;
+        Ok(near
+            .chunks(k)
+            .map(|nodes| {
+                let mut bones: Vec<u32> = Vec::with_capacity(2 * k);
+                for &n in nodes {
+                    let b = self.node_bone[n as usize];
+                    let parent = self.rig.parents[b as usize].map(|p| p as u32);
+                    for c in std::iter::once(b).chain(parent) {
+                        if !bones.contains(&c) {
+                            bones.push(c);
+                        }
+                    }
+                }
+                bones
             })
             .collect())
     }
@@ -712,6 +822,7 @@ mod tests {
             ground_z: -1.0,
             sparsity_radius: 0.1,
             neighbours,
+            fixed_skin: None,
         };
         (model, rest, frames)
     }
@@ -795,5 +906,81 @@ mod tests {
             b.logits[i] -= h;
             check(g.logits[i], value(&a), value(&b), &format!("logit {i}"));
         }
+    }
+
+    /// With a fixed skin (after a skin solve) the weights come from it, the
+    /// radii get no gradient, and the rotation and root gradients still
+    /// match central differences.
+    #[test]
+    fn fixed_skin_gradient_matches_central_differences() {
+        let (mut model, rest, frames) = tiny();
+        model.gate_of = None;
+        model.logits.clear();
+        let lists: Vec<Vec<(u32, f32)>> = (0..rest.len())
+            .map(|v| match v % 3 {
+                0 => vec![(1, 1.0)],
+                1 => vec![(1, 0.6), (2, 0.4)],
+                _ => vec![(2, 0.5), (0, 0.25), (1, 0.25)],
+            })
+            .collect();
+        model.fixed_skin = Some(FixedSkin::from_lists(&lists, 4, 3).unwrap());
+        assert_eq!(model.bone_weights(&rest).unwrap(), lists);
+        let batch = Batch {
+            vertex_ids: (0..rest.len()).step_by(2).collect(),
+        };
+        let w = Weights {
+            data: 1.0,
+            image: 0.0,
+            smooth: 0.0,
+            ground: 0.0,
+            gravity: 0.0,
+            crossing: 0.0,
+            sparse: 0.0,
+            sym: 0.0,
+        };
+        let target = DataTarget::vertices(&frames);
+        let value = |m: &Model| {
+            m.evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+                .unwrap()
+                .0
+                .total
+        };
+        let (_, g) = model
+            .evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+            .unwrap();
+        assert!(g.radii.iter().all(|&r| r == 0.0));
+        let h = 2e-3f32;
+        let mut checked = 0;
+        for (i, is_rotation) in [
+            (3 * 3 + 3 + 1, true),
+            (2 * 9 + 6 + 2, true),
+            (4, false),
+            (17, false),
+        ] {
+            let (mut a, mut b) = (model.clone(), model.clone());
+            let (ga, plus, minus) = if is_rotation {
+                a.rotations[i] += h;
+                b.rotations[i] -= h;
+                (g.rotations[i], value(&a), value(&b))
+            } else {
+                a.root[i] += h;
+                b.root[i] -= h;
+                (g.root[i], value(&a), value(&b))
+            };
+            let numeric = ((plus - minus) / (2.0 * h as f64)) as f32;
+            assert!(
+                ga.abs() > 1e-4,
+                "gradient {i} is ~0; the check would prove nothing"
+            );
+            assert!(
+                (ga - numeric).abs() <= 0.03 * ga.abs().max(numeric.abs()) + 2e-4,
+                "{i}: analytic {ga} numeric {numeric}"
+            );
+            checked += 1;
+        }
+        assert_eq!(checked, 4);
+        // A skin naming a bone the rig does not have is refused.
+        assert!(FixedSkin::from_lists(&[vec![(3, 1.0)]], 4, 3).is_err());
+        assert!(FixedSkin::from_lists(&[vec![(0, 0.5), (1, 0.5)]], 1, 3).is_err());
     }
 }

@@ -285,6 +285,80 @@ pub fn finalise(tree: &JointTree, logits: &[f32], config: &Config) -> Result<Fin
     })
 }
 
+/// What [`finalise_within`] did to meet a bone budget.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Budget {
+    /// The pruning threshold used (`Config::prune_logit` when the budget
+    /// held without raising it).
+    pub prune_logit: f32,
+    /// Whether the rig has at most the budget's bones (false: even the
+    /// highest threshold left more; the rig with the fewest is returned).
+    pub met: bool,
+}
+
+/// [`finalise`] with at most `max_bones` bones (0: no limit): when the
+/// paper's threshold leaves more, the pruning threshold rises to the
+/// lowest gate logit that meets the budget, so the joints the gates were
+/// least sure of go first (Sec. 4.3 ranks joints by their logits).
+pub fn finalise_within(
+    tree: &JointTree,
+    logits: &[f32],
+    config: &Config,
+    max_bones: usize,
+) -> Result<(FinalSkeleton, Budget)> {
+    let fin = finalise(tree, logits, config)?;
+    if max_bones == 0 || fin.heads.len() <= max_bones {
+        let budget = Budget {
+            prune_logit: config.prune_logit,
+            met: true,
+        };
+        return Ok((fin, budget));
+    }
+    let children = children_of(&tree.parents);
+    let mut thresholds: Vec<f32> = (0..tree.positions.len())
+        .filter(|&i| tree.parents[i].is_some() && !children[i].is_empty())
+        .map(|i| logits[i])
+        .filter(|&l| l > config.prune_logit)
+        .collect();
+    thresholds.sort_by(f32::total_cmp);
+    thresholds.dedup();
+    // Above every logit only the root is kept.
+    thresholds.push(f32::MAX);
+    let at = |threshold: f32| {
+        let c = Config {
+            prune_logit: threshold,
+            ..config.clone()
+        };
+        finalise(tree, logits, &c)
+    };
+    // Removing kept joints only merges bones, so the count falls as the
+    // threshold rises: the lowest threshold within budget, by bisection.
+    let (mut lo, mut hi) = (0usize, thresholds.len() - 1);
+    let mut best = at(thresholds[hi])?;
+    if best.heads.len() > max_bones {
+        let budget = Budget {
+            prune_logit: thresholds[hi],
+            met: false,
+        };
+        return Ok((best, budget));
+    }
+    while lo < hi {
+        let mid = (lo + hi) / 2;
+        let trial = at(thresholds[mid])?;
+        if trial.heads.len() <= max_bones {
+            hi = mid;
+            best = trial;
+        } else {
+            lo = mid + 1;
+        }
+    }
+    let budget = Budget {
+        prune_logit: thresholds[hi],
+        met: best.heads.len() <= max_bones,
+    };
+    Ok((best, budget))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -348,5 +422,35 @@ mod tests {
             "{:?}",
             fin.heads
         );
+    }
+
+    #[test]
+    fn a_bone_budget_drops_the_least_certain_joints_first() {
+        let tree = elbow();
+        let mut logits = vec![-3.0f32; tree.positions.len()];
+        logits[5] = 1.0; // mid-way up the vertical chain
+        logits[10] = 4.0; // the corner
+        logits[15] = 2.0; // mid-way along the horizontal chain
+        let cfg = Config {
+            dbscan_eps: 0.0,
+            ..Config::default()
+        };
+        let (all, b) = finalise_within(&tree, &logits, &cfg, 0).unwrap();
+        assert_eq!((all.heads.len(), b.met, b.prune_logit), (5, true, 0.0));
+        let (four, b) = finalise_within(&tree, &logits, &cfg, 4).unwrap();
+        assert_eq!((four.heads.len(), b.met, b.prune_logit), (4, true, 2.0));
+        assert!(four
+            .heads
+            .iter()
+            .all(|h| (*h - tree.positions[5]).length() > 1e-6));
+        let (three, b) = finalise_within(&tree, &logits, &cfg, 3).unwrap();
+        assert_eq!((three.heads.len(), b.met, b.prune_logit), (3, true, 4.0));
+        assert!(
+            (three.heads[2] - Vec3::Z).length() < 1e-6,
+            "the corner stays"
+        );
+        // The root and its one branch are the least there can be.
+        let (least, b) = finalise_within(&tree, &logits, &cfg, 1).unwrap();
+        assert_eq!((least.heads.len(), b.met), (2, false));
     }
 }

@@ -70,6 +70,7 @@ fn chain() -> (Model, Vec<Vec3>, TriMesh) {
         ground_z: -1.0,
         sparsity_radius: 0.1,
         neighbours,
+        fixed_skin: None,
     };
     (model, rest, mesh)
 }
