@@ -55,6 +55,15 @@ def peer_cells(results, true_bones, ours):
     return f"{t['rmse_percent']:.3f} ({true_bones}) | {o['rmse_percent']:.3f} ({ours}) | {o['seconds']:.1f}"
 
 
+def rbf_cell(rep):
+    """RMSE of the paper's skin (summed RBF weights) on the same bone motion,
+    where the weights were then solved from the motion; else the skin source."""
+    rbf = rep.get("rbf_skin_rmse_percent_diagonal") or []
+    if rbf and rbf[0] is not None:
+        return f"{rbf[0]:.3f}"
+    return rep.get("skin_weights", "-").replace("_", " ")
+
+
 def main():
     import tempfile
     import time
@@ -66,35 +75,41 @@ def main():
         d = run(name)
         print(json.dumps(d)[:400], file=sys.stderr)
         if "error" in d:
-            rows.append(f"| {name} | error: {d['error'][:80]} | | | | | | | | | |")
+            rows.append(f"| {name} | error: {d['error'][:80]} | | | | | | | | | | |")
             continue
         rep, s = d["report"], d["scores"]
         true_bones = len(d["true_joints"])
         dem = peer(name, [], [true_bones, rep["bones"]], tmp)
         rows.append(
             f"| {name} | {s['j2j']:.2f} | {s['j2b']:.2f} | {s['b2b']:.2f} | "
-            f"{rep['fit_rmse_percent_diagonal'][0]:.3f} | {rep['fit_mae_percent_diagonal'][0]:.3f} | "
+            f"{rep['fit_rmse_percent_diagonal'][0]:.3f} | {rbf_cell(rep)} | {rep['fit_mae_percent_diagonal'][0]:.3f} | "
             f"{rep['dense_joints']} -> {rep['bones']} | {d['seconds']:.1f} | {peer_cells(dem, true_bones, rep['bones'])} |"
         )
     # A real asset: CesiumMan's walk through the CLI (no true skeleton
-    # score: its artist rig is a reference, not ground truth).
+    # score: its artist rig is a reference, not ground truth), with the
+    # default settings and with a bone budget of the artist rig's 19.
     fixture = ROOT / "tests" / "fixtures" / "CesiumMan.glb"
-    report = Path(tmp) / "report.json"
-    t0 = time.time()
-    r = subprocess.run([str(ROOT / "target" / "release" / "limber"), "rig", str(fixture),
-                        "-o", str(Path(tmp) / "out.glb"), "--report", str(report)], capture_output=True, text=True, timeout=1800)
-    seconds = time.time() - t0
-    if r.returncode == 0:
-        rep = json.loads(report.read_text())
-        ours = rep["joints"]["bones"]
-        dem = peer(str(fixture), [], [19, ours], tmp)
-        rows.append(
-            f"| CesiumMan walk (`limber rig`) | - | - | - | {rep['fit_rmse_percent_diagonal'][0]:.3f} | "
-            f"{rep['fit_mae_percent_diagonal'][0]:.3f} | {rep['joints']['dense']} -> {ours} | {seconds:.1f} | "
-            f"{peer_cells(dem, 19, ours)} |"
-        )
-    else:
-        rows.append(f"| CesiumMan walk | error: {r.stderr.strip()[:80]} | | | | | | | | | |")
+    for label, config in [("", {}), (", `max_bones` 19", {"max_bones": 19})]:
+        report = Path(tmp) / "report.json"
+        config_path = Path(tmp) / "config.json"
+        config_path.write_text(json.dumps(config))
+        t0 = time.time()
+        r = subprocess.run([str(ROOT / "target" / "release" / "limber"), "rig", str(fixture),
+                            "-o", str(Path(tmp) / "out.glb"), "--report", str(report),
+                            "--config", str(config_path)], capture_output=True, text=True, timeout=1800)
+        seconds = time.time() - t0
+        if r.returncode == 0:
+            out = json.loads(report.read_text())
+            rep = out["report"]
+            ours = out["joints"]["bones"]
+            dem = peer(str(fixture), [], [19, ours], tmp)
+            rows.append(
+                f"| CesiumMan walk (`limber rig`{label}) | - | - | - | {rep['fit_rmse_percent_diagonal'][0]:.3f} | "
+                f"{rbf_cell(rep)} | {rep['fit_mae_percent_diagonal'][0]:.3f} | {out['joints']['dense']} -> {ours} | "
+                f"{seconds:.1f} | {peer_cells(dem, 19, ours)} |"
+            )
+        else:
+            rows.append(f"| CesiumMan walk{label} | error: {r.stderr.strip()[:80]} | | | | | | | | | | |")
     # The speed goal: 20k vertices, 30 frames, under 60 s on 2 cores.
     name, extra = SPEED_CASE
     d = run(name, extra)
@@ -127,8 +142,13 @@ def main():
         "hierarchy, no fixed lengths), so at equal bone count it bounds what a skinning decomposition "
         "reaches on the clip.",
         "",
-        "| character | J2J | J2B | B2B | RMSE % | MAE % | joints | seconds | Dem Bones RMSE % (true bones) | Dem Bones RMSE % (our bones) | Dem Bones seconds |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "RMSE %: the output rig, whose skin is solved from the motion (`Config::solve_skin_weights`, "
+        "three solves with bone-motion refits between them); RBF-skin RMSE %: the paper's skin (dense "
+        "RBF weights summed per bone) on the rig's first fitted motion, before the solves; a rigid-part "
+        "rig starts from weight 1 per part instead.",
+        "",
+        "| character | J2J | J2B | B2B | RMSE % | RBF-skin RMSE % | MAE % | joints | seconds | Dem Bones RMSE % (true bones) | Dem Bones RMSE % (our bones) | Dem Bones seconds |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
         *rows,
         "",
         "Speed goal (a 20k-vertex, 30-frame example motion in under 60 s on 2 cores): the biped "

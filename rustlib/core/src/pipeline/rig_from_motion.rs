@@ -257,8 +257,9 @@ pub struct Report {
     pub fit_rmse_percent_diagonal: Vec<Option<f64>>,
     pub fit_mae_percent_diagonal: Vec<Option<f64>>,
     /// How the skin weights were made: "rbf" (Sec. 4.3's summed RBF
-    /// weights), "solved" (`Config::solve_skin_weights`) or "rigid_parts"
-    /// (weight 1 on each part's bone).
+    /// weights), "solved" (`Config::solve_skin_weights`; for a rigid-part
+    /// rig, from weight 1 on each part's bone) or "rigid_parts" (weight 1
+    /// on each part's bone).
     pub skin_weights: String,
     /// Per motion, when the weights were solved: the RMSE the RBF weights
     /// gave (same units as `fit_rmse_percent_diagonal`); empty otherwise.
@@ -866,7 +867,11 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
                 // These described the medial rig, now discarded.
                 report.relocated_joints = 0;
                 report.refinement_kept = true;
-                report.skin_weights = "rigid_parts".into();
+                report.skin_weights = if config.solve_skin_weights {
+                    "solved".into()
+                } else {
+                    "rigid_parts".into()
+                };
                 report.rbf_skin_rmse_percent_diagonal.clear();
             }
             Ok(_) => {}
@@ -1145,8 +1150,10 @@ struct Skin {
 }
 
 /// The rig of rigid parts found by motion ([`rigid_parts`]): one bone per
-/// part, weight 1 on its vertices, moving with the part's fitted motion.
-/// Needs vertex targets for every sample.
+/// part, moving with the part's fitted motion, weight 1 on its vertices
+/// (with `Config::solve_skin_weights`, the start of a skin solve over each
+/// part's bone and its neighbours in the tree). Needs vertex targets for
+/// every sample.
 fn rigid_part_output(
     input: &Input,
     config: &Config,
@@ -1186,6 +1193,50 @@ fn rigid_part_output(
                 .map(move |&p| fit::affine_from(m[p].0, m[p].1))
         })
         .collect();
+    if config.solve_skin_weights {
+        // Blend across the joints where the parts are not quite rigid (a
+        // skinned character cut into parts): each vertex may also take its
+        // part bone's parent and children, starting from weight 1 on its own.
+        let nb = tree.part.len();
+        let mut neighbours: Vec<Vec<u32>> = (0..nb).map(|b| vec![b as u32]).collect();
+        for (b, p) in tree.parents.iter().enumerate() {
+            if let Some(p) = *p {
+                neighbours[b].push(p as u32);
+                neighbours[p].push(b as u32);
+            }
+        }
+        let prior: Vec<Vec<(u32, f32)>> = seg
+            .part_of
+            .iter()
+            .map(|&part| vec![(bone_of_part[part as usize], 1.0)])
+            .collect();
+        let candidates: Vec<Vec<u32>> = prior
+            .iter()
+            .map(|p| {
+                let own = &neighbours[p[0].0 as usize];
+                own[..own.len().min(crate::solve::simplex_qp::MAX_VARIABLES)].to_vec()
+            })
+            .collect();
+        let solved = skin_solve::solve(
+            rest,
+            targets,
+            &world,
+            nb,
+            &prior,
+            &candidates,
+            skin_solve::SkinSolveSettings {
+                regularisation: config.skin_solve_regularisation as f64,
+                max_influences: influences,
+            },
+        )?;
+        skin.values.fill(0.0);
+        for (v, list) in solved.iter().enumerate() {
+            for (i, &(b, w)) in list.iter().enumerate() {
+                skin.indices[v * influences + i] = b;
+                skin.values[v * influences + i] = w;
+            }
+        }
+    }
     report.rigid_parts = seg.parts;
     report.bones = tree.part.len();
     assemble_output(
@@ -1423,7 +1474,13 @@ mod tests {
         );
         // Rigid parts: one influence of weight 1 per vertex.
         let k = out.influences;
-        assert!((0..ch.mesh.vertex_count()).all(|v| out.weight_values[v * k] == 1.0));
+        let lightest = (0..ch.mesh.vertex_count())
+            .map(|v| out.weight_values[v * k])
+            .fold(1.0f32, f32::min);
+        let blended = (0..ch.mesh.vertex_count())
+            .filter(|&v| out.weight_values[v * k] < 1.0)
+            .count();
+        assert!(lightest == 1.0, "lightest {lightest}, {blended} blended");
     }
 
     /// Disconnected parts that never move together (two balls sliding apart
@@ -1655,6 +1712,44 @@ mod tests {
             names.len(),
             out.bone_names.len(),
             "bone names must be unique"
+        );
+    }
+
+    /// The skin solved against the example motion (with bone-motion
+    /// refits between solves) reproduces it better than the RBF skin it
+    /// starts from, and stays a valid skin: at most `max_influences`
+    /// non-negative weights per vertex summing to one.
+    #[test]
+    fn the_skin_solved_from_the_motion_beats_the_rbf_skin() {
+        let ch = synth::snake(0).unwrap();
+        let (out, report) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        assert_eq!(report.skin_weights, "solved");
+        let solved = report.fit_rmse_percent_diagonal[0].unwrap();
+        let rbf = report.rbf_skin_rmse_percent_diagonal[0].unwrap();
+        assert!(solved < 0.8 * rbf, "solved {solved} % vs RBF {rbf} %");
+        assert_eq!(out.influences, 4);
+        for row in out.weight_values.chunks(out.influences) {
+            assert!(row.iter().all(|&w| w >= 0.0), "{row:?}");
+            assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-4, "{row:?}");
+        }
+        assert!(report.timings.iter().any(|(n, _)| n == "skin weights"));
+    }
+
+    /// `max_bones` caps the rig by pruning the least certain joints first.
+    #[test]
+    fn a_bone_budget_caps_the_rig() {
+        let ch = synth::snake(0).unwrap();
+        let cfg = Config {
+            max_bones: 5,
+            rigid_parts: false,
+            ..quick()
+        };
+        let (out, report) = run(&example_input(&ch), &cfg, &Job::new()).unwrap();
+        assert!(out.bone_names.len() <= 5, "{:?}", out.bone_names);
+        assert!(report.prune_logit > cfg.prune_logit, "{report:?}");
+        assert!(
+            report.fit_rmse_percent_diagonal[0].unwrap() < 5.0,
+            "{report:?}"
         );
     }
 

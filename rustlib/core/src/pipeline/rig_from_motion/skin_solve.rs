@@ -19,9 +19,11 @@ use crate::error::{Error, Result};
 use crate::skel::Affine;
 use crate::solve::simplex_qp;
 
-/// Weights at or below this are dropped (rounding of the active-set
-/// steps; a bone this light moves its vertex by a negligible fraction).
-const MIN_WEIGHT: f64 = 1e-6;
+/// Weights at or below this are dropped before renormalising: rounding in
+/// the fitted motion leaves such crumbs (a rigid part's vertices took
+/// 5e-6 of a neighbour), which move a vertex by a negligible fraction of
+/// the bones' difference but clutter an artist's vertex groups.
+const MIN_WEIGHT: f64 = 1e-4;
 
 /// What [`solve`] needs besides the per-vertex data.
 #[derive(Debug, Clone, Copy)]
