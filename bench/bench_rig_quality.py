@@ -61,7 +61,10 @@ def rbf_cell(rep):
     rbf = rep.get("rbf_skin_rmse_percent_diagonal") or []
     if rbf and rbf[0] is not None:
         return f"{rbf[0]:.3f}"
-    return rep.get("skin_weights", "-").replace("_", " ")
+    if rep.get("joint_source") == "rigid_parts":
+        return "- (rigid parts)"
+    return "-"
+
 
 
 def main():

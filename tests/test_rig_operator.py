@@ -169,8 +169,24 @@ def test_operator_writes_a_rig(addon):
     assert round(start) == 1 and round(end) == FRAMES
     last = json.loads(context.window_manager["limber_last_report"])
     assert last["source"] == source.name and last["report"]["bones"] == len(bones)
+    # Skin from Motion is on by default for an example motion.
+    assert last["report"]["skin_weights"] == "solved"
     # The source is untouched: still its shape-key animation, no rig.
     assert source.parent is None and len(source.modifiers) == 0
+
+
+def test_operator_max_bones_and_paper_skin(addon):
+    context = bpy.context
+    _shape_key_tube(context)
+    result = bpy.ops.limber.rig_from_motion(
+        frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
+        max_bones=3, solve_skin=False, config_json=json.dumps(FAST),
+    )
+    assert result == {"FINISHED"}
+    arm_obj = context.view_layer.objects.active.parent
+    assert 2 <= len(arm_obj.data.bones) <= 3
+    last = json.loads(context.window_manager["limber_last_report"])["report"]
+    assert last["skin_weights"] == "rbf" and last["bones"] == len(arm_obj.data.bones)
 
 
 def test_operator_refuses_a_single_frame(addon):
