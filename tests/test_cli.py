@@ -172,7 +172,9 @@ def test_rig_discovers_a_skin_and_keeps_the_mesh(tmp_path):
     assert rep["joints"]["dense"] > rep["joints"]["bones"] >= 2
     assert rep["config"]["seed"] == 3
     assert len(rep["fit_rmse_percent_diagonal"]) == 1 and rep["fit_rmse_percent_diagonal"][0] < 5.0
-    assert [t[0] for t in rep["timings_s"]] == ["dense skeleton", "warm-up", "refinement", "output"]
+    assert [t[0] for t in rep["timings_s"]] == [
+        "dense skeleton", "warm-up", "refinement", "skin weights", "output"
+    ]
     info = json.loads(limber("info", out).stdout)
     src = json.loads(limber("info", FIXTURES / "CesiumMan.glb").stdout)
     assert info["meshes"][0]["vertices"] == src["meshes"][0]["vertices"]

@@ -1168,7 +1168,12 @@ fn rigid_part_output(
         |(lo, hi), &p| (lo.min(p), hi.max(p)),
     );
     let tolerance = RIGID_PART_TOLERANCE_PERCENT / 100.0 * (hi - lo).length() as f64;
-    let seg = rigid_parts::segment(rest, targets, config.rigid_parts_max, tolerance, job)?;
+    // One bone per part: a bone budget caps the parts too.
+    let max_parts = match config.max_bones {
+        0 => config.rigid_parts_max,
+        budget => config.rigid_parts_max.min(budget),
+    };
+    let seg = rigid_parts::segment(rest, targets, max_parts, tolerance, job)?;
     let tree = rigid_parts::part_tree(rest, &seg, postprocess::ROOT_BONE_LENGTH)?;
     let mut bone_of_part = vec![0u32; seg.parts];
     for (bone, &part) in tree.part.iter().enumerate() {
@@ -1733,6 +1738,19 @@ mod tests {
             assert!((row.iter().sum::<f32>() - 1.0).abs() < 1e-4, "{row:?}");
         }
         assert!(report.timings.iter().any(|(n, _)| n == "skin weights"));
+    }
+
+    /// A bone budget caps a rigid-part rig too (one bone per part).
+    #[test]
+    fn a_bone_budget_caps_the_rigid_parts() {
+        let ch = synth::snake(0).unwrap();
+        let cfg = Config {
+            max_bones: 3,
+            ..quick()
+        };
+        let (out, report) = run(&example_input(&ch), &cfg, &Job::new()).unwrap();
+        assert_eq!(report.joint_source, "rigid_parts", "{report:?}");
+        assert!(out.bone_names.len() <= 3, "{:?} {report:?}", out.bone_names);
     }
 
     /// `max_bones` caps the rig by pruning the least certain joints first.
