@@ -180,7 +180,7 @@ def test_operator_max_bones_and_paper_skin(addon):
     _shape_key_tube(context)
     result = bpy.ops.limber.rig_from_motion(
         frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
-        max_bones=3, solve_skin=False, config_json=json.dumps(FAST),
+        max_bones=3, solve_skin=False, config_json=json.dumps({**FAST, "rigid_parts": False}),
     )
     assert result == {"FINISHED"}
     arm_obj = context.view_layer.objects.active.parent
