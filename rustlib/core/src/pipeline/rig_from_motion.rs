@@ -283,6 +283,14 @@ pub struct Report {
 /// stays above 10 %.
 const POOR_FIT_PERCENT: f64 = 1.0;
 
+/// Fit error (RMSE, % of the diagonal) above which the rigid-part source
+/// is tried beside the medial rig: the goal on characters with
+/// joints inside their volume (they fit to under 0.1 % here). Lower than
+/// [`POOR_FIT_PERCENT`] because learnt joints let a medial rig imitate
+/// slides by turns about a joint inside the mesh (two sliding balls: 0.9 %)
+/// where the motion's rigid parts are exact.
+const RIGID_PART_TRY_PERCENT: f64 = 0.5;
+
 /// Segmentation into rigid parts stops once the parts explain the motion
 /// to this RMSE (% of the bounding-box diagonal).
 const RIGID_PART_TOLERANCE_PERCENT: f64 = 0.05;
@@ -361,6 +369,16 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
     if !(config.d_min > 0.0 && config.smoothing_sigma > 0.0 && config.initial_radius_factor > 0.0) {
         return Err(Error::input(
             "d_min, smoothing_sigma and initial_radius_factor must be positive",
+        ));
+    }
+    if config.learn_joints
+        && !(config.lr_joints >= 0.0
+            && config.lr_joints.is_finite()
+            && config.w_joint_anchor >= 0.0
+            && config.w_joint_anchor.is_finite())
+    {
+        return Err(Error::input(
+            "lr_joints and w_joint_anchor must be finite and not negative",
         ));
     }
     if config.solve_skin_weights
@@ -582,6 +600,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sparsity_radius: config.sparsity_radius as f64,
         neighbours: neighbours.clone(),
         fixed_skin: None,
+        head_learning: None,
     };
     warm.refresh_mirror();
     job.stage("warm-up: initial fit");
@@ -629,6 +648,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             steps: warm_steps as u64,
         },
         lr_logits: config.lr_logits as f64,
+        lr_heads: 0.0,
         weights: warm_weights,
         batch_size: config.batch_vertices,
         crossing_samples_per_step: config.crossing_frames_per_step,
@@ -680,26 +700,15 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sparsity_radius: config.sparsity_radius as f64,
         neighbours,
         fixed_skin: None,
+        head_learning: None,
     };
     if config.relocate_joints && input.motions.iter().any(|m| m.example_frames().is_some()) {
         job.stage("post-process: joints from rigid segments");
         let segments = fit::rigid_bone_motions(&refined, &rest, &targets)?;
         let partners = bones::mirror_partners(&fin.heads, &fin.tails, 0.0, MIRROR_TOLERANCE);
-        let old_heads = fin.heads.clone();
-        let moves = pivots::relocate(&mut fin.heads, &fin.parents, &segments, &partners);
-        for m in &moves {
-            // A parent whose tail sat on the moved joint follows it.
-            if let Some(p) = fin.parents[m.bone] {
-                if (fin.tails[p] - old_heads[m.bone]).length() < 1e-6 {
-                    fin.tails[p] = fin.heads[m.bone];
-                }
-            }
-        }
-        for b in 0..fin.heads.len() {
-            if (fin.tails[b] - fin.heads[b]).length() < 1e-4 {
-                fin.tails[b] = fin.heads[b] + Vec3::Z * config.d_min;
-            }
-        }
+        let mut heads = fin.heads.clone();
+        let moves = pivots::relocate(&mut heads, &fin.parents, &segments, &partners);
+        move_heads(&mut fin, &heads, config.d_min);
         report.relocated_joints = moves.len();
         refined.rig = FkRig::<f32>::new(&axis_aligned_skeleton(&fin.heads, &fin.parents)?)?;
     }
@@ -746,12 +755,33 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             refined = rigid;
         }
     }
+    if config.learn_joints {
+        let partners = bones::mirror_partners(&fin.heads, &fin.tails, 0.0, MIRROR_TOLERANCE);
+        let mirror_pairs = partners
+            .iter()
+            .enumerate()
+            .filter_map(|(a, p)| p.filter(|&b| b > a).map(|b| (a, b)))
+            .collect();
+        // The rest mesh's box: a box symmetric about x = 0 when the mesh
+        // is, so the mirror projection and the clamp agree.
+        let (lo, hi) = rest.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), &p| (lo.min(p), hi.max(p)),
+        );
+        refined.head_learning = Some(model::HeadLearning {
+            anchor: refined.heads(),
+            weight: config.w_joint_anchor,
+            mirror_pairs,
+            bounds: (lo.to_array(), hi.to_array()),
+        });
+    }
     let refine_stage = fit::Stage {
         name: "refinement",
         steps: config.refine_steps,
         lr_kinematics: config.lr_refine as f64,
         lr_kinematics_schedule: Schedule::Constant,
         lr_logits: 0.0,
+        lr_heads: config.lr_joints as f64,
         weights: Weights {
             sparse: 0.0,
             sym: 0.0,
@@ -779,6 +809,14 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 
     // --- Output in object space.
     job.stage("output");
+    if refined.head_learning.is_some() {
+        let learnt: Vec<Vec3> = refined
+            .heads()
+            .iter()
+            .map(|h| Vec3::from_array(*h))
+            .collect();
+        move_heads(&mut fin, &learnt, config.d_min);
+    }
     let rbf_weights = refined.bone_weights(&rest)?;
     report.skin_weights = "rbf".into();
     let mut out = build_output(
@@ -825,6 +863,14 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             refined = next;
             report.skin_rounds = round;
         }
+        if refined.head_learning.is_some() {
+            let learnt: Vec<Vec3> = refined
+                .heads()
+                .iter()
+                .map(|h| Vec3::from_array(*h))
+                .collect();
+            move_heads(&mut fin, &learnt, config.d_min);
+        }
         let rbf_rmse = std::mem::take(&mut report.fit_rmse_percent_diagonal);
         report.fit_mae_percent_diagonal.clear();
         out = build_output(input, config, &frame, &refined, &fin, &solved, &mut report)?;
@@ -841,7 +887,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             .fold(0.0f64, |a, &b| a.max(b))
     };
     let medial_worst = worst(&report);
-    if config.rigid_parts && all_examples && medial_worst > POOR_FIT_PERCENT {
+    if config.rigid_parts && all_examples && medial_worst > RIGID_PART_TRY_PERCENT {
         // The medial skeleton has no joint on hinges at the surface: try
         // the motion's rigid parts and keep them if they fit much better.
         job.stage("rigid parts by motion");
@@ -898,6 +944,25 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     }
     report.warnings = job.warnings();
     Ok((out, report))
+}
+
+/// Moves the final skeleton's heads to `heads`: a parent whose tail sat on
+/// a moved head follows it, and a bone left shorter than 1e-4 gets a tail
+/// `d_min` above its head.
+fn move_heads(fin: &mut postprocess::FinalSkeleton, heads: &[Vec3], d_min: f32) {
+    for b in 0..fin.heads.len() {
+        if let Some(p) = fin.parents[b] {
+            if (fin.tails[p] - fin.heads[b]).length() < 1e-6 {
+                fin.tails[p] = heads[b];
+            }
+        }
+    }
+    fin.heads = heads.to_vec();
+    for b in 0..fin.heads.len() {
+        if (fin.tails[b] - fin.heads[b]).length() < 1e-4 {
+            fin.tails[b] = fin.heads[b] + Vec3::Z * d_min;
+        }
+    }
 }
 
 fn motion_slots(input: &Input, config: &Config) -> Vec<MotionSlot> {
@@ -1740,12 +1805,44 @@ mod tests {
         assert!(report.timings.iter().any(|(n, _)| n == "skin weights"));
     }
 
+    /// Joint positions learnt in the refinement (`Config::learn_joints`)
+    /// reproduce the motion better than the post-processed medial joints,
+    /// and stay inside the mesh's box.
+    #[test]
+    fn learnt_joints_fit_better_and_stay_inside_the_mesh() {
+        let ch = synth::snake(0).unwrap();
+        let fixed = Config {
+            learn_joints: false,
+            ..quick()
+        };
+        let (_, without) = run(&example_input(&ch), &fixed, &Job::new()).unwrap();
+        let (out, with) = run(&example_input(&ch), &quick(), &Job::new()).unwrap();
+        let rmse = |r: &Report| r.fit_rmse_percent_diagonal[0].unwrap();
+        assert!(
+            rmse(&with) < 0.9 * rmse(&without),
+            "{} vs {}",
+            rmse(&with),
+            rmse(&without)
+        );
+        let (lo, hi) = ch.mesh.bounds();
+        let slack = 1e-3 * (hi - lo).length();
+        for h in &out.heads {
+            assert!(
+                h.cmpge(lo - Vec3::splat(slack)).all() && h.cmple(hi + Vec3::splat(slack)).all(),
+                "{h} outside {lo}..{hi}"
+            );
+        }
+    }
+
     /// A bone budget caps a rigid-part rig too (one bone per part).
     #[test]
     fn a_bone_budget_caps_the_rigid_parts() {
         let ch = synth::snake(0).unwrap();
+        // Learnt joints let three bones fit the snake well enough that
+        // rigid parts are not tried; this test is about the parts' cap.
         let cfg = Config {
             max_bones: 3,
+            learn_joints: false,
             ..quick()
         };
         let (out, report) = run(&example_input(&ch), &cfg, &Job::new()).unwrap();

@@ -191,10 +191,34 @@ pub fn fk_backward<T: Real>(
     tape: &FkTape<T>,
     d_root_from_bone: &[Affine<T>],
 ) -> (Vec<M3<T>>, Vec<T>) {
+    let g = fk_backward_with_offsets(rig, tape, d_root_from_bone);
+    (g.rotations, g.lengths)
+}
+
+/// Everything [`fk_backward_with_offsets`] returns.
+#[derive(Debug, Clone)]
+pub struct FkGrad<T> {
+    /// `dL/dR_i`, a 3x3 matrix gradient per bone.
+    pub rotations: Vec<M3<T>>,
+    /// `dL/dl_i` (0 for roots and zero-length bones).
+    pub lengths: Vec<T>,
+    /// `dL/dτ_i` for the posed local translation `τ_i = (l_i/l⁰_i) t_i`
+    /// (for a root, its rest translation).
+    pub offsets: Vec<V3<T>>,
+}
+
+/// [`fk_backward`], also keeping the gradient of each posed local
+/// translation (for [`rest_head_grads`]).
+pub fn fk_backward_with_offsets<T: Real>(
+    rig: &FkRig<T>,
+    tape: &FkTape<T>,
+    d_root_from_bone: &[Affine<T>],
+) -> FkGrad<T> {
     let n = rig.len();
     let mut dg: Vec<Affine<T>> = d_root_from_bone.to_vec();
     let mut d_rot = vec![super::rot::m3_zero(); n];
     let mut d_len = vec![T::zero(); n];
+    let mut d_off = vec![[T::zero(); 3]; n];
     for i in (0..n).rev() {
         let dgi = dg[i];
         let dl = match rig.parents[i] {
@@ -220,8 +244,47 @@ pub fn fk_backward<T: Real>(
         if l0 > T::zero() {
             d_len[i] = dot(dl.t, rest.t) / l0;
         }
+        d_off[i] = dl.t;
     }
-    (d_rot, d_len)
+    FkGrad {
+        rotations: d_rot,
+        lengths: d_len,
+        offsets: d_off,
+    }
+}
+
+/// Gradient with respect to the rest heads `h_i` (armature space, the
+/// translations of `A_i`), rest orientations `Q_i` and length ratios
+/// `l_i / l⁰_i` held fixed. With `t_i = Q_pᵀ (h_i − h_p)` (roots:
+/// `t_i = h_i`), `τ_i = (l_i/l⁰_i) t_i` and the bind `A_i⁻¹ = [Q_iᵀ | −Q_iᵀ h_i]`
+/// in `M_i = G_i A_i⁻¹`:
+/// `dL/dh_i = s_i Q_p dL/dτ_i − Σ_c s_c Q_i dL/dτ_c − Q_i G_iᵀ dL/dM_i.t`,
+/// where `offsets` is [`FkGrad::offsets`] (which already holds every path
+/// through `G`) and `d_skinning` the gradient of the skinning matrices.
+pub fn rest_head_grads<T: Real>(
+    rig: &FkRig<T>,
+    tape: &FkTape<T>,
+    lengths: &[T],
+    offsets: &[V3<T>],
+    d_skinning: &[Affine<T>],
+) -> Vec<V3<T>> {
+    let n = rig.len();
+    let mut d_heads = vec![[T::zero(); 3]; n];
+    for i in 0..n {
+        // Q_i = (A_i⁻¹).mᵀ, so Q_i v = mtv((A_i⁻¹).m, v).
+        let q_of = |b: usize, v: V3<T>| mtv(&rig.bone_from_armature_rest[b].m, v);
+        match rig.parents[i] {
+            None => d_heads[i] = super::rot::add(d_heads[i], offsets[i]),
+            Some(p) => {
+                let d = q_of(p, scale(offsets[i], rig.length_scale(i, lengths)));
+                d_heads[i] = super::rot::add(d_heads[i], d);
+                d_heads[p] = sub(d_heads[p], d);
+            }
+        }
+        let through_bind = q_of(i, mtv(&tape.root_from_bone[i].m, d_skinning[i].t));
+        d_heads[i] = sub(d_heads[i], through_bind);
+    }
+    d_heads
 }
 
 /// Local rotations of a pose, in one of two parameterisations.
@@ -367,27 +430,34 @@ pub fn pose_backward<T: Real>(
     d_root_from_bone: &[Affine<T>],
     d_world_from_root: &Affine<T>,
 ) -> (PoseGrad<T>, Vec<T>) {
-    let (d_rot, d_len) = fk_backward(rig, &tape.fk, d_root_from_bone);
+    let (grad, fk) = pose_backward_with_offsets(rig, tape, d_root_from_bone, d_world_from_root);
+    (grad, fk.lengths)
+}
+
+/// [`pose_backward`], also returning FK's own gradients ([`FkGrad`], whose
+/// `offsets` feed [`rest_head_grads`]).
+pub fn pose_backward_with_offsets<T: Real>(
+    rig: &FkRig<T>,
+    tape: &PoseTape<T>,
+    d_root_from_bone: &[Affine<T>],
+    d_world_from_root: &Affine<T>,
+) -> (PoseGrad<T>, FkGrad<T>) {
+    let fk = fk_backward_with_offsets(rig, &tape.fk, d_root_from_bone);
+    let d_rot = &fk.rotations;
     let rotations = match &tape.rotation_jacobians {
-        RotationJacobians::AxisAngle(j) => Rotations::AxisAngle(
-            j.iter()
-                .zip(&d_rot)
-                .map(|(j, d)| pull_back3(j, d))
-                .collect(),
-        ),
-        RotationJacobians::Quaternion(j) => Rotations::Quaternion(
-            j.iter()
-                .zip(&d_rot)
-                .map(|(j, d)| pull_back4(j, d))
-                .collect(),
-        ),
+        RotationJacobians::AxisAngle(j) => {
+            Rotations::AxisAngle(j.iter().zip(d_rot).map(|(j, d)| pull_back3(j, d)).collect())
+        }
+        RotationJacobians::Quaternion(j) => {
+            Rotations::Quaternion(j.iter().zip(d_rot).map(|(j, d)| pull_back4(j, d)).collect())
+        }
     };
     let grad = PoseGrad {
         rotations,
         root_rotation: pull_back3(&tape.root_jacobian, &d_world_from_root.m),
         root_translation: d_world_from_root.t,
     };
-    (grad, d_len)
+    (grad, fk)
 }
 
 /// World positions of the bones' heads (the joints): `T₀ ∘ G_i` applied to
@@ -518,6 +588,92 @@ pub(crate) mod tests {
             root_translation: [x[off + 3], x[off + 4], x[off + 5]],
         };
         (pose, x[off + 6..].to_vec())
+    }
+
+    /// [`rest_head_grads`] against central differences of a loss on the
+    /// skinning matrices and joint positions, moving one rest head at a
+    /// time with the rest orientations and length ratios held.
+    #[test]
+    fn rest_head_gradient_matches_central_differences() {
+        let skel = random_skeleton(4);
+        let n = skel.len();
+        let rig = FkRig::<f64>::new(&skel).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        let pose = random_pose(&mut rng, n, false);
+        let ratios: Vec<f64> = (0..n).map(|_| rng.random_range(0.7..1.3)).collect();
+        let lengths_of = |rig: &FkRig<f64>| -> Vec<f64> {
+            rig.rest_lengths
+                .iter()
+                .zip(&ratios)
+                .map(|(l, r)| l * r)
+                .collect()
+        };
+        let w_skin: Vec<Affine<f64>> = (0..n)
+            .map(|_| Affine {
+                m: std::array::from_fn(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0))),
+                t: std::array::from_fn(|_| rng.random_range(-1.0..1.0)),
+            })
+            .collect();
+        let w_joint: Vec<V3<f64>> = (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+            .collect();
+        let heads0: Vec<Vec3> = skel
+            .armature_from_bone_rest
+            .iter()
+            .map(|a| a.w_axis.truncate())
+            .collect();
+        let loss = |heads: &[f64]| -> f64 {
+            let rest = skel
+                .armature_from_bone_rest
+                .iter()
+                .enumerate()
+                .map(|(i, a)| {
+                    let mut a = *a;
+                    a.w_axis = glam::Vec4::new(
+                        heads[3 * i] as f32,
+                        heads[3 * i + 1] as f32,
+                        heads[3 * i + 2] as f32,
+                        1.0,
+                    );
+                    a
+                })
+                .collect();
+            let moved = Skeleton::new(skel.names.clone(), skel.parents.clone(), rest).unwrap();
+            let rig = FkRig::<f64>::new(&moved).unwrap();
+            let tape = pose_forward(&rig, &pose, &lengths_of(&rig)).unwrap();
+            let mut s = 0.0;
+            for (m, w) in tape.fk.skinning.iter().zip(&w_skin) {
+                s += m3_inner(&m.m, &w.m) + dot(m.t, w.t);
+            }
+            for (p, w) in joint_positions(&tape).iter().zip(&w_joint) {
+                s += dot(*p, *w);
+            }
+            s
+        };
+        let lengths = lengths_of(&rig);
+        let tape = pose_forward(&rig, &pose, &lengths).unwrap();
+        let mut d_g = vec![Affine::zero(); n];
+        skinning_grad_to_bone_grad(&rig, &w_skin, &mut d_g);
+        let mut d_t0 = Affine::zero();
+        joint_positions_backward(&tape, &w_joint, &mut d_g, &mut d_t0);
+        let g = fk_backward_with_offsets(&rig, &tape.fk, &d_g);
+        let analytic: Vec<f64> = rest_head_grads(&rig, &tape.fk, &lengths, &g.offsets, &w_skin)
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        let x0: Vec<f64> = heads0
+            .iter()
+            .flat_map(|h| [h.x as f64, h.y as f64, h.z as f64])
+            .collect();
+        // The heads pass through f32 rest matrices: a step well above its rounding.
+        let numeric = numeric_gradient(&mut |x: &[f64]| loss(x), &x0, 1e-3);
+        let err = max_relative_error(&analytic, &numeric);
+        assert!(err < 2e-3, "{err}: {analytic:?} vs {numeric:?}");
+        assert!(
+            analytic.iter().any(|x| x.abs() > 0.1),
+            "gradient ~0, the check proves nothing"
+        );
     }
 
     #[test]

@@ -103,6 +103,19 @@ pub struct Config {
     pub lr_logits: f32,
     /// Constant learning rate of rotations and radii during refinement (1e-3).
     pub lr_refine: f32,
+    /// Learn the joint positions during refinement too (ours, beyond the
+    /// paper, which keeps the post-processed medial joints): the bones'
+    /// rest heads get gradients through FK and the bind, mirrored pairs
+    /// kept symmetric, anchored by `w_joint_anchor`.
+    pub learn_joints: bool,
+    /// Learning rate of the joint positions (normalised units per step).
+    /// Ours: 1e-3, as the rotations'.
+    pub lr_joints: f32,
+    /// Weight of `Σ_b |h_b − h⁰_b|²`, holding joints the motion does not
+    /// pin. Ours: 0.01 (bench/RESULTS.md: at 0 the biped's J2B went 1.02 ->
+    /// 1.90 as joints drifted; at 1 they barely move and CesiumMan's RMSE
+    /// gained a third of what it does at 0.01).
+    pub w_joint_anchor: f32,
 
     // --- Post-process (Sec. 4.3, "Skeleton Postprocess") ---
     /// Joints whose logit is below this are pruned (the paper: 0).
@@ -125,7 +138,7 @@ pub struct Config {
     /// medial skeleton has none. Example motions only.
     pub relocate_joints: bool,
     /// When every motion is an example motion and the medial rig fits one
-    /// of them poorly (over 1 % RMSE), also rig the mesh as rigid parts
+    /// of them poorly (over 0.5 % RMSE), also rig the mesh as rigid parts
     /// segmented by motion (`rigid_parts`; ours, beyond the paper) and keep
     /// that rig if its worst fit is under half the medial rig's.
     pub rigid_parts: bool,
@@ -238,6 +251,9 @@ impl Default for Config {
             lr_kinematics_end: 1e-4,
             lr_logits: 0.2,
             lr_refine: 1e-3,
+            learn_joints: true,
+            lr_joints: 1e-3,
+            w_joint_anchor: 0.01,
             prune_logit: 0.0,
             dbscan_eps: 0.02,
             d_junction: 0.3,

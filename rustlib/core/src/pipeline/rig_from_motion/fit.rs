@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::job::Job;
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
 use crate::skel::rot::{matrix_to_axis_angle, mm, mtm, M3};
-use crate::skel::Affine;
+use crate::skel::{Affine, V3};
 
 /// The affine map `x -> q x + t`.
 pub fn affine_from(q: Quat, t: Vec3) -> Affine<f32> {
@@ -201,6 +201,9 @@ pub struct Stage {
     pub lr_kinematics: f64,
     pub lr_kinematics_schedule: Schedule,
     pub lr_logits: f64,
+    /// Learning rate of the rest heads when the model learns them
+    /// ([`Model::head_learning`]); constant.
+    pub lr_heads: f64,
     pub weights: Weights,
     pub batch_size: usize,
     pub crossing_samples_per_step: usize,
@@ -235,7 +238,9 @@ pub fn optimise(
     let radii = ParamGroupConfig::new("radii", stage.lr_kinematics)
         .with_schedule(stage.lr_kinematics_schedule);
     let logits = ParamGroupConfig::new("logits", stage.lr_logits);
-    let mut adam = Adam::new(vec![kin, root, radii, logits])?;
+    let heads = ParamGroupConfig::new("heads", stage.lr_heads);
+    let mut adam = Adam::new(vec![kin, root, radii, logits, heads])?;
+    let learn_heads = model.head_learning.is_some() && stage.lr_heads > 0.0;
     let mut log = StageLog {
         steps: stage.steps,
         ..StageLog::default()
@@ -306,9 +311,39 @@ pub fn optimise(
                 project_mirror_pairs(&mut model.logits, &model.mirror);
             }
         }
+        if learn_heads {
+            let mut flat: Vec<f32> = model.heads().iter().flatten().copied().collect();
+            let grad: Vec<f32> = grads.heads.iter().flatten().copied().collect();
+            adam.step(4, &mut flat, &grad)?;
+            let mut heads: Vec<V3<f32>> = flat.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+            if let Some(hl) = &model.head_learning {
+                mirror_heads(&mut heads, &hl.mirror_pairs);
+                let (lo, hi) = hl.bounds;
+                for h in &mut heads {
+                    for c in 0..3 {
+                        h[c] = h[c].clamp(lo[c], hi[c]);
+                    }
+                }
+            }
+            model.set_heads(&heads)?;
+        }
         job.step(step + 1, stage.steps)?;
     }
     Ok(log)
+}
+
+/// Makes each pair `(a, b)` of heads mirror images across x = 0 (the
+/// normalised frame's mirror plane), at the mean of `a` and `b`'s mirror:
+/// the closest symmetric pair.
+pub fn mirror_heads(heads: &mut [V3<f32>], pairs: &[(usize, usize)]) {
+    for &(a, b) in pairs {
+        let (ha, hb) = (heads[a], heads[b]);
+        let x = 0.5 * (ha[0] - hb[0]);
+        let y = 0.5 * (ha[1] + hb[1]);
+        let z = 0.5 * (ha[2] + hb[2]);
+        heads[a] = [x, y, z];
+        heads[b] = [-x, y, z];
+    }
 }
 
 /// Sets the logits of every mutual mirror pair (`M(M(n)) = n`, Eq. 14's

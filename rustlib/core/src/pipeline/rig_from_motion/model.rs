@@ -28,7 +28,9 @@ use crate::loss::gates::{
     gate_residuals_backward, gate_residuals_forward, mirror_pairs, symmetry_loss, HardConcrete,
 };
 use crate::loss::motion::{gravity, ground_penetration, smooth_second_difference, CrossingBarrier};
-use crate::skel::fk::{pose_backward, pose_forward, skinning_grad_to_bone_grad};
+use crate::skel::fk::{
+    pose_backward_with_offsets, pose_forward, rest_head_grads, skinning_grad_to_bone_grad,
+};
 use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput};
 use crate::skel::rbf::{rbf_weights_backward, rbf_weights_with_neighbours};
 use crate::skel::{Affine, FkRig, Pose, Rotations, Skeleton, SparseWeights, V3};
@@ -167,6 +169,25 @@ pub struct Model {
     /// Per-vertex bone weights that replace Eq. 6's RBF skin (after a
     /// skin-weight solve, `skin_solve`); the radii then get no gradient.
     pub fixed_skin: Option<FixedSkin>,
+    /// Learn the bones' rest heads (joint positions) too; `None` keeps
+    /// them where post-processing put them, as the paper does.
+    pub head_learning: Option<HeadLearning>,
+}
+
+/// Settings of learnt joint positions (ours, beyond RfM): the loss gains
+/// `weight · Σ_b |h_b − anchor_b|²`, which holds joints the motion does not
+/// pin (a joint whose two segments only slide along its axis) near where
+/// they started; mirrored pairs stay mirror images across x = 0, and every
+/// head stays inside `bounds` (a turn about a far pivot would otherwise
+/// imitate a slide).
+#[derive(Debug, Clone)]
+pub struct HeadLearning {
+    pub anchor: Vec<V3<f32>>,
+    pub weight: f32,
+    /// Bone pairs `(a, b)`, `a < b`, kept mirror images after every step.
+    pub mirror_pairs: Vec<(usize, usize)>,
+    /// Lowest and highest corner of the box the heads stay in.
+    pub bounds: (V3<f32>, V3<f32>),
 }
 
 /// Bone weights per rest vertex: `slots` (bone, weight) pairs each,
@@ -229,6 +250,8 @@ pub struct Breakdown {
     pub crossing: f64,
     pub sparse: f64,
     pub sym: f64,
+    /// The joint anchor of [`HeadLearning`] (unweighted sum).
+    pub anchor: f64,
 }
 
 /// Gradients with the layout of the model's parameters.
@@ -238,6 +261,8 @@ pub struct Grads {
     pub root: Vec<f32>,
     pub radii: Vec<f32>,
     pub logits: Vec<f32>,
+    /// Per bone, `dL/dh` of its rest head (empty without head learning).
+    pub heads: Vec<V3<f32>>,
 }
 
 /// A set of vertices evaluated in one step.
@@ -288,6 +313,24 @@ impl Model {
     /// Number of samples (frames over all motions).
     pub fn sample_count(&self) -> usize {
         self.root.len() / 6
+    }
+
+    /// The bones' rest heads. The model's rest frames are axis-aligned
+    /// ([`axis_aligned_skeleton`]), so head `h_b = −(A_b⁻¹).t`.
+    pub fn heads(&self) -> Vec<V3<f32>> {
+        self.rig
+            .bone_from_armature_rest
+            .iter()
+            .map(|b| [-b.t[0], -b.t[1], -b.t[2]])
+            .collect()
+    }
+
+    /// Moves the bones' rest heads (same tree, axis-aligned frames).
+    pub fn set_heads(&mut self, heads: &[V3<f32>]) -> Result<()> {
+        let heads: Vec<Vec3> = heads.iter().map(|h| Vec3::from_array(*h)).collect();
+        let skeleton = axis_aligned_skeleton(&heads, &self.rig.parents)?;
+        self.rig = FkRig::new(&skeleton)?;
+        Ok(())
     }
 
     fn rotation_slices(&self) -> Vec<V3<f32>> {
@@ -551,26 +594,55 @@ impl Model {
 
         // --- Backward through LBS, FK, gates and RBF.
         let lg = lbs_backward(&input, &d_posed)?;
-        let per_sample: Vec<(Vec<V3<f32>>, [f32; 6])> = (0..s_count)
+        let learn_heads = self.head_learning.is_some();
+        type SampleGrad = (Vec<V3<f32>>, [f32; 6], Vec<V3<f32>>);
+        let per_sample: Vec<SampleGrad> = (0..s_count)
             .into_par_iter()
             .map(|s| {
+                let d_skin = &lg.skinning[s * nb..(s + 1) * nb];
                 let mut d_g = vec![Affine::<f32>::zero(); nb];
-                skinning_grad_to_bone_grad(&self.rig, &lg.skinning[s * nb..(s + 1) * nb], &mut d_g);
-                let (pg, _) = pose_backward(&self.rig, &tapes[s], &d_g, &lg.world_from_root[s]);
+                skinning_grad_to_bone_grad(&self.rig, d_skin, &mut d_g);
+                let (pg, fk) =
+                    pose_backward_with_offsets(&self.rig, &tapes[s], &d_g, &lg.world_from_root[s]);
+                let d_heads = if learn_heads {
+                    rest_head_grads(&self.rig, &tapes[s].fk, &lengths, &fk.offsets, d_skin)
+                } else {
+                    Vec::new()
+                };
                 let rot = match pg.rotations {
                     Rotations::AxisAngle(v) => v,
                     Rotations::Quaternion(_) => vec![[0.0; 3]; nb],
                 };
                 let r = pg.root_rotation;
                 let t = pg.root_translation;
-                (rot, [r[0], r[1], r[2], t[0], t[1], t[2]])
+                (rot, [r[0], r[1], r[2], t[0], t[1], t[2]], d_heads)
             })
             .collect();
         let mut d_rot_used: Vec<V3<f32>> = Vec::with_capacity(s_count * nb);
         let mut d_root = Vec::with_capacity(s_count * 6);
-        for (rot, root) in per_sample {
+        let mut d_heads = vec![[0.0f32; 3]; if learn_heads { nb } else { 0 }];
+        // Summed in sample order, so the result does not depend on threads.
+        for (rot, root, heads) in per_sample {
             d_rot_used.extend(rot);
             d_root.extend(root);
+            for (d, h) in d_heads.iter_mut().zip(heads) {
+                for c in 0..3 {
+                    d[c] += h[c];
+                }
+            }
+        }
+        if let Some(hl) = &self.head_learning {
+            let heads = self.heads();
+            if hl.anchor.len() != nb {
+                return Err(Error::input("the joint anchors were set for another rig"));
+            }
+            for ((d, h), a) in d_heads.iter_mut().zip(&heads).zip(&hl.anchor) {
+                for c in 0..3 {
+                    let e = h[c] - a[c];
+                    out.anchor += (e * e) as f64;
+                    d[c] += 2.0 * hl.weight * e;
+                }
+            }
         }
         let (d_rot_raw, d_logits) = match (&self.gate_of, &gate) {
             (Some(gate_of), Some(g)) => {
@@ -626,7 +698,8 @@ impl Model {
             + weights.gravity as f64 * out.gravity
             + weights.crossing as f64 * out.crossing
             + weights.sparse as f64 * out.sparse
-            + weights.sym as f64 * out.sym;
+            + weights.sym as f64 * out.sym
+            + self.head_learning.as_ref().map_or(0.0, |h| h.weight as f64) * out.anchor;
         Ok((
             out,
             Grads {
@@ -634,6 +707,7 @@ impl Model {
                 root: d_root,
                 radii: d_radii,
                 logits: d_logits,
+                heads: d_heads,
             },
         ))
     }
@@ -823,6 +897,7 @@ mod tests {
             sparsity_radius: 0.1,
             neighbours,
             fixed_skin: None,
+            head_learning: None,
         };
         (model, rest, frames)
     }
@@ -982,5 +1057,83 @@ mod tests {
         // A skin naming a bone the rig does not have is refused.
         assert!(FixedSkin::from_lists(&[vec![(3, 1.0)]], 4, 3).is_err());
         assert!(FixedSkin::from_lists(&[vec![(0, 0.5), (1, 0.5)]], 1, 3).is_err());
+    }
+
+    /// With head learning on, the rest heads' gradient (FK's offsets and
+    /// binds, plus the anchor) matches central differences of the
+    /// objective with the rig rebuilt around the moved heads.
+    #[test]
+    fn head_gradient_matches_central_differences() {
+        let (mut model, rest, frames) = tiny();
+        model.gate_of = None;
+        model.logits.clear();
+        let anchor: Vec<V3<f32>> = model
+            .heads()
+            .iter()
+            .map(|h| [h[0] + 0.01, h[1] - 0.02, h[2] + 0.005])
+            .collect();
+        model.head_learning = Some(HeadLearning {
+            anchor,
+            weight: 0.5,
+            mirror_pairs: Vec::new(),
+            bounds: ([-10.0; 3], [10.0; 3]),
+        });
+        // Move the heads off the nodes so every path is exercised.
+        let moved: Vec<V3<f32>> = model
+            .heads()
+            .iter()
+            .enumerate()
+            .map(|(b, h)| [h[0] + 0.03 * b as f32, h[1] - 0.02, h[2] + 0.01 * b as f32])
+            .collect();
+        model.set_heads(&moved).unwrap();
+        let batch = Batch {
+            vertex_ids: (0..rest.len()).collect(),
+        };
+        let w = Weights {
+            data: 1.0,
+            image: 0.0,
+            smooth: 0.1,
+            ground: 0.0,
+            gravity: 0.05,
+            crossing: 0.0,
+            sparse: 0.0,
+            sym: 0.0,
+        };
+        let target = DataTarget::vertices(&frames);
+        let value = |m: &Model| {
+            m.evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+                .unwrap()
+                .0
+                .total
+        };
+        let (b, g) = model
+            .evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
+            .unwrap();
+        assert!(b.anchor > 0.0);
+        assert_eq!(g.heads.len(), model.bone_count);
+        let h = 1e-3f32;
+        let mut largest = 0.0f32;
+        for bone in 0..model.bone_count {
+            for c in 0..3 {
+                let (mut a, mut m) = (model.clone(), model.clone());
+                let mut up = model.heads();
+                up[bone][c] += h;
+                a.set_heads(&up).unwrap();
+                let mut down = model.heads();
+                down[bone][c] -= h;
+                m.set_heads(&down).unwrap();
+                let numeric = ((value(&a) - value(&m)) / (2.0 * h as f64)) as f32;
+                let analytic = g.heads[bone][c];
+                largest = largest.max(analytic.abs());
+                assert!(
+                    (analytic - numeric).abs() <= 0.03 * analytic.abs().max(numeric.abs()) + 3e-4,
+                    "head {bone} axis {c}: analytic {analytic} numeric {numeric}"
+                );
+            }
+        }
+        assert!(
+            largest > 1e-2,
+            "head gradients ~0 ({largest}); the check proves nothing"
+        );
     }
 }

@@ -71,6 +71,7 @@ fn chain() -> (Model, Vec<Vec3>, TriMesh) {
         sparsity_radius: 0.1,
         neighbours,
         fixed_skin: None,
+        head_learning: None,
     };
     (model, rest, mesh)
 }
