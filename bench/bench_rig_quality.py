@@ -145,10 +145,10 @@ def main():
         "hierarchy, no fixed lengths), so at equal bone count it bounds what a skinning decomposition "
         "reaches on the clip.",
         "",
-        "RMSE %: the output rig, whose skin is solved from the motion (`Config::solve_skin_weights`, "
-        "three solves with bone-motion refits between them); RBF-skin RMSE %: the paper's skin (dense "
-        "RBF weights summed per bone) on the rig's first fitted motion, before the solves; a rigid-part "
-        "rig starts from weight 1 per part instead.",
+        "RMSE %: the output rig, with joint positions learnt in the refinement (`Config::learn_joints`) "
+        "and the skin solved from the motion (`Config::solve_skin_weights`, three solves with bone-motion "
+        "refits between them); RBF-skin RMSE %: the paper's skin (dense RBF weights summed per bone) on "
+        "the refined rig, before the solves; a rigid-part rig starts from weight 1 per part instead.",
         "",
         "| character | J2J | J2B | B2B | RMSE % | RBF-skin RMSE % | MAE % | joints | seconds | Dem Bones RMSE % (true bones) | Dem Bones RMSE % (our bones) | Dem Bones seconds |",
         "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",

@@ -724,16 +724,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         .map(|(s, n)| dense_world[s * node_count + n])
         .collect();
     let probe = model::Batch::draw(rest.len(), 4096, config.seed ^ 0x0B5E);
-    let data_only = Weights {
-        data: 1.0,
-        image: 0.0,
-        smooth: 0.0,
-        ground: 0.0,
-        gravity: 0.0,
-        crossing: 0.0,
-        sparse: 0.0,
-        sym: 0.0,
-    };
+    let data_only = Weights::data_only();
     fit::set_from_world(&mut refined, &seed_world)?;
     // Mean squared vertex error on the probe vertices (example motions).
     let probe_data = |m: &Model| -> Result<f64> {

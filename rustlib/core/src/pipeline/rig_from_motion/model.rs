@@ -124,6 +124,22 @@ pub struct Weights {
     pub sym: f32,
 }
 
+impl Weights {
+    /// The data term alone at weight 1 (the mean squared vertex error).
+    pub fn data_only() -> Self {
+        Self {
+            data: 1.0,
+            image: 0.0,
+            smooth: 0.0,
+            ground: 0.0,
+            gravity: 0.0,
+            crossing: 0.0,
+            sparse: 0.0,
+            sym: 0.0,
+        }
+    }
+}
+
 /// How gates are drawn in one evaluation.
 #[derive(Debug, Clone, Copy)]
 pub enum GateMode {
@@ -1003,16 +1019,7 @@ mod tests {
         let batch = Batch {
             vertex_ids: (0..rest.len()).step_by(2).collect(),
         };
-        let w = Weights {
-            data: 1.0,
-            image: 0.0,
-            smooth: 0.0,
-            ground: 0.0,
-            gravity: 0.0,
-            crossing: 0.0,
-            sparse: 0.0,
-            sym: 0.0,
-        };
+        let w = Weights::data_only();
         let target = DataTarget::vertices(&frames);
         let value = |m: &Model| {
             m.evaluate(&rest, &target, &batch, &w, GateMode::Deterministic, &[])
