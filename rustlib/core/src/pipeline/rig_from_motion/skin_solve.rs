@@ -67,6 +67,11 @@ pub fn solve(
             "skin solve: transforms, targets, priors and candidates disagree in size",
         ));
     }
+    if let Some(v) = (0..nv).find(|&v| candidates[v].iter().any(|&c| c as usize >= bone_count)) {
+        return Err(Error::input(format!(
+            "skin solve: vertex {v} names a candidate bone outside the rig's {bone_count}"
+        )));
+    }
     if !(settings.regularisation > 0.0) || settings.max_influences == 0 {
         return Err(Error::input(
             "skin solve: the regularisation must be positive and at least one influence allowed",
@@ -374,6 +379,17 @@ mod tests {
             2,
             &prior,
             &[vec![1]],
+            settings
+        )
+        .is_err());
+        // A candidate bone the rig does not have.
+        assert!(solve(
+            &rest,
+            &[vec![Vec3::ZERO]],
+            &world,
+            1,
+            &prior,
+            &[vec![0, 1]],
             settings
         )
         .is_err());
