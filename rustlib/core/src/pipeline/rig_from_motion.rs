@@ -382,13 +382,13 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
         ));
     }
     if config.solve_skin_weights
-        && !(config.skin_solve_regularisation > 0.0
+        && !(config.skin_solve_regularisation >= 1e-12
             && config.skin_solve_regularisation.is_finite()
             && (1..=32).contains(&config.skin_solve_nodes)
             && config.skin_solve_rounds >= 1)
     {
         return Err(Error::input(
-            "skin_solve_regularisation must be positive, skin_solve_nodes lie in 1..=32 and skin_solve_rounds be at least 1",
+            "skin_solve_regularisation must be at least 1e-12, skin_solve_nodes lie in 1..=32 and skin_solve_rounds be at least 1",
         ));
     }
     Ok(())
@@ -748,10 +748,16 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     }
     if config.learn_joints {
         let partners = bones::mirror_partners(&fin.heads, &fin.tails, 0.0, MIRROR_TOLERANCE);
+        // Mutual pairs stay mirror images; an unpaired bone on the mirror
+        // plane stays on it (`(b, b)` maps its head to x = 0).
         let mirror_pairs = partners
             .iter()
             .enumerate()
-            .filter_map(|(a, p)| p.filter(|&b| b > a).map(|b| (a, b)))
+            .filter_map(|(a, p)| match p {
+                Some(b) if *b > a => Some((a, *b)),
+                None if fin.heads[a].x.abs() < 1e-4 => Some((a, a)),
+                _ => None,
+            })
             .collect();
         // The rest mesh's box: a box symmetric about x = 0 when the mesh
         // is, so the mirror projection and the clamp agree.
@@ -821,52 +827,75 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     )?;
     if config.solve_skin_weights && all_examples {
         job.stage("skin weights from the motion");
-        let mut solved = solve_skin(config, &rest, &targets, &refined, &rbf_weights)?;
-        // Skinning decomposition's alternation (Le & Deng 2012): refit the
-        // bone motion under the solved skin, then solve the skin again;
-        // each round is kept only if it fits the probe vertices better.
-        for round in 1..config.skin_solve_rounds {
-            job.checkpoint()?;
-            let mut current = refined.clone();
-            current.fixed_skin = Some(model::FixedSkin::from_lists(
+        // A solve that fails (a program that does not converge) leaves the
+        // RBF skin standing, and the user hears why.
+        let solve_or_warn = |model: &Model| -> Result<Option<Vec<Vec<(u32, f32)>>>> {
+            match solve_skin(config, &rest, &targets, model, &rbf_weights) {
+                Ok(s) => Ok(Some(s)),
+                Err(e @ (Error::Input(_) | Error::Numerical(_))) => {
+                    job.warn(format!(
+                        "the skin could not be solved from the motion ({e}); the last skin stands"
+                    ));
+                    Ok(None)
+                }
+                Err(e) => Err(e),
+            }
+        };
+        if let Some(mut solved) = solve_or_warn(&refined)? {
+            // Skinning decomposition's alternation (Le & Deng 2012): refit
+            // the bone motion under the solved skin, then solve the skin
+            // again; each round is kept only if it fits the probe vertices
+            // better.
+            refined.fixed_skin = Some(model::FixedSkin::from_lists(
                 &solved,
                 config.max_influences,
                 bone_count,
             )?);
-            let mut next = current.clone();
-            let stage = fit::Stage {
-                name: "skin rounds: bone motion",
-                steps: config.skin_round_steps,
-                seed: config.seed ^ 0x5EED ^ round as u64,
-                ..refine_stage.clone()
-            };
-            fit::optimise(
-                &mut next,
-                &rest,
-                &DataTarget::vertices(&targets),
-                &stage,
-                job,
-            )?;
-            if probe_data(&next)? >= probe_data(&current)? {
-                break;
+            for round in 1..config.skin_solve_rounds {
+                job.checkpoint()?;
+                let mut next = refined.clone();
+                let stage = fit::Stage {
+                    name: "skin rounds: bone motion",
+                    steps: config.skin_round_steps,
+                    seed: config.seed ^ 0x5EED ^ round as u64,
+                    ..refine_stage.clone()
+                };
+                fit::optimise(
+                    &mut next,
+                    &rest,
+                    &DataTarget::vertices(&targets),
+                    &stage,
+                    job,
+                )?;
+                if probe_data(&next)? >= probe_data(&refined)? {
+                    break;
+                }
+                let Some(again) = solve_or_warn(&next)? else {
+                    break;
+                };
+                next.fixed_skin = Some(model::FixedSkin::from_lists(
+                    &again,
+                    config.max_influences,
+                    bone_count,
+                )?);
+                solved = again;
+                refined = next;
+                report.skin_rounds = round;
             }
-            solved = solve_skin(config, &rest, &targets, &next, &rbf_weights)?;
-            refined = next;
-            report.skin_rounds = round;
+            if refined.head_learning.is_some() {
+                let learnt: Vec<Vec3> = refined
+                    .heads()
+                    .iter()
+                    .map(|h| Vec3::from_array(*h))
+                    .collect();
+                move_heads(&mut fin, &learnt, config.d_min);
+            }
+            let rbf_rmse = std::mem::take(&mut report.fit_rmse_percent_diagonal);
+            report.fit_mae_percent_diagonal.clear();
+            out = build_output(input, config, &frame, &refined, &fin, &solved, &mut report)?;
+            report.rbf_skin_rmse_percent_diagonal = rbf_rmse;
+            report.skin_weights = "solved".into();
         }
-        if refined.head_learning.is_some() {
-            let learnt: Vec<Vec3> = refined
-                .heads()
-                .iter()
-                .map(|h| Vec3::from_array(*h))
-                .collect();
-            move_heads(&mut fin, &learnt, config.d_min);
-        }
-        let rbf_rmse = std::mem::take(&mut report.fit_rmse_percent_diagonal);
-        report.fit_mae_percent_diagonal.clear();
-        out = build_output(input, config, &frame, &refined, &fin, &solved, &mut report)?;
-        report.rbf_skin_rmse_percent_diagonal = rbf_rmse;
-        report.skin_weights = "solved".into();
         lap("skin weights", &mut report);
     }
     report.joint_source = "medial_skeleton".into();
@@ -904,6 +933,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
                 // These described the medial rig, now discarded.
                 report.relocated_joints = 0;
                 report.refinement_kept = true;
+                report.skin_rounds = 0;
                 report.skin_weights = if config.solve_skin_weights {
                     "solved".into()
                 } else {
@@ -938,14 +968,24 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
 }
 
 /// Moves the final skeleton's heads to `heads`: a parent whose tail sat on
-/// a moved head follows it, and a bone left shorter than 1e-4 gets a tail
-/// `d_min` above its head.
+/// a moved head follows it, any other tail moves with its own head, and a
+/// bone left shorter than 1e-4 gets a tail `d_min` above its head.
 fn move_heads(fin: &mut postprocess::FinalSkeleton, heads: &[Vec3], d_min: f32) {
-    for b in 0..fin.heads.len() {
+    let n = fin.heads.len();
+    let mut on_child = vec![false; n];
+    for b in 0..n {
         if let Some(p) = fin.parents[b] {
             if (fin.tails[p] - fin.heads[b]).length() < 1e-6 {
                 fin.tails[p] = heads[b];
+                on_child[p] = true;
             }
+        }
+    }
+    // A tail on no child's head (leaves, the root bone) moves with its
+    // own head, keeping the bone's length and direction.
+    for b in 0..n {
+        if !on_child[b] {
+            fin.tails[b] += heads[b] - fin.heads[b];
         }
     }
     fin.heads = heads.to_vec();
@@ -1124,14 +1164,23 @@ fn solve_skin(
     model: &Model,
     rbf: &[Vec<(u32, f32)>],
 ) -> Result<Vec<Vec<(u32, f32)>>> {
-    let mut candidates = model.candidate_bones(rest, config.skin_solve_nodes)?;
-    for (c, prior) in candidates.iter_mut().zip(rbf) {
-        for &(b, _) in prior {
-            if !c.contains(&b) {
-                c.push(b);
+    // The prior's bones first, so a cap on the program's size never drops
+    // them.
+    let near = model.candidate_bones(rest, config.skin_solve_nodes)?;
+    let candidates: Vec<Vec<u32>> = near
+        .iter()
+        .zip(rbf)
+        .map(|(near, prior)| {
+            let mut c: Vec<u32> = prior.iter().map(|e| e.0).collect();
+            for &b in near {
+                if !c.contains(&b) {
+                    c.push(b);
+                }
             }
-        }
-    }
+            c.truncate(crate::solve::simplex_qp::MAX_VARIABLES);
+            c
+        })
+        .collect();
     let world = model.world_skinning(GateMode::Deterministic)?;
     skin_solve::solve(
         rest,
@@ -1289,13 +1338,22 @@ fn rigid_part_output(
                 regularisation: config.skin_solve_regularisation as f64,
                 max_influences: influences,
             },
-        )?;
-        skin.values.fill(0.0);
-        for (v, list) in solved.iter().enumerate() {
-            for (i, &(b, w)) in list.iter().enumerate() {
-                skin.indices[v * influences + i] = b;
-                skin.values[v * influences + i] = w;
+        );
+        match solved {
+            Ok(solved) => {
+                skin.values.fill(0.0);
+                for (v, list) in solved.iter().enumerate() {
+                    for (i, &(b, w)) in list.iter().enumerate() {
+                        skin.indices[v * influences + i] = b;
+                        skin.values[v * influences + i] = w;
+                    }
+                }
             }
+            // Weight 1 per part stands.
+            Err(e @ (Error::Input(_) | Error::Numerical(_))) => job.warn(format!(
+                "the rigid parts' skin could not be solved from the motion ({e}); weight 1 per part stands"
+            )),
+            Err(e) => return Err(e),
         }
     }
     report.rigid_parts = seg.parts;

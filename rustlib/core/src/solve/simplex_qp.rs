@@ -54,7 +54,10 @@ pub fn solve(g: &[f64], b: &[f64], start: Option<&[f64]>) -> Result<Vec<f64>> {
         // Step p on the free set: min ½ pᵀGp + gradᵀp, Σ p = 0.
         let (p_free, mu) = equality_step(g, n, &free, &grad)?;
         let step_size = p_free.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        if step_size <= 1e-12 {
+        // Weights live in [0, 1]: a step below 1e-9 is rounding (where the
+        // motion cannot tell bones apart, G's smallest eigenvalues are near
+        // the regularisation and re-solving leaves ~1e-11 of noise).
+        if step_size <= 1e-9 {
             // Stationary on this working set: multipliers of the bounds
             // held, λ_j = grad_j + μ (Lagrangian f − Σ λ w + μ (Σ w − 1)).
             let worst = (0..n)

@@ -152,10 +152,11 @@ pub struct Config {
     /// weight update of skinning decomposition (Le & Deng 2012),
     /// regularised towards the RBF weights.
     pub solve_skin_weights: bool,
-    /// The solve's pull towards the RBF weights, normalised units squared:
-    /// moving a unit of weight must buy this much mean squared vertex
-    /// error. Ours: 1e-6 (a unit of weight for a 0.001-unit, about 0.04 %
-    /// of the diagonal, better fit).
+    /// The solve's pull towards the RBF weights `λ |w − w⁰|²`, normalised
+    /// units squared: moving a unit of weight from one bone to another
+    /// costs 2λ of mean squared vertex error. Ours: 1e-6 (it must buy a
+    /// fit better by about 0.0014 units, 0.05 % of the diagonal). At least
+    /// 1e-12.
     pub skin_solve_regularisation: f32,
     /// Candidate bones of a vertex in the solve: those of its nearest
     /// dense nodes (this many) and their parents.
@@ -165,6 +166,7 @@ pub struct Config {
     /// refinement's settings) before the next, as skinning decomposition
     /// alternates. 1: a single solve.
     pub skin_solve_rounds: usize,
+    /// Adam steps of each bone-motion refit between skin solves (ours: 1000).
     pub skin_round_steps: usize,
 
     // --- Video source (issue source (b); see `video`) ---

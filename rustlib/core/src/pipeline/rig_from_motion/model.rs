@@ -832,6 +832,9 @@ impl Model {
     /// Per rest vertex, the bones of its `nearest` dense nodes and those
     /// bones' parents, without repeats (candidates of a skin-weight solve).
     pub fn candidate_bones(&self, rest: &[Vec3], nearest: usize) -> Result<Vec<Vec<u32>>> {
+        if self.nodes.is_empty() {
+            return Err(Error::input("the model has no dense nodes"));
+        }
         let rest3: Vec<V3<f32>> = rest.iter().map(|&p| v3(p)).collect();
         let k = nearest.clamp(1, self.nodes.len());
         let near = crate::skel::rbf::rbf_neighbours(&rest3, &self.nodes, k)?;
