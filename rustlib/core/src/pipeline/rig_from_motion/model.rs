@@ -309,6 +309,13 @@ impl Batch {
     }
 }
 
+/// Rows `ids` of a table with `k` entries per row, concatenated.
+fn gather_rows<T: Copy>(table: &[T], ids: &[usize], k: usize) -> Vec<T> {
+    ids.iter()
+        .flat_map(|&i| table[i * k..(i + 1) * k].iter().copied())
+        .collect()
+}
+
 fn v3(p: Vec3) -> V3<f32> {
     [p.x, p.y, p.z]
 }
@@ -405,27 +412,13 @@ impl Model {
                         "the model's fixed skin was built for another mesh",
                     ));
                 }
-                let rows = |src: &[u32]| -> Vec<u32> {
-                    batch
-                        .vertex_ids
-                        .iter()
-                        .flat_map(|&i| src[i * k..(i + 1) * k].iter().copied())
-                        .collect()
-                };
-                let values: Vec<f32> = batch
-                    .vertex_ids
-                    .iter()
-                    .flat_map(|&i| fixed.values[i * k..(i + 1) * k].iter().copied())
-                    .collect();
-                (k, rows(&fixed.indices), values, None)
+                let indices = gather_rows(&fixed.indices, &batch.vertex_ids, k);
+                let values = gather_rows(&fixed.values, &batch.vertex_ids, k);
+                (k, indices, values, None)
             }
             None => {
                 let k = self.rbf_k;
-                let batch_neighbours: Vec<u32> = batch
-                    .vertex_ids
-                    .iter()
-                    .flat_map(|&i| self.neighbours[i * k..(i + 1) * k].iter().copied())
-                    .collect();
+                let batch_neighbours = gather_rows(&self.neighbours, &batch.vertex_ids, k);
                 let rbf = rbf_weights_with_neighbours(
                     &batch_rest,
                     &self.nodes,
