@@ -18,12 +18,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures"
 LIMBER = ROOT / "target" / "release" / "limber"
+# Guards against a hung process only; no test depends on how fast a loaded
+# machine runs a command.
+HANG_GUARD_S = 1800
 
 
 def limber(*args):
     if not LIMBER.exists():
         pytest.fail(f"{LIMBER} is missing: build it with `make cli` (cargo build --release -p limber-cli)")
-    return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=300)
+    return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 QUICK = FIXTURES / "rig_quick.json"

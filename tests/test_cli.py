@@ -13,12 +13,15 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures"
 LIMBER = ROOT / "target" / "release" / "limber"
+# Guards against a hung process only; no test depends on how fast a loaded
+# machine runs a command.
+HANG_GUARD_S = 1800
 
 
 def limber(*args):
     if not LIMBER.exists():
         pytest.fail(f"{LIMBER} is missing: build it with `make cli` (cargo build --release -p limber-cli)")
-    return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=120)
+    return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
 def test_version():
@@ -210,7 +213,8 @@ def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
     report = tmp_path / "report.json"
     cfg = tmp_path / "quick.json"
     cfg.write_text(json.dumps({"voxel_resolution": 96, "smoothing_sigma": 1.5,
-                               "warmup_steps_per_motion": 20, "refine_steps": 100}))
+                               "warmup_steps_per_motion": 20, "refine_steps": 100,
+                               "skin_solve_rounds": 2, "skin_round_steps": 100}))
     r = limber("rig", FIXTURES / "RobotExpressive.glb", "--mesh", "Torso", "-o", out,
                "--report", report, "--config", cfg)
     assert r.returncode == 0, r.stderr

@@ -18,6 +18,8 @@ FAST = {
     "smoothing_sigma": 1.5,
     "warmup_steps_per_motion": 100,
     "refine_steps": 100,
+    "skin_solve_rounds": 2,
+    "skin_round_steps": 100,
     "batch_vertices": 256,
 }
 

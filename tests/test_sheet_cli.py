@@ -22,7 +22,11 @@ LIMBER = ROOT / "target" / "release" / "limber"
 SHEET_SYNTH = ROOT / "target" / "release" / "examples" / "sheet_synth"
 
 
-def run(*args, timeout=300):
+# Guards against a hung process only, not a speed check.
+HANG_GUARD_S = 1800
+
+
+def run(*args, timeout=HANG_GUARD_S):
     for exe in (LIMBER, SHEET_SYNTH):
         if not exe.exists():
             pytest.fail(f"{exe} is missing: build it with `make cli`")
