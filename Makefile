@@ -12,7 +12,7 @@ WHEEL_STAMP   := $(BUILD)/wheels/.built
 EXT_STAMP     := $(BUILD)/extension/.built
 FIXTURE       := tests/fixtures/CesiumMan.glb
 
-.PHONY: setup wheel extension cli demo test test-rust test-python bench clean
+.PHONY: setup wheel extension cli demo test test-rust test-python stubtest bench clean dist dist-setup
 
 $(VENV)/.ok: requirements-dev.txt
 	@command -v $(PYTHON) >/dev/null || { echo "Limber needs Python 3.11 ($(PYTHON) not found); install it or set PYTHON=..."; exit 1; }
@@ -28,9 +28,9 @@ node_modules/.ok: package.json
 
 setup: $(VENV)/.ok node_modules/.ok
 
-# The abi3 wheel of the binding (one per platform serves Blender 4.5 to 5.x).
-# For a wheel that loads in Blender's own builds (glibc 2.28), use
-# WHEEL_FLAGS="--zig --compatibility manylinux_2_28" (needs `pip install ziglang`).
+# The abi3 wheel of the binding for this machine (one per platform serves
+# Blender 4.5 to 5.x). The wheels users get, for every platform, come from
+# `make dist` below.
 WHEEL_FLAGS ?=
 $(WHEEL_STAMP): $(VENV)/.ok $(RUST_SOURCES)
 	$(PY) -m maturin build --release $(WHEEL_FLAGS) -m rustlib/python/Cargo.toml -o $(BUILD)/wheels
@@ -57,12 +57,41 @@ demo: setup extension cli
 test-rust:
 	cargo test --workspace
 
+# The type stub against the built module (mypy's stubtest; seconds).
+stubtest: $(WHEEL_STAMP)
+	$(PY) .ci/stubtest.py --wheels $(BUILD)/wheels --work $(BUILD)/stubtest
+
 # The suite installs the built zip into a scratch profile; test_demo checks
 # the demo's outputs, so the demo runs first.
 test-python: setup extension cli demo
 	$(PY) -m pytest -q tests
 
-test: test-rust test-python
+test: test-rust stubtest test-python
+
+# Every platform Blender runs on, cross-built here: build/dist/wheels (abi3
+# wheels: Linux manylinux_2_28 via zig, Windows x64 via mingw-w64, macOS
+# arm64 and x86_64 via zig) and build/dist/extension (one zip per platform
+# from Blender's packager, each validated), then tests/test_dist.py on them.
+# A full release build per platform: minutes each. `make test` builds only
+# this machine's wheel.
+DIST           := $(BUILD)/dist
+DIST_PLATFORMS ?= linux-x64,windows-x64,macos-arm64,macos-x64
+DIST_TARGETS   := x86_64-unknown-linux-gnu x86_64-pc-windows-gnu aarch64-apple-darwin x86_64-apple-darwin
+
+$(VENV)/.dist-ok: $(VENV)/.ok requirements-dist.txt
+	$(PY) -m pip install -r requirements-dist.txt
+	touch $@
+
+# The cross tools: Rust's standard library for each target (rustup), zig
+# (the ziglang wheel, above) and Debian's mingw-w64 linker for Windows.
+dist-setup: $(VENV)/.dist-ok
+	rustup target add $(DIST_TARGETS)
+	@command -v x86_64-w64-mingw32-gcc >/dev/null || apt-get install -y gcc-mingw-w64-x86-64 || \
+	  { echo "the Windows build needs Debian's gcc-mingw-w64-x86-64 (apt-get install gcc-mingw-w64-x86-64)"; exit 1; }
+
+dist: dist-setup extension
+	$(PY) .ci/build_dist.py --out $(DIST) --platforms $(DIST_PLATFORMS)
+	LIMBER_DIST_DIR=$(DIST) LIMBER_REQUIRE_DIST=1 $(PY) -m pytest -q tests/test_dist.py
 
 bench: setup extension cli
 	@for driver in bench/bench_*.py; do echo "== $$driver"; $(PY) $$driver || exit 1; done

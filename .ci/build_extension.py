@@ -2,13 +2,16 @@
 """Build Limber's Blender extension zip(s) the way Blender builds extensions.
 
 1. copy ``addon/`` (the extension root) to ``<out>/source``,
-2. put the newest ``limber_core`` wheel of ``--wheels`` into its ``wheels/``,
-3. write that wheel's name into ``blender_manifest.toml``,
+2. put the newest ``limber_core`` wheel of ``--wheels`` into its ``wheels/``
+   (with ``--all-wheels``: every wheel there, one per platform),
+3. write those wheels' names and platforms into ``blender_manifest.toml``,
 4. ``blender_ext.py validate`` then ``build --split-platforms`` (one zip per
-   platform, each with only its wheel) into ``<out>``.
+   platform, each with only its wheel) into ``<out>``, then ``validate``
+   each zip built.
 
 Prints the path of each zip built. Exit status 1 with a message on failure.
 Usage: .ci/build_extension.py --wheels build/wheels --out build/extension
+       .ci/build_extension.py --all-wheels --wheels build/dist/wheels --out build/dist/extension
 """
 
 import argparse
@@ -45,6 +48,20 @@ def newest_wheel(wheels_dir):
     if not wheels:
         sys.exit(f"build_extension: no limber_core-*.whl in {wheels_dir}; run `make wheel`")
     return wheels[-1]
+
+
+def platform_wheels(wheels_dir):
+    """Every ``limber_core`` wheel of `wheels_dir`, exactly one per platform."""
+    wheels = sorted(pathlib.Path(wheels_dir).glob("limber_core-*.whl"))
+    if not wheels:
+        sys.exit(f"build_extension: no limber_core-*.whl in {wheels_dir}; run `make dist`")
+    by_platform = {}
+    for w in wheels:
+        by_platform.setdefault(wheel_platform(w.name), []).append(w.name)
+    twice = {p: names for p, names in by_platform.items() if len(names) > 1}
+    if twice:
+        sys.exit(f"build_extension: more than one wheel for a platform in {wheels_dir}: {twice}")
+    return wheels
 
 
 def wheel_platform(name):
@@ -96,6 +113,8 @@ def main(argv=None):
     parser.add_argument("--wheels", default=str(ROOT / "build" / "wheels"))
     parser.add_argument("--out", default=str(ROOT / "build" / "extension"))
     parser.add_argument("--addon", default=str(ROOT / "addon"))
+    parser.add_argument("--all-wheels", action="store_true",
+                        help="bundle every platform's wheel of --wheels (one zip per platform)")
     args = parser.parse_args(argv)
 
     out = pathlib.Path(args.out).resolve()
@@ -108,10 +127,11 @@ def main(argv=None):
     shutil.copytree(
         args.addon, source, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "wheels")
     )
-    wheel = newest_wheel(args.wheels)
+    wheels = platform_wheels(args.wheels) if args.all_wheels else [newest_wheel(args.wheels)]
     (source / "wheels").mkdir()
-    shutil.copy2(wheel, source / "wheels" / wheel.name)
-    set_manifest_wheels(source / "blender_manifest.toml", [wheel.name])
+    for wheel in wheels:
+        shutil.copy2(wheel, source / "wheels" / wheel.name)
+    set_manifest_wheels(source / "blender_manifest.toml", [w.name for w in wheels])
 
     script = blender_ext_script()
     python = sys.executable
@@ -119,8 +139,11 @@ def main(argv=None):
     run([python, script, "build", "--source-dir", str(source), "--output-dir", str(out),
          "--split-platforms"])
     zips = sorted(out.glob("limber-*.zip"))
-    if not zips:
-        sys.exit(f"build_extension: blender_ext.py built no zip in {out}")
+    if len(zips) != len(wheels):
+        sys.exit(f"build_extension: blender_ext.py built {len(zips)} zip(s) in {out} "
+                 f"for {len(wheels)} platform wheel(s)")
+    for z in zips:
+        run([python, script, "validate", str(z)])
     for z in zips:
         print(z)
     return 0

@@ -229,25 +229,18 @@ fn list<'py>(d: &Bound<'py, PyDict>, key: &str) -> PyResult<Vec<Bound<'py, PyAny
     }
 }
 
-fn opt_f32s(
+/// An optional float32 item of a dict, read from its numpy view by `read`
+/// (see [`arrays::read_f32s`]).
+fn opt_read<R>(
     d: &Bound<'_, PyDict>,
     key: &str,
     label: &str,
     dims: &[Dim],
-) -> PyResult<Option<Vec<f32>>> {
+    read: impl FnOnce(&[f32], &[usize]) -> R,
+) -> PyResult<Option<R>> {
     opt_item(d, key)?
-        .map(|x| arrays::f32s(&x, &format!("{label}[{key:?}]"), dims).map(|r| r.0))
+        .map(|x| arrays::read_f32s(&x, &format!("{label}[{key:?}]"), dims, read))
         .transpose()
-}
-
-fn rows<const N: usize>(flat: &[f32]) -> Vec<[f32; N]> {
-    flat.chunks_exact(N)
-        .map(|c| {
-            let mut a = [0f32; N];
-            a.copy_from_slice(c);
-            a
-        })
-        .collect()
 }
 
 fn quats(flat: &[f32]) -> Vec<Quat> {
@@ -262,13 +255,13 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
     for (i, m) in list(&d, "meshes")?.iter().enumerate() {
         let label = format!("scene['meshes'][{i}]");
         let md = arrays::dict(m, &label)?;
-        let (pos, _) = arrays::f32s(
+        let positions = arrays::points(
             &item(&md, &label, "positions")?,
             &format!("{label}['positions']"),
             &[Dim::Any, Dim::Is(3)],
         )?;
-        let v = pos.len() / 3;
-        let (tri, _) = arrays::indices(
+        let v = positions.len();
+        let triangles = arrays::index_rows::<3>(
             &item(&md, &label, "triangles")?,
             &format!("{label}['triangles']"),
             &[Dim::Any, Dim::Is(3)],
@@ -278,30 +271,42 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
         for (k, t) in list(&md, "morph_targets")?.iter().enumerate() {
             let tl = format!("{label}['morph_targets'][{k}]");
             let td = arrays::dict(t, &tl)?;
-            let (dl, _) = arrays::f32s(
+            let position_deltas = arrays::points(
                 &item(&td, &tl, "position_deltas")?,
                 &format!("{tl}['position_deltas']"),
                 &[Dim::Is(v), Dim::Is(3)],
             )?;
             targets.push(MorphTarget {
                 name: arrays::scalar(&item(&td, &tl, "name")?, &format!("{tl}['name']"), "a str")?,
-                position_deltas: arrays::vec3s(&dl),
+                position_deltas,
             });
         }
-        let morph_weights = opt_f32s(&md, "morph_weights", &label, &[Dim::Is(targets.len())])?
-            .unwrap_or_else(|| vec![0.0; targets.len()]);
+        let morph_weights = opt_read(
+            &md,
+            "morph_weights",
+            &label,
+            &[Dim::Is(targets.len())],
+            |data, _| data.to_vec(),
+        )?
+        .unwrap_or_else(|| vec![0.0; targets.len()]);
         let skin = match opt_item(&md, "skin")? {
             None => None,
             Some(s) => {
                 let sl = format!("{label}['skin']");
                 let sd = arrays::dict(&s, &sl)?;
-                let (j, _) = arrays::indices(
+                let joints = arrays::read_indices(
                     &item(&sd, &sl, "joints")?,
                     &format!("{sl}['joints']"),
                     &[Dim::Is(v), Dim::Is(4)],
                     Some((65536, "joint slots (u16)")),
+                    // Below 65536 (checked), so the u16 narrowing is exact.
+                    |values, _| {
+                        (0..v)
+                            .map(|r| std::array::from_fn(|k| values.get(r * 4 + k) as u16))
+                            .collect()
+                    },
                 )?;
-                let (w, _) = arrays::f32s(
+                let (weights, _) = arrays::f32_rows::<4>(
                     &item(&sd, &sl, "weights")?,
                     &format!("{sl}['weights']"),
                     &[Dim::Is(v), Dim::Is(4)],
@@ -312,27 +317,30 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
                         &format!("{sl}['skeleton']"),
                         "an int",
                     )?,
-                    joints: j
-                        .chunks_exact(4)
-                        .map(|c| [0, 1, 2, 3].map(|i| c[i] as u16))
-                        .collect(),
-                    weights: rows::<4>(&w),
+                    joints,
+                    weights,
                 })
             }
         };
-        let world = opt_f32s(&md, "world_from_mesh", &label, &[Dim::Is(4), Dim::Is(4)])?
-            .map_or(Mat4::IDENTITY, |m| arrays::mat4s(&m)[0]);
+        let world = opt_item(&md, "world_from_mesh")?
+            .map(|m| arrays::matrix(&m, &format!("{label}['world_from_mesh']")))
+            .transpose()?
+            .unwrap_or(Mat4::IDENTITY);
         scene.meshes.push(MeshData {
             name: opt_item(&md, "name")?.map_or(Ok(format!("mesh_{i}")), |n| {
                 arrays::scalar(&n, &label, "a str")
             })?,
-            positions: arrays::vec3s(&pos),
-            triangles: tri.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
-            normals: opt_f32s(&md, "normals", &label, &[Dim::Is(v), Dim::Is(3)])?
-                .map(|n| arrays::vec3s(&n)),
-            uvs: opt_f32s(&md, "uvs", &label, &[Dim::Is(v), Dim::Is(2)])?.map(|u| rows::<2>(&u)),
-            colors: opt_f32s(&md, "colors", &label, &[Dim::Is(v), Dim::Is(4)])?
-                .map(|c| rows::<4>(&c)),
+            positions,
+            triangles,
+            normals: opt_read(&md, "normals", &label, &[Dim::Is(v), Dim::Is(3)], |d, _| {
+                arrays::vec3s(d)
+            })?,
+            uvs: opt_read(&md, "uvs", &label, &[Dim::Is(v), Dim::Is(2)], |d, _| {
+                arrays::rows::<2>(d)
+            })?,
+            colors: opt_read(&md, "colors", &label, &[Dim::Is(v), Dim::Is(4)], |d, _| {
+                arrays::rows::<4>(d)
+            })?,
             morph_targets: targets,
             morph_weights,
             skin,
@@ -353,20 +361,38 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
             &format!("{label}['parents']"),
             b,
         )?;
-        let t = opt_f32s(&sd, "rest_translation", &label, &[Dim::Is(b), Dim::Is(3)])?
-            .unwrap_or_else(|| vec![0.0; b * 3]);
-        let r = opt_f32s(&sd, "rest_rotation", &label, &[Dim::Is(b), Dim::Is(4)])?
-            .unwrap_or_else(|| [1.0, 0.0, 0.0, 0.0].repeat(b));
-        let sc = opt_f32s(&sd, "rest_scale", &label, &[Dim::Is(b), Dim::Is(3)])?
-            .unwrap_or_else(|| vec![1.0; b * 3]);
-        let bind = opt_f32s(
+        let tv = opt_read(
+            &sd,
+            "rest_translation",
+            &label,
+            &[Dim::Is(b), Dim::Is(3)],
+            |d, _| arrays::vec3s(d),
+        )?
+        .unwrap_or_else(|| vec![Vec3::ZERO; b]);
+        let rq = opt_read(
+            &sd,
+            "rest_rotation",
+            &label,
+            &[Dim::Is(b), Dim::Is(4)],
+            |d, _| quats(d),
+        )?
+        .unwrap_or_else(|| vec![Quat::IDENTITY; b]);
+        let sv = opt_read(
+            &sd,
+            "rest_scale",
+            &label,
+            &[Dim::Is(b), Dim::Is(3)],
+            |d, _| arrays::vec3s(d),
+        )?
+        .unwrap_or_else(|| vec![Vec3::ONE; b]);
+        let bind = opt_read(
             &sd,
             "bind_from_world",
             &label,
             &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
+            |d, _| arrays::mat4s(d),
         )?
-        .map_or_else(|| vec![Mat4::IDENTITY; b], |m| arrays::mat4s(&m));
-        let (tv, rq, sv) = (arrays::vec3s(&t), quats(&r), arrays::vec3s(&sc));
+        .unwrap_or_else(|| vec![Mat4::IDENTITY; b]);
         scene.skeletons.push(SkeletonData {
             name: opt_item(&sd, "name")?.map_or(Ok(format!("skeleton_{i}")), |n| {
                 arrays::scalar(&n, &label, "a str")
@@ -405,9 +431,8 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
             };
             channels.push(match path.as_str() {
                 "translation" | "scale" => {
-                    let (v, _) = arrays::f32s(&values, &vl, &[Dim::Is(k), Dim::Is(3)])?;
+                    let values = arrays::points(&values, &vl, &[Dim::Is(k), Dim::Is(3)])?;
                     let (skeleton, joint) = (idx("skeleton")?, idx("joint")?);
-                    let values = arrays::vec3s(&v);
                     if path == "translation" {
                         Channel::Translation {
                             skeleton,
@@ -423,19 +448,27 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
                     }
                 }
                 "rotation" => {
-                    let (v, _) = arrays::f32s(&values, &vl, &[Dim::Is(k), Dim::Is(4)])?;
+                    let values =
+                        arrays::read_f32s(&values, &vl, &[Dim::Is(k), Dim::Is(4)], |d, _| {
+                            quats(d)
+                        })?;
                     Channel::Rotation {
                         skeleton: idx("skeleton")?,
                         joint: idx("joint")?,
-                        values: quats(&v),
+                        values,
                     }
                 }
                 "weights" => {
-                    let (v, shape) = arrays::f32s(&values, &vl, &[Dim::Is(k), Dim::Any])?;
-                    let m = shape[1];
+                    let values =
+                        arrays::read_f32s(&values, &vl, &[Dim::Is(k), Dim::Any], |d, shape| {
+                            d.chunks(shape[1].max(1))
+                                .map(<[f32]>::to_vec)
+                                .take(k)
+                                .collect()
+                        })?;
                     Channel::MorphWeights {
                         mesh: idx("mesh")?,
-                        values: v.chunks(m.max(1)).map(|r| r.to_vec()).take(k).collect(),
+                        values,
                     }
                 }
                 other => {
@@ -459,19 +492,20 @@ fn scene_from_py(py: Python<'_>, obj: &Bound<'_, PyAny>) -> PyResult<Scene> {
     for (i, p) in list(&d, "point_sets")?.iter().enumerate() {
         let label = format!("scene['point_sets'][{i}]");
         let pd = arrays::dict(p, &label)?;
-        let (pos, _) = arrays::f32s(
+        let positions = arrays::points(
             &item(&pd, &label, "positions")?,
             &format!("{label}['positions']"),
             &[Dim::Any, Dim::Is(3)],
         )?;
-        let n = pos.len() / 3;
+        let n = positions.len();
         scene.point_sets.push(PointSet {
             name: opt_item(&pd, "name")?.map_or(Ok(format!("points_{i}")), |n| {
                 arrays::scalar(&n, &label, "a str")
             })?,
-            positions: arrays::vec3s(&pos),
-            colors: opt_f32s(&pd, "colors", &label, &[Dim::Is(n), Dim::Is(4)])?
-                .map(|c| rows::<4>(&c)),
+            positions,
+            colors: opt_read(&pd, "colors", &label, &[Dim::Is(n), Dim::Is(4)], |d, _| {
+                arrays::rows::<4>(d)
+            })?,
             parent_mesh: opt_item(&pd, "parent_mesh")?
                 .map(|x| arrays::scalar(&x, &format!("{label}['parent_mesh']"), "an int"))
                 .transpose()?,

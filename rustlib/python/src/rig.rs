@@ -202,7 +202,8 @@ pub fn rig_from_motion<'py>(
     up: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
-        let (p, t, v) = arrays::mesh(py, positions, triangles)?;
+        let (positions, triangles) = arrays::mesh(py, positions, triangles)?;
+        let v = positions.len();
         let text = config_json(py, config)?;
         let config: Config = serde_json::from_str(&text).map_err(|e| {
             input(
@@ -218,43 +219,47 @@ pub fn rig_from_motion<'py>(
         };
         let up = match up {
             Some(u) => {
-                let (u, _) = arrays::f32s(u, "up", &[Dim::Is(3)])?;
-                Some(glam::Vec3::new(u[0], u[1], u[2]))
+                let u = arrays::points(u, "up", &[Dim::Is(3)])?;
+                u.first().copied()
             }
             None => None,
         };
         let mut motions = Vec::new();
         if let Some(frames) = frames {
-            let (fr, shape) = arrays::f32s(frames, "frames", &[Dim::Any, Dim::Is(v), Dim::Is(3)])?;
-            let frame_list: Vec<_> = (0..shape[0])
-                .map(|f| arrays::vec3s(&fr[f * v * 3..(f + 1) * v * 3]))
-                .collect();
+            let frame_list = arrays::read_f32s(
+                frames,
+                "frames",
+                &[Dim::Any, Dim::Is(v), Dim::Is(3)],
+                |data, _| data.chunks_exact(v * 3).map(arrays::vec3s).collect(),
+            )?;
             motions.push(Motion::example(name, fps, ground, frame_list));
         }
         match (video, camera) {
             (Some(video), Some(camera)) => {
                 let camera: Camera = Camera::from_json(&config_json(py, Some(camera))?)
                     .map_err(|e| input(py, format!("camera: {e}")))?;
-                let (m, shape) = arrays::f32s(video, "video", &[Dim::Any, Dim::Any, Dim::Any])?;
-                let px = shape[1] * shape[2];
-                let masks: Vec<Vec<f32>> = m.chunks(px.max(1)).map(<[f32]>::to_vec).collect();
+                // One Vec per frame, read from numpy's buffer in one pass.
+                let per_frame = |data: &[f32], px: usize| -> Vec<Vec<f32>> {
+                    data.chunks(px.max(1)).map(<[f32]>::to_vec).collect()
+                };
+                let (masks, shape) = arrays::read_f32s(
+                    video,
+                    "video",
+                    &[Dim::Any, Dim::Any, Dim::Any],
+                    |data, shape| (per_frame(data, shape[1] * shape[2]), shape.to_vec()),
+                )?;
                 let grey = match video_grey {
-                    Some(g) => {
-                        let (g, _) = arrays::f32s(
-                            g,
-                            "video_grey",
-                            &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(shape[2])],
-                        )?;
-                        Some(g.chunks(px.max(1)).map(<[f32]>::to_vec).collect())
-                    }
+                    Some(g) => Some(arrays::read_f32s(
+                        g,
+                        "video_grey",
+                        &[Dim::Is(shape[0]), Dim::Is(shape[1]), Dim::Is(shape[2])],
+                        |data, _| per_frame(data, shape[1] * shape[2]),
+                    )?),
                     None => None,
                 };
                 let world_from_mesh = match world_from_mesh {
-                    Some(m) => {
-                        let (m, _) = arrays::f32s(m, "world_from_mesh", &[Dim::Is(4), Dim::Is(4)])?;
-                        // Rows first (Blender's matrix_world) to glam's columns.
-                        glam::Mat4::from_cols_slice(&m).transpose()
-                    }
+                    // Rows first (Blender's matrix_world) to glam's columns.
+                    Some(m) => arrays::matrix(m, "world_from_mesh")?,
                     None => glam::Mat4::IDENTITY,
                 };
                 motions.push(Motion {
@@ -337,8 +342,6 @@ pub fn rig_from_motion<'py>(
                 "give a motion: frames= (an animation), video= with camera=, or score= with prompts=",
             ));
         }
-        let positions = arrays::vec3s(&p);
-        let triangles: Vec<[u32; 3]> = t.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let result = py.detach(|| {
             guard_detached(|| {
                 let input_data = Input {

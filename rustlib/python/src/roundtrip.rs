@@ -91,7 +91,7 @@ fn parse_armature(
         ));
     }
     let parents = arrays::parents(&item(&d, "armature", "parents")?, "armature['parents']", b)?;
-    let (rest, _) = arrays::f32s(
+    let rest = arrays::matrices(
         &item(&d, "armature", "armature_from_bone_rest")?,
         "armature['armature_from_bone_rest']",
         &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
@@ -106,14 +106,7 @@ fn parse_armature(
         None => vec![true; b],
     };
     let object_from_armature = match opt_item(&d, "object_from_armature")? {
-        Some(x) => arrays::mat4s(
-            &arrays::f32s(
-                &x,
-                "armature['object_from_armature']",
-                &[Dim::Is(4), Dim::Is(4)],
-            )?
-            .0,
-        )[0],
+        Some(x) => arrays::matrix(&x, "armature['object_from_armature']")?,
         None => glam::Mat4::IDENTITY,
     };
     let skin = match skin {
@@ -144,12 +137,12 @@ fn parse_armature(
         for (i, a) in list.iter().enumerate() {
             let label = format!("actions[{i}]");
             let ad = arrays::dict(&a, &label)?;
-            let (m, shape) = arrays::f32s(
+            let m = arrays::matrices(
                 &item(&ad, &label, "armature_from_bone_posed")?,
                 &format!("{label}['armature_from_bone_posed']"),
                 &[Dim::Any, Dim::Is(b), Dim::Is(4), Dim::Is(4)],
             )?;
-            if shape[0] == 0 {
+            if m.is_empty() {
                 return Err(input(py, format!("{label} has no frames")));
             }
             poses.push(PoseInput {
@@ -165,14 +158,14 @@ fn parse_armature(
                     Some(f) => arrays::scalar(&f, &format!("{label}['frame_start']"), "an int")?,
                     None => 1,
                 },
-                armature_from_bone_posed: arrays::mat4s(&m),
+                armature_from_bone_posed: m,
             });
         }
     }
     Ok(ArmatureInput {
         bone_names: names,
         parents,
-        armature_from_bone_rest: arrays::mat4s(&rest),
+        armature_from_bone_rest: rest,
         bone_lengths: lengths,
         deform,
         object_from_armature,
@@ -195,7 +188,7 @@ fn parse_shape_keys(py: Python<'_>, obj: &Bound<'_, PyAny>, v: usize) -> PyResul
             "shape_keys['names'] is empty; pass shape_keys=None instead",
         ));
     }
-    let (positions, _) = arrays::f32s(
+    let positions = arrays::points(
         &item(&d, "shape_keys", "positions")?,
         "shape_keys['positions']",
         &[Dim::Is(s), Dim::Is(v), Dim::Is(3)],
@@ -231,7 +224,7 @@ fn parse_shape_keys(py: Python<'_>, obj: &Bound<'_, PyAny>, v: usize) -> PyResul
     };
     Ok(ShapeKeyInput {
         names,
-        positions: arrays::vec3s(&positions),
+        positions,
         relative_to: relative_to.iter().map(|&r| r as usize).collect(),
         animation,
     })
@@ -239,7 +232,7 @@ fn parse_shape_keys(py: Python<'_>, obj: &Bound<'_, PyAny>, v: usize) -> PyResul
 
 fn parse_vertex_animation(obj: &Bound<'_, PyAny>, v: usize) -> PyResult<VertexAnimation> {
     let d = arrays::dict(obj, "vertex_animation")?;
-    let (positions, _) = arrays::f32s(
+    let positions = arrays::points(
         &item(&d, "vertex_animation", "positions")?,
         "vertex_animation['positions']",
         &[Dim::Any, Dim::Is(v), Dim::Is(3)],
@@ -254,7 +247,7 @@ fn parse_vertex_animation(obj: &Bound<'_, PyAny>, v: usize) -> PyResult<VertexAn
         frame_start: opt_item(&d, "frame_start")?.map_or(Ok(1), |n| {
             arrays::scalar(&n, "vertex_animation['frame_start']", "an int")
         })?,
-        positions: arrays::vec3s(&positions),
+        positions,
     })
 }
 
@@ -412,12 +405,10 @@ pub fn roundtrip<'py>(
     name: &str,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
-        let (p, t, v) = arrays::mesh(py, positions, triangles)?;
+        let (positions, triangles) = arrays::mesh(py, positions, triangles)?;
+        let v = positions.len();
         let world = match world_from_object.filter(|w| !w.is_none()) {
-            Some(w) => {
-                arrays::mat4s(&arrays::f32s(w, "world_from_object", &[Dim::Is(4), Dim::Is(4)])?.0)
-                    [0]
-            }
+            Some(w) => arrays::matrix(w, "world_from_object")?,
             None => glam::Mat4::IDENTITY,
         };
         let armature = match armature.filter(|a| !a.is_none()) {
@@ -442,8 +433,8 @@ pub fn roundtrip<'py>(
             .map_err(|e| input(py, format!("config is not a valid round-trip config: {e}")))?;
         let job = job_of(job)?;
         let input_data = Input {
-            positions: arrays::vec3s(&p),
-            triangles: t.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            positions,
+            triangles,
             world_from_object: world,
             armature,
             shape_keys,

@@ -55,16 +55,12 @@ fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>
 fn view_of(py: Python<'_>, obj: &Bound<'_, PyAny>, k: usize) -> PyResult<SheetView> {
     let name = format!("views[{k}]");
     let d = arrays::dict(obj, &name)?;
-    let (pixels, shape) = arrays::f32s(
+    let (data, shape) = arrays::f32_rows::<4>(
         &arrays::item(&d, &name, "image")?,
         &format!("{name}['image']"),
         &[Dim::Any, Dim::Any, Dim::Is(4)],
     )?;
     let (h, w) = (shape[0], shape[1]);
-    let data = pixels
-        .chunks_exact(4)
-        .map(|c| [c[0], c[1], c[2], c[3]])
-        .collect();
     let image = Image::new(w, h, data).map_err(|e| input(py, format!("{name}['image']: {e}")))?;
     let mask = match arrays::opt_item(&d, "mask")? {
         Some(m) => {
@@ -144,11 +140,11 @@ pub fn model_sheet<'py>(
     job: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     guard(|| {
-        let (p, t, v) = arrays::mesh(py, positions, triangles)?;
+        let (positions, triangles) = arrays::mesh(py, positions, triangles)?;
+        let v = positions.len();
         let colours = match vertex_colours.filter(|c| !c.is_none()) {
             Some(c) => {
-                let (flat, _) = arrays::f32s(c, "vertex_colours", &[Dim::Is(v), Dim::Is(3)])?;
-                Some(flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect())
+                Some(arrays::f32_rows::<3>(c, "vertex_colours", &[Dim::Is(v), Dim::Is(3)])?.0)
             }
             None => None,
         };
@@ -174,8 +170,6 @@ pub fn model_sheet<'py>(
         let config: Config = serde_json::from_str(&text)
             .map_err(|e| input(py, format!("config is not a valid model-sheet config: {e}")))?;
         let job = job_of(job)?;
-        let positions = arrays::vec3s(&p);
-        let triangles: Vec<[u32; 3]> = t.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         let result = py.detach(|| {
             guard_detached(|| {
                 let input_data = Input {
