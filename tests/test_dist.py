@@ -226,8 +226,11 @@ def test_dist_zip_is_valid_and_carries_only_its_wheel(dist, blender_platform, ex
         manifest = tomllib.loads(z.read("blender_manifest.toml").decode())
         assert z.read(f"wheels/{wheel.name}") == wheel.read_bytes()
     assert [n for n in names if n.startswith("wheels/")] == [f"wheels/{wheel.name}"]
-    assert manifest["platforms"] == [blender_platform]
-    assert manifest["wheels"] == [f"./wheels/{wheel.name}"]
+    # The packager's split build records the zip's own platform and wheel in
+    # [build.generated] (the top-level lists name every platform's).
+    assert manifest["build"]["generated"] == {"platforms": [blender_platform],
+                                              "wheels": [f"./wheels/{wheel.name}"]}
+    assert blender_platform in manifest["platforms"]
     # The same add-on as the host zip the suite installed, only the wheel differs.
     with zipfile.ZipFile(extension_zip) as host:
         host_names = {n for n in host.namelist() if not n.startswith("wheels/")}
