@@ -13,7 +13,8 @@ the core owning its input can cost.
 
 Each module is an unpacked or packed wheel of ``limber_core``; every run is
 a fresh process importing one of them, alternating before/after, and each
-figure is the best of ``--repeats`` calls in its best process.
+figure is the CPU time (``time.process_time``, so other jobs on the machine
+do not count) of the best of ``--repeats`` calls in its best process.
 
     .venv/bin/python bench/bench_binding_inputs.py --before OLD.whl --after NEW.whl
 """
@@ -39,21 +40,22 @@ a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), i
 triangles = np.ascontiguousarray(np.r_[np.c_[a, b, c], np.c_[a, c, d]], np.uint32)
 anim = np.ascontiguousarray(np.repeat(positions[None], frames, axis=0), np.float32)
 anim[:, :, 2] += np.linspace(0, 0.1, frames, dtype=np.float32)[:, None]
+clock = time.process_time  # CPU time of this process: robust to a loaded machine
 best = float("inf")
 for _ in range(repeats):
-    start = time.perf_counter()
+    start = clock()
     try:
         limber_core.rig_from_motion(positions=positions, triangles=triangles, frames=anim, fps=-1.0)
     except limber_core.InputError as e:
         assert "frame rate" in str(e), e
     else:
         raise SystemExit("rig_from_motion accepted fps=-1")
-    best = min(best, time.perf_counter() - start)
+    best = min(best, clock() - start)
 copy = float("inf")
 for _ in range(repeats):
-    start = time.perf_counter()
+    start = clock()
     np.copy(positions); np.copy(triangles); np.copy(anim)
-    copy = min(copy, time.perf_counter() - start)
+    copy = min(copy, clock() - start)
 nbytes = positions.nbytes + triangles.nbytes + anim.nbytes
 print(json.dumps({"seconds": best, "copy_seconds": copy, "bytes": nbytes,
                   "vertices": len(positions), "triangles": len(triangles), "frames": frames,
@@ -61,11 +63,11 @@ print(json.dumps({"seconds": best, "copy_seconds": copy, "bytes": nbytes,
 """
 
 
-def unpacked(path, scratch):
+def unpacked(path, scratch, label):
     path = pathlib.Path(path)
     if path.is_dir():
         return path
-    out = pathlib.Path(scratch) / path.stem
+    out = pathlib.Path(scratch) / label  # both wheels may have the same name
     with zipfile.ZipFile(path) as z:
         z.extractall(out)
     return out
@@ -77,11 +79,12 @@ def main(argv=None):
     parser.add_argument("--after", required=True, help="wheel (or unpacked wheel) of the new binding")
     parser.add_argument("--side", type=int, default=448, help="grid side: side^2 vertices (448: 200704)")
     parser.add_argument("--frames", default="2,30", help="comma-separated frame counts")
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--rounds", type=int, default=3, help="alternating processes per module")
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--rounds", type=int, default=5, help="alternating processes per module")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as scratch:
-        modules = {"before": unpacked(args.before, scratch), "after": unpacked(args.after, scratch)}
+        modules = {label: unpacked(getattr(args, label), scratch, label)
+                   for label in ("before", "after")}
         rows = []
         for frames in [int(f) for f in args.frames.split(",")]:
             runs = {"before": [], "after": []}
@@ -94,11 +97,12 @@ def main(argv=None):
             before = min(r["seconds"] for r in runs["before"])
             after = min(r["seconds"] for r in runs["after"])
             bound = min(r["copy_seconds"] for r in runs["before"] + runs["after"])
+            assert len({r["module"] for r in runs["before"] + runs["after"]}) == 2
             first = runs["after"][0]
             rows.append((first["vertices"], first["triangles"], frames, first["bytes"] / 1e6,
                          before, after, bound))
-    print("| vertices | triangles | frames | input MB | before (ms) | after (ms) | "
-          "one numpy.copy (ms) | before / after | after / copy |")
+    print("| vertices | triangles | frames | input MB | before (CPU ms) | after (CPU ms) | "
+          "one numpy.copy (CPU ms) | before / after | after / copy |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for v, t, f, mb, before, after, bound in rows:
         print(f"| {v} | {t} | {f} | {mb:.1f} | {before * 1e3:.1f} | {after * 1e3:.1f} | "

@@ -93,6 +93,23 @@ fn dtype_name(arr: &Bound<'_, PyUntypedArray>) -> String {
         .unwrap_or_else(|_| "?".into())
 }
 
+/// Flat index of the first NaN or infinite value. Blocks are tested with a
+/// branch-free fold that vectorises (the all-finite case is the common
+/// one); only a failing block is searched element by element.
+fn first_non_finite(data: &[f32]) -> Option<usize> {
+    const BLOCK: usize = 4096;
+    data.chunks(BLOCK).enumerate().find_map(|(b, chunk)| {
+        if chunk.iter().fold(true, |ok, x| ok & x.is_finite()) {
+            None
+        } else {
+            chunk
+                .iter()
+                .position(|x| !x.is_finite())
+                .map(|i| b * BLOCK + i)
+        }
+    })
+}
+
 /// Reads a float32 array through its read-only numpy view: checks dtype,
 /// shape, C-contiguity and that every value is finite on numpy's own
 /// buffer, then hands `read` the flat values (C order) and the shape, so
@@ -120,7 +137,7 @@ pub fn read_f32s<R>(
     let data = ro
         .as_slice()
         .map_err(|e| input(py, format!("{name}: {e}")))?;
-    if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+    if let Some(i) = first_non_finite(data) {
         let row: usize = shape.iter().skip(1).product::<usize>().max(1);
         return Err(input(
             py,
