@@ -102,6 +102,25 @@ def cross_check_with_llvm(info, data, tmp_path):
     if info["format"] == "Mach-O":
         libs = [lib for lib in libs if not lib.startswith("@rpath/")]  # its own install name
     assert ours == set(libs), f"native_module read {sorted(ours)}, llvm-readobj {sorted(libs)}"
+    if info["format"] == "Mach-O":
+        assert_python_symbols_bind_at_load(path)
+
+
+def assert_python_symbols_bind_at_load(path):
+    """A macOS module links no libpython: its Python symbols must be bound
+    from the flat namespace, i.e. from the Blender process that loads it
+    (`-undefined dynamic_lookup`); one bound to a library fails to load."""
+    tool = shutil.which("llvm-objdump") or shutil.which("llvm-objdump-14")
+    if tool is None:
+        pytest.skip("llvm-objdump is not installed (Debian: apt-get install llvm)")
+    out = subprocess.run([tool, "--macho", "--bind", "--lazy-bind", "--weak-bind", str(path)],
+                         capture_output=True, text=True, timeout=HANG_GUARD_S, check=True).stdout
+    # Rows end in "<dylib> <symbol>".
+    python = [line.split()[-2:] for line in out.splitlines()
+              if re.search(r"\s_{1,2}Py\w*$", line)]
+    assert python, "no Python symbols bound: is this a Python extension module?"
+    bound_elsewhere = sorted({f"{sym} -> {lib}" for lib, sym in python if lib != "flat-namespace"})
+    assert not bound_elsewhere, bound_elsewhere[:10]
 
 
 # ---------------------------------------------------------- host wheel
