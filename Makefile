@@ -86,7 +86,7 @@ $(VENV)/.dist-ok: $(VENV)/.ok requirements-dist.txt
 # (the ziglang wheel, above) and Debian's mingw-w64 linker for Windows.
 dist-setup: $(VENV)/.dist-ok
 	rustup target add $(DIST_TARGETS)
-	@command -v x86_64-w64-mingw32-gcc >/dev/null || apt-get install -y gcc-mingw-w64-x86-64 || \
+	@command -v x86_64-w64-mingw32-gcc >/dev/null || { apt-get update -qq && apt-get install -y gcc-mingw-w64-x86-64; } || \
 	  { echo "the Windows build needs Debian's gcc-mingw-w64-x86-64 (apt-get install gcc-mingw-w64-x86-64)"; exit 1; }
 
 dist: dist-setup extension

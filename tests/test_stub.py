@@ -209,10 +209,18 @@ def test_model_sheet_result_matches_the_stub(stub):
              for i in range(7) for j in range(12)]
     triangles = np.array([(q[0], q[1], q[2]) for q in quads] + [(q[0], q[2], q[3]) for q in quads],
                          np.uint32)
+    # Every stage on, with few steps, so every log of the report is checked.
+    quick = {"cameras": {"working_max_side": 48, "antialias_iterations": 10},
+             "deform": {"working_max_side": 48, "iterations": 5},
+             "warps": {"steps": 5, "surface_points": 300}}
+    decal = np.zeros((48, 48), np.uint8)
+    decal[20:26, 20:26] = 1
     result = limber_core.model_sheet(
         positions=positions, triangles=triangles, views=[disc_view(0.0), disc_view(90.0)],
-        config={"stages": {"deformation": False, "ray_warps": False}})
+        decals=[{"view": 0, "mask": decal}], config=quick)
     assert_returns(stub, "model_sheet", result)
+    report = result["report"]
+    assert report["deformation"] is not None and report["ray_warps"] is not None
 
 
 def test_gltf_scene_and_defaults_match_the_stub(stub, tmp_path):

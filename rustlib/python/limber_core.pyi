@@ -443,11 +443,132 @@ class ManifoldReport(TypedDict):
     vertices_added: int
     unreferenced_vertices: int
 
+class DecomposeLog(TypedDict):
+    """Sec. 4's decomposition of the drawings into lines, flat palette regions and decals."""
+
+    lines_provider: str
+    line_pixels: list[int]
+    """Per view."""
+    flat_pixels: int
+    flat_fraction: float
+    unique_colours: int
+    clustered_colours: int
+    min_cluster_size: int
+    hdbscan_clusters: int
+    merges: int
+    palette_coverage: float
+    band_pixels: list[int]
+    """Per view: pixels the graph cut solved."""
+    label_energy: list[float]
+    """Per view: the final Potts energy."""
+    decal_pixels: list[int]
+    """Per decal."""
+    seconds_lines: float
+    seconds_palette: float
+    seconds_labels: float
+    seconds_decals: float
+
+class CameraViewLog(TypedDict):
+    """One view's camera fit (Eq. 5): scale in pixels per metre, the pixel
+    `translation_px` [x, y] where the bounding-box centre projects."""
+
+    yaw_deg: float
+    initial_scale_px_per_m: float
+    scale_px_per_m: float
+    translation_px: list[float]
+    loss_initial: float
+    loss_after_soft: float
+    loss_final: float
+    soft_phase_kept: bool
+
+class CameraLog(TypedDict):
+    working_factor: list[int]
+    soft_factor: list[int]
+    colour_term: bool
+    views: list[CameraViewLog]
+    seconds: float
+
+class DeformLog(TypedDict):
+    """Sec. 5.2's Jacobian-field deformation."""
+
+    iterations: int
+    loss_initial: float
+    loss_final: float
+    loss_history: list[float]
+    iou_initial: list[float]
+    iou_final: list[float]
+    max_displacement: float
+    """Metres."""
+    flipped_faces: int
+    colour_term: bool
+    seconds: float
+
+class WarpLoss(TypedDict):
+    """Eq. 13's terms (unweighted) and weighted total."""
+
+    image: float
+    consistency: float
+    regulariser: float
+    total: float
+
+class WarpLogStep(TypedDict):
+    step: int
+    blur_sigma: float
+    loss: WarpLoss
+
+class WarpLog(TypedDict):
+    """Sec. 5.3's per-pixel ray warps: `working_size` [width, height] and
+    `view_pairs` [k, l] per entry; displacements in full-resolution pixels."""
+
+    working_size: list[list[int]]
+    view_pairs: list[list[int]]
+    consistency_points: int
+    consistency_terms: int
+    initial: WarpLoss
+    final: WarpLoss
+    history: list[WarpLogStep]
+    label_agreement_before: float
+    label_agreement_after: float
+    mean_displacement_px: list[float]
+    max_displacement_px: list[float]
+    max_jacobian_norm: list[float]
+    setup_seconds: float
+    optimise_seconds: float
+
+class ColouringLog(TypedDict):
+    """Sec. 6.1's palette labels on the mesh (Eq. 14-15); lengths in metres."""
+
+    faces: int
+    views: int
+    seen_faces: int
+    centroid_only_faces: int
+    energy_initial: float
+    energy_final: float
+    cut_cycles: int
+    majority_changed: int
+    islands_removed: int
+    island_faces_relabelled: int
+    boundary_vertices_smoothed: int
+    boundary_length_before: float
+    boundary_length_after: float
+    view_label_agreement: list[float]
+    sampling_s: float
+    cut_s: float
+    refine_s: float
+
+class DecalLog(TypedDict):
+    """Sec. 6.2's decal points lifted onto the surface."""
+
+    decals: int
+    points: int
+    extended_points: int
+    max_inversion_residual_px: float
+    unconverged_points: int
+    seconds: float
+
 class SheetReport(TypedDict):
-    """What a model-sheet run did. The stage logs (`decompose`, `cameras`,
-    `deformation`, `ray_warps`, `colouring`, `decals`) are the core stages'
-    own diagnostics (`pipeline::model_sheet::*Log`); `deformation` and
-    `ray_warps` are None when the stage is switched off."""
+    """What a model-sheet run did, stage by stage; `deformation` and
+    `ray_warps` are None when the stage is switched off (`config["stages"]`)."""
 
     views: int
     vertices: int
@@ -455,12 +576,12 @@ class SheetReport(TypedDict):
     palette_size: int
     decal_points: int
     manifold: ManifoldReport
-    decompose: dict[str, Any]
-    cameras: dict[str, Any]
-    deformation: dict[str, Any] | None
-    ray_warps: dict[str, Any] | None
-    colouring: dict[str, Any]
-    decals: dict[str, Any]
+    decompose: DecomposeLog
+    cameras: CameraLog
+    deformation: DeformLog | None
+    ray_warps: WarpLog | None
+    colouring: ColouringLog
+    decals: DecalLog
     iou: SilhouetteIou
     timings: list[StageSeconds]
     seconds_total: float
