@@ -17,6 +17,10 @@ figure is the CPU time (``time.process_time``, so other jobs on the machine
 do not count) of the best of ``--repeats`` calls in its best process.
 
     .venv/bin/python bench/bench_binding_inputs.py --before OLD.whl --after NEW.whl
+
+Without ``--before`` (as ``make bench`` runs it) only the current wheel
+(``--after``, default: the newest of build/wheels) is timed, against the
+copy bound.
 """
 
 import argparse
@@ -26,6 +30,8 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 CHILD = r"""
 import json, sys, time
@@ -75,29 +81,36 @@ def unpacked(path, scratch, label):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--before", required=True, help="wheel (or unpacked wheel) of the old binding")
-    parser.add_argument("--after", required=True, help="wheel (or unpacked wheel) of the new binding")
+    parser.add_argument("--before", help="wheel (or unpacked wheel) of the old binding")
+    parser.add_argument("--after", help="wheel (or unpacked wheel) of the new binding "
+                                        "(default: the newest build/wheels/limber_core-*.whl)")
     parser.add_argument("--side", type=int, default=448, help="grid side: side^2 vertices (448: 200704)")
     parser.add_argument("--frames", default="2,30", help="comma-separated frame counts")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--rounds", type=int, default=5, help="alternating processes per module")
     args = parser.parse_args(argv)
+    if args.after is None:
+        wheels = sorted(ROOT.glob("build/wheels/limber_core-*.whl"), key=lambda p: p.stat().st_mtime)
+        if not wheels:
+            sys.exit("bench_binding_inputs: no build/wheels/limber_core-*.whl; run `make wheel`")
+        args.after = str(wheels[-1])
+    labels = ("before", "after") if args.before else ("after",)
     with tempfile.TemporaryDirectory() as scratch:
-        modules = {label: unpacked(getattr(args, label), scratch, label)
-                   for label in ("before", "after")}
+        modules = {label: unpacked(getattr(args, label), scratch, label) for label in labels}
         rows = []
         for frames in [int(f) for f in args.frames.split(",")]:
-            runs = {"before": [], "after": []}
+            runs = {label: [] for label in labels}
             for _ in range(args.rounds):
                 for label, where in modules.items():
                     out = subprocess.run(
                         [sys.executable, "-c", CHILD, str(where), str(args.side), str(frames),
                          str(args.repeats)], capture_output=True, text=True, check=True)
                     runs[label].append(json.loads(out.stdout.strip().splitlines()[-1]))
-            before = min(r["seconds"] for r in runs["before"])
+            every = [r for label in labels for r in runs[label]]
+            before = min(r["seconds"] for r in runs["before"]) if args.before else None
             after = min(r["seconds"] for r in runs["after"])
-            bound = min(r["copy_seconds"] for r in runs["before"] + runs["after"])
-            assert len({r["module"] for r in runs["before"] + runs["after"]}) == 2
+            bound = min(r["copy_seconds"] for r in every)
+            assert len({r["module"] for r in every}) == len(labels)
             first = runs["after"][0]
             rows.append((first["vertices"], first["triangles"], frames, first["bytes"] / 1e6,
                          before, after, bound))
@@ -105,8 +118,10 @@ def main(argv=None):
           "one numpy.copy (CPU ms) | before / after | after / copy |")
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for v, t, f, mb, before, after, bound in rows:
-        print(f"| {v} | {t} | {f} | {mb:.1f} | {before * 1e3:.1f} | {after * 1e3:.1f} | "
-              f"{bound * 1e3:.1f} | {before / after:.2f}x | {after / bound:.2f}x |")
+        b = f"{before * 1e3:.1f}" if before else "-"
+        ratio = f"{before / after:.2f}x" if before else "-"
+        print(f"| {v} | {t} | {f} | {mb:.1f} | {b} | {after * 1e3:.1f} | "
+              f"{bound * 1e3:.1f} | {ratio} | {after / bound:.2f}x |")
     return 0
 
 
