@@ -91,7 +91,8 @@ dist-setup: $(VENV)/.dist-ok
 
 dist: dist-setup extension
 	$(PY) .ci/build_dist.py --out $(DIST) --platforms $(DIST_PLATFORMS)
-	LIMBER_DIST_DIR=$(DIST) LIMBER_REQUIRE_DIST=1 $(PY) -m pytest -q tests/test_dist.py
+	LIMBER_DIST_DIR=$(DIST) LIMBER_REQUIRE_DIST=1 LIMBER_DIST_PLATFORMS=$(DIST_PLATFORMS) \
+	  $(PY) -m pytest -q tests/test_dist.py
 
 bench: setup extension cli
 	@for driver in bench/bench_*.py; do echo "== $$driver"; $(PY) $$driver || exit 1; done

@@ -12,7 +12,8 @@ fresh Blender profile and used.
 
 ``make test`` builds only the host's wheel, so the ``build/dist`` tests skip
 (saying so) when ``make dist`` has not run; ``make dist`` runs this file
-with LIMBER_REQUIRE_DIST=1, where a missing platform fails.
+with LIMBER_REQUIRE_DIST=1 and LIMBER_DIST_PLATFORMS (its DIST_PLATFORMS),
+where a missing requested platform fails.
 """
 
 import hashlib
@@ -39,6 +40,8 @@ import native_module  # noqa: E402  (.ci/native_module.py: the header reader)
 
 DIST = pathlib.Path(os.environ.get("LIMBER_DIST_DIR", REPO / "build" / "dist"))
 REQUIRE_DIST = os.environ.get("LIMBER_REQUIRE_DIST") == "1"
+# The platforms `make dist` was asked for (DIST_PLATFORMS): those must be there.
+REQUIRED_PLATFORMS = set(filter(None, os.environ.get("LIMBER_DIST_PLATFORMS", "").split(",")))
 HANG_GUARD_S = 1800
 
 # Blender platform -> (wheel platform tag, module format, architecture).
@@ -184,7 +187,8 @@ def dist():
 def dist_wheel(dist, blender_platform):
     tag = EXPECTED[blender_platform][0]
     wheels = sorted((dist / "wheels").glob(f"limber_core-*-{tag}.whl"))
-    if not wheels and not REQUIRE_DIST:
+    required = REQUIRE_DIST and (not REQUIRED_PLATFORMS or blender_platform in REQUIRED_PLATFORMS)
+    if not wheels and not required:
         pytest.skip(f"{blender_platform} was not among the platforms `make dist` built")
     assert len(wheels) == 1, f"expected one {tag} wheel in {dist / 'wheels'}, found {wheels}"
     return wheels[0]
