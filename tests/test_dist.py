@@ -287,6 +287,7 @@ _USE_IN_BLENDER = textwrap.dedent("""
 
 
 def test_linux_zip_installs_into_a_fresh_profile_and_runs(dist):
+    wheel = dist_wheel(dist, "linux-x64")
     zip_path = dist_zip(dist, "linux-x64")
     if host_platform.system() != "Linux" or host_platform.machine() not in ("x86_64", "AMD64"):
         pytest.skip("the linux-x64 zip runs only on a linux-x64 machine")
@@ -300,7 +301,7 @@ def test_linux_zip_installs_into_a_fresh_profile_and_runs(dist):
     shutil.rmtree(report["profile"], ignore_errors=True)
     # The module is the dist wheel's, unpacked into the fresh profile.
     assert pathlib.Path(report["module"]).resolve().is_relative_to(report["profile"]), report
-    _, data = module_of(dist_wheel(dist, "linux-x64"))
+    _, data = module_of(wheel)
     assert report["module_sha256"] == [hashlib.sha256(data).hexdigest()], report
     assert report["meshes"] and report["meshes"][0] > 0 and report["joints"] == [19], report
     assert "rig_from_motion" in report["operators"], report
