@@ -31,7 +31,7 @@ import zipfile
 # ------------------------------------------------------------------ ELF
 
 _ELF_MACHINES = {3: "x86", 62: "x86_64", 40: "arm", 183: "aarch64"}
-_SHT_DYNAMIC, _SHT_GNU_VERNEED = 6, 0x6FFFFFFE
+_SHT_DYNAMIC, _SHT_GNU_VERNEED, _SHT_DYNSYM = 6, 0x6FFFFFFE, 11
 _DT_NEEDED = 1
 
 
@@ -55,9 +55,17 @@ def _elf(data):
         end = data.index(b"\0", base)
         return data[base:end].decode("utf-8", "replace")
 
-    needed, versions = [], {}
+    needed, versions, exports = [], {}, []
     for _name, sh_type, sh_offset, sh_size, sh_link, sh_entsize in sections:
-        if sh_type == _SHT_DYNAMIC:
+        if sh_type == _SHT_DYNSYM:
+            # Elf64_Sym: name, info, other, shndx, value, size; defined
+            # (shndx != SHN_UNDEF) global or weak symbols are the exports.
+            for k in range(sh_size // (sh_entsize or 24)):
+                st_name, st_info, _other, st_shndx = struct.unpack_from(
+                    endian + "IBBH", data, sh_offset + 24 * k)
+                if st_shndx != 0 and (st_info >> 4) in (1, 2) and st_name:
+                    exports.append(cstr(sh_link, st_name))
+        elif sh_type == _SHT_DYNAMIC:
             for k in range(sh_size // (sh_entsize or 16)):
                 tag, val = struct.unpack_from(endian + "qQ", data, sh_offset + 16 * k)
                 if tag == _DT_NEEDED:
@@ -93,6 +101,7 @@ def _elf(data):
         "kind": {2: "executable", 3: "shared object"}.get(e_type, f"type {e_type}"),
         "arch": _ELF_MACHINES.get(e_machine, f"machine {e_machine}"),
         "imports": needed,
+        "exports": sorted(exports),
         "symbol_versions": {lib: sorted(vs) for lib, vs in sorted(versions.items())},
         "max_glibc": ".".join(map(str, max(glibc))) if glibc else None,
     }
@@ -116,7 +125,8 @@ def _pe(data):
     if magic != 0x20B:
         raise ValueError("only PE32+ (64-bit) modules are expected")
     # PE32+: the data directories start 112 bytes into the optional header;
-    # entry 1 is the import table.
+    # entry 0 is the export table, entry 1 the import table.
+    export_rva, _export_size = struct.unpack_from("<II", data, opt + 112)
     import_rva, _import_size = struct.unpack_from("<II", data, opt + 112 + 8)
     sections = []
     for i in range(nsections):
@@ -140,11 +150,23 @@ def _pe(data):
             n = offset(name_rva)
             dlls.append(data[n : data.index(b"\0", n)].decode("ascii", "replace"))
             d += 20
+    exports = []
+    if export_rva:
+        # IMAGE_EXPORT_DIRECTORY: NumberOfNames at +24, AddressOfNames at +32.
+        e = offset(export_rva)
+        (count,) = struct.unpack_from("<I", data, e + 24)
+        (names_rva,) = struct.unpack_from("<I", data, e + 32)
+        names = offset(names_rva) if count else 0
+        for k in range(count):
+            (name_rva,) = struct.unpack_from("<I", data, names + 4 * k)
+            n = offset(name_rva)
+            exports.append(data[n : data.index(b"\0", n)].decode("ascii", "replace"))
     return {
         "format": "PE",
         "kind": "dll" if characteristics & 0x2000 else "executable",
         "arch": _PE_MACHINES.get(machine, f"machine {machine:#x}"),
         "imports": dlls,
+        "exports": sorted(exports),
     }
 
 
@@ -153,7 +175,7 @@ def _pe(data):
 _MACHO_CPUS = {0x01000007: "x86_64", 0x0100000C: "arm64"}
 _LC_LOAD_DYLIB, _LC_LOAD_WEAK_DYLIB, _LC_REEXPORT_DYLIB = 0xC, 0x80000018, 0x8000001F
 _LC_BUILD_VERSION, _LC_VERSION_MIN_MACOSX = 0x32, 0x24
-_LC_CODE_SIGNATURE = 0x1D
+_LC_CODE_SIGNATURE, _LC_SYMTAB = 0x1D, 0x2
 
 
 def _version(v):
@@ -167,7 +189,7 @@ def _macho_thin(data, base=0):
     if magic != 0xFEEDFACF:
         raise ValueError("only little-endian 64-bit Mach-O modules are expected")
     off = base + 32
-    dylibs, minos, sdk, signed = [], None, None, False
+    dylibs, minos, sdk, signed, exports = [], None, None, False, []
     for _ in range(ncmds):
         cmd, size = struct.unpack_from("<II", data, off)
         if cmd in (_LC_LOAD_DYLIB, _LC_LOAD_WEAK_DYLIB, _LC_REEXPORT_DYLIB):
@@ -180,6 +202,15 @@ def _macho_thin(data, base=0):
         elif cmd == _LC_VERSION_MIN_MACOSX:
             mos, sdk_version = struct.unpack_from("<II", data, off + 8)
             minos, sdk = _version(mos), _version(sdk_version)
+        elif cmd == _LC_SYMTAB:
+            # nlist_64 entries; external symbols defined in a section
+            # (N_EXT set, N_TYPE == N_SECT) are the exports.
+            symoff, nsyms, stroff, _strsize = struct.unpack_from("<IIII", data, off + 8)
+            for k in range(nsyms):
+                n_strx, n_type = struct.unpack_from("<IB", data, base + symoff + 16 * k)
+                if n_type & 0x01 and n_type & 0x0E == 0x0E:
+                    s = base + stroff + n_strx
+                    exports.append(data[s : data.index(b"\0", s)].decode("utf-8", "replace"))
         elif cmd == _LC_CODE_SIGNATURE:
             # arm64 macOS refuses to map unsigned code; an ad-hoc signature
             # (what Apple's and zig's linkers write) is enough.
@@ -190,6 +221,7 @@ def _macho_thin(data, base=0):
         "kind": {6: "dylib", 8: "bundle"}.get(filetype, f"type {filetype}"),
         "arch": _MACHO_CPUS.get(cputype, f"cpu {cputype:#x}"),
         "imports": dylibs,
+        "exports": sorted(exports),
         "min_macos": minos,
         "sdk": sdk,
         "signed": signed,
@@ -207,6 +239,7 @@ def _macho(data):
         return {"format": "Mach-O fat", "kind": slices[0]["kind"],
                 "arch": "+".join(s["arch"] for s in slices),
                 "imports": sorted({d for s in slices for d in s["imports"]}),
+                "exports": sorted(set.intersection(*(set(s["exports"]) for s in slices))),
                 "min_macos": max(s["min_macos"] or "0" for s in slices),
                 "sdk": min(s["sdk"] or "0" for s in slices),
                 "signed": all(s["signed"] for s in slices), "slices": slices}

@@ -70,6 +70,13 @@ def module_of(wheel_bytes_or_path):
     return next(iter(modules.items()))
 
 
+def assert_exports_its_init(info, where):
+    """The interpreter finds the module through `PyInit_<name>` (Mach-O
+    symbols carry a leading underscore)."""
+    init = ("_" if info["format"].startswith("Mach-O") else "") + "PyInit_limber_core"
+    assert init in info["exports"], f"{where} does not export {init}"
+
+
 def assert_imports_only_system_libraries(info, where):
     bad = [lib for lib in info["imports"] if not native_module.allowed_import(info["format"], lib)]
     assert not bad, f"{where} imports {bad}, which a Blender user's machine does not have"
@@ -147,6 +154,7 @@ def test_host_module_is_this_machine_and_imports_only_system_libraries(host_whee
     assert info["format"] == "ELF" and info["kind"] == "shared object", info
     assert LLVM_ARCH[info["arch"]] == LLVM_ARCH.get(machine, machine), (info, machine)
     assert_imports_only_system_libraries(info, name)
+    assert_exports_its_init(info, name)
     # The glibc the wheel's tag promises covers every versioned symbol it needs.
     tag = wheel_tags(host_wheel.name)[2]
     promised = tuple(int(x) for x in re.match(r"manylinux_(\d+)_(\d+)_", tag).groups())
@@ -209,6 +217,7 @@ def test_dist_wheel_is_abi3_for_its_platform(dist, blender_platform, tmp_path):
     info = native_module.inspect_bytes(data)
     assert (info["format"], info["arch"]) == (fmt, arch), info
     assert_imports_only_system_libraries(info, f"{wheel.name}!{name}")
+    assert_exports_its_init(info, f"{wheel.name}!{name}")
     if fmt == "ELF":
         assert name.endswith(".abi3.so") and info["kind"] == "shared object"
         assert info["max_glibc"] is not None
