@@ -47,7 +47,7 @@ extension: $(EXT_STAMP)
 
 cli:
 	cargo build --release -p limber-cli
-	cargo build --release -p limber-core --example sheet_synth
+	cargo build --release -p limber-testkit --example sheet_synth
 
 # Runs the main job through the installed extension in background Blender:
 # rig from motion on CesiumMan's walk: out/demo.blend, out/demo.glb, out/demo.png.

@@ -2,7 +2,7 @@
 """Install the built Limber extension into a scratch Blender profile, enable
 it the way a user would, then run one command of the add-on's ``batch.py``.
 
-    .ci/with_extension.py --extension-dir build/extension -- demo --out out
+    .ci/with_extension.py --extension-dir build/extension -- demo --out out --fixture tests/fixtures/CesiumMan.glb
 
 The profile is a temporary ``BLENDER_USER_RESOURCES`` (set before ``import
 bpy``, which reads it at start-up), removed afterwards unless ``--keep``.

@@ -1,15 +1,17 @@
 """Background-script entry of the Limber extension.
 
 Run through the installed extension (``.ci/with_extension.py -- demo --out
-out``, what ``make demo`` does) or with a Blender binary::
+out --fixture tests/fixtures/CesiumMan.glb``, what ``make demo`` does) or
+with a Blender binary::
 
-    blender -b --python-exit-code 1 --python batch.py -- demo --out out
+    blender -b --python-exit-code 1 --python batch.py -- demo --out out --fixture CHAR.glb
 
 Commands:
 
-``demo --out DIR [--fixture FILE.glb]``
-    The main job: imports an animated character (default: the bundled
-    CesiumMan walk), rigs it from its own animation with the
+``demo --out DIR --fixture FILE.glb``
+    The main job: imports an animated character (``make demo`` passes the
+    repository's CesiumMan walk; the installed extension ships no test
+    files and looks for none), rigs it from its own animation with the
     ``limber.rig_from_motion`` operator (RfM, paper 001), and writes
     ``DIR/demo.blend`` (source and rigged copy), ``DIR/demo.glb`` (the rigged
     copy through Blender's glTF exporter), ``DIR/demo.png`` (a small Cycles
@@ -39,16 +41,6 @@ from mathutils import Vector
 
 class BatchError(RuntimeError):
     """A batch command that cannot run; the message says why."""
-
-
-def _default_fixture():
-    for base in (pathlib.Path.cwd(), *pathlib.Path(__file__).resolve().parents):
-        candidate = base / "tests" / "fixtures" / "CesiumMan.glb"
-        if candidate.is_file():
-            return candidate
-    raise BatchError(
-        "CesiumMan.glb not found under tests/fixtures; pass --fixture PATH or run from the repository"
-    )
 
 
 def _character_mesh():
@@ -266,7 +258,7 @@ def _save(path):
 def cmd_demo(args):
     out = pathlib.Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
+    fixture = pathlib.Path(args.fixture)
     source = _import(fixture)
     merged = _play_split_clips(source)
     target, last = _rig_from_motion(source)
@@ -327,7 +319,8 @@ def parser():
     sub = p.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="rig the bundled character from its animation (the main job)")
     demo.add_argument("--out", required=True, help="output folder")
-    demo.add_argument("--fixture", help="animated glTF character (default: tests/fixtures/CesiumMan.glb)")
+    demo.add_argument("--fixture", required=True,
+                      help="animated glTF character (make demo: tests/fixtures/CesiumMan.glb)")
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
     demo.set_defaults(func=cmd_demo)

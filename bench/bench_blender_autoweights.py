@@ -2,8 +2,8 @@
 weights (bone heat, `parent_set(type='ARMATURE_AUTO')`) on the TRUE
 skeleton of each procedural character, replaying the true clip.
 
-For each character of `limber_core::synth` the example
-`cargo run --release -p limber-core --example synth_export -- DIR` writes
+For each character of `limber_testkit::synth` the example
+`cargo run --release -p limber-testkit --example synth_export -- DIR` writes
 `<name>.glb` (mesh, true skeleton, true skin, clip), `<name>_frames.bin`
 (true posed positions) and `<name>_rest.bin`. This script imports the .glb
 with Blender's glTF importer, samples the evaluated mesh with the imported
@@ -41,7 +41,7 @@ HEADING = "## Rig from motion peer: Blender automatic weights (issue 4)"
 
 def export(out_dir):
     r = subprocess.run(
-        ["cargo", "run", "--release", "-q", "-p", "limber-core", "--example", "synth_export", "--", str(out_dir)],
+        ["cargo", "run", "--release", "-q", "-p", "limber-testkit", "--example", "synth_export", "--", str(out_dir)],
         cwd=ROOT, capture_output=True, text=True, timeout=1800,
     )
     if r.returncode != 0:

@@ -4,7 +4,7 @@ copies that carry flat palette colours), carries the decals as coloured
 points; the report gives per-stage timings and per-view silhouette IoU; the
 layer renders are written; bad input exits 2 and leaves no output behind.
 
-The sheet comes from the core's `sheet_synth` example, built by `make cli`.
+The sheet comes from the testkit's `sheet_synth` example, built by `make cli`.
 """
 import json
 import subprocess

@@ -65,7 +65,7 @@ def _mask_from_pixels(pixels):
 def read_sheet_folder(folder):
     """Views and decals of a sheet folder: ``sheet.json`` = {"views": [{"file",
     "yaw"}], "decals": [{"file", "view"}]} with files relative to the folder
-    (the layout the core's ``sheet_synth`` example writes; other keys are
+    (the layout the testkit's ``sheet_synth`` example writes; other keys are
     ignored). Returns (views [{"image", "mask": None, "yaw", "file"}],
     decals [{"view", "mask", "file"}])."""
     folder = bpy.path.abspath(folder) if folder.startswith("//") else folder

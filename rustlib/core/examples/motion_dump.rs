@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use limber_core::io::gltf as gltf_io;
 use limber_core::pipeline::rig_from_motion::{gltf_io as rig_gltf, MotionSource};
-use limber_core::synth;
+use limber_testkit::synth;
 
 /// Same cap as the CLI's `limber rig` (`RIG_MAX_FRAMES`).
 const MAX_FRAMES: usize = 60;

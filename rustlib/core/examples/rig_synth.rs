@@ -4,7 +4,8 @@
 //! [--detail D] [--frames F]`.
 
 use limber_core::pipeline::rig_from_motion::{self as rfm, metrics};
-use limber_core::{synth, Job};
+use limber_core::Job;
+use limber_testkit::synth;
 
 /// `rig_synth NAME [CONFIG.json] [--detail D] [--frames F]`: the character
 /// at mesh detail D (segment and ring counts times D) and a clip of F frames.

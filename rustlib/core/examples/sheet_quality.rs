@@ -14,7 +14,7 @@ use glam::Vec3;
 use limber_core::job::Job;
 use limber_core::pipeline::model_sheet::{self as sheet, metrics, Config, Input};
 use limber_core::provider::dark_strokes::DarkStrokes;
-use limber_core::synth::model_sheet::{synthetic_sheet, SheetSpec, SyntheticSheet};
+use limber_testkit::synth::model_sheet::{synthetic_sheet, SheetSpec, SyntheticSheet};
 use serde_json::json;
 
 fn mean(v: &[f64]) -> f64 {

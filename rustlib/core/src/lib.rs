@@ -23,7 +23,6 @@ pub mod real;
 pub mod render;
 pub mod skel;
 pub mod solve;
-pub mod synth;
 pub mod volume;
 
 pub use error::{Error, Result};

@@ -2,7 +2,8 @@
 //!
 //! Kernels are generic over [`Real`] so the same code runs in `f32` for
 //! production and in `f64` for central-difference gradient checks (DESIGN.md
-//! section 3: storage is f32, gradient checks run in f64).
+//! section 3: storage is f32, gradient checks run in f64; the checks'
+//! helpers are test code, in `limber_testkit::gradient`).
 
 /// A floating-point scalar usable by every differentiable kernel.
 pub trait Real:
@@ -40,30 +41,4 @@ impl Real for f64 {
     fn to64(self) -> f64 {
         self
     }
-}
-
-/// Central-difference gradient of `f` at `x` with step `h`, for tests.
-pub fn numeric_gradient(f: &mut dyn FnMut(&[f64]) -> f64, x: &[f64], h: f64) -> Vec<f64> {
-    let mut xp = x.to_vec();
-    (0..x.len())
-        .map(|i| {
-            let xi = xp[i];
-            xp[i] = xi + h;
-            let fp = f(&xp);
-            xp[i] = xi - h;
-            let fm = f(&xp);
-            xp[i] = xi;
-            (fp - fm) / (2.0 * h)
-        })
-        .collect()
-}
-
-/// Largest relative error between an analytic and a numeric gradient,
-/// `|a - n| / max(1, |a|, |n|)`, for tests.
-pub fn max_relative_error(analytic: &[f64], numeric: &[f64]) -> f64 {
-    analytic
-        .iter()
-        .zip(numeric)
-        .map(|(a, n)| (a - n).abs() / 1f64.max(a.abs()).max(n.abs()))
-        .fold(0.0, f64::max)
 }

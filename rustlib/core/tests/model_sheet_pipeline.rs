@@ -7,8 +7,8 @@ use glam::Vec3;
 use limber_core::job::Job;
 use limber_core::pipeline::model_sheet::{self as sheet, metrics, Config, Input};
 use limber_core::provider::dark_strokes::DarkStrokes;
-use limber_core::synth::model_sheet::{synthetic_sheet, SheetSpec, SyntheticSheet};
 use limber_core::Error;
+use limber_testkit::synth::model_sheet::{synthetic_sheet, SheetSpec, SyntheticSheet};
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -198,4 +198,62 @@ fn bad_input_is_refused_before_work() {
         sheet::run(&good, &Config::default(), &DarkStrokes::default(), &job),
         Err(Error::Cancelled)
     ));
+}
+
+/// The metrics themselves (paper 003's evaluation): the true mesh seen by
+/// the true cameras scores perfectly, the base mesh does not.
+#[test]
+fn the_truth_scores_itself_perfectly_and_the_base_does_not() {
+    let s = synthetic_sheet(&SheetSpec {
+        supersample: 1,
+        warp_amplitude_px: 0.0,
+        ..SheetSpec::at_resolution(3, 96, 4)
+    })
+    .unwrap();
+    let masks: Vec<limber_core::image::Mask> = s.views.iter().map(|v| v.mask.clone()).collect();
+    let truth_ious = metrics::view_ious(
+        &s.truth.positions,
+        &s.truth.triangles,
+        &s.true_cameras,
+        &masks,
+        None,
+    )
+    .unwrap();
+    let base_ious = metrics::view_ious(
+        &s.base.positions,
+        &s.base.triangles,
+        &s.true_cameras,
+        &masks,
+        None,
+    )
+    .unwrap();
+    eprintln!("truth IoUs {truth_ious:?}, base IoUs {base_ious:?}");
+    for (t, b) in truth_ious.iter().zip(&base_ious) {
+        assert!(*t > 0.97, "truth IoU {t}");
+        assert!(*b < *t - 0.03, "base IoU {b} vs truth {t}");
+    }
+    let decals: Vec<Vec<Vec3>> = s
+        .true_decals
+        .iter()
+        .map(|d| d.points.iter().map(|p| Vec3::from_array(*p)).collect())
+        .collect();
+    let score = metrics::score_appearance(
+        &s.truth.positions,
+        &s.truth.triangles,
+        &s.truth_face_labels,
+        &s.truth_palette,
+        &decals,
+        &s.true_cameras,
+        &s.truth,
+        &s.truth_face_labels,
+        &s.truth_palette,
+        &decals,
+    )
+    .unwrap();
+    assert!(score.palette.max_delta_e < 1e-4);
+    assert_eq!(score.seen.accuracy, Some(1.0));
+    eprintln!("seen {:?} unseen {:?}", score.seen, score.unseen);
+    assert!(score.unseen.faces > 0, "3 views leave faces unseen");
+    assert_eq!(score.unseen.accuracy, Some(1.0));
+    assert!(score.decals.iter().all(|d| d.as_ref().unwrap().max < 1e-6));
 }

@@ -8,7 +8,7 @@
 
 use limber_core::job::Job;
 use limber_core::pipeline::rig_from_motion::{self as rfm, metrics, Config};
-use limber_core::synth;
+use limber_testkit::synth;
 
 fn rig(ch: &synth::Character) -> (rfm::Output, rfm::Report) {
     let input = rfm::Input {

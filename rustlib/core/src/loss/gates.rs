@@ -343,7 +343,7 @@ pub fn gate_residuals_backward<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     #[test]
     fn hard_concrete_samples_are_seeded_clipped_and_differentiable() {

@@ -510,7 +510,7 @@ mod tests {
     use super::*;
     use crate::mesh::shapes::uv_sphere;
     use crate::mesh::Topology;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -237,7 +237,7 @@ pub fn chamfer_l1_2d<T: Real>(a: &[[T; 2]], b: &[[T; 2]]) -> Result<PointSetLoss
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -231,7 +231,7 @@ impl SurfaceAnchors {
 mod tests {
     use super::*;
     use crate::mesh::shapes::{cube, uv_sphere};
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     #[test]
     fn normals_and_areas_of_a_cube() {

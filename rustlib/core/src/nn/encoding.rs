@@ -132,7 +132,7 @@ impl SinusoidalEncoding {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     #[test]
     fn layout_and_values() {

@@ -467,7 +467,7 @@ impl<T: Real> Mlp<T> {
 mod tests {
     use super::*;
     use crate::optim::{Adam, ParamGroupConfig, Schedule};
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     fn spec(act: Activation, skips: Vec<usize>) -> MlpSpec {
         MlpSpec {

@@ -196,7 +196,7 @@ impl<T: Real> PoseNet<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     #[test]
     fn morphgs_sizes() {

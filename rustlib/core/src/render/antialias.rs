@@ -408,7 +408,7 @@ pub fn antialias_backward<T: Real>(
 mod tests {
     use super::super::raster::{rasterize, tests::random_soup};
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -383,7 +383,7 @@ impl CameraView {
 #[allow(clippy::needless_range_loop, clippy::type_complexity)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     fn identity_cam(kind: CameraKind, fit: SensorFit, res: [u32; 2]) -> Camera {
         Camera {

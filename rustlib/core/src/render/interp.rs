@@ -143,7 +143,7 @@ pub fn interpolate_backward<T: Real>(
 mod tests {
     use super::super::raster::{rasterize, rasterize_backward, tests::random_soup};
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

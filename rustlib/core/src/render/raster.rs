@@ -476,7 +476,7 @@ pub fn rasterize_backward_reference<T: Real>(
 #[allow(clippy::needless_range_loop, clippy::type_complexity)]
 pub(crate) mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

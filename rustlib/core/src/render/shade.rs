@@ -74,7 +74,7 @@ mod tests {
     use super::super::interp::{interpolate, interpolate_backward};
     use super::super::raster::{rasterize, rasterize_backward, tests::random_soup};
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     #[test]
     fn normal_grey_follows_eq_s1() {

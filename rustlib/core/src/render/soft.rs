@@ -260,7 +260,7 @@ pub fn soft_silhouette_backward<T: Real>(
 mod tests {
     use super::super::raster::tests::random_soup;
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

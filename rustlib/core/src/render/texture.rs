@@ -157,7 +157,7 @@ pub fn sample_bilinear_backward<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

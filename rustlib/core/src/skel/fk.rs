@@ -498,8 +498,8 @@ pub fn joint_positions_backward<T: Real>(
 pub(crate) mod tests {
     use super::super::rot::{m3_identity, m3_inner};
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
     use glam::{Mat4, Quat, Vec3};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

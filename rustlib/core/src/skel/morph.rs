@@ -135,7 +135,7 @@ pub fn morph_backward<T: Real>(
 mod tests {
     use super::super::fk::tests::random_skeleton;
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

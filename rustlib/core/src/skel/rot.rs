@@ -477,7 +477,7 @@ pub fn matrix_to_axis_angle<T: Real>(r: &M3<T>) -> V3<T> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -358,9 +358,9 @@ impl PoissonSystem {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::real::{max_relative_error, numeric_gradient};
     use crate::solve::{conjugate_gradient, CsrMatrix};
     use glam::{DMat3, Vec3};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     /// A bumpy `k x k` height-field patch plus a separate tetrahedron.
     fn test_mesh(k: usize) -> TriMesh {

@@ -1024,7 +1024,7 @@ pub fn render_view(
 pub(crate) mod tests {
     use super::*;
     use crate::mesh::shapes::{concat, uv_sphere};
-    use crate::real::{max_relative_error, numeric_gradient};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
     /// A small asymmetric "character": an ellipsoid body, a head off to one
     /// side and an arm, with smooth vertex colours.

@@ -401,9 +401,9 @@ mod tests {
     use super::*;
     use crate::mesh::shapes::{concat, uv_sphere};
     use crate::pipeline::model_sheet::cameras::{render_view, MeshColours};
-    use crate::real::{max_relative_error, numeric_gradient};
     use crate::render::Camera;
     use glam::Vec3;
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -1,5 +1,5 @@
 //! Quality metrics of the model-sheet pipeline against a known answer
-//! (paper 003's evaluation, measured on [`crate::synth::model_sheet`]
+//! (paper 003's evaluation, measured on `limber_testkit::synth::model_sheet`
 //! sheets): per-view silhouette IoU after each stage (the geometric
 //! alignment analysis of Fig. 12: base mesh, fitted cameras, deformation,
 //! ray warps), triangle label accuracy on seen and on unseen triangles,
@@ -551,63 +551,6 @@ mod tests {
         assert_eq!(got, labels);
         assert!(transfer_labels(&shrunk, &[[0, 1, 99]], &truth, &labels).is_err());
         assert!(transfer_labels(&shrunk, &truth.triangles, &truth, &labels[..5]).is_err());
-    }
-
-    #[test]
-    fn the_truth_scores_itself_perfectly_and_the_base_does_not() {
-        use crate::synth::model_sheet::{synthetic_sheet, SheetSpec};
-        let s = synthetic_sheet(&SheetSpec {
-            supersample: 1,
-            warp_amplitude_px: 0.0,
-            ..SheetSpec::at_resolution(3, 96, 4)
-        })
-        .unwrap();
-        let masks: Vec<Mask> = s.views.iter().map(|v| v.mask.clone()).collect();
-        let truth_ious = view_ious(
-            &s.truth.positions,
-            &s.truth.triangles,
-            &s.true_cameras,
-            &masks,
-            None,
-        )
-        .unwrap();
-        let base_ious = view_ious(
-            &s.base.positions,
-            &s.base.triangles,
-            &s.true_cameras,
-            &masks,
-            None,
-        )
-        .unwrap();
-        eprintln!("truth IoUs {truth_ious:?}, base IoUs {base_ious:?}");
-        for (t, b) in truth_ious.iter().zip(&base_ious) {
-            assert!(*t > 0.97, "truth IoU {t}");
-            assert!(*b < *t - 0.03, "base IoU {b} vs truth {t}");
-        }
-        let decals: Vec<Vec<Vec3>> = s
-            .true_decals
-            .iter()
-            .map(|d| d.points.iter().map(|p| Vec3::from_array(*p)).collect())
-            .collect();
-        let score = score_appearance(
-            &s.truth.positions,
-            &s.truth.triangles,
-            &s.truth_face_labels,
-            &s.truth_palette,
-            &decals,
-            &s.true_cameras,
-            &s.truth,
-            &s.truth_face_labels,
-            &s.truth_palette,
-            &decals,
-        )
-        .unwrap();
-        assert!(score.palette.max_delta_e < 1e-4);
-        assert_eq!(score.seen.accuracy, Some(1.0));
-        eprintln!("seen {:?} unseen {:?}", score.seen, score.unseen);
-        assert!(score.unseen.faces > 0, "3 views leave faces unseen");
-        assert_eq!(score.unseen.accuracy, Some(1.0));
-        assert!(score.decals.iter().all(|d| d.as_ref().unwrap().max < 1e-6));
     }
 
     #[test]

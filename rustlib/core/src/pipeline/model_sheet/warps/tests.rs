@@ -5,8 +5,8 @@ use rand_chacha::ChaCha8Rng;
 use super::*;
 use crate::mesh::shapes::{concat, cube, uv_sphere};
 use crate::mesh::TriMesh;
-use crate::real::{max_relative_error, numeric_gradient};
 use crate::render::NO_TRIANGLE;
+use limber_testkit::gradient::{max_relative_error, numeric_gradient};
 
 /// A box of half-extents `half` around `center` (a scaled unit cube).
 fn block(center: Vec3, half: Vec3) -> TriMesh {

@@ -1,6 +1,6 @@
-//! Writes every procedural character (`limber_core::synth`) with its ground
+//! Writes every procedural character (`limber_testkit::synth`) with its ground
 //! truth, for peers that run outside Rust (bench/bench_blender_autoweights.py):
-//! `cargo run --release -p limber-core --example synth_export -- DIR [seed]`.
+//! `cargo run --release -p limber-testkit --example synth_export -- DIR [seed]`.
 //!
 //! Per character `<name>`:
 //! - `DIR/<name>.glb`: the rest mesh, its TRUE skeleton and weights (skin)
@@ -22,7 +22,7 @@ use glam::{Mat4, Quat, Vec3};
 use limber_core::io::gltf;
 use limber_core::io::scene::{Channel, Clip, MeshData, Scene, SkeletonData, SkinBinding, Trs};
 use limber_core::pipeline::rig_from_motion::gltf_io::input_from_scene;
-use limber_core::synth::{self, Character};
+use limber_testkit::synth::{self, Character};
 
 fn quat_of(w: [f32; 3]) -> Quat {
     let v = Vec3::from_array(w);

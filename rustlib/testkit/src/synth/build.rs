@@ -8,9 +8,9 @@
 
 use glam::{Mat4, Vec3};
 
-use crate::error::Result;
-use crate::mesh::TriMesh;
-use crate::skel::{Skeleton, SparseWeights};
+use limber_core::error::Result;
+use limber_core::mesh::TriMesh;
+use limber_core::skel::{Skeleton, SparseWeights};
 
 /// Accumulates bones, mesh shells and per-vertex weights (top-4, sum 1).
 #[derive(Debug)]

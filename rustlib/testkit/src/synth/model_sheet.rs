@@ -36,14 +36,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::error::{Error, Result};
-use crate::image::{
+use limber_core::error::{Error, Result};
+use limber_core::image::{
     distance_transform, lab_to_srgb, sample_bilinear, srgb_to_lab, BsplineGrid, Image, Mask, Raster,
 };
-use crate::mesh::shapes::uv_sphere;
-use crate::mesh::{Bvh, TriMesh};
-use crate::pipeline::model_sheet::types::{DecalMask, SheetView, BACKGROUND};
-use crate::render::{rasterize, Camera, NO_TRIANGLE};
+use limber_core::mesh::shapes::uv_sphere;
+use limber_core::mesh::{Bvh, TriMesh};
+use limber_core::pipeline::model_sheet::types::{DecalMask, SheetView, BACKGROUND};
+use limber_core::render::{rasterize, Camera, NO_TRIANGLE};
 
 /// Palette label of skin (face, forearms, hands).
 pub const SKIN: u32 = 0;
@@ -962,8 +962,10 @@ pub fn synthetic_sheet(spec: &SheetSpec) -> Result<SyntheticSheet> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::image::warp_image;
-    use crate::pipeline::model_sheet::metrics::{rendered_silhouette, silhouette_iou, warp_mask};
+    use limber_core::image::warp_image;
+    use limber_core::pipeline::model_sheet::metrics::{
+        rendered_silhouette, silhouette_iou, warp_mask,
+    };
 
     fn small(views: usize, seed: u64) -> SheetSpec {
         SheetSpec {
@@ -1060,7 +1062,9 @@ mod tests {
                     .image
                     .data
                     .iter()
-                    .filter(|p| crate::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), lab) < 1.0)
+                    .filter(|p| {
+                        limber_core::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), lab) < 1.0
+                    })
                     .count();
                 assert!(
                     hits >= 3,
@@ -1147,7 +1151,7 @@ mod tests {
             let ink = srgb_to_lab(d.colour);
             let (mut inside, mut outside) = (0, 0);
             for (p, &mm) in v.image.data.iter().zip(&m.mask.data) {
-                if crate::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), ink) < 8.0 {
+                if limber_core::image::delta_e76(srgb_to_lab([p[0], p[1], p[2]]), ink) < 8.0 {
                     if mm == 1 {
                         inside += 1;
                     } else {
@@ -1213,7 +1217,7 @@ mod tests {
         for (p, c) in s.base.positions.iter().zip(&s.base_colours) {
             let hit = bvh.closest_point(*p);
             let truth_c = s.truth_palette[s.truth_face_labels[hit.triangle as usize] as usize];
-            de.push(crate::image::delta_e76(
+            de.push(limber_core::image::delta_e76(
                 srgb_to_lab(*c),
                 srgb_to_lab(truth_c),
             ));
@@ -1222,7 +1226,7 @@ mod tests {
         eprintln!("base: head x{head:.3}, torso x{torso:.3}, gap {gap:.4} m, colour dE {mean:.2}");
         assert!(mean > 2.0 && mean < 15.0, "mean delta E {mean}");
         // The truth is a set of closed shells: every edge has two faces.
-        let topo = crate::mesh::Topology::build(&s.truth);
+        let topo = limber_core::mesh::Topology::build(&s.truth);
         assert!(topo.boundary_edges().is_empty());
         assert!(topo.non_manifold_edges().is_empty());
     }

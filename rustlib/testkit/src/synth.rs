@@ -9,7 +9,7 @@
 //! local rotations are axis-angles in armature axes about the bone's head.
 //! Each character is a pure function of its seed (proportions within ±10%,
 //! motion phase and amplitude), and `frames` are produced by this crate's
-//! own FK and LBS from `clip`, so they are exactly what the known rig gives.
+//! FK and LBS (`limber_core::skel`) from `clip`, so they are exactly what the known rig gives.
 
 // Index loops mirror the equations (matrix entries, frames x vertices).
 #![allow(clippy::needless_range_loop)]
@@ -21,12 +21,12 @@ use glam::Vec3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::error::Result;
-use crate::mesh::TriMesh;
-use crate::skel::fk::{clip_forward, FkRig, Pose, Rotations};
-use crate::skel::lbs::{lbs_forward, stack_frames, LbsInput};
-use crate::skel::{Skeleton, SparseWeights};
 use build::Builder;
+use limber_core::error::Result;
+use limber_core::mesh::TriMesh;
+use limber_core::skel::fk::{clip_forward, FkRig, Pose, Rotations};
+use limber_core::skel::lbs::{lbs_forward, stack_frames, LbsInput};
+use limber_core::skel::{Skeleton, SparseWeights};
 
 /// A motion clip: per frame, one local axis-angle per bone (relative to
 /// rest, in armature axes for these characters) and the root transform of

@@ -1,7 +1,7 @@
 //! Writes a synthetic model sheet with its ground truth
-//! (`limber_core::synth::model_sheet`), for the CLI, the Blender tests and
+//! (`limber_testkit::synth::model_sheet`), for the CLI, the Blender tests and
 //! the README demo:
-//! `cargo run -p limber-core --release --example sheet_synth -- OUT_DIR
+//! `cargo run -p limber-testkit --release --example sheet_synth -- OUT_DIR
 //! [--views K] [--resolution R] [--seed S]`.
 //!
 //! Files in OUT_DIR:
@@ -23,7 +23,7 @@ use std::path::{Path, PathBuf};
 use limber_core::image::srgb_to_linear;
 use limber_core::io::scene::{MeshData, Scene};
 use limber_core::io::{gltf, images::write_png, write_json};
-use limber_core::synth::model_sheet::{synthetic_sheet, SheetSpec, LABEL_COUNT, PART_NAMES};
+use limber_testkit::synth::model_sheet::{synthetic_sheet, SheetSpec, LABEL_COUNT, PART_NAMES};
 use serde_json::json;
 
 const LABEL_NAMES: [&str; LABEL_COUNT] = ["skin", "hair", "shirt", "trousers", "shoes"];
