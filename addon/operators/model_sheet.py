@@ -8,7 +8,7 @@ the sheet's palette (Sec. 6.1) and lifts decals to coloured points (Sec. 6.2).
 
 Write-back follows the rig operator's convention: the source object is left
 as it was and the result goes onto a bare copy (``<name>_limber``, see
-``roundtrip._rebuilt_copy``) whose basis is the evaluated base mesh, with
+``result_copy``) whose basis is the evaluated base mesh, with
 
 - shape key "Limber Sheet": the deformed positions, value 1.0 so the copy
   shows the reconstruction and the user can blend back to the base mesh;
@@ -36,8 +36,8 @@ import os
 import bpy
 import numpy as np
 
-from .. import jobs, layered_render, scene_read, scene_write
-from .roundtrip import _rebuilt_copy, _unique_name
+from .. import jobs, layered_render, result_copy, scene_read, scene_write
+from ..result_copy import unique_name
 
 SHAPE_KEY = "Limber Sheet"
 LABEL_ATTRIBUTE = "limber_palette_label"
@@ -395,9 +395,9 @@ def _drop_properties(target):
 def free_names(target, view_count):
     data = bpy.data
     return {
-        "collection": _unique_name(data.collections, CAMERA_COLLECTION),
-        "cameras": [_unique_name(data.objects, f"{target.name}_view_{k}") for k in range(view_count)],
-        "decals": _unique_name(data.objects, f"{target.name}_decals"),
+        "collection": unique_name(data.collections, CAMERA_COLLECTION),
+        "cameras": [unique_name(data.objects, f"{target.name}_view_{k}") for k in range(view_count)],
+        "decals": unique_name(data.objects, f"{target.name}_decals"),
     }
 
 
@@ -565,27 +565,14 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
         return limber_core.model_sheet(job=job, **inputs)
 
     def finish(self, context, result):
-        source = bpy.data.objects.get(self._source_name)
-        if source is None:
-            raise SheetInputError(f"the source object '{self._source_name}' was removed meanwhile")
-        target = _rebuilt_copy(context, source, self._rest)
-        try:
-            created = write_sheet_result(
+        def write(target):
+            return write_sheet_result(
                 context, target, self._tri_polygon, result, self._view_sources, self.decal_radius_px
             )
-        except Exception:
-            mesh = target.data
-            bpy.data.objects.remove(target, do_unlink=True)
-            bpy.data.meshes.remove(mesh)
-            raise
-        for obj in context.view_layer.objects:
-            obj.select_set(False)
-        target.select_set(True)
-        context.view_layer.objects.active = target
-        report = result.get("report", {})
-        context.window_manager["limber_last_report"] = json.dumps(
-            {"object": target.name, "source": source.name, "created": created, "report": report},
-            default=str,
+
+        source, target, _ = result_copy.write_onto_copy(
+            context, self._source_name, self._rest, write, result.get("report", {}),
+            error=SheetInputError,
         )
         return (
             f"Limber fitted '{source.name}' to {len(self._view_sources)} drawings as '{target.name}': "

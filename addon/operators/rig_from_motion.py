@@ -28,8 +28,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from .. import jobs, scene_read, scene_write
-from .roundtrip import _rebuilt_copy, name_payload
+from .. import jobs, result_copy, scene_read, scene_write
 
 
 class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
@@ -255,27 +254,15 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
 
     def finish(self, context, result):
         payload, report = result
-        source = bpy.data.objects.get(self._source_name)
-        if source is None:
-            raise ValueError(f"the source object '{self._source_name}' was removed meanwhile")
-        target = _rebuilt_copy(context, source, self._rest)
         for action in payload.get("actions", []):
             action["frame_start"] = int(self._frame_start)
-        writable = name_payload(payload, target)
-        try:
-            created = scene_write.write_character(context, target, writable)
-        except Exception:
-            mesh = target.data
-            bpy.data.objects.remove(target, do_unlink=True)
-            bpy.data.meshes.remove(mesh)
-            raise
-        for obj in context.view_layer.objects:
-            obj.select_set(False)
-        target.select_set(True)
-        context.view_layer.objects.active = target
-        context.window_manager["limber_last_report"] = json.dumps(
-            {"object": target.name, "source": source.name, "created": created, "report": report},
-            default=str,
+
+        def write(target):
+            writable = result_copy.name_payload(payload, target)
+            return scene_write.write_character(context, target, writable)
+
+        source, target, _ = result_copy.write_onto_copy(
+            context, self._source_name, self._rest, write, report
         )
         rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
         iou = (report.get("video_iou_final") or [None])[0]

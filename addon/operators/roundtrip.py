@@ -9,12 +9,10 @@ groups, actions, shape keys, a normal-grey colour attribute (RfM Eq. S1) and
 a surface point cloud. The source object is left as it was.
 """
 
-import json
-
 import bpy
 import numpy as np
 
-from .. import jobs, scene_read, scene_write
+from .. import jobs, result_copy, scene_read, scene_write
 from ..preferences import core_config
 
 _CACHE_MODIFIERS = {"MESH_CACHE", "MESH_SEQUENCE_CACHE"}
@@ -162,61 +160,6 @@ def read_character(context, obj, max_frames):
     return inputs
 
 
-def _unique_name(collection, base):
-    """`base`, or `base.001`, ... : the first name `collection` does not hold."""
-    if collection.get(base) is None:
-        return base
-    for index in range(1, 10_000):
-        name = f"{base}.{index:03d}"
-        if collection.get(name) is None:
-            return name
-    raise ValueError(f"no free name for '{base}'")
-
-
-def name_payload(payload, target):
-    """Gives every datablock the payload creates a free name derived from the
-    target's, so rebuilding twice never collides with the first result."""
-    data = bpy.data
-    if "armature" in payload:
-        base = _unique_name(data.objects, f"{target.name}_rig")
-        payload["armature"]["name"] = _unique_name(data.armatures, base)
-    for action in payload.get("actions", []):
-        action["name"] = _unique_name(data.actions, f"{action['name']}_limber")
-    animation = payload.get("shape_keys", {}).get("animation")
-    if animation is not None:
-        animation["name"] = _unique_name(data.actions, f"{animation['name']}_limber")
-    for cloud in payload.get("point_clouds", []):
-        cloud["name"] = _unique_name(data.objects, f"{target.name}_surface")
-    return payload
-
-
-def _rebuilt_copy(context, source, positions):
-    """A bare copy of `source` (materials and UVs kept; no modifiers, vertex
-    groups, shape keys, parent or animation) with the core's positions,
-    linked to the source's collections."""
-    mesh = source.data.copy()
-    mesh.name = _unique_name(bpy.data.meshes, f"{source.data.name}_limber")
-    obj = bpy.data.objects.new(_unique_name(bpy.data.objects, f"{source.name}_limber"), mesh)
-    try:
-        if mesh.shape_keys is not None:
-            obj.shape_key_clear()
-        obj.vertex_groups.clear()
-        obj.modifiers.clear()
-        obj.animation_data_clear()
-        mesh.animation_data_clear()
-        mesh.vertices.foreach_set("co", np.ascontiguousarray(positions, np.float32).reshape(-1))
-        mesh.update()
-        obj.matrix_world = source.matrix_world.copy()
-        collections = source.users_collection or (context.scene.collection,)
-        for collection in collections:
-            collection.objects.link(obj)
-    except Exception:
-        bpy.data.objects.remove(obj, do_unlink=True)
-        bpy.data.meshes.remove(mesh)
-        raise
-    return obj
-
-
 class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
     """Read the active character, rebuild every kind of its data in Limber's
     Rust core and write it back as a new character next to it"""
@@ -259,23 +202,21 @@ class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
 
     def finish(self, context, result):
         payload, report = result
-        source = bpy.data.objects.get(self._source_name)
-        if source is None:
-            raise ValueError(f"the source object '{self._source_name}' was removed meanwhile")
-        target = _rebuilt_copy(context, source, payload["mesh"]["positions"])
-        writable = name_payload({k: v for k, v in payload.items() if k != "mesh"}, target)
-        for color in writable.get("colors", []):
-            # The copy may carry the attribute from an earlier rebuild.
-            old = target.data.color_attributes.get(color["name"])
-            if old is not None:
-                target.data.color_attributes.remove(old)
-        try:
-            created = scene_write.write_character(context, target, writable)
-        except Exception:
-            mesh = target.data
-            bpy.data.objects.remove(target, do_unlink=True)
-            bpy.data.meshes.remove(mesh)
-            raise
+
+        def write(target):
+            writable = result_copy.name_payload(
+                {k: v for k, v in payload.items() if k != "mesh"}, target
+            )
+            for color in writable.get("colors", []):
+                # The copy may carry the attribute from an earlier rebuild.
+                old = target.data.color_attributes.get(color["name"])
+                if old is not None:
+                    target.data.color_attributes.remove(old)
+            return scene_write.write_character(context, target, writable)
+
+        source, target, _ = result_copy.write_onto_copy(
+            context, self._source_name, payload["mesh"]["positions"], write, report
+        )
         if self.hide_source:
             source.hide_set(True)
             source.hide_render = True
@@ -283,15 +224,6 @@ class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
             if armature is not None:
                 armature.hide_set(True)
                 armature.hide_render = True
-        for obj in context.view_layer.objects:
-            obj.select_set(False)
-        target.select_set(True)
-        context.view_layer.objects.active = target
-        # The panel shows the last run; batch scripts read it back as JSON.
-        context.window_manager["limber_last_report"] = json.dumps(
-            {"object": target.name, "source": source.name, "created": created, "report": report},
-            default=str,
-        )
         return (
             f"Limber rebuilt '{source.name}' as '{target.name}': {report['vertices']} vertices, "
             f"{report['bones']} bones, {report['actions']} action(s), "
