@@ -2,7 +2,9 @@
 exception classes, argument validation (each bad input raises the right
 class with a message naming the problem), zero-copy results, the Job handle
 (cancellation from another thread, progress), GIL release, panic guard and
-the glTF bridge."""
+the glTF bridge. The conventions are exercised through the round-trip
+fixture (`_roundtrip_fixture`, the read/write path's test entry), which
+takes every kind of argument the pipelines take."""
 
 import struct
 import threading
@@ -74,7 +76,7 @@ def test_exception_hierarchy():
 
 
 def test_roundtrip_payload_shapes_dtypes_and_values():
-    payload, report = lc.roundtrip(**bar(), config={"surface_points": 100})
+    payload, report = lc._roundtrip_fixture(**bar(), config={"surface_points": 100})
     v = 20
     assert payload["mesh"]["positions"].shape == (v, 3)
     arm = payload["armature"]
@@ -100,12 +102,12 @@ def test_roundtrip_payload_shapes_dtypes_and_values():
     assert report["vertices"] == v and report["bones"] == 2 and report["surface_points"] == 100
     assert {t["stage"] for t in report["timings"]} >= {"validate", "skin", "surface points"}
     # Same input and seed: bit-identical; config as JSON text works too.
-    again, _ = lc.roundtrip(**bar(), config='{"surface_points": 100}')
+    again, _ = lc._roundtrip_fixture(**bar(), config='{"surface_points": 100}')
     assert np.array_equal(again["point_clouds"][0]["positions"], cloud["positions"])
 
 
 def test_results_are_owned_by_rust_memory():
-    payload, _ = lc.roundtrip(**bar())
+    payload, _ = lc._roundtrip_fixture(**bar())
     for arr in (payload["mesh"]["positions"], payload["skin"]["weights"], payload["colors"][0]["data"]):
         base = arr
         while isinstance(base, np.ndarray) and base.base is not None:
@@ -171,7 +173,7 @@ def test_bad_inputs_raise_named_errors(case):
     kw = bar()
     mutate(kw)
     with pytest.raises(cls) as info:
-        lc.roundtrip(**kw)
+        lc._roundtrip_fixture(**kw)
     message = str(info.value)
     for word in words:
         assert word in message, f"{word!r} not in {message!r}"
@@ -181,7 +183,7 @@ def test_bad_inputs_raise_named_errors(case):
 def test_arguments_are_keyword_only():
     kw = bar(with_armature=False)
     with pytest.raises(TypeError):
-        lc.roundtrip(kw["positions"], kw["triangles"])
+        lc._roundtrip_fixture(kw["positions"], kw["triangles"])
 
 
 def big_character(vertices_side=640, groups=24):
@@ -230,13 +232,13 @@ def test_cancel_from_another_thread_raises_cancelled():
     thread = threading.Thread(target=canceller)
     thread.start()
     with pytest.raises(lc.Cancelled):
-        lc.roundtrip(job=job, **kw)
+        lc._roundtrip_fixture(job=job, **kw)
     thread.join()
     assert seen and seen[0][0] == "skin"
     assert job.cancelled
     # The same input runs to completion without a cancel, reporting progress 1.
     done = lc.Job()
-    lc.roundtrip(job=done, **kw)
+    lc._roundtrip_fixture(job=done, **kw)
     assert done.progress()[1] == 1.0 and not done.cancelled
 
 
@@ -256,7 +258,7 @@ def test_gil_is_released_during_a_long_call():
     running.wait()
     before = counter[0]
     started = time.perf_counter()
-    lc.roundtrip(**kw)
+    lc._roundtrip_fixture(**kw)
     elapsed = time.perf_counter() - started
     during = counter[0] - before
     stop.set()
@@ -272,7 +274,7 @@ def test_job_is_polled_and_collects_warnings():
     kw["skin"]["group_names"] = ["root", "unrelated"]
     job = lc.Job()
     assert job.progress() == ("", 0.0) and job.warnings() == [] and not job.cancelled
-    lc.roundtrip(job=job, **kw)
+    lc._roundtrip_fixture(job=job, **kw)
     assert any("unrelated" in w for w in job.warnings()), job.warnings()
     assert "limber_core.Job" in repr(job)
 
@@ -286,7 +288,7 @@ def test_no_panic_crosses_the_boundary():
 
 def test_gltf_round_trip_through_the_core(tmp_path):
     path = tmp_path / "bar.glb"
-    payload, report = lc.roundtrip(**bar(), gltf_path=str(path), name="bar")
+    payload, report = lc._roundtrip_fixture(**bar(), gltf_path=str(path), name="bar")
     scene = lc.read_gltf(str(path))
     (mesh,) = scene["meshes"]
     assert mesh["positions"].shape == (20, 3)
@@ -312,7 +314,7 @@ def test_gltf_errors(tmp_path):
         lc.read_gltf(str(tmp_path / "missing.glb"))
     assert isinstance(info.value, OSError) and "missing.glb" in str(info.value)
     good = tmp_path / "good.glb"
-    lc.roundtrip(**bar(), gltf_path=str(good))
+    lc._roundtrip_fixture(**bar(), gltf_path=str(good))
     data = good.read_bytes()
     truncated = tmp_path / "truncated.glb"
     truncated.write_bytes(data[: len(data) // 2])
@@ -340,7 +342,7 @@ def test_shape_keys_and_vertex_animation_through_the_binding():
     }
     kw["vertex_animation"] = {"name": "cache", "fps": 24.0, "frame_start": 1,
                               "positions": np.ascontiguousarray(np.stack([p, p * 2]), np.float32)}
-    payload, report = lc.roundtrip(**kw)
+    payload, report = lc._roundtrip_fixture(**kw)
     sk = payload["shape_keys"]
     assert sk["names"] == ["Up", "Side", "cache_0001", "cache_0002"]
     assert sk["deltas"].shape == (4, 20, 3)
@@ -351,7 +353,7 @@ def test_shape_keys_and_vertex_animation_through_the_binding():
     bad = dict(kw, vertex_animation=dict(kw["vertex_animation"],
                                          positions=np.zeros((2, 19, 3), np.float32)))
     with pytest.raises(lc.InputError, match=r"vertex_animation\['positions'\]"):
-        lc.roundtrip(**bad)
+        lc._roundtrip_fixture(**bad)
     bad = dict(kw, shape_keys=dict(kw["shape_keys"], relative_to=np.array([0, 0, 7], np.int32)))
     with pytest.raises(lc.InputError, match="relative_to"):
-        lc.roundtrip(**bad)
+        lc._roundtrip_fixture(**bad)

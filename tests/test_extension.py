@@ -237,7 +237,7 @@ def _fake_operator(addon, inputs, main_thread_ids):
             return inputs
 
         def compute(self, inputs, job):
-            return limber_core.roundtrip(job=job, **inputs)
+            return limber_core._roundtrip_fixture(job=job, **inputs)
 
         def finish(self, context, result):
             main_thread_ids.append(threading.get_ident())

@@ -2,7 +2,7 @@
 
 The main job until the rigging pipeline lands. It reads the active mesh (and
 the armature deforming it, its skin weights, its animation, its shape keys
-or a mesh-cache animation) into numpy, runs ``limber_core.roundtrip`` (which
+or a mesh-cache animation) into numpy, runs ``limber_core._roundtrip_fixture`` (which
 validates everything and remakes each kind of data in Rust), and writes the
 result onto a copy of the mesh as native Blender data: an armature, vertex
 groups, actions, shape keys, a normal-grey colour attribute (RfM Eq. S1) and
@@ -75,7 +75,7 @@ def _sample_key_values(context, key, frame_start, frame_end):
 
 
 def read_character(context, obj, max_frames):
-    """Everything ``limber_core.roundtrip`` takes, read from `obj` (a mesh)."""
+    """Everything ``limber_core._roundtrip_fixture`` takes, read from `obj` (a mesh)."""
     depsgraph = context.evaluated_depsgraph_get()
     mesh_arrays = scene_read.read_mesh(obj, depsgraph)
     mesh = obj.data
@@ -198,7 +198,7 @@ class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
     def compute(self, inputs, job):
         import limber_core
 
-        return limber_core.roundtrip(job=job, **inputs)
+        return limber_core._roundtrip_fixture(job=job, **inputs)
 
     def finish(self, context, result):
         payload, report = result

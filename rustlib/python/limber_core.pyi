@@ -30,25 +30,6 @@ class Job:
     def progress(self) -> tuple[str, float]: ...
     def warnings(self) -> list[str]: ...
 
-def roundtrip(
-    *,
-    positions: npt.NDArray[np.float32],
-    triangles: npt.NDArray[np.uint32] | npt.NDArray[np.int32],
-    world_from_object: npt.NDArray[np.float32] | None = None,
-    armature: Mapping[str, Any] | None = None,
-    skin: Mapping[str, Any] | None = None,
-    actions: Sequence[Mapping[str, Any]] | None = None,
-    shape_keys: Mapping[str, Any] | None = None,
-    vertex_animation: Mapping[str, Any] | None = None,
-    config: str | Mapping[str, Any] | None = None,
-    job: Job | None = None,
-    gltf_path: str | PathLike[str] | None = None,
-    name: str = "character",
-) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Rebuilds a character in the core; returns (payload for
-    scene_write.write_character, report). Releases the GIL."""
-
-def roundtrip_defaults() -> dict[str, Any]: ...
 def rig_from_motion(
     *,
     positions: npt.NDArray[np.float32],
@@ -85,4 +66,24 @@ def rig_from_motion(
 def rig_from_motion_defaults() -> dict[str, Any]: ...
 def read_gltf(path: str | PathLike[str]) -> dict[str, Any]: ...
 def write_gltf(path: str | PathLike[str], scene: Mapping[str, Any]) -> None: ...
+def _roundtrip_fixture(
+    *,
+    positions: npt.NDArray[np.float32],
+    triangles: npt.NDArray[np.uint32] | npt.NDArray[np.int32],
+    world_from_object: npt.NDArray[np.float32] | None = None,
+    armature: Mapping[str, Any] | None = None,
+    skin: Mapping[str, Any] | None = None,
+    actions: Sequence[Mapping[str, Any]] | None = None,
+    shape_keys: Mapping[str, Any] | None = None,
+    vertex_animation: Mapping[str, Any] | None = None,
+    config: str | Mapping[str, Any] | None = None,
+    job: Job | None = None,
+    gltf_path: str | PathLike[str] | None = None,
+    name: str = "character",
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Test fixture of the read/write path, no part of the API: rebuilds a
+    character in the core; returns (payload for scene_write.write_character,
+    report). Releases the GIL."""
+
+def _roundtrip_fixture_defaults() -> dict[str, Any]: ...
 def _panic_for_test(*, message: str = "self-test") -> None: ...

@@ -21,6 +21,7 @@ pub mod pipeline;
 pub mod provider;
 pub mod real;
 pub mod render;
+pub mod roundtrip_fixture;
 pub mod skel;
 pub mod solve;
 pub mod volume;

@@ -30,22 +30,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use crate::arrays::{self, item, opt_item, Dim};
+use crate::convert::{mats_out, owned, parents_out, quats_out, vec3s_out};
 use crate::errors::{self, guard, guard_detached, input};
-use crate::roundtrip::owned;
-
-fn mats_out(ms: &[Mat4]) -> Vec<f32> {
-    ms.iter()
-        .flat_map(|m| m.transpose().to_cols_array())
-        .collect()
-}
-
-fn v3_out(vs: &[Vec3]) -> Vec<f32> {
-    vs.iter().flat_map(|v| v.to_array()).collect()
-}
-
-fn quat_out(qs: &[Quat]) -> Vec<f32> {
-    qs.iter().flat_map(|q| [q.w, q.x, q.y, q.z]).collect()
-}
 
 fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -54,7 +40,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
         let md = PyDict::new(py);
         let v = m.positions.len();
         md.set_item("name", m.name)?;
-        md.set_item("positions", owned(py, v3_out(&m.positions), &[v, 3])?)?;
+        md.set_item("positions", owned(py, vec3s_out(&m.positions), &[v, 3])?)?;
         let t = m.triangles.len();
         md.set_item(
             "triangles",
@@ -63,7 +49,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
         md.set_item(
             "normals",
             m.normals
-                .map(|n| owned(py, v3_out(&n), &[v, 3]))
+                .map(|n| owned(py, vec3s_out(&n), &[v, 3]))
                 .transpose()?,
         )?;
         md.set_item(
@@ -84,7 +70,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
             td.set_item("name", mt.name)?;
             td.set_item(
                 "position_deltas",
-                owned(py, v3_out(&mt.position_deltas), &[v, 3])?,
+                owned(py, vec3s_out(&mt.position_deltas), &[v, 3])?,
             )?;
             targets.append(td)?;
         }
@@ -116,18 +102,13 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
         let b = s.joint_names.len();
         sd.set_item("name", s.name)?;
         sd.set_item("joint_names", s.joint_names)?;
-        let parents: Vec<i32> = s
-            .parents
-            .iter()
-            .map(|p| p.map_or(-1, |p| p as i32))
-            .collect();
-        sd.set_item("parents", owned(py, parents, &[b])?)?;
+        sd.set_item("parents", owned(py, parents_out(&s.parents), &[b])?)?;
         let tr: Vec<Vec3> = s.rest_local.iter().map(|t| t.translation).collect();
         let rot: Vec<Quat> = s.rest_local.iter().map(|t| t.rotation).collect();
         let sc: Vec<Vec3> = s.rest_local.iter().map(|t| t.scale).collect();
-        sd.set_item("rest_translation", owned(py, v3_out(&tr), &[b, 3])?)?;
-        sd.set_item("rest_rotation", owned(py, quat_out(&rot), &[b, 4])?)?;
-        sd.set_item("rest_scale", owned(py, v3_out(&sc), &[b, 3])?)?;
+        sd.set_item("rest_translation", owned(py, vec3s_out(&tr), &[b, 3])?)?;
+        sd.set_item("rest_rotation", owned(py, quats_out(&rot), &[b, 4])?)?;
+        sd.set_item("rest_scale", owned(py, vec3s_out(&sc), &[b, 3])?)?;
         let n = s.bind_from_world.len();
         sd.set_item(
             "bind_from_world",
@@ -154,7 +135,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
                     chd.set_item("path", "translation")?;
                     chd.set_item("skeleton", skeleton)?;
                     chd.set_item("joint", joint)?;
-                    chd.set_item("values", owned(py, v3_out(&values), &[values.len(), 3])?)?;
+                    chd.set_item("values", owned(py, vec3s_out(&values), &[values.len(), 3])?)?;
                 }
                 Channel::Rotation {
                     skeleton,
@@ -164,7 +145,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
                     chd.set_item("path", "rotation")?;
                     chd.set_item("skeleton", skeleton)?;
                     chd.set_item("joint", joint)?;
-                    chd.set_item("values", owned(py, quat_out(&values), &[values.len(), 4])?)?;
+                    chd.set_item("values", owned(py, quats_out(&values), &[values.len(), 4])?)?;
                 }
                 Channel::Scale {
                     skeleton,
@@ -174,7 +155,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
                     chd.set_item("path", "scale")?;
                     chd.set_item("skeleton", skeleton)?;
                     chd.set_item("joint", joint)?;
-                    chd.set_item("values", owned(py, v3_out(&values), &[values.len(), 3])?)?;
+                    chd.set_item("values", owned(py, vec3s_out(&values), &[values.len(), 3])?)?;
                 }
                 Channel::MorphWeights { mesh, values } => {
                     chd.set_item("path", "weights")?;
@@ -203,7 +184,7 @@ fn scene_to_py<'py>(py: Python<'py>, scene: Scene) -> PyResult<Bound<'py, PyDict
         let pd = PyDict::new(py);
         let n = p.positions.len();
         pd.set_item("name", p.name)?;
-        pd.set_item("positions", owned(py, v3_out(&p.positions), &[n, 3])?)?;
+        pd.set_item("positions", owned(py, vec3s_out(&p.positions), &[n, 3])?)?;
         pd.set_item(
             "colors",
             p.colors

@@ -7,7 +7,8 @@
 //!   (pass `numpy.ascontiguousarray(a)`): the binding makes no hidden copy
 //!   of a strided view, and the error names the argument.
 //! - settings as a JSON string or a dict (`config=`), checked against the
-//!   pipeline's `Config` (unknown keys are an error);
+//!   pipeline's `Config` (unknown keys are an error; see [`convert`] for
+//!   every Python <-> core conversion);
 //! - long calls release the GIL and run against an optional [`PyJob`];
 //! - results are numpy arrays that own memory allocated in Rust (no copy on
 //!   the way out) plus a report dict;
@@ -16,11 +17,12 @@
 //!   panic becomes `LimberError("internal error: ...")`.
 
 mod arrays;
+mod convert;
 mod errors;
 mod gltf;
 mod job;
 mod rig;
-mod roundtrip;
+mod roundtrip_fixture;
 mod sheet;
 
 use pyo3::prelude::*;
@@ -44,14 +46,18 @@ fn limber_core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     errors::register(m)?;
     m.add_class::<job::PyJob>()?;
-    m.add_function(wrap_pyfunction!(roundtrip::roundtrip, m)?)?;
-    m.add_function(wrap_pyfunction!(roundtrip::roundtrip_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(sheet::model_sheet, m)?)?;
     m.add_function(wrap_pyfunction!(sheet::model_sheet_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::read_gltf, m)?)?;
     m.add_function(wrap_pyfunction!(gltf::write_gltf, m)?)?;
+    // Test fixtures: underscore names, no part of the API (see their docs).
+    m.add_function(wrap_pyfunction!(roundtrip_fixture::roundtrip_fixture, m)?)?;
+    m.add_function(wrap_pyfunction!(
+        roundtrip_fixture::roundtrip_fixture_defaults,
+        m
+    )?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     Ok(())
 }

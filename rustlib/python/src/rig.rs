@@ -16,76 +16,43 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use crate::arrays::{self, Dim};
+use crate::convert::{
+    action_dict, armature_dict, config_json, config_of, job_of, json_to_py, owned, parents_out,
+    skin_dict, ActionArrays, ArmatureArrays,
+};
 use crate::errors::{self, guard, guard_detached, input};
-use crate::roundtrip::{config_json, job_of, json_to_py, owned};
 
 /// The writeback payload of `scene_write.write_character` for a discovered
 /// rig: armature, skin and one action per clip.
 fn payload<'py>(py: Python<'py>, out: Output, rig_name: &str) -> PyResult<Bound<'py, PyDict>> {
     let p = PyDict::new(py);
     let b = out.bone_names.len();
-    let a = PyDict::new(py);
-    a.set_item("name", rig_name)?;
-    a.set_item("bone_names", out.bone_names)?;
-    let parents: Vec<i32> = out
-        .parents
-        .iter()
-        .map(|p| p.map_or(-1, |i| i as i32))
-        .collect();
-    a.set_item("parents", owned(py, parents, &[b])?)?;
-    a.set_item(
-        "heads",
-        owned(
-            py,
-            out.heads
-                .into_iter()
-                .map(|v| v.to_array())
-                .collect::<Vec<_>>()
-                .into_flattened(),
-            &[b, 3],
-        )?,
-    )?;
-    a.set_item(
-        "tails",
-        owned(
-            py,
-            out.tails
-                .into_iter()
-                .map(|v| v.to_array())
-                .collect::<Vec<_>>()
-                .into_flattened(),
-            &[b, 3],
-        )?,
-    )?;
-    a.set_item("rolls", owned(py, out.rolls, &[b])?)?;
-    a.set_item("deform", owned(py, vec![true; b], &[b])?)?;
-    p.set_item("armature", a)?;
-    let k = out.influences;
-    let v = if k == 0 {
-        0
-    } else {
-        out.weight_values.len() / k
+    let armature = ArmatureArrays {
+        name: rig_name.to_string(),
+        parents: parents_out(&out.parents),
+        bone_names: out.bone_names,
+        heads: out.heads.iter().map(|v| v.to_array()).collect(),
+        tails: out.tails.iter().map(|v| v.to_array()).collect(),
+        rolls: out.rolls,
+        deform: vec![true; b],
     };
-    let s = PyDict::new(py);
-    s.set_item("indices", owned(py, out.weight_indices, &[v, k])?)?;
-    s.set_item("weights", owned(py, out.weight_values, &[v, k])?)?;
-    p.set_item("skin", s)?;
+    p.set_item("armature", armature_dict(py, armature)?)?;
+    p.set_item(
+        "skin",
+        skin_dict(py, out.influences, out.weight_indices, out.weight_values)?,
+    )?;
     let actions = PyList::empty(py);
     for clip in out.clips {
-        let d = PyDict::new(py);
-        let f = clip.frames;
-        d.set_item("name", clip.name)?;
-        d.set_item("fps", clip.fps)?;
-        d.set_item("frame_start", 1)?;
-        d.set_item(
-            "rotation_quaternion",
-            owned(py, clip.rotations_wxyz.into_flattened(), &[f, b, 4])?,
-        )?;
-        d.set_item(
-            "location",
-            owned(py, clip.locations.into_flattened(), &[f, b, 3])?,
-        )?;
-        actions.append(d)?;
+        let action = ActionArrays {
+            name: clip.name,
+            fps: clip.fps,
+            frame_start: 1,
+            frames: clip.frames,
+            rotation_wxyz: clip.rotations_wxyz,
+            location: clip.locations,
+            scale: None,
+        };
+        actions.append(action_dict(py, b, action)?)?;
     }
     p.set_item("actions", actions)?;
     Ok(p)
@@ -203,13 +170,7 @@ pub fn rig_from_motion<'py>(
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>)> {
     guard(|| {
         let (p, t, v) = arrays::mesh(py, positions, triangles)?;
-        let text = config_json(py, config)?;
-        let config: Config = serde_json::from_str(&text).map_err(|e| {
-            input(
-                py,
-                format!("config is not a valid rig-from-motion config: {e}"),
-            )
-        })?;
+        let config: Config = config_of(py, config, "rig-from-motion")?;
         let job = job_of(job)?;
         let ground = if grounded {
             Ground::Grounded

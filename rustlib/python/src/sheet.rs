@@ -11,12 +11,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use crate::arrays::{self, Dim};
+use crate::convert::{config_of, job_of, json_to_py, owned};
 use crate::errors::{self, guard, guard_detached, input};
-use crate::roundtrip::{config_json, job_of, json_to_py, owned};
-
-fn flat3(v: Vec<[f32; 3]>) -> Vec<f32> {
-    v.into_flattened()
-}
 
 fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -25,21 +21,27 @@ fn result_dict<'py>(py: Python<'py>, out: Output) -> PyResult<Bound<'py, PyDict>
     let l = out.palette.len();
     let e = out.boundary_edges.len();
     let p = out.decals.points.len();
-    d.set_item("positions", owned(py, flat3(out.positions), &[v, 3])?)?;
+    d.set_item(
+        "positions",
+        owned(py, out.positions.into_flattened(), &[v, 3])?,
+    )?;
     d.set_item("face_labels", owned(py, out.face_labels, &[f])?)?;
-    d.set_item("face_colours", owned(py, flat3(out.face_colours), &[f, 3])?)?;
-    d.set_item("palette", owned(py, flat3(out.palette), &[l, 3])?)?;
+    d.set_item(
+        "face_colours",
+        owned(py, out.face_colours.into_flattened(), &[f, 3])?,
+    )?;
+    d.set_item("palette", owned(py, out.palette.into_flattened(), &[l, 3])?)?;
     d.set_item(
         "boundary_edges",
         owned(py, out.boundary_edges.into_flattened(), &[e, 2])?,
     )?;
     d.set_item(
         "decal_points",
-        owned(py, flat3(out.decals.points), &[p, 3])?,
+        owned(py, out.decals.points.into_flattened(), &[p, 3])?,
     )?;
     d.set_item(
         "decal_colours",
-        owned(py, flat3(out.decals.colours), &[p, 3])?,
+        owned(py, out.decals.colours.into_flattened(), &[p, 3])?,
     )?;
     d.set_item("decal_views", owned(py, out.decals.views, &[p])?)?;
     let cameras = PyList::empty(py);
@@ -170,9 +172,7 @@ pub fn model_sheet<'py>(
                 .collect::<PyResult<_>>()?,
             None => Vec::new(),
         };
-        let text = config_json(py, config)?;
-        let config: Config = serde_json::from_str(&text)
-            .map_err(|e| input(py, format!("config is not a valid model-sheet config: {e}")))?;
+        let config: Config = config_of(py, config, "model-sheet")?;
         let job = job_of(job)?;
         let positions = arrays::vec3s(&p);
         let triangles: Vec<[u32; 3]> = t.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();

@@ -2,4 +2,3 @@
 //! `Output`, `Report` and `run(&Input, &Config, &Job)`.
 pub mod model_sheet;
 pub mod rig_from_motion;
-pub mod roundtrip;

@@ -606,7 +606,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     job.stage("warm-up: initial fit");
     fit::init_from_example(&mut warm, &rest, &targets)?;
     // Eq. S1's grey from object-space normals (the normalised frame may be
-    // turned), as Blender and the roundtrip's colour attribute shade it.
+    // turned), as Blender and the round-trip fixture's colour attribute shade it.
     let look = MeshLook::of_rest(&input.mesh)?;
     let rest3_all: Vec<V3<f32>> = rest.iter().map(|p| [p.x, p.y, p.z]).collect();
     let slots = motion_slots(input, config);

@@ -1,5 +1,10 @@
-//! The round-trip job: the main job of the extension until the rigging
-//! pipeline lands (issue 2).
+//! The scene round trip: a test fixture of the read/write path, not a
+//! pipeline (DESIGN.md section 1). The suite drives it through the installed
+//! extension (`limber_core._roundtrip_fixture` and the tests' round-trip
+//! operator) to prove that every kind of data the add-on reads reaches the
+//! core intact and every kind it writes comes back exact. It is compiled
+//! into the wheel because the tests install the wheel users get; nothing in
+//! the add-on or the CLI calls it.
 //!
 //! It takes a character as read from a Blender scene (a mesh, optionally an
 //! armature with skin weights and a per-frame pose, shape keys, or a sampled

@@ -1,74 +1,23 @@
-//! `limber_core.roundtrip`: the main job until the rigging pipeline lands
-//! (core: `pipeline::roundtrip`).
+//! `limber_core._roundtrip_fixture`: the scene round trip, a test fixture of
+//! the read/write path (core: `roundtrip_fixture`). The leading underscore
+//! says it is no part of the API: the suite calls it through the installed
+//! extension; no pipeline, operator or CLI command does.
 
 use std::path::PathBuf;
-use std::sync::Arc;
 
-use limber_core::pipeline::roundtrip::{
+use limber_core::roundtrip_fixture::{
     self as rt, ArmatureInput, Config, Input, KeyAnimation, Output, PoseInput, ShapeKeyInput,
     SkinInput, VertexAnimation,
 };
-use limber_core::Job;
-use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
 use crate::arrays::{self, item, opt_item, Dim};
+use crate::convert::{
+    action_dict, armature_dict, config_of, job_of, json_to_py, owned, skin_dict, ActionArrays,
+    ArmatureArrays,
+};
 use crate::errors::{self, guard, guard_detached, input};
-use crate::job::PyJob;
-
-/// A JSON string for `config=`: `None` is `{}`, a `str` is used as is, a
-/// `dict` goes through `json.dumps`.
-pub fn config_json(py: Python<'_>, config: Option<&Bound<'_, PyAny>>) -> PyResult<String> {
-    match config {
-        None => Ok("{}".to_string()),
-        Some(c) if c.is_none() => Ok("{}".to_string()),
-        Some(c) => {
-            if let Ok(s) = c.extract::<String>() {
-                Ok(s)
-            } else if c.cast::<PyDict>().is_ok() {
-                py.import("json")?.call_method1("dumps", (c,))?.extract()
-            } else {
-                Err(input(py, "config must be a JSON string or a dict"))
-            }
-        }
-    }
-}
-
-/// `serde_json` value -> Python object, via `json.loads` of its text.
-pub fn json_to_py<'py>(
-    py: Python<'py>,
-    value: &impl serde::Serialize,
-) -> PyResult<Bound<'py, PyAny>> {
-    let text = serde_json::to_string(value)
-        .map_err(|e| errors::raise(py, errors::Kind::Limber, format!("internal error: {e}")))?;
-    py.import("json")?.call_method1("loads", (text,))
-}
-
-/// A Rust-owned vector as a numpy array of `shape` (no copy: the array's
-/// memory is the vector's).
-pub fn owned<'py, T: numpy::Element>(
-    py: Python<'py>,
-    data: Vec<T>,
-    shape: &[usize],
-) -> PyResult<Bound<'py, PyAny>> {
-    Ok(PyArray1::from_vec(py, data)
-        .reshape(shape.to_vec())?
-        .into_any())
-}
-
-pub fn job_of(job: Option<&Bound<'_, PyAny>>) -> PyResult<Arc<Job>> {
-    match job {
-        None => Ok(Arc::new(Job::new())),
-        Some(j) if j.is_none() => Ok(Arc::new(Job::new())),
-        Some(j) => {
-            let j = j
-                .cast::<PyJob>()
-                .map_err(|_| input(j.py(), "job must be a limber_core.Job or None"))?;
-            Ok(j.get().inner.clone())
-        }
-    }
-}
 
 fn parse_armature(
     py: Python<'_>,
@@ -280,39 +229,34 @@ fn payload<'py>(py: Python<'py>, out: Output, mesh_name: &str) -> PyResult<Bound
     p.set_item("mesh", mesh)?;
     if let Some(arm) = out.armature {
         let b = arm.bone_names.len();
-        let a = PyDict::new(py);
-        a.set_item("name", arm.name)?;
-        a.set_item("bone_names", arm.bone_names)?;
-        a.set_item("parents", owned(py, arm.parents, &[b])?)?;
-        a.set_item("heads", owned(py, arm.heads.into_flattened(), &[b, 3])?)?;
-        a.set_item("tails", owned(py, arm.tails.into_flattened(), &[b, 3])?)?;
-        a.set_item("rolls", owned(py, arm.rolls, &[b])?)?;
-        a.set_item("deform", owned(py, arm.deform, &[b])?)?;
-        p.set_item("armature", a)?;
+        let armature = ArmatureArrays {
+            name: arm.name,
+            bone_names: arm.bone_names,
+            parents: arm.parents,
+            heads: arm.heads,
+            tails: arm.tails,
+            rolls: arm.rolls,
+            deform: arm.deform,
+        };
+        p.set_item("armature", armature_dict(py, armature)?)?;
         if let Some(skin) = out.skin {
-            let s = PyDict::new(py);
-            let k = skin.influences;
-            s.set_item("indices", owned(py, skin.indices, &[v, k])?)?;
-            s.set_item("weights", owned(py, skin.weights, &[v, k])?)?;
-            p.set_item("skin", s)?;
+            p.set_item(
+                "skin",
+                skin_dict(py, skin.influences, skin.indices, skin.weights)?,
+            )?;
         }
         let actions = PyList::empty(py);
         for act in out.actions {
-            let d = PyDict::new(py);
-            let f = act.frames;
-            d.set_item("name", act.name)?;
-            d.set_item("fps", act.fps)?;
-            d.set_item("frame_start", act.frame_start)?;
-            d.set_item(
-                "rotation_quaternion",
-                owned(py, act.rotation_quaternion.into_flattened(), &[f, b, 4])?,
-            )?;
-            d.set_item(
-                "location",
-                owned(py, act.location.into_flattened(), &[f, b, 3])?,
-            )?;
-            d.set_item("scale", owned(py, act.scale.into_flattened(), &[f, b, 3])?)?;
-            actions.append(d)?;
+            let action = ActionArrays {
+                name: act.name,
+                fps: act.fps,
+                frame_start: act.frame_start,
+                frames: act.frames,
+                rotation_wxyz: act.rotation_quaternion,
+                location: act.location,
+                scale: Some(act.scale),
+            };
+            actions.append(action_dict(py, b, action)?)?;
         }
         if !actions.is_empty() {
             p.set_item("actions", actions)?;
@@ -362,7 +306,8 @@ fn payload<'py>(py: Python<'py>, out: Output, mesh_name: &str) -> PyResult<Bound
     Ok(p)
 }
 
-/// Runs the round trip on a character read from the scene.
+/// Runs the round trip (a test fixture, see the module docs) on a character
+/// read from the scene.
 ///
 /// Keyword-only arguments (shapes: V vertices, T triangles, B bones, G
 /// vertex groups, F frames, S shape keys; matrices rows first):
@@ -381,7 +326,7 @@ fn payload<'py>(py: Python<'py>, out: Output, mesh_name: &str) -> PyResult<Bound
 ///   float32[F,S]};
 /// - `vertex_animation` dict: `name`, `fps`, `frame_start`, `positions`
 ///   float32[F,V,3] (baked to one shape key per frame);
-/// - `config`: JSON string or dict of `pipeline::roundtrip::Config`;
+/// - `config`: JSON string or dict of `roundtrip_fixture::Config`;
 /// - `job`: a `limber_core.Job` to poll and cancel;
 /// - `gltf_path`: also write the result with the core's glTF writer;
 /// - `name`: the character's name (point cloud, glTF mesh).
@@ -390,13 +335,13 @@ fn payload<'py>(py: Python<'py>, out: Output, mesh_name: &str) -> PyResult<Bound
 /// `scene_write.write_character` takes; the report counts and times stages.
 /// The GIL is released while the core runs.
 #[pyfunction]
-#[pyo3(signature = (
+#[pyo3(name = "_roundtrip_fixture", signature = (
     *, positions, triangles, world_from_object=None, armature=None, skin=None, actions=None,
     shape_keys=None, vertex_animation=None, config=None, job=None, gltf_path=None,
     name="character"
 ))]
 #[allow(clippy::too_many_arguments)]
-pub fn roundtrip<'py>(
+pub fn roundtrip_fixture<'py>(
     py: Python<'py>,
     positions: &Bound<'py, PyAny>,
     triangles: &Bound<'py, PyAny>,
@@ -437,9 +382,7 @@ pub fn roundtrip<'py>(
             Some(s) => Some(parse_vertex_animation(s, v)?),
             None => None,
         };
-        let text = config_json(py, config)?;
-        let config: Config = serde_json::from_str(&text)
-            .map_err(|e| input(py, format!("config is not a valid round-trip config: {e}")))?;
+        let config: Config = config_of(py, config, "round-trip")?;
         let job = job_of(job)?;
         let input_data = Input {
             positions: arrays::vec3s(&p),
@@ -467,8 +410,9 @@ pub fn roundtrip<'py>(
     })
 }
 
-/// The round trip's default config as a dict.
+/// The round-trip fixture's default config as a dict.
 #[pyfunction]
-pub fn roundtrip_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+#[pyo3(name = "_roundtrip_fixture_defaults")]
+pub fn roundtrip_fixture_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
     guard(|| json_to_py(py, &Config::default()))
 }
