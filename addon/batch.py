@@ -17,10 +17,6 @@ Commands:
     copy through Blender's glTF exporter), ``DIR/demo.png`` (a small Cycles
     CPU render of the rigged copy mid-walk) and ``DIR/demo_report.json``.
 
-``roundtrip --input FILE.glb --out DIR [--render]``
-    The same job on any glTF character, writing ``DIR/<stem>.blend`` and
-    ``DIR/<stem>.glb`` (and ``<stem>.png`` with ``--render``).
-
 ``rig IN_DIR --out OUT_DIR [--config JSON] [--seed N] [--frame-start S --frame-end E]``
     Rigs every animated mesh of every ``.blend`` under IN_DIR with
     ``limber.rig_from_motion`` into ``OUT_DIR/<relative>.blend``, resumable
@@ -44,7 +40,7 @@ class BatchError(RuntimeError):
 
 
 def _character_mesh():
-    """The mesh to rebuild: the largest mesh deformed by an armature, else the largest mesh."""
+    """The mesh to rig: the largest mesh deformed by an armature, else the largest mesh."""
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     if not meshes:
         raise BatchError("the imported file has no mesh object")
@@ -63,7 +59,7 @@ def _reset_scene():
         import addon_utils
 
         addon_utils.enable(__package__, default_set=True)
-    if not hasattr(bpy.types, "LIMBER_OT_roundtrip"):
+    if not hasattr(bpy.types, "LIMBER_OT_rig_from_motion"):
         raise BatchError(
             "the Limber extension is not enabled; run through .ci/with_extension.py or enable it"
         )
@@ -186,10 +182,6 @@ def _export_rigged(path, target):
         raise BatchError(f"the glTF exporter did not write {path}")
 
 
-def _run_job(source, gltf_path):
-    return _run_operator(source, "roundtrip", gltf_path=str(gltf_path), hide_source=True)
-
-
 def _frame_camera(scene, target, resolution):
     """A camera in front of the character (on -Y, looking along +Y, DESIGN.md
     section 3) framing its world bounding box, a sun and a grey world."""
@@ -237,11 +229,6 @@ def _frame_camera(scene, target, resolution):
 
 def _render(path, target, resolution=256, frame=None):
     scene = bpy.context.scene
-    # The surface point cloud samples the rest pose and does not follow the
-    # armature: keep it in the file, out of the picture.
-    for child in target.children:
-        if child.type == "POINTCLOUD":
-            child.hide_render = True
     _frame_camera(scene, target, resolution)
     if frame is not None:
         scene.frame_set(frame)
@@ -282,20 +269,6 @@ def cmd_demo(args):
     return 0
 
 
-def cmd_roundtrip(args):
-    out = pathlib.Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    stem = pathlib.Path(args.input).stem
-    source = _import(args.input)
-    target, last = _run_job(source, out / f"{stem}.glb")
-    if args.render:
-        _render(out / f"{stem}.png", target)
-    _save(out / f"{stem}.blend")
-    (out / f"{stem}_report.json").write_text(json.dumps(last, indent=2) + "\n")
-    print(f"limber roundtrip: {args.input} -> {out}/{stem}.blend, {stem}.glb")
-    return 0
-
-
 def _batch_rig():
     if __package__:
         from . import batch_rig
@@ -324,11 +297,6 @@ def parser():
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
     demo.set_defaults(func=cmd_demo)
-    rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
-    rt.add_argument("--input", required=True)
-    rt.add_argument("--out", required=True)
-    rt.add_argument("--render", action="store_true")
-    rt.set_defaults(func=cmd_roundtrip)
     rig = sub.add_parser("rig", help="rig every animated mesh of a .blend library (resumable)")
     rig.add_argument("in_dir", metavar="IN_DIR", help="folder of .blend files (read only)")
     rig.add_argument("--out", required=True, metavar="OUT_DIR",

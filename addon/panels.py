@@ -4,6 +4,8 @@ import json
 
 import bpy
 
+from .result_copy import LAST_REPORT
+
 
 class LIMBER_PT_main(bpy.types.Panel):
     bl_idname = "LIMBER_PT_main"
@@ -18,7 +20,8 @@ class LIMBER_PT_main(bpy.types.Panel):
         col = layout.column(align=True)
         if obj is None or obj.type != "MESH":
             col.label(text="Select a mesh character", icon="INFO")
-        col.operator("limber.roundtrip", icon="ARMATURE_DATA")
+        # One button per pipeline; the model sheet's inputs need a list, so its
+        # button sits in the Model Sheet sub-panel below.
         col.operator("limber.rig_from_motion", icon="BONE_DATA")
 
 
@@ -32,7 +35,7 @@ class LIMBER_PT_last_run(bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        text = context.window_manager.get("limber_last_report")
+        text = context.window_manager.get(LAST_REPORT)
         layout = self.layout
         if not text:
             layout.label(text="No job run yet")
@@ -40,8 +43,11 @@ class LIMBER_PT_last_run(bpy.types.Panel):
         last = json.loads(text)
         report = last.get("report", {})
         layout.label(text=f"Result: {last.get('object', '?')}")
-        for key in ("vertices", "bones", "actions", "shape_keys", "surface_points"):
-            layout.label(text=f"{key.replace('_', ' ').title()}: {report.get(key, 0)}")
+        # The counts the pipelines' reports carry (rig: bones and frames;
+        # model sheet: views, palette and decals), those this report has.
+        for key in ("vertices", "bones", "frames", "views", "palette_size", "decal_points"):
+            if key in report:
+                layout.label(text=f"{key.replace('_', ' ').title()}: {report[key]}")
         total = sum(
             t.get("ms", 0.0) if isinstance(t, dict) else 1000.0 * float(t[1])
             for t in report.get("timings", [])

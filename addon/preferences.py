@@ -1,4 +1,5 @@
-"""Add-on preferences: the core's settings a user may change."""
+"""Add-on preferences: settings of the pipelines a user keeps across runs
+(per-run settings are the operators' own)."""
 
 import bpy
 
@@ -10,38 +11,27 @@ ADDON_PACKAGE = __package__
 class LimberPreferences(bpy.types.AddonPreferences):
     bl_idname = ADDON_PACKAGE
 
-    surface_points: bpy.props.IntProperty(
-        name="Surface Points",
-        description="Points in the surface point cloud the round trip writes (0: none)",
-        default=2048,
-        min=0,
-        max=1_000_000,
-    )
     max_influences: bpy.props.IntProperty(
         name="Bones per Vertex",
-        description="Skin influences kept per vertex (4 is what glTF and real-time engines use)",
+        description="Skin influences Rig From Motion keeps per vertex "
+        "(4 is what glTF and real-time engines use)",
         default=4,
         min=1,
         max=16,
     )
-    seed: bpy.props.IntProperty(
-        name="Seed",
-        description="Seed of every random draw of the core (same seed, same result)",
-        default=0,
-        min=0,
-    )
     max_frames: bpy.props.IntProperty(
         name="Max Frames",
-        description="Longest animation read from the scene and baked, in frames",
+        description="Longest animation Rig From Motion reads from the scene, in frames "
+        "(a longer frame range is refused before any work)",
         default=500,
-        min=1,
+        min=2,
         max=100_000,
     )
 
     def draw(self, context):
         layout = self.layout
         layout.use_property_split = True
-        for name in ("surface_points", "max_influences", "seed", "max_frames"):
+        for name in ("max_influences", "max_frames"):
             layout.prop(self, name)
 
 
@@ -52,18 +42,14 @@ def preferences(context):
     return addon.preferences if addon is not None else None
 
 
-def core_config(context):
-    """The round trip's config dict from the preferences (the core's own
-    defaults where there are none)."""
+def rig_settings(context):
+    """(config, max_frames) of Rig From Motion from the preferences: the
+    `rig_from_motion::Config` entries they set (`max_influences`) and the
+    longest frame range read; the core's defaults without preferences."""
     prefs = preferences(context)
     if prefs is None:
-        return {}
-    return {
-        "surface_points": prefs.surface_points,
-        "max_influences": prefs.max_influences,
-        "seed": prefs.seed,
-        "max_baked_frames": prefs.max_frames,
-    }
+        return {}, 500
+    return {"max_influences": prefs.max_influences}, prefs.max_frames
 
 
 classes = (LimberPreferences,)

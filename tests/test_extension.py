@@ -1,7 +1,10 @@
 """The Limber extension as a user gets it: installed from its zip into a
-scratch profile, enabled, its sidebar tab and operators registered, the main
-job run through ``bpy.ops`` in background mode writing native data, and the
-worker-thread runtime driven the way Blender's modal loop drives it."""
+scratch profile, enabled, its sidebar tab showing the pipelines and their
+operators and preferences registered; the read/write path proven exact by
+the tests' round-trip operator (``roundtrip_operator``, built on the
+installed add-on's scene_read, result_copy, scene_write and job runtime) in
+background mode writing native data; and the worker-thread runtime driven
+the way Blender's modal loop drives it."""
 
 import json
 import pathlib
@@ -15,6 +18,7 @@ import pytest
 
 import limber_core
 
+import roundtrip_operator
 from conftest import ADDON_MODULE, REPO
 
 CESIUM = REPO / "tests" / "fixtures" / "CesiumMan.glb"
@@ -62,26 +66,82 @@ def test_extension_installs_from_its_zip(addon, extension_zip, profile_dir):
     ), limber_core.__file__
 
 
-def test_sidebar_tab_operators_and_preferences_are_registered(addon):
+@pytest.fixture
+def roundtrip(addon):
+    """``bpy.ops.limber.roundtrip_fixture``, registered on the enabled add-on
+    for one test."""
+    cls = roundtrip_operator.register()
+    yield bpy.ops.limber.roundtrip_fixture
+    roundtrip_operator.unregister(cls)
+
+
+class _Layout:
+    """Records what a panel's draw() puts in its layout."""
+
+    def __init__(self, calls):
+        self.calls = calls
+
+    def column(self, **kw):
+        return self
+
+    def row(self, **kw):
+        return self
+
+    def box(self):
+        return self
+
+    def label(self, text="", **kw):
+        self.calls.append(("label", text))
+
+    def operator(self, idname, **kw):
+        self.calls.append(("operator", idname))
+        return type("Properties", (), {})()
+
+    def prop(self, data, name, **kw):
+        self.calls.append(("prop", name))
+
+    def template_list(self, *args, **kw):
+        self.calls.append(("list", args[0]))
+
+
+def _drawn(panel):
+    calls = []
+    panel.draw(type("Panel", (), {"layout": _Layout(calls)})(), bpy.context)
+    return calls
+
+
+def test_sidebar_tab_shows_the_pipelines_and_preferences_serve_them(addon):
     panel = bpy.types.LIMBER_PT_main
     assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == (
         "VIEW_3D", "UI", "Limber")
     assert hasattr(bpy.types, "LIMBER_PT_last_run")
-    op = bpy.types.LIMBER_OT_roundtrip
-    assert op.bl_idname == "limber.roundtrip"
-    assert {"REGISTER", "UNDO"} <= set(op.bl_options)
-    assert bpy.ops.limber.roundtrip.idname() == "LIMBER_OT_roundtrip"
+    # The tab's buttons are the pipelines' (the model sheet's sits in its
+    # sub-panel with its inputs); the read/write round trip is no product.
+    drawn = [c[1] for c in _drawn(panel) if c[0] == "operator"]
+    drawn += [c[1] for c in _drawn(bpy.types.LIMBER_PT_model_sheet) if c[0] == "operator"]
+    assert "limber.rig_from_motion" in drawn and "limber.reconstruct_from_model_sheet" in drawn
+    assert not any("roundtrip" in name for name in drawn), drawn
+    assert not hasattr(bpy.types, "LIMBER_OT_roundtrip")
+    assert not any("roundtrip" in name for name in dir(bpy.ops.limber))
+    for op, idname in ((bpy.types.LIMBER_OT_rig_from_motion, "limber.rig_from_motion"),
+                       (bpy.types.LIMBER_OT_reconstruct_from_model_sheet,
+                        "limber.reconstruct_from_model_sheet")):
+        assert op.bl_idname == idname
+        assert {"REGISTER", "UNDO"} <= set(op.bl_options)
+    # Poll: rigging needs an active mesh.
+    assert not bpy.ops.limber.rig_from_motion.poll()
     prefs = bpy.context.preferences.addons[ADDON_MODULE].preferences
-    assert prefs.surface_points == 2048 and prefs.max_influences == 4
-    # Poll: needs an active mesh.
-    assert not bpy.ops.limber.roundtrip.poll()
+    assert prefs.max_influences == 4 and prefs.max_frames == 500
+    assert addon.preferences.rig_settings(bpy.context) == ({"max_influences": 4}, 500)
+    prefs.max_influences = 2
+    assert addon.preferences.rig_settings(bpy.context)[0] == {"max_influences": 2}
 
 
-def test_roundtrip_operator_rebuilds_cesium_man_exactly(addon):
+def test_roundtrip_operator_rebuilds_cesium_man_exactly(roundtrip):
     source = import_cesium()
     before = {o.name for o in bpy.data.objects}
     source_groups = [g.name for g in source.vertex_groups]
-    assert bpy.ops.limber.roundtrip() == {"FINISHED"}
+    assert roundtrip() == {"FINISHED"}
     last = json.loads(bpy.context.window_manager["limber_last_report"])
     target = bpy.data.objects[last["object"]]
     created = {o.name for o in bpy.data.objects} - before
@@ -120,21 +180,21 @@ def test_roundtrip_operator_rebuilds_cesium_man_exactly(addon):
         assert (want - got).length < 1e-5, bone.name
 
 
-def test_running_twice_gives_fresh_names(addon):
+def test_running_twice_gives_fresh_names(roundtrip):
     import_cesium()
-    assert bpy.ops.limber.roundtrip() == {"FINISHED"}
+    assert roundtrip() == {"FINISHED"}
     bpy.context.view_layer.objects.active = bpy.data.objects["Cesium_Man"]
-    assert bpy.ops.limber.roundtrip("INVOKE_DEFAULT") == {"FINISHED"}  # runs execute() here
+    assert roundtrip("INVOKE_DEFAULT") == {"FINISHED"}  # runs execute() here
     last = json.loads(bpy.context.window_manager["limber_last_report"])
     assert last["object"] == "Cesium_Man_limber.001"
 
 
-def test_shape_key_animation_round_trips(addon):
+def test_shape_key_animation_round_trips(roundtrip):
     bpy.ops.wm.open_mainfile(filepath=str(SHAPE_KEY_BLEND))
     source = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys)
     bpy.context.view_layer.objects.active = source
     keys = [k.name for k in source.data.shape_keys.key_blocks]
-    assert bpy.ops.limber.roundtrip() == {"FINISHED"}
+    assert roundtrip() == {"FINISHED"}
     last = json.loads(bpy.context.window_manager["limber_last_report"])
     target = bpy.data.objects[last["object"]]
     rebuilt = [k.name for k in target.data.shape_keys.key_blocks]
@@ -147,23 +207,23 @@ def test_shape_key_animation_round_trips(addon):
         assert error < 1e-5, f"frame {frame}: off by {error}"
 
 
-def test_failed_writeback_leaves_the_scene_as_it_was(addon, monkeypatch):
+def test_failed_writeback_leaves_the_scene_as_it_was(addon, roundtrip, monkeypatch):
     import_cesium()
     snapshot = lambda: (sorted(o.name for o in bpy.data.objects), sorted(m.name for m in bpy.data.meshes),
                         sorted(a.name for a in bpy.data.actions), sorted(a.name for a in bpy.data.armatures))
     before = snapshot()
-    operator_module = addon.operators.roundtrip
 
     def broken(context, target, payload, **kw):
         raise RuntimeError("disk on fire")
 
-    monkeypatch.setattr(operator_module.scene_write, "write_character", broken)
+    # Every operator writes through result_copy and scene_write.write_character.
+    monkeypatch.setattr(addon.scene_write, "write_character", broken)
     with pytest.raises(RuntimeError, match="disk on fire"):
-        bpy.ops.limber.roundtrip()
+        roundtrip()
     assert snapshot() == before
 
 
-def test_core_errors_reach_the_user_as_reports(addon):
+def test_core_errors_reach_the_user_as_reports(roundtrip):
     # A mesh with a NaN vertex: the core refuses it and the operator reports
     # the core's message (background mode turns an ERROR report into RuntimeError).
     mesh = bpy.data.meshes.new("bad")
@@ -173,7 +233,7 @@ def test_core_errors_reach_the_user_as_reports(addon):
     bpy.context.scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
     with pytest.raises(RuntimeError, match="non-finite"):
-        bpy.ops.limber.roundtrip()
+        roundtrip()
     assert [o.name for o in bpy.data.objects] == ["bad"]
 
 

@@ -180,6 +180,9 @@ def test_operator_writes_a_rig(addon):
 def test_operator_max_bones_and_paper_skin(addon):
     context = bpy.context
     _shape_key_tube(context)
+    # The add-on's Bones per Vertex preference reaches the core: one bone
+    # each (the smooth RBF skin would blend two or more near every joint).
+    context.preferences.addons[addon.__name__].preferences.max_influences = 1
     result = bpy.ops.limber.rig_from_motion(
         frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
         max_bones=3, solve_skin=False, config_json=json.dumps({**FAST, "rigid_parts": False}),
@@ -189,12 +192,21 @@ def test_operator_max_bones_and_paper_skin(addon):
     assert 2 <= len(arm_obj.data.bones) <= 3
     last = json.loads(context.window_manager["limber_last_report"])["report"]
     assert last["skin_weights"] == "rbf" and last["bones"] == len(arm_obj.data.bones)
+    target = context.view_layer.objects.active
+    assert {len(v.groups) for v in target.data.vertices} == {1}
 
 
 def test_operator_refuses_a_single_frame(addon):
     _shape_key_tube(bpy.context)
     with pytest.raises(RuntimeError, match="at least 2"):
         bpy.ops.limber.rig_from_motion(frame_start=3, frame_end=3)
+
+
+def test_operator_refuses_more_frames_than_the_preferences_allow(addon):
+    _shape_key_tube(bpy.context)
+    bpy.context.preferences.addons[addon.__name__].preferences.max_frames = FRAMES - 1
+    with pytest.raises(RuntimeError, match="more than Max Frames"):
+        bpy.ops.limber.rig_from_motion(frame_start=1, frame_end=FRAMES)
 
 
 def test_rest_shape_is_the_basis_and_the_scene_is_restored(addon):

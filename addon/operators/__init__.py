@@ -2,9 +2,9 @@
 
 import bpy
 
-from . import model_sheet, rig_from_motion, roundtrip
+from . import model_sheet, rig_from_motion
 
-_modules = (roundtrip, rig_from_motion, model_sheet)
+_modules = (rig_from_motion, model_sheet)
 
 
 def classes():

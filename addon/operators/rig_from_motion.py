@@ -29,6 +29,7 @@ import numpy as np
 from mathutils import Vector
 
 from .. import jobs, result_copy, scene_read, scene_write
+from ..preferences import rig_settings
 
 
 class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
@@ -176,7 +177,14 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             raise ValueError(
                 f"frame range {start}..{end} has fewer than 2 frames; motion needs at least 2"
             )
+        preferred, max_frames = rig_settings(context)
+        if self.source == "EXAMPLE" and end - start + 1 > max_frames:
+            raise ValueError(
+                f"frame range {start}..{end} has {end - start + 1} frames, more than Max Frames "
+                f"({max_frames}) in Limber's preferences; shorten the range or raise Max Frames"
+            )
         config = {
+            **preferred,
             "seed": int(self.seed),
             "warmup_steps_per_motion": int(self.warmup_steps),
             "refine_steps": int(self.refine_steps),

@@ -1,19 +1,24 @@
-"""``limber.roundtrip``: rebuild the active character through the Rust core.
+"""The scene round trip as an operator, ``limber.roundtrip_fixture``: a test
+of the read/write path, registered by the tests on the installed add-on
+(the product has no such button; DESIGN.md section 1).
 
-The main job until the rigging pipeline lands. It reads the active mesh (and
-the armature deforming it, its skin weights, its animation, its shape keys
-or a mesh-cache animation) into numpy, runs ``limber_core._roundtrip_fixture`` (which
-validates everything and remakes each kind of data in Rust), and writes the
-result onto a copy of the mesh as native Blender data: an armature, vertex
-groups, actions, shape keys, a normal-grey colour attribute (RfM Eq. S1) and
-a surface point cloud. The source object is left as it was.
+It reads the active mesh (and the armature deforming it, its skin weights,
+its animation, its shape keys or a mesh-cache animation) with the add-on's
+``scene_read``, runs ``limber_core._roundtrip_fixture`` (which validates
+everything and remakes each kind of data in Rust), and writes the result
+with the add-on's ``result_copy`` and ``scene_write`` onto a copy of the
+mesh as native Blender data: an armature, vertex groups, actions, shape
+keys, a normal-grey colour attribute (RfM Eq. S1) and a surface point
+cloud. The source object is left as it was. Run through the add-on's job
+runtime (``jobs.LimberJobOperator``) like every pipeline's operator.
 """
+
+import importlib
 
 import bpy
 import numpy as np
 
-from .. import jobs, result_copy, scene_read, scene_write
-from ..preferences import core_config
+from conftest import ADDON_MODULE
 
 _CACHE_MODIFIERS = {"MESH_CACHE", "MESH_SEQUENCE_CACHE"}
 
@@ -74,8 +79,13 @@ def _sample_key_values(context, key, frame_start, frame_end):
     return out
 
 
+def _addon():
+    return importlib.import_module(ADDON_MODULE)
+
+
 def read_character(context, obj, max_frames):
     """Everything ``limber_core._roundtrip_fixture`` takes, read from `obj` (a mesh)."""
+    scene_read = _addon().scene_read
     depsgraph = context.evaluated_depsgraph_get()
     mesh_arrays = scene_read.read_mesh(obj, depsgraph)
     mesh = obj.data
@@ -160,75 +170,72 @@ def read_character(context, obj, max_frames):
     return inputs
 
 
-class LIMBER_OT_roundtrip(jobs.LimberJobOperator, bpy.types.Operator):
-    """Read the active character, rebuild every kind of its data in Limber's
-    Rust core and write it back as a new character next to it"""
+def operator_class():
+    """The operator class, built on the installed add-on's job runtime."""
+    addon = _addon()
+    jobs, result_copy, scene_write = addon.jobs, addon.result_copy, addon.scene_write
 
-    bl_idname = "limber.roundtrip"
-    bl_label = "Rebuild Character Through Core"
-    bl_options = {"REGISTER", "UNDO"}
+    class LIMBER_OT_roundtrip_fixture(jobs.LimberJobOperator, bpy.types.Operator):
+        """Read the active character, rebuild every kind of its data in Limber's
+        Rust core and write it back as a new character next to it (a test of
+        the read/write path)"""
 
-    gltf_path: bpy.props.StringProperty(
-        name="glTF Output",
-        description="Also save the result as .glb with the core's glTF writer (empty: don't)",
-        subtype="FILE_PATH",
-        default="",
-    )
-    hide_source: bpy.props.BoolProperty(
-        name="Hide Source",
-        description="Hide the source mesh (and its armature) after rebuilding",
-        default=False,
-    )
+        bl_idname = "limber.roundtrip_fixture"
+        bl_label = "Round Trip (test fixture)"
+        bl_options = {"REGISTER", "UNDO"}
 
-    @classmethod
-    def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "MESH" and context.mode == "OBJECT"
+        @classmethod
+        def poll(cls, context):
+            obj = context.active_object
+            return obj is not None and obj.type == "MESH" and context.mode == "OBJECT"
 
-    def prepare(self, context):
-        obj = context.active_object
-        config = core_config(context)
-        max_frames = int(config.get("max_baked_frames", 500))
-        inputs = read_character(context, obj, max_frames)
-        self._source_name = obj.name
-        inputs["config"] = config
-        inputs["gltf_path"] = bpy.path.abspath(self.gltf_path) if self.gltf_path else None
-        return inputs
+        def prepare(self, context):
+            import limber_core
 
-    def compute(self, inputs, job):
-        import limber_core
+            obj = context.active_object
+            max_frames = int(limber_core._roundtrip_fixture_defaults()["max_baked_frames"])
+            inputs = read_character(context, obj, max_frames)
+            self._source_name = obj.name
+            return inputs
 
-        return limber_core._roundtrip_fixture(job=job, **inputs)
+        def compute(self, inputs, job):
+            import limber_core
 
-    def finish(self, context, result):
-        payload, report = result
+            return limber_core._roundtrip_fixture(job=job, **inputs)
 
-        def write(target):
-            writable = result_copy.name_payload(
-                {k: v for k, v in payload.items() if k != "mesh"}, target
+        def finish(self, context, result):
+            payload, report = result
+
+            def write(target):
+                writable = result_copy.name_payload(
+                    {k: v for k, v in payload.items() if k != "mesh"}, target
+                )
+                for color in writable.get("colors", []):
+                    # The copy may carry the attribute from an earlier rebuild.
+                    old = target.data.color_attributes.get(color["name"])
+                    if old is not None:
+                        target.data.color_attributes.remove(old)
+                return scene_write.write_character(context, target, writable)
+
+            source, target, _ = result_copy.write_onto_copy(
+                context, self._source_name, payload["mesh"]["positions"], write, report
             )
-            for color in writable.get("colors", []):
-                # The copy may carry the attribute from an earlier rebuild.
-                old = target.data.color_attributes.get(color["name"])
-                if old is not None:
-                    target.data.color_attributes.remove(old)
-            return scene_write.write_character(context, target, writable)
+            return (
+                f"Limber rebuilt '{source.name}' as '{target.name}': {report['vertices']} vertices, "
+                f"{report['bones']} bones, {report['actions']} action(s), "
+                f"{report['shape_keys']} shape key(s), {report['surface_points']} surface points"
+            )
 
-        source, target, _ = result_copy.write_onto_copy(
-            context, self._source_name, payload["mesh"]["positions"], write, report
-        )
-        if self.hide_source:
-            source.hide_set(True)
-            source.hide_render = True
-            armature = _deforming_armature(source)
-            if armature is not None:
-                armature.hide_set(True)
-                armature.hide_render = True
-        return (
-            f"Limber rebuilt '{source.name}' as '{target.name}': {report['vertices']} vertices, "
-            f"{report['bones']} bones, {report['actions']} action(s), "
-            f"{report['shape_keys']} shape key(s), {report['surface_points']} surface points"
-        )
+    return LIMBER_OT_roundtrip_fixture
 
 
-classes = (LIMBER_OT_roundtrip,)
+def register():
+    """Registers ``limber.roundtrip_fixture`` (the add-on must be enabled);
+    returns the class for `unregister`."""
+    cls = operator_class()
+    bpy.utils.register_class(cls)
+    return cls
+
+
+def unregister(cls):
+    bpy.utils.unregister_class(cls)
