@@ -358,7 +358,10 @@ def _parents_first_order(parents):
 def _rest_basis_rows(directions):
     """Blender's `vec_roll_to_mat3_normalized` with roll 0, rows-first 3x3s.
 
-    Mirrors armature.cc so rolls read here match the ones Blender stores.
+    Mirrors armature.cc, thresholds included, as the core's
+    `skel::blender::zero_roll_frame` does, so rolls read here match the ones
+    Blender stores and the core computes (tests/test_scene_read.py checks
+    all three, bones within a degree of -Y included).
     """
     safe_threshold = 6.1e-3
     critical_threshold_sq = 2.5e-4 * 2.5e-4

@@ -210,6 +210,67 @@ def test_read_armature_orders_parents_first_and_recovers_rolls(empty_scene):
         scene_read.read_armature(mf.tube_mesh("Mesh", 2, 3))
 
 
+def _wrapped(a):
+    """Angles mapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, np.float64), 2 * np.pi)
+
+
+def test_rolls_agree_with_blender_and_the_core_near_minus_y(empty_scene, extension_zip):
+    """Blender's own rolls are the reference: edit bones with known heads,
+    tails and rolls, several pointing within a degree of -Y (where Blender
+    recomputes 1 + y by a series, down to 0.02 degrees), one inside its
+    critical distance (0.01 degrees) and one exactly along -Y; the rolls
+    Blender stores (read back in edit mode, its mat3_vec_to_roll) agree with
+    scene_read's numpy copy and with the core's skel::blender (through the
+    round-trip fixture, which takes rest matrices and returns rolls). The
+    rig-from-motion copy this replaced cut over to a half turn at
+    1 + y < 1e-5 (0.26 degrees) and disagreed below that."""
+    import limber_core
+
+    data = bpy.data.armatures.new("Rolls")
+    arm_obj = bpy.data.objects.new("Rolls", data)
+    bpy.context.scene.collection.objects.link(arm_obj)
+    bpy.context.view_layer.objects.active = arm_obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    rng = np.random.default_rng(11)
+    directions = {"up": (0.0, 0.0, 1.0), "side": (-1.0, 0.0, 0.0), "slant": (0.3, -0.5, 0.8),
+                  "plus_y": (0.0, 1.0, 0.0), "minus_y": (0.0, -1.0, 0.0)}
+    for degrees in (1.0, 0.5, 0.25, 0.1, 0.05, 0.02, 0.01):
+        a = np.radians(degrees)
+        directions[f"near_{degrees}"] = (np.sin(a) * 0.6, -np.cos(a), np.sin(a) * 0.8)
+    set_rolls = {}
+    for index, (name, direction) in enumerate(directions.items()):
+        bone = data.edit_bones.new(name)
+        bone.head = (0.1 * index, 0.0, 0.0)
+        bone.tail = tuple(np.array(bone.head) + 0.5 * np.array(direction))
+        bone.roll = set_rolls[name] = float(rng.uniform(-3, 3))
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.ops.object.mode_set(mode="EDIT")
+    blender = {b.name: b.roll for b in data.edit_bones}
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+    got = scene_read.read_armature(arm_obj)
+    names = got["bone_names"]
+    want = np.array([blender[n] for n in names])
+    # Blender keeps the roll it was given wherever the direction is defined.
+    np.testing.assert_allclose(
+        _wrapped(want - [set_rolls[n] for n in names]), 0.0, atol=2e-5)
+    np.testing.assert_allclose(_wrapped(got["rolls"] - want), 0.0, atol=1e-5)
+
+    count = len(names)
+    payload, _ = limber_core._roundtrip_fixture(
+        positions=np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32),
+        triangles=np.array([[0, 1, 2]], np.uint32),
+        armature={"bone_names": names, "parents": np.full(count, -1, np.int32),
+                  "armature_from_bone_rest": got["armature_from_bone_rest"],
+                  "bone_lengths": np.linalg.norm(got["tails"] - got["heads"], axis=1).astype(np.float32)},
+        config={"surface_points": 0},
+    )
+    core = payload["armature"]
+    assert core["bone_names"] == names
+    np.testing.assert_allclose(_wrapped(core["rolls"] - want), 0.0, atol=1e-5)
+
+
 # ---------------------------------------------------------------- animation
 
 

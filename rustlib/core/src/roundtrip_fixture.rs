@@ -42,6 +42,8 @@ use crate::io::scene::{
 };
 use crate::job::Job;
 use crate::mesh::{SurfaceAnchors, TriMesh};
+use crate::render::shade::eq_s1_grey;
+use crate::skel::blender::roll_from_matrix;
 use crate::skel::Skeleton;
 
 /// Fixed chunk size of the parallel loops: results never depend on how rayon
@@ -579,46 +581,11 @@ pub fn unit_vertex_normals(mesh: &TriMesh) -> Vec<Vec3> {
         .collect()
 }
 
-/// RfM's normal-derived grey (paper 001, Eq. S1): `s = (nx + ny + nz) / 3`,
-/// `c = (0.5 s + 0.5) * 1`, opaque. `n` is a unit normal, so `c` lies in
-/// `[0.5 - sqrt(3)/6, 0.5 + sqrt(3)/6]`.
+/// RfM's normal-derived grey (paper 001, Eq. S1, [`eq_s1_grey`]) as an
+/// opaque colour.
 pub fn normal_grey(n: Vec3) -> [f32; 4] {
-    let s = (n.x + n.y + n.z) / 3.0;
-    let c = 0.5 * s + 0.5;
+    let c = eq_s1_grey(n.to_array());
     [c, c, c, 1.0]
-}
-
-/// Blender's zero-roll bone frame for a unit direction `y` (the port of
-/// `vec_roll_to_mat3_normalized` with roll 0): the rotation taking +Y to
-/// `y` by the shortest arc, with Blender's special case near -Y.
-pub fn zero_roll_frame(y: Vec3) -> Mat3 {
-    const SAFE_THRESHOLD: f32 = 6.1e-3;
-    const CRITICAL_THRESHOLD: f32 = 2.5e-4;
-    let (x, yy, z) = (y.x, y.y, y.z);
-    let mut theta = 1.0 + yy;
-    let theta_alt = x * x + z * z;
-    if theta > SAFE_THRESHOLD || theta_alt > CRITICAL_THRESHOLD * CRITICAL_THRESHOLD {
-        if theta <= SAFE_THRESHOLD {
-            theta = theta_alt * 0.5 + theta_alt * theta_alt * 0.125;
-        }
-        Mat3::from_cols(
-            Vec3::new(1.0 - x * x / theta, -x, -x * z / theta),
-            Vec3::new(x, yy, z),
-            Vec3::new(-x * z / theta, -z, 1.0 - z * z / theta),
-        )
-    } else {
-        Mat3::from_cols(-Vec3::X, -Vec3::Y, Vec3::Z)
-    }
-}
-
-/// Blender's bone roll of a rest frame (`mat3_vec_to_roll`): the twist about
-/// the bone's +Y that takes [`zero_roll_frame`] of its Y axis to `frame`.
-/// `frame` must be a rotation (orthonormal columns).
-pub fn roll_from_matrix(frame: Mat3) -> f32 {
-    let y = frame.y_axis.normalize_or(Vec3::Y);
-    let twist = zero_roll_frame(y).transpose() * frame;
-    // A rotation by r about +Y has z axis (sin r, 0, cos r).
-    twist.z_axis.x.atan2(twist.z_axis.z)
 }
 
 /// Orthonormalises a frame keeping its Y axis (the bone direction) exact.
@@ -1339,6 +1306,7 @@ fn trs(m: Mat4) -> Trs {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::skel::blender::zero_roll_frame;
 
     /// A 2-bone bar along +Z (a stacked cylinder-ish strip) with the lower
     /// half on bone 0 and the upper half on bone 1.
@@ -1482,31 +1450,6 @@ mod tests {
             matches!(e, Error::Input(ref m) if m.contains("shears")),
             "{e}"
         );
-    }
-
-    #[test]
-    fn roll_matches_blender_convention() {
-        // A frame rolled by r about its own Y axis reports roll r, for
-        // directions all over the sphere (not only near the -Y singularity).
-        for (k, dir) in [
-            Vec3::Z,
-            Vec3::X,
-            -Vec3::X,
-            Vec3::new(0.3, -0.5, 0.8),
-            Vec3::Y,
-            -Vec3::Z,
-        ]
-        .into_iter()
-        .enumerate()
-        {
-            let r = -2.0 + 0.7 * k as f32;
-            let frame = zero_roll_frame(dir.normalize()) * Mat3::from_rotation_y(r);
-            let got = roll_from_matrix(frame);
-            assert!((got - r).abs() < 1e-5, "dir {dir:?}: roll {got} vs {r}");
-            let z = zero_roll_frame(dir.normalize());
-            assert!((z.y_axis - dir.normalize()).length() < 1e-6);
-            assert!((z.determinant() - 1.0).abs() < 1e-5);
-        }
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! Skeletons, poses, forward kinematics, linear blend skinning with the root
-//! factored out, sparse top-K weights and the MorphGS morphology
-//! parameterisation.
+//! factored out, sparse top-K weights, the MorphGS morphology
+//! parameterisation and Blender's bone conventions ([`blender`]).
 
+pub mod blender;
 pub mod fk;
 pub mod lbs;
 pub mod morph;

@@ -52,6 +52,7 @@ use crate::mesh::TriMesh;
 use crate::optim::Schedule;
 use crate::provider::ScoreProvider;
 use crate::render::Camera;
+use crate::skel::blender::bone_rotation;
 use crate::skel::{FkRig, V3};
 use dense::NormalisedFrame;
 use model::{axis_aligned_skeleton, DataTarget, GateMode, ImageTerm, Model, MotionSlot, Weights};
@@ -1399,7 +1400,7 @@ fn assemble_output(
     let armature_from_bone_rest: Vec<Mat4> = (0..nb)
         .map(|b| {
             Mat4::from_rotation_translation(
-                Quat::from_mat3(&output::bone_rotation(tails[b] - heads[b], rolls[b])),
+                Quat::from_mat3(&bone_rotation(tails[b] - heads[b], rolls[b])),
                 heads[b],
             )
         })

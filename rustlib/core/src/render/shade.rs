@@ -5,9 +5,19 @@ use super::raster::ScreenVertices;
 use crate::error::{Error, Result};
 use crate::real::Real;
 
-/// RfM supplement Eq. S1: for unit normals `n`, `s = (nx + ny + nz) / 3` and
-/// the grey colour `c = (0.5 s + 0.5) (1, 1, 1)`. Returns 3 values per
-/// normal. Normals are used as given (the paper's are unit length).
+/// RfM supplement Eq. S1 for one normal: `s = (nx + ny + nz) / 3`, grey
+/// `c = 0.5 s + 0.5`. For a unit normal `c` lies in
+/// `[0.5 - sqrt(3)/6, 0.5 + sqrt(3)/6]`. The one place the equation is
+/// written: the rendered grey ([`normal_grey`]) and the round-trip
+/// fixture's colour attribute both call it.
+pub fn eq_s1_grey<T: Real>(n: [T; 3]) -> T {
+    let half = T::of(0.5);
+    half * (n[0] + n[1] + n[2]) * T::of(1.0 / 3.0) + half
+}
+
+/// RfM supplement Eq. S1 ([`eq_s1_grey`]) for every normal, as the grey
+/// colour `c (1, 1, 1)`: 3 values per normal. Normals are used as given
+/// (the paper's are unit length).
 pub fn normal_grey<T: Real>(normals: &[[T; 3]]) -> Result<Vec<T>> {
     if let Some(i) = normals
         .iter()
@@ -15,12 +25,10 @@ pub fn normal_grey<T: Real>(normals: &[[T; 3]]) -> Result<Vec<T>> {
     {
         return Err(Error::input(format!("normal {i} is NaN or infinite")));
     }
-    let third = T::of(1.0 / 3.0);
-    let half = T::of(0.5);
     Ok(normals
         .iter()
-        .flat_map(|n| {
-            let c = half * (n[0] + n[1] + n[2]) * third + half;
+        .flat_map(|&n| {
+            let c = eq_s1_grey(n);
             [c, c, c]
         })
         .collect())

@@ -1,35 +1,12 @@
-//! From the optimised model to Blender's terms: bone rest matrices from
-//! head, tail and roll (Blender's `vec_roll_to_mat3`), and per-frame pose
-//! bone rotations and locations (the pose-bone "basis", relative to rest).
+//! From the optimised model to Blender's terms: bone rolls, and per-frame
+//! pose bone rotations and locations (the pose-bone "basis", relative to
+//! rest). Rest matrices from head, tail and roll are Blender's own
+//! convention, [`crate::skel::blender::bone_rotation`].
 
-use glam::{Mat3, Mat4, Quat, Vec3};
+use glam::{Mat4, Quat, Vec3};
 
+use crate::skel::blender::bone_rotation;
 use crate::skel::Affine;
-
-/// Blender's bone matrix for a bone direction and roll: the minimal
-/// rotation taking +Y onto `dir`, then `roll` radians about the bone's own
-/// Y axis (what `bpy.types.Bone.matrix_local`'s rotation part holds).
-pub fn bone_rotation(dir: Vec3, roll: f32) -> Mat3 {
-    let n = dir.normalize_or(Vec3::Y);
-    let (x, y, z) = (n.x, n.y, n.z);
-    let theta = 1.0 + y;
-    let base = if theta > 1e-5 {
-        // Rows of the Rodrigues rotation about Y x n.
-        Mat3::from_cols(
-            Vec3::new(1.0 - x * x / theta, -x, -x * z / theta),
-            Vec3::new(x, y, z),
-            Vec3::new(-x * z / theta, -z, 1.0 - z * z / theta),
-        )
-    } else {
-        // Pointing along -Y: a half turn about Z.
-        Mat3::from_cols(
-            Vec3::new(-1.0, 0.0, 0.0),
-            Vec3::new(0.0, -1.0, 0.0),
-            Vec3::Z,
-        )
-    };
-    base * Mat3::from_rotation_y(roll)
-}
 
 /// A roll that makes mirrored bones mirror each other and keeps the bone's
 /// Z axis as close as possible to a natural reference: world +Z for bones
@@ -106,37 +83,6 @@ pub fn pose_basis(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn bone_rotation_points_y_along_the_bone() {
-        for dir in [
-            Vec3::X,
-            Vec3::Z,
-            Vec3::NEG_Z,
-            Vec3::new(0.3, -0.5, 0.8),
-            Vec3::NEG_Y,
-            Vec3::Y,
-        ] {
-            for roll in [0.0f32, 0.7, -2.0] {
-                let m = bone_rotation(dir, roll);
-                assert!(
-                    (m.col(1) - dir.normalize()).length() < 1e-5,
-                    "{dir:?} {roll}"
-                );
-                assert!((m.determinant() - 1.0).abs() < 1e-5);
-                assert!((m.transpose() * m - Mat3::IDENTITY).abs_diff_eq(Mat3::ZERO, 1e-5));
-            }
-        }
-    }
-
-    #[test]
-    fn blender_reference_orientations() {
-        // A bone pointing up (+Z) with roll 0 in Blender has X = +X and
-        // Z = -Y (bpy: Bone.matrix_local of an upright bone).
-        let m = bone_rotation(Vec3::Z, 0.0);
-        assert!((m.col(0) - Vec3::X).length() < 1e-6, "{m:?}");
-        assert!((m.col(2) - Vec3::NEG_Y).length() < 1e-6, "{m:?}");
-    }
 
     #[test]
     fn sensible_rolls_align_z_and_mirror() {
