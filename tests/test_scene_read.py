@@ -215,7 +215,7 @@ def _wrapped(a):
     return np.pi - np.mod(np.pi - np.asarray(a, np.float64), 2 * np.pi)
 
 
-def test_rolls_agree_with_blender_and_the_core_near_minus_y(empty_scene, extension_zip):
+def test_rolls_agree_with_blender_and_the_core_near_minus_y(addon):
     """Blender's own rolls are the reference: edit bones with known heads,
     tails and rolls, several pointing within a degree of -Y (where Blender
     recomputes 1 + y by a series, down to 0.02 degrees), one inside its

@@ -7,13 +7,13 @@
 //!
 //! Small structured values (configs, reports, cameras) cross as JSON text
 //! through Python's `json` module rather than through a serde-to-Python
-//! crate such as `pythonize`: they are a few hundred bytes, converted once
-//! per call (`rig_from_motion_defaults()`, a whole config, takes
-//! microseconds against jobs of seconds), one serde path serves both a JSON
-//! string and a dict for `config=` with one error format, non-finite report
-//! values arrive as `None` exactly as in the CLI's JSON reports, and the
-//! binding keeps no dependency that must move in lock-step with pyo3's
-//! version. Bulk data never takes this path: it is numpy arrays made by
+//! crate such as `pythonize`: they are a few kilobytes at most, converted
+//! once per call (`rig_from_motion_defaults()`, the whole 63-key config as
+//! 1.6 kB of JSON, takes about 30 us on the project's 2-core machine, against
+//! jobs of seconds), one serde path serves both a JSON string and a dict
+//! for `config=` with one error format, non-finite report values arrive as
+//! `None` exactly as in the CLI's JSON reports, and the binding keeps no
+//! dependency that must move in lock-step with pyo3's version. Bulk data never takes this path: it is numpy arrays made by
 //! [`owned`], without a copy.
 
 use std::sync::Arc;
