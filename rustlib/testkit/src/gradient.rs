@@ -35,7 +35,8 @@ pub fn max_relative_error(analytic: &[f64], numeric: &[f64]) -> f64 {
 mod tests {
     use super::*;
 
-    /// On a cubic the central difference is exact up to h^2 f'''/6.
+    /// The central difference of a smooth function is off by about
+    /// h^2 f'''/6; the relative error takes the larger magnitude.
     #[test]
     fn central_differences_of_a_known_function() {
         let mut f = |x: &[f64]| x[0].powi(3) + 2.0 * x[0] * x[1] - x[1].sin();
@@ -43,7 +44,8 @@ mod tests {
         let exact = [3.0 * 0.49 + 2.0 * -1.3, 2.0 * 0.7 - (-1.3f64).cos()];
         let g = numeric_gradient(&mut f, &x, 1e-5);
         assert!(max_relative_error(&exact, &g) < 1e-9, "{g:?} vs {exact:?}");
-        assert!(max_relative_error(&[1.0], &[1.5]) == 0.5);
+        // Relative to the larger magnitude: 0.5 / 1.5.
+        assert!((max_relative_error(&[1.0], &[1.5]) - 1.0 / 3.0).abs() < 1e-15);
         assert!(max_relative_error(&[100.0], &[101.0]) < 0.01 + 1e-12);
     }
 }
