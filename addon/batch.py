@@ -1,23 +1,21 @@
 """Background-script entry of the Limber extension.
 
 Run through the installed extension (``.ci/with_extension.py -- demo --out
-out``, what ``make demo`` does) or with a Blender binary::
+out --fixture tests/fixtures/CesiumMan.glb``, what ``make demo`` does) or
+with a Blender binary::
 
-    blender -b --python-exit-code 1 --python batch.py -- demo --out out
+    blender -b --python-exit-code 1 --python batch.py -- demo --out out --fixture CHAR.glb
 
 Commands:
 
-``demo --out DIR [--fixture FILE.glb]``
-    The main job: imports an animated character (default: the bundled
-    CesiumMan walk), rigs it from its own animation with the
+``demo --out DIR --fixture FILE.glb``
+    The main job: imports an animated character (``make demo`` passes the
+    repository's CesiumMan walk; the installed extension ships no test
+    files and looks for none), rigs it from its own animation with the
     ``limber.rig_from_motion`` operator (RfM, paper 001), and writes
     ``DIR/demo.blend`` (source and rigged copy), ``DIR/demo.glb`` (the rigged
     copy through Blender's glTF exporter), ``DIR/demo.png`` (a small Cycles
     CPU render of the rigged copy mid-walk) and ``DIR/demo_report.json``.
-
-``roundtrip --input FILE.glb --out DIR [--render]``
-    The same job on any glTF character, writing ``DIR/<stem>.blend`` and
-    ``DIR/<stem>.glb`` (and ``<stem>.png`` with ``--render``).
 
 ``rig IN_DIR --out OUT_DIR [--config JSON] [--seed N] [--frame-start S --frame-end E]``
     Rigs every animated mesh of every ``.blend`` under IN_DIR with
@@ -41,18 +39,8 @@ class BatchError(RuntimeError):
     """A batch command that cannot run; the message says why."""
 
 
-def _default_fixture():
-    for base in (pathlib.Path.cwd(), *pathlib.Path(__file__).resolve().parents):
-        candidate = base / "tests" / "fixtures" / "CesiumMan.glb"
-        if candidate.is_file():
-            return candidate
-    raise BatchError(
-        "CesiumMan.glb not found under tests/fixtures; pass --fixture PATH or run from the repository"
-    )
-
-
 def _character_mesh():
-    """The mesh to rebuild: the largest mesh deformed by an armature, else the largest mesh."""
+    """The mesh to rig: the largest mesh deformed by an armature, else the largest mesh."""
     meshes = [o for o in bpy.context.scene.objects if o.type == "MESH"]
     if not meshes:
         raise BatchError("the imported file has no mesh object")
@@ -71,7 +59,7 @@ def _reset_scene():
         import addon_utils
 
         addon_utils.enable(__package__, default_set=True)
-    if not hasattr(bpy.types, "LIMBER_OT_roundtrip"):
+    if not hasattr(bpy.types, "LIMBER_OT_rig_from_motion"):
         raise BatchError(
             "the Limber extension is not enabled; run through .ci/with_extension.py or enable it"
         )
@@ -194,10 +182,6 @@ def _export_rigged(path, target):
         raise BatchError(f"the glTF exporter did not write {path}")
 
 
-def _run_job(source, gltf_path):
-    return _run_operator(source, "roundtrip", gltf_path=str(gltf_path), hide_source=True)
-
-
 def _frame_camera(scene, target, resolution):
     """A camera in front of the character (on -Y, looking along +Y, DESIGN.md
     section 3) framing its world bounding box, a sun and a grey world."""
@@ -245,11 +229,6 @@ def _frame_camera(scene, target, resolution):
 
 def _render(path, target, resolution=256, frame=None):
     scene = bpy.context.scene
-    # The surface point cloud samples the rest pose and does not follow the
-    # armature: keep it in the file, out of the picture.
-    for child in target.children:
-        if child.type == "POINTCLOUD":
-            child.hide_render = True
     _frame_camera(scene, target, resolution)
     if frame is not None:
         scene.frame_set(frame)
@@ -266,7 +245,7 @@ def _save(path):
 def cmd_demo(args):
     out = pathlib.Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    fixture = pathlib.Path(args.fixture) if args.fixture else _default_fixture()
+    fixture = pathlib.Path(args.fixture)
     source = _import(fixture)
     merged = _play_split_clips(source)
     target, last = _rig_from_motion(source)
@@ -287,20 +266,6 @@ def cmd_demo(args):
         f"{report['dense_joints']} dense joints -> {report['bones']} bones, fit RMSE {rmse:.2f}% of "
         f"the diagonal, {last['operator_seconds']:.0f} s; wrote {out}/demo.blend, demo.glb, demo.png"
     )
-    return 0
-
-
-def cmd_roundtrip(args):
-    out = pathlib.Path(args.out).resolve()
-    out.mkdir(parents=True, exist_ok=True)
-    stem = pathlib.Path(args.input).stem
-    source = _import(args.input)
-    target, last = _run_job(source, out / f"{stem}.glb")
-    if args.render:
-        _render(out / f"{stem}.png", target)
-    _save(out / f"{stem}.blend")
-    (out / f"{stem}_report.json").write_text(json.dumps(last, indent=2) + "\n")
-    print(f"limber roundtrip: {args.input} -> {out}/{stem}.blend, {stem}.glb")
     return 0
 
 
@@ -327,15 +292,11 @@ def parser():
     sub = p.add_subparsers(dest="command", required=True)
     demo = sub.add_parser("demo", help="rig the bundled character from its animation (the main job)")
     demo.add_argument("--out", required=True, help="output folder")
-    demo.add_argument("--fixture", help="animated glTF character (default: tests/fixtures/CesiumMan.glb)")
+    demo.add_argument("--fixture", required=True,
+                      help="animated glTF character (make demo: tests/fixtures/CesiumMan.glb)")
     demo.add_argument("--resolution", type=int, default=256)
     demo.add_argument("--frame", type=int, default=12, help="frame to render")
     demo.set_defaults(func=cmd_demo)
-    rt = sub.add_parser("roundtrip", help="run the main job on a glTF character")
-    rt.add_argument("--input", required=True)
-    rt.add_argument("--out", required=True)
-    rt.add_argument("--render", action="store_true")
-    rt.set_defaults(func=cmd_roundtrip)
     rig = sub.add_parser("rig", help="rig every animated mesh of a .blend library (resumable)")
     rig.add_argument("in_dir", metavar="IN_DIR", help="folder of .blend files (read only)")
     rig.add_argument("--out", required=True, metavar="OUT_DIR",
