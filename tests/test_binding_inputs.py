@@ -80,10 +80,9 @@ def test_the_core_receives_every_value_of_every_frame():
     positions, triangles = grid(12)
     rng = np.random.default_rng(3)
     frames = (positions[None] + rng.normal(0, 0.01, (5, *positions.shape))).astype(np.float32)
-    roundtrip = getattr(lc, "roundtrip", None) or getattr(lc, "_roundtrip_fixture")
-    payload, _ = roundtrip(positions=positions, triangles=triangles,
-                           vertex_animation={"positions": np.ascontiguousarray(frames)},
-                           config={"surface_points": 10})
+    payload, _ = lc._roundtrip_fixture(positions=positions, triangles=triangles,
+                                       vertex_animation={"positions": np.ascontiguousarray(frames)},
+                                       config={"surface_points": 10})
     deltas = payload["shape_keys"]["deltas"]
     rebuilt = payload["mesh"]["positions"][None] + deltas[-len(frames):]
     np.testing.assert_allclose(rebuilt, frames, atol=1e-6)

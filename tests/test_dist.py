@@ -181,14 +181,31 @@ def test_auditwheel_confirms_the_host_wheels_tag(host_wheel):
 # ------------------------------------------------------------ make dist
 
 
+def addon_files(zip_path):
+    """{name: bytes} of a zip's add-on files (all but the wheels and the
+    manifest, which the packager writes per platform)."""
+    with zipfile.ZipFile(zip_path) as z:
+        return {n: z.read(n) for n in z.namelist()
+                if not n.startswith("wheels/") and n != "blender_manifest.toml"}
+
+
 @pytest.fixture(scope="module")
-def dist():
+def dist(extension_zip):
     """`make dist`'s output, or a skip saying how to make it."""
+    where = DIST.relative_to(REPO) if DIST.is_relative_to(REPO) else DIST
     if not (DIST / "wheels").is_dir() or not (DIST / "extension").is_dir():
         if REQUIRE_DIST:
             pytest.fail(f"{DIST} has no wheels/ and extension/: `make dist` did not build them")
-        pytest.skip(f"no {DIST.relative_to(REPO) if DIST.is_relative_to(REPO) else DIST}: "
-                    "run `make dist` to build and check every platform")
+        pytest.skip(f"no {where}: run `make dist` to build and check every platform")
+    if not REQUIRE_DIST:
+        # `make test` did not build build/dist: an older `make dist` of
+        # another add-on is not what this tree ships, so it is not judged.
+        host = addon_files(extension_zip)
+        stale = [z.name for z in sorted((DIST / "extension").glob("limber-*.zip"))
+                 if addon_files(z) != host]
+        if stale:
+            pytest.skip(f"{where} holds zips of another add-on version ({', '.join(stale)}): "
+                        "rerun `make dist` to check every platform")
     return DIST
 
 
@@ -263,10 +280,9 @@ def test_dist_zip_is_valid_and_carries_only_its_wheel(dist, blender_platform, ex
     assert manifest["build"]["generated"] == {"platforms": [blender_platform],
                                               "wheels": [f"./wheels/{wheel.name}"]}
     assert blender_platform in manifest["platforms"]
-    # The same add-on as the host zip the suite installed, only the wheel differs.
-    with zipfile.ZipFile(extension_zip) as host:
-        host_names = {n for n in host.namelist() if not n.startswith("wheels/")}
-    assert names - {f"wheels/{wheel.name}"} == host_names
+    # The same add-on as the host zip the suite installed, only the wheel
+    # (and the manifest's generated lists) differ.
+    assert addon_files(zip_path) == addon_files(extension_zip)
 
 
 _USE_IN_BLENDER = textwrap.dedent("""

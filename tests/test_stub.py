@@ -145,10 +145,10 @@ def bar(rings=5):
     }, v
 
 
-def test_roundtrip_result_matches_the_stub(stub):
+def test_roundtrip_fixture_result_matches_the_stub(stub):
     kwargs, _ = bar()
-    result = limber_core.roundtrip(**kwargs)
-    assert_returns(stub, "roundtrip", result)
+    result = limber_core._roundtrip_fixture(**kwargs)
+    assert_returns(stub, "_roundtrip_fixture", result)
     payload, _ = result
     # Every optional part of the payload was exercised.
     assert {"armature", "skin", "actions", "shape_keys", "point_clouds"} <= payload.keys()
@@ -228,7 +228,7 @@ def test_gltf_scene_and_defaults_match_the_stub(stub, tmp_path):
     assert_returns(stub, "read_gltf", scene)
     assert scene["meshes"] and scene["skeletons"] and scene["clips"]
     limber_core.write_gltf(tmp_path / "again.glb", scene)
-    for name in ("roundtrip_defaults", "rig_from_motion_defaults", "model_sheet_defaults"):
+    for name in ("_roundtrip_fixture_defaults", "rig_from_motion_defaults", "model_sheet_defaults"):
         assert_returns(stub, name, getattr(limber_core, name)())
     job = limber_core.Job()
     hints = typing.get_type_hints(stub.Job.progress)["return"]

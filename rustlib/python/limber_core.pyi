@@ -33,14 +33,14 @@ __all__ = [
     "NumericalError",
     "ProviderError",
     "Job",
-    "roundtrip",
-    "roundtrip_defaults",
     "rig_from_motion",
     "rig_from_motion_defaults",
     "model_sheet",
     "model_sheet_defaults",
     "read_gltf",
     "write_gltf",
+    "_roundtrip_fixture",
+    "_roundtrip_fixture_defaults",
     "_panic_for_test",
 ]
 
@@ -178,7 +178,7 @@ class PointCloudPayload(TypedDict):
     positions: F32Array
     colors: F32Array
 
-# ---------------------------------------------------- round trip (test fixture)
+# ---------------------------------- round trip (test fixture's dict types)
 
 class RoundtripArmatureInput(TypedDict):
     """`bone_names` parents first (B bones); `parents` i32[B] (-1 root);
@@ -257,33 +257,6 @@ class RoundtripReport(TypedDict):
     baked_frames: int
     surface_points: int
     timings: list[StageMilliseconds]
-
-def roundtrip(
-    *,
-    positions: F32Array,
-    triangles: IndexArray,
-    world_from_object: F32Array | None = None,
-    armature: RoundtripArmatureInput | None = None,
-    skin: RoundtripSkinInput | None = None,
-    actions: list[RoundtripActionInput] | None = None,
-    shape_keys: RoundtripShapeKeysInput | None = None,
-    vertex_animation: RoundtripVertexAnimationInput | None = None,
-    config: Config | None = None,
-    job: Job | None = None,
-    gltf_path: str | PathLike[str] | None = None,
-    name: str = "character",
-) -> tuple[RoundtripPayload, RoundtripReport]:
-    """Rebuilds a character in the core (the read/write path's test).
-
-    `positions` f32[V,3] rest positions, object space; `triangles`
-    u32/i32[T,3]; `world_from_object` f32[4,4] (default identity);
-    `armature`, `skin`, `actions`, `shape_keys`, `vertex_animation` as their
-    TypedDicts say; `gltf_path` also writes the result with the core's glTF
-    writer; `name` names the point cloud and glTF mesh. Returns (payload for
-    `scene_write.write_character`, report). Releases the GIL."""
-
-def roundtrip_defaults() -> dict[str, Any]:
-    """The round trip's default config."""
 
 # --------------------------------------------------------- rig from motion
 
@@ -720,6 +693,34 @@ def write_gltf(path: str | PathLike[str], scene: GltfScene) -> None:
     the file's extension)."""
 
 # ------------------------------------------------------------------ tests
+
+def _roundtrip_fixture(
+    *,
+    positions: F32Array,
+    triangles: IndexArray,
+    world_from_object: F32Array | None = None,
+    armature: RoundtripArmatureInput | None = None,
+    skin: RoundtripSkinInput | None = None,
+    actions: list[RoundtripActionInput] | None = None,
+    shape_keys: RoundtripShapeKeysInput | None = None,
+    vertex_animation: RoundtripVertexAnimationInput | None = None,
+    config: Config | None = None,
+    job: Job | None = None,
+    gltf_path: str | PathLike[str] | None = None,
+    name: str = "character",
+) -> tuple[RoundtripPayload, RoundtripReport]:
+    """Test fixture of the read/write path, no part of the API: rebuilds a
+    character in the core.
+
+    `positions` f32[V,3] rest positions, object space; `triangles`
+    u32/i32[T,3]; `world_from_object` f32[4,4] (default identity);
+    `armature`, `skin`, `actions`, `shape_keys`, `vertex_animation` as their
+    TypedDicts say; `gltf_path` also writes the result with the core's glTF
+    writer; `name` names the point cloud and glTF mesh. Returns (payload for
+    `scene_write.write_character`, report). Releases the GIL."""
+
+def _roundtrip_fixture_defaults() -> dict[str, Any]:
+    """The round-trip fixture's default config."""
 
 def _panic_for_test(*, message: str = "self-test") -> None:
     """Panics inside the guarded boundary; raises `LimberError("internal error: ...")`."""

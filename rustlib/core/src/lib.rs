@@ -21,9 +21,9 @@ pub mod pipeline;
 pub mod provider;
 pub mod real;
 pub mod render;
+pub mod roundtrip_fixture;
 pub mod skel;
 pub mod solve;
-pub mod synth;
 pub mod volume;
 
 pub use error::{Error, Result};
