@@ -11,13 +11,13 @@ wheel is also checked by ``auditwheel show``, and its zip installed into a
 fresh Blender profile and used.
 
 ``make test`` builds only the host's wheel, so the ``build/dist`` tests skip
-(saying so) when ``make dist`` has not run; ``make dist`` runs this file
+(saying so) when ``make dist`` has not run, or when ``build/dist`` holds
+zips of another add-on version than this tree's; ``make dist`` runs this file
 with LIMBER_REQUIRE_DIST=1 and LIMBER_DIST_PLATFORMS (its DIST_PLATFORMS),
 where a missing requested platform fails.
 """
 
 import hashlib
-import io
 import json
 import os
 import pathlib
@@ -61,11 +61,9 @@ def wheel_tags(name):
     return parts[-3], parts[-2], parts[-1]
 
 
-def module_of(wheel_bytes_or_path):
+def module_of(wheel):
     """(name, bytes) of the one native module in a wheel."""
-    source = (io.BytesIO(wheel_bytes_or_path) if isinstance(wheel_bytes_or_path, bytes)
-              else wheel_bytes_or_path)
-    modules = native_module.native_modules(source)
+    modules = native_module.native_modules(wheel)
     assert len(modules) == 1, f"expected one native module, found {sorted(modules)}"
     return next(iter(modules.items()))
 
