@@ -177,11 +177,12 @@ def test_empty_library_writes_a_manifest(tmp_path):
 @pytest.mark.parametrize(
     "args, code, needle",
     [
-        (("batch",), 2, "batch needs a command"),
-        (("batch", "frob", "in", "-o", "out"), 2, "unknown batch command 'frob'"),
-        (("batch", "rig", "in"), 2, "batch rig needs -o OUT_DIR"),
-        (("batch", "rig", "-o", "out"), 2, "batch rig needs an input IN_DIR"),
+        (("batch",), 2, "Usage: limber batch <COMMAND>"),
+        (("batch", "frob", "in", "-o", "out"), 2, "unrecognized subcommand 'frob'"),
+        (("batch", "rig", "in"), 2, "required arguments were not provided: --output <OUT_DIR>"),
+        (("batch", "rig", "-o", "out"), 2, "required arguments were not provided: <IN_DIR>"),
         (("batch", "rig", "in", "-o", "out", "--jobs", "0"), 2, "--jobs needs a positive integer"),
+        (("batch", "rig", "in", "-o", "out", "--jobs=x"), 2, "--jobs needs a positive integer, got 'x'"),
     ],
 )
 def test_batch_usage_errors(args, code, needle):

@@ -24,41 +24,100 @@ def limber(*args):
     return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
-def test_version():
+def test_version_names_the_core_and_the_build_target():
     r = limber("--version")
     assert r.returncode == 0
     assert r.stdout.startswith("limber 0.")
+    assert "limber-core 0." in r.stdout
+    assert "linux" in r.stdout or "windows" in r.stdout or "darwin" in r.stdout, r.stdout
 
 
 def test_help_lists_the_commands():
     r = limber("--help")
     assert r.returncode == 0
     assert "info FILE.glb" in r.stdout and "convert IN.glb -o OUT.glb" in r.stdout
+    for command in ["info", "convert", "rig", "sheet", "batch", "completions"]:
+        assert f"\n  {command} " in r.stdout, command
 
 
 @pytest.mark.parametrize(
     "args, needle",
     [
-        ((), "no command given"),
-        (("frobnicate",), "unknown command 'frobnicate'"),
-        (("batch", "frob", "in", "-o", "out"), "unknown batch command 'frob'"),
-        (("rig", "a.glb"), "rig needs -o"),
-        (("rig", "-o", "b.glb"), "rig needs an input"),
-        (("rig", "a.glb", "-o", "b.glb", "--seed", "x"), "--seed needs a non-negative integer"),
-        (("rig", "a.glb", "-o", "a.glb"), "never overwrites its input"),
-        (("info",), "info needs a FILE.glb"),
-        (("info", "a.glb", "b.glb"), "exactly one file"),
-        (("info", "--bogus", "a.glb"), "unknown option '--bogus'"),
-        (("convert", "a.glb"), "convert needs -o"),
-        (("convert", "a.glb", "-o"), "-o needs a value"),
+        (("rig", "--help"), "--output <OUT.glb>"),
+        (("help", "rig"), "--output <OUT.glb>"),
+        (("sheet", "--help"), "--view <IMAGE:YAW[:MASK]>"),
+        (("help", "batch", "rig"), "--jobs <N>"),
+        (("batch", "rig", "--help"), "--jobs <N>"),
+        (("info", "--help"), "<FILE.glb>"),
+        (("convert", "--help"), "--output <OUT.glb>"),
+        (("completions", "--help"), "<SHELL>"),
     ],
 )
-def test_usage_errors_exit_2(args, needle):
+def test_every_subcommand_has_help(args, needle):
+    r = limber(*args)
+    assert r.returncode == 0, r.stderr
+    assert needle in r.stdout
+    # The pipeline commands share one option group.
+    if "batch" not in args and ("rig" in args or "sheet" in args):
+        for shared in ("--progress <MODE>", "--quiet", "--report <REPORT.json>", "--config <CONFIG.json>", "--seed <N>"):
+            assert shared in r.stdout, (args, shared)
+
+
+@pytest.mark.parametrize("shell, needle", [("bash", "_limber()"), ("zsh", "#compdef limber"), ("fish", "complete -c limber")])
+def test_completions(shell, needle):
+    r = limber("completions", shell)
+    assert r.returncode == 0, r.stderr
+    assert needle in r.stdout and "rig" in r.stdout
+
+
+def test_no_command_shows_the_usage_and_exits_2():
+    r = limber()
+    assert r.returncode == 2
+    assert "Usage: limber <COMMAND>" in r.stderr
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (("frobnicate",), "unrecognized subcommand 'frobnicate'"),
+        (("batch", "frob", "in", "-o", "out"), "unrecognized subcommand 'frob'"),
+        (("rig",), "required arguments were not provided: --output <OUT.glb> <IN.glb>"),
+        (("rig", "a.glb"), "required arguments were not provided: --output <OUT.glb>"),
+        (("rig", "-o", "b.glb"), "required arguments were not provided: <IN.glb>"),
+        (("rig", "a.glb", "-o", "b.glb", "--seed", "x"), "invalid value 'x' for '--seed <N>'"),
+        (("rig", "a.glb", "-o", "b.glb", "--seed=-1"), "invalid value '-1' for '--seed <N>'"),
+        (("rig", "a.glb", "-o", "b.glb", "--progress", "sometimes"), "invalid value 'sometimes' for '--progress <MODE>'"),
+        (("rig", "a.glb", "-o", "b.glb", "--video", "frames"), "--camera <CAMERA.json>"),
+        (("rig", "a.glb", "-o", "b.glb", "--video-shaded"), "--video <DIR>"),
+        (("info",), "required arguments were not provided: <FILE.glb>"),
+        (("info", "a.glb", "b.glb"), "unexpected argument 'b.glb'"),
+        (("info", "--bogus", "a.glb"), "unexpected argument '--bogus'"),
+        (("convert", "a.glb"), "required arguments were not provided: --output <OUT.glb>"),
+        (("convert", "a.glb", "-o"), "a value is required for '--output <OUT.glb>'"),
+    ],
+)
+def test_usage_errors_exit_2_with_one_line(args, needle):
     r = limber(*args)
     assert r.returncode == 2, r.stderr
     assert needle in r.stderr
     assert r.stderr.startswith("limber: error:")
-    assert "usage: limber" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
+    known = args[0] in ("rig", "info", "convert", "batch")
+    assert (f"usage: limber {args[0]}" if known else "usage: limber <COMMAND>") in r.stderr
+
+
+def test_options_take_their_value_after_an_equals_sign(tmp_path):
+    out = tmp_path / "o.glb"
+    r = limber("convert", FIXTURES / "every_kind.gltf", f"--output={out}")
+    assert r.returncode == 0, r.stderr
+    assert out.is_file()
+
+
+def test_own_usage_errors_are_one_line_too(tmp_path):
+    r = limber("rig", "a.glb", "-o", "a.glb")
+    assert r.returncode == 2
+    assert "never overwrites its input" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr
 
 
 def test_missing_file_is_io_error(tmp_path):
@@ -228,3 +287,51 @@ def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
     missing = limber("rig", FIXTURES / "RobotExpressive.glb", "--mesh", "Tail", "-o", tmp_path / "x.glb")
     assert missing.returncode == 2 and "no mesh named \"Tail\"" in missing.stderr and "Torso" in missing.stderr
     assert not (tmp_path / "x.glb").exists()
+
+
+def test_progress_json_lines_end_at_one_and_auto_is_silent_off_a_terminal(tmp_path):
+    args = ("rig", FIXTURES / "CesiumMan.glb", "-o", tmp_path / "o.glb", "--config", FIXTURES / "rig_quick.json")
+    r = limber(*args, "--progress", "json")
+    assert r.returncode == 0, r.stderr
+    lines = [json.loads(l) for l in r.stderr.splitlines() if l.startswith("{")]
+    progress = [l for l in lines if "fraction" in l]
+    assert len(progress) >= 5, r.stderr
+    fractions = [l["fraction"] for l in progress]
+    assert fractions == sorted(fractions), "the overall fraction never goes back"
+    assert fractions[-1] == 1.0 and all(f < 1.0 for f in fractions[:-1])
+    assert {"stage", "stage_fraction", "elapsed_s"} <= set(progress[0])
+    stages = {l["stage"].split(":")[0] for l in progress}
+    assert {"warm-up", "refinement"} <= stages, stages
+    # Not a terminal (captured), no --progress: nothing but warnings.
+    r = limber(*args)
+    assert r.returncode == 0, r.stderr
+    assert all(l.startswith("limber: warning:") for l in r.stderr.splitlines()), r.stderr
+
+
+def test_progress_line_on_a_terminal_and_quiet_hides_it(tmp_path):
+    import os
+    import pty
+
+    def on_tty(*extra):
+        master, slave = pty.openpty()
+        proc = subprocess.Popen([str(LIMBER), "rig", str(FIXTURES / "CesiumMan.glb"), "-o", str(tmp_path / "o.glb"),
+                                 "--config", str(FIXTURES / "rig_quick.json"), *extra],
+                                stdout=subprocess.DEVNULL, stderr=slave)
+        os.close(slave)
+        seen = b""
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:
+                break
+            if not chunk:
+                break
+            seen += chunk
+        os.close(master)
+        assert proc.wait(timeout=HANG_GUARD_S) == 0, seen[-2000:]
+        return seen.decode(errors="replace")
+
+    shown = on_tty()
+    assert "%" in shown and "refinement" in shown, shown[-500:]
+    quiet = on_tty("--quiet")
+    assert "%" not in quiet and "warning" not in quiet, quiet[-500:]

@@ -3,7 +3,7 @@
 //! Contract:
 //! - every `.glb` / `.gltf` file under `IN_DIR` (recursive, sorted by relative
 //!   path; names starting with `.` are skipped, so are symlinked folders) is
-//!   rigged with [`crate::rig_one`] to `OUT_DIR/<relative>.glb` plus
+//!   rigged with [`crate::rig::rig_one`] to `OUT_DIR/<relative>.glb` plus
 //!   `OUT_DIR/<relative>.report.json` (`<relative>` without its extension);
 //! - inputs are only read; `OUT_DIR` must not be `IN_DIR` or inside it
 //!   (exit 2), and an output that would still land inside `IN_DIR` fails;
@@ -31,63 +31,53 @@ use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Component, Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 use std::time::{Instant, UNIX_EPOCH};
 
 use limber_core::pipeline::rig_from_motion as rfm;
-use limber_core::Error;
+use limber_core::{Error, Job};
 use serde::{Deserialize, Serialize};
 
-use crate::{usage_error, Failure};
+use crate::common::{load_config, usage_error, Failure, ProgressArgs, SettingsArgs};
+use crate::progress::{run_with_progress, Snapshot};
 
-/// Arguments of `limber batch rig`.
-#[derive(Debug, PartialEq)]
-pub(crate) struct BatchArgs {
-    pub in_dir: PathBuf,
-    pub out_dir: PathBuf,
-    pub config: Option<PathBuf>,
-    pub seed: Option<u64>,
-    pub jobs: usize,
+/// Run a pipeline over a whole library of glTF files.
+#[derive(Debug, clap::Subcommand)]
+pub enum Command {
+    /// Rig every .glb/.gltf under IN_DIR (recursive, sorted) to
+    /// OUT_DIR/<relative path>.glb plus OUT_DIR/<relative path>.report.json.
+    ///
+    /// Inputs are never modified; outputs are written atomically;
+    /// OUT_DIR/manifest.json records each asset (done or failed, with its
+    /// error) so a re-run skips assets done with an unchanged input and
+    /// config and retries failed ones. OUT_DIR must not be IN_DIR or inside
+    /// it. Exit 1 if any asset failed.
+    Rig(Args),
 }
 
-/// Parses the arguments after `batch rig`.
-pub(crate) fn parse(rest: &[String]) -> Result<BatchArgs, Failure> {
-    let (positional, options) = crate::split_options(
-        rest,
-        &["-o", "--output", "--config", "--seed", "--jobs", "-j"],
-    )?;
-    let get = |names: &[&str]| {
-        options
-            .iter()
-            .rev()
-            .find(|(k, _)| names.contains(&k.as_str()))
-            .map(|(_, v)| v.clone())
-    };
-    let out_dir = get(&["-o", "--output"])
-        .map(PathBuf::from)
-        .ok_or_else(|| usage_error("batch rig needs -o OUT_DIR"))?;
-    let seed = crate::parse_seed(get(&["--seed"]))?;
-    let jobs = match get(&["--jobs", "-j"]) {
-        Some(s) => match s.parse::<usize>() {
-            Ok(n) if n >= 1 => n,
-            _ => {
-                return Err(usage_error(format!(
-                    "--jobs needs a positive integer, got '{s}'"
-                )))
-            }
-        },
-        None => 1,
-    };
-    match positional.as_slice() {
-        [in_dir] => Ok(BatchArgs {
-            in_dir: in_dir.into(),
-            out_dir,
-            config: get(&["--config"]).map(PathBuf::from),
-            seed,
-            jobs,
-        }),
-        [] => Err(usage_error("batch rig needs an input IN_DIR")),
-        _ => Err(usage_error("batch rig takes exactly one input folder")),
+/// Arguments of `limber batch rig`.
+#[derive(Debug, PartialEq, clap::Args)]
+pub struct Args {
+    /// The library to rig (searched recursively; hidden names skipped).
+    #[arg(value_name = "IN_DIR")]
+    pub in_dir: PathBuf,
+    /// Where the rigged assets, their reports and the manifest go.
+    #[arg(short, long = "output", value_name = "OUT_DIR")]
+    pub out_dir: PathBuf,
+    #[command(flatten)]
+    pub settings: SettingsArgs,
+    /// Rig N assets at once (they share one rayon pool, so more jobs mainly
+    /// overlap the serial stages, and cost N times the memory).
+    #[arg(short, long, value_name = "N", default_value_t = 1, value_parser = positive)]
+    pub jobs: usize,
+    #[command(flatten)]
+    pub progress: ProgressArgs,
+}
+
+fn positive(s: &str) -> Result<usize, String> {
+    match s.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("--jobs needs a positive integer, got '{s}'")),
     }
 }
 
@@ -159,7 +149,7 @@ struct Asset {
     report_rel: String,
 }
 
-pub(crate) fn run(args: BatchArgs) -> Result<(), Failure> {
+pub fn run(args: Args) -> Result<(), Failure> {
     let in_meta = fs::metadata(&args.in_dir).map_err(|e| Error::io(&args.in_dir, e))?;
     if !in_meta.is_dir() {
         return Err(usage_error(format!(
@@ -175,7 +165,7 @@ pub(crate) fn run(args: BatchArgs) -> Result<(), Failure> {
             args.out_dir.display()
         )));
     }
-    let config = crate::load_rig_config(args.config.as_deref(), args.seed)?;
+    let config: rfm::Config = load_config(&args.settings)?;
     let config_hash = fnv1a(
         serde_json::to_string(&config)
             .map_err(|e| Error::input(format!("cannot serialise the settings: {e}")))?
@@ -262,23 +252,23 @@ pub(crate) fn run(args: BatchArgs) -> Result<(), Failure> {
         match &entry.status {
             Status::Done => {
                 st.done += 1;
-                eprintln!(
+                crate::progress::note(&format!(
                     "limber: [{}/{}] {}: done in {:.1} s",
                     st.finished,
                     todo.len() + up_front.len(),
                     asset.key,
                     entry.seconds
-                );
+                ));
             }
             Status::Failed => {
                 st.failed += 1;
-                eprintln!(
+                crate::progress::note(&format!(
                     "limber: [{}/{}] {}: failed: {}",
                     st.finished,
                     todo.len() + up_front.len(),
                     asset.key,
                     entry.error.as_deref().unwrap_or("")
-                );
+                ));
             }
         }
         st.manifest.assets.insert(asset.key.clone(), entry);
@@ -305,27 +295,42 @@ pub(crate) fn run(args: BatchArgs) -> Result<(), Failure> {
     let next = AtomicUsize::new(0);
     let manifest_error: Mutex<Option<Error>> = Mutex::new(None);
     let workers = args.jobs.min(todo.len()).max(1);
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| loop {
-                if manifest_error.lock().map(|e| e.is_some()).unwrap_or(true) {
-                    return;
-                }
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some(asset) = todo.get(i) else {
-                    return;
-                };
-                let entry = rig_asset(asset, &out_dir, &config, &config_hash);
-                if let Err(e) = record(asset, entry) {
-                    // The manifest cannot be written: stop the batch.
-                    if let Ok(mut slot) = manifest_error.lock() {
-                        slot.get_or_insert(e);
+    // The jobs running now, for the progress line.
+    let running: Mutex<Vec<(String, Arc<Job>)>> = Mutex::new(Vec::new());
+    let finished = AtomicUsize::new(0);
+    let source = || batch_snapshot(&running, finished.load(Ordering::SeqCst), todo.len());
+    run_with_progress(&args.progress, &source, || {
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                scope.spawn(|| loop {
+                    if manifest_error.lock().map(|e| e.is_some()).unwrap_or(true) {
+                        return;
                     }
-                    return;
-                }
-            });
-        }
-    });
+                    let i = next.fetch_add(1, Ordering::SeqCst);
+                    let Some(asset) = todo.get(i) else {
+                        return;
+                    };
+                    let job = Arc::new(Job::new());
+                    if let Ok(mut r) = running.lock() {
+                        r.push((asset.key.clone(), Arc::clone(&job)));
+                    }
+                    let entry = rig_asset(asset, &out_dir, &config, &config_hash, &job);
+                    if let Ok(mut r) = running.lock() {
+                        r.retain(|(_, j)| !Arc::ptr_eq(j, &job));
+                    }
+                    finished.fetch_add(1, Ordering::SeqCst);
+                    if let Err(e) = record(asset, entry) {
+                        // The manifest cannot be written: stop the batch.
+                        if let Ok(mut slot) = manifest_error.lock() {
+                            slot.get_or_insert(e);
+                        }
+                        return;
+                    }
+                });
+            }
+        });
+        Ok(())
+    })?;
     if let Some(e) = manifest_error
         .into_inner()
         .unwrap_or_else(|p| p.into_inner())
@@ -362,7 +367,38 @@ struct State {
 }
 
 /// Rigs one asset and returns its manifest entry; never fails or panics.
-fn rig_asset(asset: &Asset, out_dir: &Path, config: &rfm::Config, config_hash: &str) -> Entry {
+/// The batch's progress: finished assets plus the running ones' own
+/// fractions, over the assets to do; the stage names the first running one.
+fn batch_snapshot(
+    running: &Mutex<Vec<(String, Arc<Job>)>>,
+    finished: usize,
+    total: usize,
+) -> Snapshot {
+    let running = running.lock().map(|r| r.clone()).unwrap_or_default();
+    let mut sum = finished as f32;
+    let mut stage = String::new();
+    for (key, job) in &running {
+        let snap = crate::progress::snapshot(job, &crate::rig::PHASES);
+        sum += snap.overall.unwrap_or(0.0);
+        if stage.is_empty() {
+            stage = format!("[{}/{}] {key}: {}", finished + 1, total, snap.stage);
+        }
+    }
+    Snapshot {
+        stage,
+        stage_fraction: 0.0,
+        overall: (total > 0).then(|| sum / total as f32),
+    }
+}
+
+/// Rigs one asset and returns its manifest entry; never fails or panics.
+fn rig_asset(
+    asset: &Asset,
+    out_dir: &Path,
+    config: &rfm::Config,
+    config_hash: &str,
+    job: &Job,
+) -> Entry {
     let start = Instant::now();
     let output = out_dir.join(&asset.output_rel);
     let report = out_dir.join(&asset.report_rel);
@@ -377,7 +413,7 @@ fn rig_asset(asset: &Asset, out_dir: &Path, config: &rfm::Config, config_hash: &
             fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
         match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            crate::rig_one(&asset.input, &output, Some(&report), config)
+            crate::rig::rig_one(&asset.input, &output, Some(&report), config, job)
         })) {
             Ok(r) => r,
             Err(p) => {
@@ -543,13 +579,18 @@ mod tests {
 
     #[test]
     fn parses_batch_rig() {
-        let a: Vec<String> = "lib -o out --jobs 3 --seed 4"
-            .split_whitespace()
-            .map(str::to_owned)
-            .collect();
-        let p = parse(&a).ok().unwrap();
+        use clap::Parser;
+        #[derive(Debug, Parser)]
+        struct Wrap {
+            #[command(flatten)]
+            args: Args,
+        }
+        let p = Wrap::try_parse_from("batch lib -o out --jobs=3 --seed 4".split_whitespace())
+            .unwrap()
+            .args;
         assert_eq!(p.jobs, 3);
-        assert_eq!(p.seed, Some(4));
+        assert_eq!(p.settings.seed, Some(4));
         assert_eq!(p.in_dir, PathBuf::from("lib"));
+        assert!(Wrap::try_parse_from("batch lib -o out --jobs 0".split_whitespace()).is_err());
     }
 }

@@ -16,12 +16,13 @@ use limber_core::image::{linear_to_srgb, Image, Mask};
 use limber_core::io::{gltf, images};
 use limber_core::pipeline::model_sheet::{self as sheet, gltf_io, DecalMask, SheetView};
 use limber_core::provider::dark_strokes::DarkStrokes;
-use limber_core::Error;
+use limber_core::{Error, Job};
 
-use super::{parse_seed, split_options, usage_error, Failure};
+use crate::common::{load_config, print_warnings, usage_error, Failure, JobArgs};
+use crate::progress::{run_job, Phase, Phases};
 
 /// One `--view` argument.
-#[derive(Debug, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ViewArg {
     pub image: PathBuf,
     pub yaw_deg: f64,
@@ -29,32 +30,84 @@ pub struct ViewArg {
 }
 
 /// One `--decal` argument.
-#[derive(Debug, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct DecalArg {
     pub mask: PathBuf,
     pub view: usize,
 }
 
-/// Arguments of `limber sheet`.
-#[derive(Debug, PartialEq)]
-pub struct SheetArgs {
+/// Refine a base mesh from a hand-drawn model sheet. OUT gets the deformed
+/// mesh with flat palette colours (COLOR_0) and the decals as coloured
+/// points.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The base mesh (.glb or .gltf; facing -Y in Blender, +Z in glTF).
+    #[arg(value_name = "BASE.glb")]
     pub base: PathBuf,
+    /// A drawing and its yaw in degrees (0 = front, 90 = the character's
+    /// left); its alpha is the mask unless MASK is given. Repeat per drawing.
+    #[arg(long = "view", value_name = "IMAGE:YAW[:MASK]", required = true, value_parser = parse_view)]
     pub views: Vec<ViewArg>,
+    /// A coarse decal mask drawn over the VIEW-th --view (0-based).
+    #[arg(long = "decal", value_name = "MASK:VIEW", value_parser = parse_decal)]
     pub decals: Vec<DecalArg>,
+    /// Where to write the refined mesh.
+    #[arg(short, long, value_name = "OUT.glb")]
     pub output: PathBuf,
-    pub report: Option<PathBuf>,
-    pub config: Option<PathBuf>,
-    pub seed: Option<u64>,
+    /// Also write the line / colour / decal renders of every view as PNGs.
+    #[arg(long, value_name = "DIR")]
     pub layers: Option<PathBuf>,
+    #[command(flatten)]
+    pub job: JobArgs,
 }
 
-fn parse_view(text: &str) -> Result<ViewArg, Failure> {
-    // IMAGE:YAW or IMAGE:YAW:MASK, split from the right.
-    let bad = || {
-        usage_error(format!(
-            "--view needs IMAGE:YAW or IMAGE:YAW:MASK (yaw in degrees), got '{text}'"
-        ))
-    };
+/// Rough shares of a sheet's run time by stage, for the overall fraction.
+pub const PHASES: Phases = Phases(&[
+    Phase {
+        weight: 2.0,
+        prefixes: &["reading"],
+    },
+    Phase {
+        weight: 10.0,
+        prefixes: &["decompos"],
+    },
+    Phase {
+        weight: 1.0,
+        prefixes: &["repairing"],
+    },
+    Phase {
+        weight: 15.0,
+        prefixes: &["fitting the views", "model sheet: cameras"],
+    },
+    Phase {
+        weight: 30.0,
+        prefixes: &["deforming", "model sheet: deform"],
+    },
+    Phase {
+        weight: 30.0,
+        prefixes: &[
+            "fitting the per-pixel rays",
+            "model sheet: deformable camera rays",
+        ],
+    },
+    Phase {
+        weight: 5.0,
+        prefixes: &["colouring"],
+    },
+    Phase {
+        weight: 5.0,
+        prefixes: &["lifting the decals"],
+    },
+    Phase {
+        weight: 2.0,
+        prefixes: &["writing"],
+    },
+]);
+
+/// Parses IMAGE:YAW or IMAGE:YAW:MASK, split from the right so paths may
+/// hold colons.
+fn parse_view(text: &str) -> Result<ViewArg, String> {
+    let bad = || format!("expected IMAGE:YAW or IMAGE:YAW:MASK (yaw in degrees), got '{text}'");
     let parts: Vec<&str> = text.rsplitn(3, ':').collect();
     let (image, yaw, mask) = match parts.as_slice() {
         [yaw, image] => (*image, *yaw, None),
@@ -63,9 +116,13 @@ fn parse_view(text: &str) -> Result<ViewArg, Failure> {
                 (*first, *middle, Some(*last))
             } else {
                 // A colon inside the image path: IMAGE:YAW with IMAGE = first:middle.
+                let yaw_deg = last.trim().parse::<f64>().map_err(|_| bad())?;
+                if !yaw_deg.is_finite() {
+                    return Err(bad());
+                }
                 return Ok(ViewArg {
                     image: PathBuf::from(format!("{first}:{middle}")),
-                    yaw_deg: last.trim().parse::<f64>().map_err(|_| bad())?,
+                    yaw_deg,
                     mask: None,
                 });
             }
@@ -73,7 +130,7 @@ fn parse_view(text: &str) -> Result<ViewArg, Failure> {
         _ => return Err(bad()),
     };
     let yaw_deg = yaw.trim().parse::<f64>().map_err(|_| bad())?;
-    if image.is_empty() || !yaw_deg.is_finite() {
+    if image.is_empty() || !yaw_deg.is_finite() || mask.is_some_and(str::is_empty) {
         return Err(bad());
     }
     Ok(ViewArg {
@@ -83,12 +140,9 @@ fn parse_view(text: &str) -> Result<ViewArg, Failure> {
     })
 }
 
-fn parse_decal(text: &str) -> Result<DecalArg, Failure> {
-    let bad = || {
-        usage_error(format!(
-            "--decal needs MASK:VIEW (VIEW = 0-based --view index), got '{text}'"
-        ))
-    };
+/// Parses MASK:VIEW.
+fn parse_decal(text: &str) -> Result<DecalArg, String> {
+    let bad = || format!("expected MASK:VIEW (VIEW = 0-based --view index), got '{text}'");
     let (mask, view) = text.rsplit_once(':').ok_or_else(bad)?;
     let view = view.trim().parse::<usize>().map_err(|_| bad())?;
     if mask.is_empty() {
@@ -97,54 +151,6 @@ fn parse_decal(text: &str) -> Result<DecalArg, Failure> {
     Ok(DecalArg {
         mask: mask.into(),
         view,
-    })
-}
-
-/// Parses the arguments after `sheet`.
-pub fn parse(rest: &[String]) -> Result<SheetArgs, Failure> {
-    let (positional, options) = split_options(
-        rest,
-        &[
-            "-o", "--output", "--report", "--config", "--seed", "--view", "--decal", "--layers",
-        ],
-    )?;
-    let last = |names: &[&str]| {
-        options
-            .iter()
-            .rev()
-            .find(|(k, _)| names.contains(&k.as_str()))
-            .map(|(_, v)| v.clone())
-    };
-    let output = last(&["-o", "--output"])
-        .map(PathBuf::from)
-        .ok_or_else(|| usage_error("sheet needs -o OUT.glb"))?;
-    let views = options
-        .iter()
-        .filter(|(k, _)| k == "--view")
-        .map(|(_, v)| parse_view(v))
-        .collect::<Result<Vec<_>, _>>()?;
-    if views.is_empty() {
-        return Err(usage_error("sheet needs at least one --view IMAGE:YAW"));
-    }
-    let decals = options
-        .iter()
-        .filter(|(k, _)| k == "--decal")
-        .map(|(_, v)| parse_decal(v))
-        .collect::<Result<Vec<_>, _>>()?;
-    let base = match positional.as_slice() {
-        [base] => PathBuf::from(base),
-        [] => return Err(usage_error("sheet needs a base mesh BASE.glb")),
-        _ => return Err(usage_error("sheet takes exactly one base mesh")),
-    };
-    Ok(SheetArgs {
-        base,
-        views,
-        decals,
-        output,
-        report: last(&["--report"]).map(PathBuf::from),
-        config: last(&["--config"]).map(PathBuf::from),
-        seed: parse_seed(last(&["--seed"]))?,
-        layers: last(&["--layers"]).map(PathBuf::from),
     })
 }
 
@@ -191,7 +197,7 @@ fn read_mask(path: &Path) -> Result<Mask, Error> {
     Mask::new(image.width, image.height, data)
 }
 
-fn load_views(args: &SheetArgs) -> Result<(Vec<SheetView>, Vec<DecalMask>), Error> {
+fn load_views(args: &Args) -> Result<(Vec<SheetView>, Vec<DecalMask>), Error> {
     let mut views = Vec::with_capacity(args.views.len());
     for v in &args.views {
         let (image, has_alpha) = read_drawing(&v.image)?;
@@ -225,28 +231,14 @@ fn load_views(args: &SheetArgs) -> Result<(Vec<SheetView>, Vec<DecalMask>), Erro
     Ok((views, decals))
 }
 
-fn load_config(path: Option<&Path>, seed: Option<u64>) -> Result<sheet::Config, Error> {
-    let mut config: sheet::Config = match path {
-        Some(path) => limber_core::io::read_json(path).map_err(|e| match e {
-            Error::Format(m) => Error::Input(format!("bad --config: {m}")),
-            other => other,
-        })?,
-        None => sheet::Config::default(),
-    };
-    if let Some(seed) = seed {
-        config.seed = seed;
-    }
-    Ok(config)
-}
-
 /// Runs `limber sheet`.
-pub fn run(args: SheetArgs) -> Result<(), Failure> {
+pub fn run(args: Args) -> Result<(), Failure> {
     let inputs: Vec<&Path> = std::iter::once(args.base.as_path())
         .chain(args.views.iter().map(|v| v.image.as_path()))
         .chain(args.views.iter().filter_map(|v| v.mask.as_deref()))
         .chain(args.decals.iter().map(|d| d.mask.as_path()))
         .collect();
-    for out in [Some(&args.output), args.report.as_ref()]
+    for out in [Some(&args.output), args.job.report.as_ref()]
         .into_iter()
         .flatten()
     {
@@ -256,28 +248,34 @@ pub fn run(args: SheetArgs) -> Result<(), Failure> {
             ));
         }
     }
-    let config = load_config(args.config.as_deref(), args.seed)?;
+    let config: sheet::Config = load_config(&args.job.settings)?;
+    let warnings = run_job(&args.job.progress, &PHASES, |job| {
+        run_sheet(&args, &config, job).map_err(Failure::from)
+    })?;
+    print_warnings(&args.job.progress, &warnings);
+    Ok(())
+}
+
+fn run_sheet(args: &Args, config: &sheet::Config, job: &Job) -> Result<Vec<String>, Error> {
+    job.stage("reading the inputs");
     let scene = gltf::read_path(&args.base)?;
     let base = gltf_io::base_from_scene(&scene)?;
-    let (views, decals) = load_views(&args)?;
+    let (views, decals) = load_views(args)?;
     let input = sheet::Input {
         mesh: base.mesh.clone(),
         vertex_colours: base.vertex_colours.clone(),
         views,
         decals,
     };
-    let job = limber_core::Job::new();
     let lines = DarkStrokes::default();
-    let (out, report) = sheet::run(&input, &config, &lines, &job)?;
+    let (out, report) = sheet::run(&input, config, &lines, job)?;
+    job.stage("writing the output");
     let result = gltf_io::output_scene(&base, &out)?;
     gltf::write_path(&args.output, &result)?;
     if let Some(dir) = &args.layers {
-        sheet::write_layer_images(dir, &input, &out, &config)?;
+        sheet::write_layer_images(dir, &input, &out, config)?;
     }
-    for w in &report.warnings {
-        eprintln!("limber: warning: {w}");
-    }
-    if let Some(path) = &args.report {
+    if let Some(path) = &args.job.report {
         let value = serde_json::json!({
             "base": args.base.display().to_string(),
             "output": output_name(&args.output),
@@ -289,7 +287,7 @@ pub fn run(args: SheetArgs) -> Result<(), Failure> {
         });
         limber_core::io::write_json(path, &value)?;
     }
-    Ok(())
+    Ok(report.warnings.clone())
 }
 
 fn output_name(path: &Path) -> String {
@@ -299,17 +297,23 @@ fn output_name(path: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
 
-    fn args(s: &str) -> Vec<String> {
-        s.split_whitespace().map(String::from).collect()
+    #[derive(Debug, Parser)]
+    struct Wrap {
+        #[command(flatten)]
+        args: Args,
+    }
+
+    fn parse(s: &str) -> Result<Args, clap::Error> {
+        Wrap::try_parse_from(std::iter::once("sheet").chain(s.split_whitespace())).map(|w| w.args)
     }
 
     #[test]
     fn parses_views_decals_and_rejects_bad_usage() {
-        let a = parse(&args(
+        let a = parse(
             "base.glb --view front.png:0 --view side.png:90:side_mask.png --decal eyes.png:0 -o out.glb --seed 3",
-        ))
-        .ok()
+        )
         .unwrap();
         assert_eq!(a.base, PathBuf::from("base.glb"));
         assert_eq!(a.views.len(), 2);
@@ -329,9 +333,9 @@ mod tests {
                 view: 0
             }]
         );
-        assert_eq!(a.seed, Some(3));
+        assert_eq!(a.job.settings.seed, Some(3));
         // A colon inside a path.
-        let v = parse_view("C:front.png:45").ok().unwrap();
+        let v = parse_view("C:front.png:45").unwrap();
         assert_eq!(v.image, PathBuf::from("C:front.png"));
         assert_eq!(v.yaw_deg, 45.0);
         for bad in [
@@ -342,8 +346,9 @@ mod tests {
             "--view front.png:0 -o out.glb",
             "base.glb --view a.png:0 --decal eyes.png -o out.glb",
             "base.glb --view a.png:0 --decal eyes.png:x -o out.glb",
+            "base.glb --view a.png:inf -o out.glb",
         ] {
-            assert!(parse(&args(bad)).is_err(), "{bad}");
+            assert!(parse(bad).is_err(), "{bad}");
         }
     }
 }

@@ -28,3 +28,6 @@ pub mod volume;
 
 pub use error::{Error, Result};
 pub use job::Job;
+
+/// The core's version (the crate version).
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");
