@@ -34,11 +34,12 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, UNIX_EPOCH};
 
+use limber_core::io::gltf::ReadOptions;
 use limber_core::pipeline::rig_from_motion as rfm;
 use limber_core::{Error, Job};
 use serde::{Deserialize, Serialize};
 
-use crate::common::{load_config, usage_error, Failure, ProgressArgs, SettingsArgs};
+use crate::common::{load_config, usage_error, Failure, ProgressArgs, ReadArgs, SettingsArgs};
 use crate::progress::{run_with_progress, Snapshot};
 
 /// Run a pipeline over a whole library of glTF files.
@@ -66,6 +67,8 @@ pub struct Args {
     pub out_dir: PathBuf,
     #[command(flatten)]
     pub settings: SettingsArgs,
+    #[command(flatten)]
+    pub read: ReadArgs,
     /// Rig N assets at once (they share one rayon pool, so more jobs mainly
     /// overlap the serial stages, and cost N times the memory).
     #[arg(short, long, value_name = "N", default_value_t = 1, value_parser = positive)]
@@ -166,6 +169,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
         )));
     }
     let config: rfm::Config = load_config(&args.settings)?;
+    crate::rig::check_rig_config(&config)?;
     let config_hash = fnv1a(
         serde_json::to_string(&config)
             .map_err(|e| Error::input(format!("cannot serialise the settings: {e}")))?
@@ -314,7 +318,14 @@ pub fn run(args: Args) -> Result<(), Failure> {
                     if let Ok(mut r) = running.lock() {
                         r.push((asset.key.clone(), Arc::clone(&job)));
                     }
-                    let entry = rig_asset(asset, &out_dir, &config, &config_hash, &job);
+                    let entry = rig_asset(
+                        asset,
+                        &out_dir,
+                        &config,
+                        &config_hash,
+                        args.read.options(),
+                        &job,
+                    );
                     if let Ok(mut r) = running.lock() {
                         r.retain(|(_, j)| !Arc::ptr_eq(j, &job));
                     }
@@ -397,6 +408,7 @@ fn rig_asset(
     out_dir: &Path,
     config: &rfm::Config,
     config_hash: &str,
+    read: ReadOptions,
     job: &Job,
 ) -> Entry {
     let start = Instant::now();
@@ -413,7 +425,7 @@ fn rig_asset(
             fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
         }
         match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            crate::rig::rig_one(&asset.input, &output, Some(&report), config, job)
+            crate::rig::rig_one(&asset.input, &output, Some(&report), config, read, job)
         })) {
             Ok(r) => r,
             Err(p) => {

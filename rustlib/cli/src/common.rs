@@ -8,6 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
+use limber_core::io::gltf::ReadOptions;
 use limber_core::Error;
 use serde::de::DeserializeOwned;
 
@@ -83,12 +84,33 @@ pub struct SettingsArgs {
     pub seed: Option<u64>,
 }
 
-/// The options of a command that runs one pipeline job: settings, a report
-/// and progress. Flatten it into a subcommand's `Args`.
+/// How glTF inputs are read.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct ReadArgs {
+    /// Let buffer and image URIs name files outside the asset's folder
+    /// (absolute paths, '..', symlinks out), for trusted libraries that keep
+    /// textures in a shared folder. Off by default; URL schemes other than
+    /// data: are never read.
+    #[arg(long)]
+    pub allow_external_uris: bool,
+}
+
+impl ReadArgs {
+    pub fn options(&self) -> ReadOptions {
+        ReadOptions {
+            allow_external_uris: self.allow_external_uris,
+        }
+    }
+}
+
+/// The options of a command that runs one pipeline job: settings, a report,
+/// progress and how inputs are read. Flatten it into a subcommand's `Args`.
 #[derive(Debug, Clone, PartialEq, clap::Args)]
 pub struct JobArgs {
     #[command(flatten)]
     pub settings: SettingsArgs,
+    #[command(flatten)]
+    pub read: ReadArgs,
     /// Write the run's report (settings, counts, errors, timings) as JSON.
     #[arg(long, value_name = "REPORT.json")]
     pub report: Option<PathBuf>,
@@ -148,4 +170,51 @@ pub fn print_warnings(progress: &ProgressArgs, warnings: &[String]) {
             eprintln!("limber: warning: {w}");
         }
     }
+}
+
+/// Checks, before any work, that every output can be written (its folder
+/// exists and is writable, nothing but a regular file is there) and that no
+/// output is an input or another output.
+pub fn check_outputs(inputs: &[&Path], outputs: &[&Path], command: &str) -> Result<(), Failure> {
+    let same = |a: &Path, b: &Path| {
+        a == b
+            || matches!(
+                (std::fs::canonicalize(a), std::fs::canonicalize(b)),
+                (Ok(x), Ok(y)) if x == y
+            )
+    };
+    for (k, out) in outputs.iter().enumerate() {
+        if inputs.iter().any(|i| same(i, out)) {
+            return Err(usage_error(format!(
+                "{command} never overwrites its input{}; give different output paths",
+                if inputs.len() > 1 { "s" } else { "" }
+            )));
+        }
+        if outputs[..k].iter().any(|o| same(o, out)) {
+            return Err(usage_error(format!(
+                "{} is given as two outputs; give each output its own path",
+                out.display()
+            )));
+        }
+        limber_core::io::check_output_path(out)?;
+    }
+    Ok(())
+}
+
+/// Checks that an input file exists and is a regular file.
+pub fn check_input_file(path: &Path) -> Result<(), Failure> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_file() {
+        return Err(Error::io(path, "is not a regular file").into());
+    }
+    Ok(())
+}
+
+/// Checks that an input folder exists.
+pub fn check_input_dir(path: &Path) -> Result<(), Failure> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if !meta.is_dir() {
+        return Err(Error::io(path, "is not a folder").into());
+    }
+    Ok(())
 }

@@ -4,8 +4,9 @@
 use std::path::PathBuf;
 
 use limber_core::io::gltf;
+use limber_core::io::gltf_edit::Source;
 
-use crate::common::{usage_error, Failure};
+use crate::common::{check_input_file, check_outputs, Failure, ReadArgs};
 
 /// Read a glTF file and write it again through Limber's core (.gltf output
 /// embeds its buffer).
@@ -17,15 +18,22 @@ pub struct Args {
     /// Where to write (.glb, or .gltf for JSON with an embedded buffer).
     #[arg(short, long, value_name = "OUT.glb")]
     pub output: PathBuf,
+    #[command(flatten)]
+    pub read: ReadArgs,
 }
 
+/// The output is the input file itself, re-encoded: every material,
+/// texture, image, attribute, node and extension Limber understands comes
+/// back (images and buffers embedded), with what glTF requires normalised
+/// (see `limber_core::io::gltf_edit`).
 pub fn run(args: Args) -> Result<(), Failure> {
-    if args.input == args.output {
-        return Err(usage_error(
-            "convert never overwrites its input; give a different -o path",
-        ));
+    check_input_file(&args.input)?;
+    check_outputs(&[&args.input], &[&args.output], "convert")?;
+    let source = Source::read(&args.input, &args.read.options())?;
+    let (bytes, warnings) = gltf::encode_edit(&args.output, source.edit())?;
+    limber_core::io::write_atomic(&args.output, &bytes)?;
+    for w in warnings {
+        eprintln!("limber: warning: {w}");
     }
-    let scene = gltf::read_path(&args.input)?;
-    gltf::write_path(&args.output, &scene)?;
     Ok(())
 }

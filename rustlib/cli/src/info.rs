@@ -13,10 +13,12 @@ pub struct Args {
     /// The glTF file (.glb or .gltf).
     #[arg(value_name = "FILE.glb")]
     pub input: PathBuf,
+    #[command(flatten)]
+    pub read: crate::common::ReadArgs,
 }
 
 pub fn run(args: Args) -> Result<(), Failure> {
-    let scene = gltf::read_path(&args.input)?;
+    let scene = gltf::read_path_with(&args.input, &args.read.options())?;
     let text =
         serde_json::to_string_pretty(&summary(&args.input, &scene)).map_err(|e| Failure {
             code: 1,

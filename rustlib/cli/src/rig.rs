@@ -4,11 +4,14 @@
 
 use std::path::{Path, PathBuf};
 
-use limber_core::io::gltf;
+use limber_core::io::gltf::{self, ReadOptions};
+use limber_core::io::gltf_edit::Source;
 use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
 use limber_core::{Error, Job};
 
-use crate::common::{load_config, print_warnings, usage_error, Failure, JobArgs};
+use crate::common::{
+    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
+};
 use crate::progress::{run_job, Phase, Phases};
 
 /// Discover a skeleton and skin weights from an animated mesh's clips (rig
@@ -91,17 +94,20 @@ pub const PHASES: Phases = Phases(&[
 ]);
 
 pub fn run(args: Args) -> Result<(), Failure> {
-    for other in [Some(&args.output), args.job.report.as_ref()]
-        .into_iter()
-        .flatten()
-    {
-        if *other == args.input {
-            return Err(usage_error(
-                "rig never overwrites its input; give different output paths",
-            ));
+    // Every setting, input and output is checked before the rig starts.
+    check_input_file(&args.input)?;
+    let mut outputs = vec![args.output.as_path()];
+    outputs.extend(args.job.report.as_deref());
+    check_outputs(&[&args.input], &outputs, "rig")?;
+    let config: rfm::Config = load_config(&args.job.settings)?;
+    check_rig_config(&config)?;
+    if let (Some(frames), Some(camera)) = (&args.video.frames, &args.video.camera) {
+        check_input_dir(frames)?;
+        check_input_file(camera)?;
+        if let Some(masks) = &args.video.masks {
+            check_input_dir(masks)?;
         }
     }
-    let config: rfm::Config = load_config(&args.job.settings)?;
     let video = args.video.frames.is_some().then_some(&args.video);
     let warnings = run_job(&args.job.progress, &PHASES, |job| {
         rig_with(
@@ -109,14 +115,32 @@ pub fn run(args: Args) -> Result<(), Failure> {
             &args.output,
             args.job.report.as_deref(),
             &config,
-            args.mesh.as_deref(),
-            video,
+            &RigOptions {
+                mesh: args.mesh.as_deref(),
+                video,
+                read: args.job.read.options(),
+            },
             job,
         )
         .map_err(Failure::from)
     })?;
     print_warnings(&args.job.progress, &warnings);
     Ok(())
+}
+
+/// The settings' own checks plus what a glTF output needs, before any work.
+pub fn check_rig_config(config: &rfm::Config) -> Result<(), Failure> {
+    config.validate()?;
+    gltf_io::check_output_config(config.max_influences)?;
+    Ok(())
+}
+
+/// What `limber rig` adds to [`rig_one`]'s inputs.
+#[derive(Default)]
+pub struct RigOptions<'a> {
+    pub mesh: Option<&'a str>,
+    pub video: Option<&'a VideoArgs>,
+    pub read: ReadOptions,
 }
 
 /// Frames sampled per clip at most (evenly spaced over the clip's keys).
@@ -131,9 +155,14 @@ pub fn rig_one(
     output: &Path,
     report_path: Option<&Path>,
     config: &rfm::Config,
+    read: ReadOptions,
     job: &Job,
 ) -> Result<Vec<String>, Error> {
-    rig_with(input, output, report_path, config, None, None, job)
+    let options = RigOptions {
+        read,
+        ..Default::default()
+    };
+    rig_with(input, output, report_path, config, &options, job)
 }
 
 /// The video motion of `--video`: masks from the frames' alpha (or the mask
@@ -185,20 +214,21 @@ fn video_motion(
     })
 }
 
-/// [`rig_one`], optionally with the motion from a video instead of the
-/// file's clips.
+/// [`rig_one`], optionally with a named mesh or the motion from a video
+/// instead of the file's clips. The output is the input file plus the rig
+/// (`limber_core::io::gltf_edit`); it and the report are written together.
 fn rig_with(
     input: &Path,
     output: &Path,
     report_path: Option<&Path>,
     config: &rfm::Config,
-    mesh: Option<&str>,
-    video: Option<&VideoArgs>,
+    options: &RigOptions<'_>,
     job: &Job,
 ) -> Result<Vec<String>, Error> {
     job.stage("reading the input");
-    let scene = gltf::read_path(input)?;
-    let found = match video {
+    let source = Source::read(input, &options.read)?;
+    let scene = source.scene();
+    let found = match options.video {
         Some(
             v @ VideoArgs {
                 frames: Some(frames),
@@ -206,7 +236,7 @@ fn rig_with(
                 ..
             },
         ) => {
-            let mut found = gltf_io::rest_from_scene(&scene, mesh)?;
+            let mut found = gltf_io::rest_from_scene(scene, options.mesh)?;
             let mesh = scene
                 .meshes
                 .get(found.mesh_index)
@@ -217,17 +247,22 @@ fn rig_with(
                 .push(video_motion(v, frames, camera, mesh)?);
             found
         }
-        _ => gltf_io::input_from_scene(&scene, RIG_MAX_FRAMES, mesh)?,
+        _ => gltf_io::input_from_scene(scene, RIG_MAX_FRAMES, options.mesh)?,
     };
     let (out, report) = rfm::run(&found.input, config, job)?;
     job.stage("writing the output");
-    let result = gltf_io::output_scene(&scene, &found, &out)?;
-    gltf::write_path(output, &result)?;
-    let warnings = report.warnings.clone();
+    let rigging = gltf_io::rigging(scene, &found, &out)?;
+    let mut edit = source.edit();
+    edit.apply_rigging(&rigging)?;
+    let (bytes, carried) = gltf::encode_edit(output, edit)?;
+    let mut warnings = report.warnings.clone();
+    warnings.extend(carried);
+    let mut files: Vec<(&Path, Vec<u8>)> = vec![(output, bytes)];
     if let Some(path) = report_path {
         let value = serde_json::json!({
             "input": input.display().to_string(),
             "output": output.display().to_string(),
+            "mesh": scene.meshes[found.mesh_index].name,
             "joints": {
                 "dense": report.dense_joints,
                 "active_after_pruning": report.active_joints_after_pruning,
@@ -240,10 +275,13 @@ fn rig_with(
             "fit_rmse_percent_diagonal": report.fit_rmse_percent_diagonal,
             "fit_mae_percent_diagonal": report.fit_mae_percent_diagonal,
             "timings_s": report.timings,
+            "warnings": warnings,
             "config": config,
             "report": report,
         });
-        limber_core::io::write_json(path, &value)?;
+        files.push((path, limber_core::io::json_bytes(path, &value)?));
     }
+    let refs: Vec<(&Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
+    limber_core::io::write_all_atomic(&refs)?;
     Ok(warnings)
 }

@@ -13,12 +13,15 @@
 use std::path::{Path, PathBuf};
 
 use limber_core::image::{linear_to_srgb, Image, Mask};
+use limber_core::io::gltf_edit::Source;
 use limber_core::io::{gltf, images};
 use limber_core::pipeline::model_sheet::{self as sheet, gltf_io, DecalMask, SheetView};
 use limber_core::provider::dark_strokes::DarkStrokes;
 use limber_core::{Error, Job};
 
-use crate::common::{load_config, print_warnings, usage_error, Failure, JobArgs};
+use crate::common::{
+    check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
+};
 use crate::progress::{run_job, Phase, Phases};
 
 /// One `--view` argument.
@@ -233,22 +236,31 @@ fn load_views(args: &Args) -> Result<(Vec<SheetView>, Vec<DecalMask>), Error> {
 
 /// Runs `limber sheet`.
 pub fn run(args: Args) -> Result<(), Failure> {
+    // Every setting, input and output is checked before the work starts.
     let inputs: Vec<&Path> = std::iter::once(args.base.as_path())
         .chain(args.views.iter().map(|v| v.image.as_path()))
         .chain(args.views.iter().filter_map(|v| v.mask.as_deref()))
         .chain(args.decals.iter().map(|d| d.mask.as_path()))
         .collect();
-    for out in [Some(&args.output), args.job.report.as_ref()]
-        .into_iter()
-        .flatten()
-    {
-        if inputs.contains(&out.as_path()) {
-            return Err(usage_error(
-                "sheet never overwrites its inputs; give different output paths",
-            ));
+    for input in &inputs {
+        check_input_file(input)?;
+    }
+    let mut outputs = vec![args.output.as_path()];
+    outputs.extend(args.job.report.as_deref());
+    check_outputs(&inputs, &outputs, "sheet")?;
+    if let Some(layers) = &args.layers {
+        match layers.parent() {
+            Some(p) if !p.as_os_str().is_empty() && !p.is_dir() => {
+                return Err(Error::io(layers, "its parent folder does not exist").into())
+            }
+            _ => {}
+        }
+        if layers.exists() && !layers.is_dir() {
+            return Err(Error::io(layers, "is not a folder").into());
         }
     }
     let config: sheet::Config = load_config(&args.job.settings)?;
+    config.validate()?;
     let warnings = run_job(&args.job.progress, &PHASES, |job| {
         run_sheet(&args, &config, job).map_err(Failure::from)
     })?;
@@ -258,8 +270,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
 
 fn run_sheet(args: &Args, config: &sheet::Config, job: &Job) -> Result<Vec<String>, Error> {
     job.stage("reading the inputs");
-    let scene = gltf::read_path(&args.base)?;
-    let base = gltf_io::base_from_scene(&scene)?;
+    let source = Source::read(&args.base, &args.job.read.options())?;
+    let base = gltf_io::base_from_scene(source.scene())?;
     let (views, decals) = load_views(args)?;
     let input = sheet::Input {
         mesh: base.mesh.clone(),
@@ -270,11 +282,13 @@ fn run_sheet(args: &Args, config: &sheet::Config, job: &Job) -> Result<Vec<Strin
     let lines = DarkStrokes::default();
     let (out, report) = sheet::run(&input, config, &lines, job)?;
     job.stage("writing the output");
-    let result = gltf_io::output_scene(&base, &out)?;
-    gltf::write_path(&args.output, &result)?;
-    if let Some(dir) = &args.layers {
-        sheet::write_layer_images(dir, &input, &out, config)?;
-    }
+    let edits = gltf_io::sheet_edits(&base, &out)?;
+    let mut edit = source.edit();
+    gltf_io::apply_sheet_edits(&mut edit, &edits)?;
+    let (bytes, carried) = gltf::encode_edit(&args.output, edit)?;
+    let mut warnings = report.warnings.clone();
+    warnings.extend(carried);
+    let mut files: Vec<(&Path, Vec<u8>)> = vec![(args.output.as_path(), bytes)];
     if let Some(path) = &args.job.report {
         let value = serde_json::json!({
             "base": args.base.display().to_string(),
@@ -282,12 +296,18 @@ fn run_sheet(args: &Args, config: &sheet::Config, job: &Job) -> Result<Vec<Strin
             "views": args.views.iter().map(|v| serde_json::json!({
                 "image": v.image.display().to_string(), "yaw_deg": v.yaw_deg,
             })).collect::<Vec<_>>(),
+            "warnings": warnings,
             "config": config,
             "report": report,
         });
-        limber_core::io::write_json(path, &value)?;
+        files.push((path.as_path(), limber_core::io::json_bytes(path, &value)?));
     }
-    Ok(report.warnings.clone())
+    let refs: Vec<(&Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
+    limber_core::io::write_all_atomic(&refs)?;
+    if let Some(dir) = &args.layers {
+        sheet::write_layer_images(dir, &input, &out, config)?;
+    }
+    Ok(warnings)
 }
 
 fn output_name(path: &Path) -> String {

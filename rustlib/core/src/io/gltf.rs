@@ -43,6 +43,8 @@ use glam::{Mat4, Quat, Vec3};
 use super::scene::Scene;
 #[allow(unused_imports)]
 use super::scene::{MeshData, PointSet, SkeletonData};
+pub use super::uri::ReadOptions;
+use super::uri::Resolver;
 use crate::error::{Error, Result};
 
 /// Reads a `.glb` or `.gltf` file (external buffers resolved next to it).
@@ -50,22 +52,57 @@ use crate::error::{Error, Result};
 /// Errors: [`Error::Io`] if the file or a buffer it references cannot be
 /// read; [`Error::Format`] if the content is not valid glTF 2.0 or its data
 /// is truncated, out of range or non-finite.
+///
+/// Buffer URIs resolve only inside the file's folder (see [`super::uri`]);
+/// [`read_path_with`] takes [`ReadOptions`] to allow more.
 pub fn read_path(path: &Path) -> Result<Scene> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let base = path.parent().map(|p| {
-        if p.as_os_str().is_empty() {
-            Path::new(".")
-        } else {
-            p
-        }
-    });
-    super::gltf_read::read(&bytes, base).map_err(|e| prefix(e, path))
+    read_path_with(path, &ReadOptions::default())
+}
+
+/// [`read_path`] with explicit [`ReadOptions`].
+pub fn read_path_with(path: &Path, options: &ReadOptions) -> Result<Scene> {
+    Ok(parse_path(path, options)?.scene)
+}
+
+/// Reads and parses a file, keeping its JSON, buffers and the scene's
+/// origins (for `io::gltf_edit`).
+pub(crate) fn parse_path(path: &Path, options: &ReadOptions) -> Result<super::gltf_read::Parsed> {
+    let bytes = read_file_checked(path)?;
+    let base = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let resolver = Resolver::new(Some(base), *options);
+    super::gltf_read::read(&bytes, &resolver).map_err(|e| prefix(e, path))
+}
+
+/// Reads a file that must be a regular file of at most 4 GiB (a device or
+/// FIFO is refused before it is opened for reading).
+fn read_file_checked(path: &Path) -> Result<Vec<u8>> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_dir() {
+        return Err(Error::io(path, "is a folder, not a glTF file"));
+    }
+    if !meta.is_file() {
+        return Err(Error::io(
+            path,
+            "is not a regular file (a device, FIFO or socket)",
+        ));
+    }
+    if meta.len() > super::uri::MAX_RESOURCE_BYTES {
+        return Err(Error::input(format!(
+            "{}: {} bytes is over the 4 GiB a glTF file may hold",
+            path.display(),
+            meta.len()
+        )));
+    }
+    std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
 /// Reads glTF from memory (GLB, or JSON with embedded `data:` buffers; a file
 /// referencing external buffers needs [`read_path`]). Errors as [`read_path`].
 pub fn read_slice(bytes: &[u8]) -> Result<Scene> {
-    super::gltf_read::read(bytes, None)
+    Ok(super::gltf_read::read(bytes, &Resolver::new(None, ReadOptions::default()))?.scene)
 }
 
 /// Encodes a scene as GLB bytes. The scene is validated first
@@ -87,6 +124,23 @@ pub fn write_path(path: &Path, scene: &Scene) -> Result<()> {
         super::gltf_write::to_glb(scene)?
     };
     super::write_atomic(path, &bytes)
+}
+
+/// Whether `path` names a `.gltf` (JSON) output rather than a GLB.
+pub fn is_gltf_json(path: &Path) -> bool {
+    path.extension()
+        .map(|e| e.eq_ignore_ascii_case("gltf"))
+        .unwrap_or(false)
+}
+
+/// Encodes an edited source file for `path` (GLB, or `.gltf` JSON with an
+/// embedded buffer) and returns the bytes and what the output could not
+/// carry. Write them with `io::write_all_atomic` (together with a report).
+pub fn encode_edit(
+    path: &Path,
+    edit: super::gltf_edit::Edit<'_>,
+) -> Result<(Vec<u8>, Vec<String>)> {
+    edit.finish(is_gltf_json(path))
 }
 
 /// Puts the file name in front of a Format message so the user knows which

@@ -1,7 +1,6 @@
 //! glTF 2.0 -> [`Scene`] (see the module docs of `io::gltf` for the rules).
 
 use std::collections::HashMap;
-use std::path::Path;
 
 use ::gltf::animation::{Interpolation, Property};
 use ::gltf::mesh::Mode;
@@ -12,9 +11,10 @@ use super::gltf::{mat_from_gltf, quat_from_gltf, scale_axes_swap, vec_from_gltf}
 use super::scene::{
     Channel, Clip, MeshData, MorphTarget, PointSet, Scene, SkeletonData, SkinBinding, Trs,
 };
+use super::uri::Resolver;
 use crate::error::{Error, Result};
 
-fn gltf_error(e: ::gltf::Error) -> Error {
+pub(crate) fn gltf_error(e: ::gltf::Error) -> Error {
     match e {
         ::gltf::Error::Io(io) => Error::Io(format!("a buffer the glTF file references cannot be read: {io}")),
         ::gltf::Error::ExternalReferenceInSliceImport => Error::input(
@@ -25,15 +25,15 @@ fn gltf_error(e: ::gltf::Error) -> Error {
 }
 
 /// A node's place in the hierarchy, at rest, in glTF space.
-struct Nodes {
-    parent: Vec<Option<usize>>,
+pub(crate) struct Nodes {
+    pub parent: Vec<Option<usize>>,
     /// gltf_world_from_node at rest.
-    world: Vec<Mat4>,
+    pub world: Vec<Mat4>,
     local_trs: Vec<(Vec3, Quat, Vec3)>,
     names: Vec<String>,
 }
 
-fn build_nodes(doc: &::gltf::Document) -> Result<Nodes> {
+pub(crate) fn build_nodes(doc: &::gltf::Document) -> Result<Nodes> {
     let n = doc.nodes().len();
     let mut parent = vec![None; n];
     let mut local = vec![Mat4::IDENTITY; n];
@@ -298,6 +298,7 @@ struct RawMesh {
     /// Joints (old skin indices) per vertex when the primitive had JOINTS_0.
     skin_joints: Vec<[u32; 4]>,
     skin_weights: Vec<[f32; 4]>,
+    spans: Vec<PrimitiveSpan>,
 }
 
 /// A POINTS primitive's positions (glTF space, node-local) and colours.
@@ -346,6 +347,7 @@ fn read_mesh(
     let mut target_count: Option<usize> = None;
     let mut points = Vec::new();
     let mut tri_prims = 0;
+    let mut spans = Vec::new();
     for prim in mesh.primitives() {
         let what = format!("mesh '{mname}' primitive {}", prim.index());
         let pos_acc = prim
@@ -389,6 +391,7 @@ fn read_mesh(
         }
         tri_prims += 1;
         let base = data.positions.len() as u32;
+        let first_triangle = data.triangles.len();
         let idx: Vec<u32> = match prim.indices() {
             Some(acc) => read_u32(&acc, buffers, 1, &format!("{what} indices"))?,
             None => (0..n as u32).collect(),
@@ -401,6 +404,13 @@ fn read_mesh(
         for t in triangles_of(prim.mode(), &idx, &what)? {
             data.triangles.push([t[0] + base, t[1] + base, t[2] + base]);
         }
+        spans.push(PrimitiveSpan {
+            primitive: prim.index(),
+            first_vertex: base as usize,
+            vertex_count: n,
+            first_triangle,
+            triangle_count: data.triangles.len() - first_triangle,
+        });
         let check = |got: usize, attr: &str| -> Result<()> {
             if got != n {
                 return Err(Error::format(format!(
@@ -539,6 +549,7 @@ fn read_mesh(
             data,
             skin_joints,
             skin_weights,
+            spans,
         }),
         points,
     ))
@@ -752,8 +763,8 @@ pub(crate) static PANICS_CAUGHT: std::sync::atomic::AtomicUsize =
 /// hostile file the checks here do not anticipate could still panic inside
 /// it. Such a panic is caught and returned as an [`Error::Format`] rather
 /// than crossing into the CLI or Python.
-pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
-    match std::panic::catch_unwind(|| read_unguarded(bytes, base)) {
+pub(crate) fn read(bytes: &[u8], resolver: &Resolver) -> Result<Parsed> {
+    match std::panic::catch_unwind(|| read_unguarded(bytes, resolver)) {
         Ok(result) => result,
         Err(_) => {
             #[cfg(test)]
@@ -765,7 +776,102 @@ pub(crate) fn read(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
     }
 }
 
-fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
+/// Where each part of a [`Scene`] came from in the file, for writers that
+/// edit the file instead of rebuilding it (`io::gltf_edit`).
+#[derive(Debug, Clone, Default)]
+pub(crate) struct Origins {
+    /// Per scene mesh: the node and glTF mesh, and each merged primitive's
+    /// vertex and triangle range.
+    pub meshes: Vec<MeshOrigin>,
+    /// Per scene skeleton: the glTF skins merged into it and the joint node
+    /// of each Limber joint.
+    pub skeletons: Vec<SkeletonOrigin>,
+    /// Per scene clip: the glTF animations merged into it.
+    pub clips: Vec<Vec<usize>>,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct MeshOrigin {
+    pub node: usize,
+    pub mesh: usize,
+    /// glTF-space map from the scene mesh's (converted) positions back to
+    /// the file's: the identity except for rigid parts, whose vertices the
+    /// reader re-expressed for the joint they hang under.
+    pub file_from_scene: Mat4,
+    pub primitives: Vec<PrimitiveSpan>,
+}
+
+/// One triangle primitive's share of a merged [`MeshData`].
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PrimitiveSpan {
+    pub primitive: usize,
+    pub first_vertex: usize,
+    pub vertex_count: usize,
+    pub first_triangle: usize,
+    pub triangle_count: usize,
+}
+
+#[derive(Debug, Clone)]
+pub(crate) struct SkeletonOrigin {
+    pub skins: Vec<usize>,
+    pub joint_nodes: Vec<usize>,
+    /// `limber_parent_from_node_parent` per joint (Blender space), as the
+    /// reader applied it to rest and animated transforms.
+    pub offsets: Vec<Option<(Vec3, Quat, Vec3)>>,
+}
+
+/// A read file: the scene, the file's own JSON and buffers, and where the
+/// scene's parts came from.
+pub(crate) struct Parsed {
+    pub scene: Scene,
+    pub json: serde_json::Value,
+    pub buffers: Vec<Vec<u8>>,
+    pub origins: Origins,
+}
+
+/// The file's JSON text: the GLB's JSON chunk, or the whole `.gltf`.
+fn json_text(bytes: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>> {
+    if bytes.starts_with(b"glTF") {
+        let glb = ::gltf::Glb::from_slice(bytes).map_err(gltf_error)?;
+        Ok(glb.json)
+    } else {
+        Ok(std::borrow::Cow::Borrowed(bytes))
+    }
+}
+
+/// Each buffer's bytes: the GLB's BIN chunk or what its URI names (through
+/// `resolver`, which keeps reads inside the asset), at least as long as the
+/// buffer declares (checked before any accessor reads it).
+fn load_buffers(
+    doc: &::gltf::Document,
+    blob: Option<Vec<u8>>,
+    resolver: &Resolver,
+) -> Result<Vec<Vec<u8>>> {
+    let mut blob = blob;
+    let mut out = Vec::with_capacity(doc.buffers().len());
+    for buffer in doc.buffers() {
+        let what = format!("buffer {}", buffer.index());
+        let data = match buffer.source() {
+            ::gltf::buffer::Source::Bin => blob.take().ok_or_else(|| {
+                Error::format(format!(
+                    "{what} refers to the GLB's binary chunk, which is missing"
+                ))
+            })?,
+            ::gltf::buffer::Source::Uri(uri) => resolver.load(uri, &what)?,
+        };
+        if data.len() < buffer.length() {
+            return Err(Error::format(format!(
+                "{what} declares {} bytes but holds only {}; the file is truncated or corrupt",
+                buffer.length(),
+                data.len()
+            )));
+        }
+        out.push(data);
+    }
+    Ok(out)
+}
+
+fn read_unguarded(bytes: &[u8], resolver: &Resolver) -> Result<Parsed> {
     if bytes.is_empty() {
         return Err(Error::format(
             "empty file: expected glTF 2.0 (.glb or .gltf)",
@@ -773,6 +879,8 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
     }
     let gltf = ::gltf::Gltf::from_slice_without_validation(bytes).map_err(gltf_error)?;
     let ::gltf::Gltf { document, blob } = gltf;
+    let json: serde_json::Value = serde_json::from_slice(&json_text(bytes)?)
+        .map_err(|e| Error::format(format!("not a valid glTF 2.0 file: {e}")))?;
     let root = document.into_json();
     // gltf-json's validator indexes `accessors` with a primitive's POSITION
     // index unchecked (a panic on corrupt files), so check that first.
@@ -801,11 +909,8 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         }
     }
     let doc = ::gltf::Document::from_json(root).map_err(gltf_error)?;
-    let buffers: Vec<Vec<u8>> = ::gltf::import_buffers(&doc, base, blob)
-        .map_err(gltf_error)?
-        .into_iter()
-        .map(|d| d.0)
-        .collect();
+    let buffers = load_buffers(&doc, blob, resolver)?;
+    let mut origins = Origins::default();
     let nodes = build_nodes(&doc)?;
 
     // Skins -> skeletons, merging skins with identical joints and bind matrices.
@@ -819,10 +924,18 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
             ibm.iter().map(|m| m.to_cols_array()).collect(),
         );
         match skel_keys.iter().position(|k| *k == key) {
-            Some(s) => skel_of_skin.push(s),
+            Some(s) => {
+                skel_of_skin.push(s);
+                origins.skeletons[s].skins.push(skin.index());
+            }
             None => {
                 skel_of_skin.push(skel_builds.len());
                 skel_keys.push(key);
+                origins.skeletons.push(SkeletonOrigin {
+                    skins: vec![skin.index()],
+                    joint_nodes: build.nodes.clone(),
+                    offsets: build.offsets.clone(),
+                });
                 skel_builds.push(build);
             }
         }
@@ -858,6 +971,7 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
             }
             found
         };
+        let mut file_from_scene = Mat4::IDENTITY;
         match (node.skin(), rigid_joint) {
             (Some(skin), _) => {
                 // glTF ignores a skinned mesh node's transform: vertices are
@@ -881,6 +995,7 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
                     * nodes.world[skel_builds[s].nodes[j]].inverse()
                     * nodes.world[ni];
                 convert_geometry(&mut raw.data, m);
+                file_from_scene = m.inverse();
                 let nv = raw.data.positions.len();
                 raw.data.skin = Some(SkinBinding {
                     skeleton: s,
@@ -895,6 +1010,12 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
             }
         }
         mesh_of_node.insert(ni, scene.meshes.len());
+        origins.meshes.push(MeshOrigin {
+            node: ni,
+            mesh: mesh.index(),
+            file_from_scene,
+            primitives: raw.spans,
+        });
         scene.meshes.push(raw.data);
     }
     for (node, (positions, colors)) in raw_points {
@@ -924,7 +1045,7 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         .iter()
         .map(|(&n, &m)| (n, scene.meshes[m].morph_targets.len()))
         .collect();
-    let mut groups: Vec<(String, Vec<Track>)> = Vec::new();
+    let mut groups: Vec<(String, Vec<Track>, Vec<usize>)> = Vec::new();
     let mut last_unnamed = false;
     for anim in doc.animations() {
         let what = format!("animation {}", anim.index());
@@ -942,21 +1063,28 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         let named = anim.name().is_some();
         let merge = !named
             && last_unnamed
-            && groups.last().is_some_and(|(_, g)| {
+            && groups.last().is_some_and(|(_, g, _)| {
                 tracks.iter().all(|t| {
                     !g.iter()
                         .any(|u| u.node == t.node && u.property == t.property)
                 })
             });
         match groups.last_mut() {
-            Some((_, g)) if merge => g.extend(tracks),
-            _ => groups.push((anim.name().map(str::to_owned).unwrap_or_default(), tracks)),
+            Some((_, g, anims)) if merge => {
+                g.extend(tracks);
+                anims.push(anim.index());
+            }
+            _ => groups.push((
+                anim.name().map(str::to_owned).unwrap_or_default(),
+                tracks,
+                vec![anim.index()],
+            )),
         }
         last_unnamed = !named;
     }
-    let unnamed_total = groups.iter().filter(|(n, _)| n.is_empty()).count();
+    let unnamed_total = groups.iter().filter(|(n, _, _)| n.is_empty()).count();
     let mut unnamed_seen = 0;
-    for (name, tracks) in groups {
+    for (name, tracks, anims) in groups {
         let name = if name.is_empty() {
             unnamed_seen += 1;
             if unnamed_total == 1 {
@@ -1050,13 +1178,19 @@ fn read_unguarded(bytes: &[u8], base: Option<&Path>) -> Result<Scene> {
         }
         if !clip.channels.is_empty() {
             scene.clips.push(clip);
+            origins.clips.push(anims);
         }
     }
     scene.skeletons = skel_builds.into_iter().map(|b| b.data).collect();
     scene
         .validate()
         .map_err(|e| Error::format(format!("the file's content is inconsistent: {e}")))?;
-    Ok(scene)
+    Ok(Parsed {
+        scene,
+        json,
+        buffers,
+        origins,
+    })
 }
 
 /// Test access to the track sampler (non-rotation tracks).

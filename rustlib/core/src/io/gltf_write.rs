@@ -114,7 +114,7 @@ fn vec3s(v: impl Iterator<Item = Vec3>) -> Vec<f32> {
 /// Weights as the validator wants them: duplicate joints merged, unused slots
 /// pointing at joint 0 with weight 0, the f32 sum equal to one (the largest
 /// weight absorbs the rounding).
-fn clean_influences(js: [u16; 4], ws: [f32; 4]) -> ([u16; 4], [f32; 4]) {
+pub(crate) fn clean_influences(js: [u16; 4], ws: [f32; 4]) -> ([u16; 4], [f32; 4]) {
     let mut merged: Vec<(u16, f64)> = Vec::with_capacity(4);
     for k in 0..4 {
         if ws[k] > 0.0 {
@@ -503,7 +503,7 @@ pub(crate) fn to_glb(scene: &Scene) -> Result<Vec<u8>> {
 }
 
 /// Standard base64 (RFC 4648) for the embedded buffer of `.gltf` output.
-fn base64(data: &[u8]) -> String {
+pub(crate) fn base64(data: &[u8]) -> String {
     const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
     let mut out = String::with_capacity(data.len().div_ceil(3) * 4);
     for chunk in data.chunks(3) {

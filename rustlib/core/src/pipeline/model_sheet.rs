@@ -211,6 +211,7 @@ pub fn run(
     lines: &dyn LinesProvider,
     job: &Job,
 ) -> Result<(Output, Report)> {
+    config.validate()?;
     check_input(input)?;
     let started = Instant::now();
     let mut timings: Vec<(String, f64)> = Vec::new();

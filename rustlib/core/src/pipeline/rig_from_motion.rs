@@ -355,43 +355,53 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
             }
         }
     }
-    if config.voxel_resolution < 16 || config.voxel_resolution > 1024 {
-        return Err(Error::input(format!(
-            "voxel_resolution {} must lie in 16..=1024",
-            config.voxel_resolution
-        )));
+    config.validate()
+}
+
+impl Config {
+    /// Checks the settings alone (ranges and signs), as [`run`] does at its
+    /// entry, so a caller can refuse bad settings before reading any input.
+    /// The score path's `sds_*` settings are checked by [`run`] only when a
+    /// score motion uses them.
+    pub fn validate(&self) -> Result<()> {
+        if self.voxel_resolution < 16 || self.voxel_resolution > 1024 {
+            return Err(Error::input(format!(
+                "voxel_resolution {} must lie in 16..=1024",
+                self.voxel_resolution
+            )));
+        }
+        if self.rbf_neighbours == 0 || self.max_influences == 0 {
+            return Err(Error::input(
+                "rbf_neighbours and max_influences must be at least 1",
+            ));
+        }
+        if !(self.d_min > 0.0 && self.smoothing_sigma > 0.0 && self.initial_radius_factor > 0.0) {
+            return Err(Error::input(
+                "d_min, smoothing_sigma and initial_radius_factor must be positive",
+            ));
+        }
+        if self.learn_joints
+            && !(self.lr_joints >= 0.0
+                && self.lr_joints.is_finite()
+                && self.w_joint_anchor >= 0.0
+                && self.w_joint_anchor.is_finite())
+        {
+            return Err(Error::input(
+                "lr_joints and w_joint_anchor must be finite and not negative",
+            ));
+        }
+        if self.solve_skin_weights
+            && !(self.skin_solve_regularisation >= 1e-12
+                && self.skin_solve_regularisation.is_finite()
+                && (1..=32).contains(&self.skin_solve_nodes)
+                && self.skin_solve_rounds >= 1)
+        {
+            return Err(Error::input(
+                "skin_solve_regularisation must be at least 1e-12, skin_solve_nodes lie in 1..=32 and skin_solve_rounds be at least 1",
+            ));
+        }
+        Ok(())
     }
-    if config.rbf_neighbours == 0 || config.max_influences == 0 {
-        return Err(Error::input(
-            "rbf_neighbours and max_influences must be at least 1",
-        ));
-    }
-    if !(config.d_min > 0.0 && config.smoothing_sigma > 0.0 && config.initial_radius_factor > 0.0) {
-        return Err(Error::input(
-            "d_min, smoothing_sigma and initial_radius_factor must be positive",
-        ));
-    }
-    if config.learn_joints
-        && !(config.lr_joints >= 0.0
-            && config.lr_joints.is_finite()
-            && config.w_joint_anchor >= 0.0
-            && config.w_joint_anchor.is_finite())
-    {
-        return Err(Error::input(
-            "lr_joints and w_joint_anchor must be finite and not negative",
-        ));
-    }
-    if config.solve_skin_weights
-        && !(config.skin_solve_regularisation >= 1e-12
-            && config.skin_solve_regularisation.is_finite()
-            && (1..=32).contains(&config.skin_solve_nodes)
-            && config.skin_solve_rounds >= 1)
-    {
-        return Err(Error::input(
-            "skin_solve_regularisation must be at least 1e-12, skin_solve_nodes lie in 1..=32 and skin_solve_rounds be at least 1",
-        ));
-    }
-    Ok(())
 }
 
 fn validate_example(name: &str, frames: &[Vec<Vec3>], nv: usize) -> Result<()> {

@@ -114,7 +114,7 @@ impl Default for CameraConfig {
 }
 
 impl CameraConfig {
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if self.working_max_side < 8 || self.soft_max_side < 8 {
             return Err(Error::input(format!(
                 "cameras: working_max_side is {} and soft_max_side {}; use at least 8 pixels (defaults 256 and 64)",

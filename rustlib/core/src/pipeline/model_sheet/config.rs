@@ -42,3 +42,16 @@ pub struct Config {
     pub decals: decals::DecalConfig,
     pub layers: layers::LayerConfig,
 }
+
+impl Config {
+    /// Checks every stage's settings, as the stages do when they start, so
+    /// a caller can refuse bad settings before reading any input. Stages
+    /// without checkable settings (colouring, decals, layers) accept any.
+    pub fn validate(&self) -> crate::error::Result<()> {
+        self.decompose.validate()?;
+        self.cameras.validate()?;
+        self.deform.validate()?;
+        self.warps.validate()?;
+        Ok(())
+    }
+}

@@ -180,7 +180,7 @@ impl Default for DecomposeConfig {
 }
 
 impl DecomposeConfig {
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         let pos = |v: f64, name: &str| -> Result<()> {
             if v.is_finite() && v > 0.0 {
                 Ok(())

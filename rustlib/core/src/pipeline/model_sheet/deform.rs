@@ -85,7 +85,7 @@ impl Default for DeformConfig {
 }
 
 impl DeformConfig {
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if self.working_max_side < 8 {
             return Err(Error::input(format!(
                 "deform: working_max_side is {}; use at least 8 pixels (default 256)",

@@ -6,10 +6,12 @@
 
 use glam::{Mat4, Vec3};
 
+use crate::io::gltf_edit::Edit;
+
 use super::Output;
 use crate::error::{Error, Result};
 use crate::image::{linear_to_srgb, srgb_to_linear};
-use crate::io::scene::{MeshData, PointSet, Scene};
+use crate::io::scene::{PointSet, Scene};
 use crate::mesh::TriMesh;
 
 /// The base mesh taken from a scene, in world space (the space the drawings'
@@ -115,11 +117,27 @@ pub fn split_by_label(
     Ok((sources, out))
 }
 
-/// The result as a scene: the deformed mesh (in the base mesh's own space,
-/// under its original transform) with flat palette colours in COLOR_0, and
-/// the decal points as a POINTS primitive parented to it.
-pub fn output_scene(base: &BaseMesh, out: &Output) -> Result<Scene> {
-    let mesh_from_world = base.world_from_mesh.inverse();
+/// The result as edits of the base file (`io::gltf_edit`): the base mesh's
+/// vertices split so each face carries its flat palette colour, at their
+/// deformed world positions, and the decals as a coloured point set
+/// parented to the mesh.
+#[derive(Debug, Clone)]
+pub struct SheetEdits {
+    pub mesh_index: usize,
+    /// Per output vertex: the base vertex it copies (the base vertices
+    /// first, in order).
+    pub sources: Vec<u32>,
+    /// Same count and order as the base mesh's triangles.
+    pub triangles: Vec<[u32; 3]>,
+    /// World space (Blender).
+    pub positions: Vec<Vec3>,
+    /// Linear RGBA per output vertex.
+    pub colours: Vec<[f32; 4]>,
+    pub decals: Option<PointSet>,
+}
+
+/// Builds the [`SheetEdits`] of a result.
+pub fn sheet_edits(base: &BaseMesh, out: &Output) -> Result<SheetEdits> {
     let (sources, triangles) =
         split_by_label(out.positions.len(), &base.mesh.triangles, &out.face_labels)?;
     // The colour of a split vertex is the label of the faces that use it.
@@ -137,43 +155,50 @@ pub fn output_scene(base: &BaseMesh, out: &Output) -> Result<Scene> {
     }
     let positions = sources
         .iter()
-        .map(|&s| mesh_from_world.transform_point3(Vec3::from(out.positions[s as usize])))
+        .map(|&s| Vec3::from(out.positions[s as usize]))
         .collect();
-    let mesh = MeshData {
-        name: format!("{}_sheet", base.name),
-        positions,
+    let decals = (!out.decals.points.is_empty()).then(|| PointSet {
+        name: format!("{}_decals", base.name),
+        positions: out.decals.points.iter().map(|&p| Vec3::from(p)).collect(),
+        colors: Some(
+            out.decals
+                .colours
+                .iter()
+                .map(|c| {
+                    [
+                        srgb_to_linear(c[0]),
+                        srgb_to_linear(c[1]),
+                        srgb_to_linear(c[2]),
+                        1.0,
+                    ]
+                })
+                .collect(),
+        ),
+        parent_mesh: Some(base.mesh_index),
+    });
+    Ok(SheetEdits {
+        mesh_index: base.mesh_index,
+        sources,
         triangles,
-        colors: Some(colours),
-        world_from_mesh: base.world_from_mesh,
-        ..Default::default()
-    };
-    let mut scene = Scene {
-        meshes: vec![mesh],
-        ..Default::default()
-    };
-    if !out.decals.points.is_empty() {
-        scene.point_sets.push(PointSet {
-            name: format!("{}_decals", base.name),
-            positions: out.decals.points.iter().map(|&p| Vec3::from(p)).collect(),
-            colors: Some(
-                out.decals
-                    .colours
-                    .iter()
-                    .map(|c| {
-                        [
-                            srgb_to_linear(c[0]),
-                            srgb_to_linear(c[1]),
-                            srgb_to_linear(c[2]),
-                            1.0,
-                        ]
-                    })
-                    .collect(),
-            ),
-            parent_mesh: Some(0),
-        });
+        positions,
+        colours,
+        decals,
+    })
+}
+
+/// Applies [`SheetEdits`] to an edit of the base file.
+pub fn apply_sheet_edits(edit: &mut Edit<'_>, edits: &SheetEdits) -> Result<()> {
+    edit.replace_geometry(
+        edits.mesh_index,
+        &edits.sources,
+        &edits.triangles,
+        &edits.positions,
+        Some(&edits.colours),
+    )?;
+    if let Some(decals) = &edits.decals {
+        edit.add_point_set(decals, Some(edits.mesh_index))?;
     }
-    scene.validate()?;
-    Ok(scene)
+    Ok(())
 }
 
 #[cfg(test)]

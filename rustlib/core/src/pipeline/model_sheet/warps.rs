@@ -137,7 +137,7 @@ impl Default for WarpConfig {
 }
 
 impl WarpConfig {
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         if self.grid_size < 4 {
             return Err(Error::input(format!(
                 "warp grid_size is {}; a cubic B-spline grid needs at least 4 control points per side",

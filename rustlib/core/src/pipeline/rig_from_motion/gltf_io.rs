@@ -8,7 +8,8 @@ use glam::{Mat4, Quat, Vec3};
 
 use super::{Ground, Input, Motion, Output};
 use crate::error::{Error, Result};
-use crate::io::scene::{Channel, Clip, MeshData, Scene, SkeletonData, SkinBinding, Trs};
+use crate::io::gltf_edit::{Binding, Rigging};
+use crate::io::scene::{Channel, Clip, MeshData, Scene, SkeletonData, Trs};
 use crate::mesh::TriMesh;
 
 /// The motions found in a scene and the mesh they animate.
@@ -278,30 +279,20 @@ fn trs_of(m: Mat4) -> Trs {
     }
 }
 
-/// The output scene: the animated mesh (same vertices, its old skin
-/// replaced by the discovered one, morph targets kept), the discovered
-/// skeleton, and one skeletal clip per motion, named after it.
-pub fn output_scene(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<Scene> {
-    if out.influences > 4 {
-        return Err(Error::input(format!(
-            "glTF stores at most 4 influences per vertex here; set max_influences to 4 or fewer (got {})",
-            out.influences
-        )));
-    }
-    let mut mesh = scene.meshes[found.mesh_index].clone();
+/// What the rig adds to the source file: the discovered skeleton, the
+/// animated mesh bound to it (same vertices, in count and order; the file
+/// keeps everything else, see `io::gltf_edit`), and one skeletal clip per
+/// motion, named after it.
+///
+/// Errors: more influences per vertex than glTF's `JOINTS_0` holds (4),
+/// which `limber rig` checks before the rig runs ([`check_output_config`]).
+pub fn rigging(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<Rigging> {
+    check_output_config(out.influences)?;
+    let mesh = &scene.meshes[found.mesh_index];
     let w_from_mesh = mesh.world_from_mesh;
-    if mesh.skin.is_some() {
-        // The old skin's rest pose becomes the bind shape of the new skin, so
-        // the mesh looks the same at rest. Its normals and morph deltas were
-        // in the old bind space: normals are dropped (importers recompute
-        // them) and so are morph targets, which the old rig drove.
-        mesh.positions = found.input.mesh.positions.clone();
-        mesh.normals = None;
-        mesh.morph_targets.clear();
-        mesh.morph_weights.clear();
-    }
     let nb = out.bone_names.len();
     let nv = mesh.positions.len();
+    let skeleton_index = Rigging::skeleton_index(scene);
     let k = out.influences;
     let joints: Vec<[u16; 4]> = (0..nv)
         .map(|v| {
@@ -325,11 +316,11 @@ pub fn output_scene(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<
             })
         })
         .collect();
-    mesh.skin = Some(SkinBinding {
-        skeleton: 0,
+    let binding = Binding {
+        mesh: found.mesh_index,
         joints,
         weights,
-    });
+    };
     let a = &out.armature_from_bone_rest;
     let rest_rel: Vec<Mat4> = (0..nb)
         .map(|b| match out.parents[b] {
@@ -369,12 +360,12 @@ pub fn output_scene(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<
         let mut channels = Vec::with_capacity(2 * nb);
         for (b, (t, r)) in translations.into_iter().zip(rotations).enumerate() {
             channels.push(Channel::Translation {
-                skeleton: 0,
+                skeleton: skeleton_index,
                 joint: b,
                 values: t,
             });
             channels.push(Channel::Rotation {
-                skeleton: 0,
+                skeleton: skeleton_index,
                 joint: b,
                 values: r,
             });
@@ -385,10 +376,22 @@ pub fn output_scene(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<
             channels,
         });
     }
-    Ok(Scene {
-        meshes: vec![mesh],
-        skeletons: vec![skeleton],
+    Ok(Rigging {
+        skeleton,
+        bindings: vec![binding],
         clips,
-        point_sets: Vec::new(),
     })
+}
+
+/// The most bone influences per vertex a glTF output holds (`JOINTS_0`).
+pub const GLTF_MAX_INFLUENCES: usize = 4;
+
+/// Checks, before a rig runs, that its settings fit a glTF output.
+pub fn check_output_config(max_influences: usize) -> Result<()> {
+    if max_influences > GLTF_MAX_INFLUENCES {
+        return Err(Error::input(format!(
+            "glTF stores at most {GLTF_MAX_INFLUENCES} influences per vertex here; set max_influences to {GLTF_MAX_INFLUENCES} or fewer (got {max_influences})"
+        )));
+    }
+    Ok(())
 }
