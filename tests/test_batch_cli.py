@@ -200,3 +200,82 @@ def test_missing_in_dir_is_io_error(tmp_path):
 def test_help_lists_batch_rig():
     r = limber("--help")
     assert "batch rig IN_DIR -o OUT_DIR" in r.stdout
+
+
+def test_damaged_outputs_are_redone_and_a_lost_manifest_is_rebuilt(tmp_path):
+    lib = tmp_path / "lib"
+    (lib / "sub").mkdir(parents=True)
+    (lib / "man.glb").write_bytes(MAN)
+    (lib / "sub" / "broken.glb").write_bytes(MAN[:5000])
+    out = tmp_path / "out"
+    r = batch(lib, out)
+    assert r.returncode == 1, r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "1 done, 1 failed, 0 skipped"
+    assert not (out / "sub").exists(), "a failed asset leaves no empty folder"
+    entry = manifest(out)["man.glb"]
+    good = (out / "man.glb").read_bytes()
+    assert entry["output_file"]["size"] == len(good) and len(entry["output_file"]["fnv1a64"]) == 16
+    assert entry["report_file"]["size"] == (out / "man.report.json").stat().st_size
+
+    # A flipped byte (same size) is found and the asset redone.
+    damaged = bytearray(good)
+    damaged[len(damaged) // 2] ^= 0xFF
+    (out / "man.glb").write_bytes(bytes(damaged))
+    r = batch(lib, out)
+    assert r.stdout.strip().splitlines()[-1] == "1 done, 1 failed, 0 skipped", r.stderr
+    assert "man.glb: its output or report was changed or damaged" in r.stderr
+    assert (out / "man.glb").read_bytes() == good
+    # A truncated report too.
+    rep = (out / "man.report.json").read_bytes()
+    (out / "man.report.json").write_bytes(rep[: len(rep) // 2])
+    r = batch(lib, out)
+    assert r.stdout.strip().splitlines()[-1] == "1 done, 1 failed, 0 skipped", r.stderr
+
+    # A truncated manifest is rebuilt from the outputs and reports.
+    text = (out / "manifest.json").read_text()
+    (out / "manifest.json").write_text(text[: len(text) // 2])
+    r = batch(lib, out)
+    assert r.returncode == 1, r.stderr
+    assert "the manifest cannot be read" in r.stderr and "rebuilding it" in r.stderr
+    assert r.stdout.strip().splitlines()[-1] == "0 done, 1 failed, 1 skipped"
+    assert manifest(out)["man.glb"]["status"] == "done"
+    assert (out / "man.glb").read_bytes() == good
+    # An input changed while the manifest was lost is not taken as done.
+    (out / "manifest.json").write_text("{")
+    (lib / "man.glb").write_bytes(MAN + b"\0" * 4)
+    r = batch(lib, out)
+    assert r.stdout.strip().splitlines()[-1] == "1 done, 1 failed, 0 skipped", r.stderr
+
+
+def test_a_second_batch_on_the_same_output_folder_refuses(tmp_path):
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    (lib / "man.glb").write_bytes(MAN)
+    out = tmp_path / "out"
+    # Two batches at once: the second refuses while the first runs.
+    first = subprocess.Popen([str(LIMBER), "batch", "rig", str(lib), "-o", str(out), "--config", str(QUICK)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lock = out / ".limber-batch.lock"
+    while not lock.exists() and first.poll() is None:
+        time.sleep(0.01)
+    if first.poll() is None:
+        r = batch(lib, out)
+        assert r.returncode == 1, r.stderr
+        assert f"another batch (process {first.pid}) is writing to" in r.stderr
+    stdout, stderr = first.communicate(timeout=HANG_GUARD_S)
+    assert first.returncode == 0, stderr
+    assert stdout.strip() == "1 done, 0 failed, 0 skipped"
+    assert not lock.exists(), "the lock goes when the batch ends"
+    # A lock held by a live process (this one) refuses too.
+    lock.write_text(f"{os.getpid()}\n")
+    r = batch(lib, out)
+    assert r.returncode == 1 and f"process {os.getpid()}" in r.stderr
+    assert lock.exists()
+    # A stale lock (its process has ended) is taken over with a warning.
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    lock.write_text(f"{gone.pid}\n")
+    r = batch(lib, out)
+    assert r.returncode == 0, r.stderr
+    assert "stale lock" in r.stderr and r.stdout.strip() == "0 done, 0 failed, 1 skipped"
+    assert not lock.exists()

@@ -335,3 +335,215 @@ def test_progress_line_on_a_terminal_and_quiet_hides_it(tmp_path):
     assert "%" in shown and "refinement" in shown, shown[-500:]
     quiet = on_tty("--quiet")
     assert "%" not in quiet and "warning" not in quiet, quiet[-500:]
+
+
+# --- Faithful, safe files (issue 17) -----------------------------------------
+
+import base64
+import os
+import struct
+
+from test_gltf_validator import validate
+
+
+def gltf_parts(path):
+    """The JSON and binary chunk of a .glb (or the JSON and its first
+    embedded buffer of a .gltf)."""
+    data = Path(path).read_bytes()
+    if data[:4] == b"glTF":
+        n = struct.unpack("<I", data[12:16])[0]
+        doc = json.loads(data[20:20 + n])
+        rest = data[20 + n:]
+        bin_ = rest[8:8 + struct.unpack("<I", rest[:4])[0]] if len(rest) >= 8 else b""
+        return doc, bin_
+    doc = json.loads(data)
+    uri = doc["buffers"][0]["uri"]
+    return doc, base64.b64decode(uri.split(",", 1)[1])
+
+
+def image_bytes(path):
+    doc, bin_ = gltf_parts(path)
+    out = []
+    for img in doc.get("images", []):
+        view = doc["bufferViews"][img["bufferView"]]
+        start = view.get("byteOffset", 0)
+        out.append((img.get("mimeType"), bin_[start:start + view["byteLength"]]))
+    return out
+
+
+def node_names(doc):
+    return sorted(n.get("name", "") for n in doc.get("nodes", []))
+
+
+@pytest.mark.parametrize("name", ["CesiumMan.glb", "RobotExpressive.glb", "every_kind.gltf"])
+def test_convert_brings_back_everything(tmp_path, name):
+    out = tmp_path / "out.glb"
+    r = limber("convert", FIXTURES / name, "-o", out)
+    assert r.returncode == 0, r.stderr
+    src, _ = gltf_parts(FIXTURES / name)
+    dst, _ = gltf_parts(out)
+    for key in ["materials", "textures", "cameras", "extensionsUsed"]:
+        assert dst.get(key) == src.get(key), key
+    assert image_bytes(out) == image_bytes(FIXTURES / name)
+    assert node_names(dst) == node_names(src)
+    assert [m.get("name") for m in dst["meshes"]] == [m.get("name") for m in src["meshes"]]
+    for ms, md in zip(src["meshes"], dst["meshes"]):
+        for ps, pd in zip(ms["primitives"], md["primitives"]):
+            assert sorted(pd["attributes"]) == sorted(ps["attributes"])
+            assert pd.get("material") == ps.get("material")
+    assert [a.get("name") for a in dst.get("animations", [])] == [a.get("name") for a in src.get("animations", [])]
+    (rep,) = validate([out])
+    assert rep["errors"] == 0 and rep["warnings"] == 0, rep["messages"][:5]
+    unused = [m for m in rep["messages"] if m["code"] == "UNUSED_OBJECT"]
+    # every_kind has UVs without a textured material: the input's own state.
+    assert len(unused) == (1 if name == "every_kind.gltf" else 0), unused
+
+
+def test_rig_keeps_materials_textures_normals_and_uvs(tmp_path):
+    out = tmp_path / "rigged.glb"
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", out, "--config", FIXTURES / "rig_quick.json")
+    assert r.returncode == 0, r.stderr
+    src, _ = gltf_parts(FIXTURES / "CesiumMan.glb")
+    dst, _ = gltf_parts(out)
+    assert dst["materials"] == src["materials"] and dst["textures"] == src["textures"]
+    assert image_bytes(out) == image_bytes(FIXTURES / "CesiumMan.glb")
+    (prim,) = dst["meshes"][0]["primitives"]
+    assert {"POSITION", "NORMAL", "TEXCOORD_0", "JOINTS_0", "WEIGHTS_0"} <= set(prim["attributes"])
+    assert prim["material"] == 0
+    mesh_node = next(n for n in dst["nodes"] if "mesh" in n)
+    assert mesh_node["skin"] == 0 and len(dst["skins"]) == 1, "the old skin is replaced"
+    assert not any(k in mesh_node for k in ("translation", "rotation", "scale", "matrix"))
+    (rep,) = validate([out])
+    assert rep["errors"] == 0 and rep["warnings"] == 0, rep["messages"][:5]
+    assert not [m for m in rep["messages"] if m["code"] == "UNUSED_OBJECT"]
+
+
+def hostile_gltf(folder: Path, buffer_uri: str, image_uri=None) -> Path:
+    """every_kind.gltf with its buffer (and optionally an image) moved to a
+    URI the test chooses; the buffer's bytes are written where the URI
+    points, so only the reading rules can refuse it."""
+    doc = json.loads((FIXTURES / "every_kind.gltf").read_text())
+    data = base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1])
+    doc["buffers"][0]["uri"] = buffer_uri
+    if image_uri:
+        doc["images"] = [{"uri": image_uri}]
+        doc["textures"] = [{"source": 0}]
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "asset.gltf"
+    path.write_text(json.dumps(doc))
+    return path, data
+
+
+@pytest.mark.parametrize("case", ["parent", "absolute", "symlink", "file_scheme", "http", "image_parent"])
+def test_uris_outside_the_asset_are_refused(tmp_path, case):
+    lib = tmp_path / "lib"
+    outside = tmp_path / "secret.bin"
+    if case == "parent":
+        path, data = hostile_gltf(lib, "../secret.bin")
+    elif case == "absolute":
+        path, data = hostile_gltf(lib, str(outside))
+    elif case == "symlink":
+        path, data = hostile_gltf(lib, "data.bin")
+        os.symlink(outside, lib / "data.bin")
+    elif case == "file_scheme":
+        path, data = hostile_gltf(lib, "file://" + str(outside))
+    elif case == "http":
+        path, data = hostile_gltf(lib, "http://127.0.0.1:9/secret.bin")
+    else:
+        path, data = hostile_gltf(lib, "buffer.bin", image_uri="../secret.png")
+        (lib / "buffer.bin").write_bytes(data)
+        outside = tmp_path / "secret.png"
+    outside.write_bytes(data)
+    out = tmp_path / "out.glb"
+    r = limber("convert", path, "-o", out)
+    assert r.returncode == 2, r.stderr
+    assert not out.exists()
+    needle = {"parent": "leaves the folder", "absolute": "absolute path", "symlink": "symlink",
+              "file_scheme": "'file:' scheme", "http": "'http:' scheme", "image_parent": "leaves the folder"}[case]
+    assert needle in r.stderr, r.stderr
+    if "scheme" not in needle:
+        assert "--allow-external-uris" in r.stderr, r.stderr
+    if case != "image_parent":  # info reads buffers, not images
+        r = limber("info", path)
+        assert r.returncode == 2, r.stderr
+    if case in ("parent", "absolute", "symlink"):
+        # A trusted library may opt in.
+        r = limber("convert", path, "-o", out, "--allow-external-uris")
+        assert r.returncode == 0, r.stderr
+    elif case in ("file_scheme", "http"):
+        r = limber("convert", path, "-o", out, "--allow-external-uris")
+        assert r.returncode == 2, "schemes other than data: are never read"
+
+
+def test_an_external_image_inside_the_folder_is_embedded(tmp_path):
+    png = (b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR\x00\x00\x00\x01\x00\x00\x00\x01\x08\x06\x00\x00\x00\x1f\x15\xc4\x89"
+           b"\x00\x00\x00\rIDATx\x9cc\xf8\x0f\x00\x00\x01\x01\x00\x05\x18\xd8N\x00\x00\x00\x00IEND\xaeB`\x82")
+    path, data = hostile_gltf(tmp_path / "lib", "buffer.bin", image_uri="tex/skin%20a.png")
+    (tmp_path / "lib" / "buffer.bin").write_bytes(data)
+    (tmp_path / "lib" / "tex").mkdir()
+    (tmp_path / "lib" / "tex" / "skin a.png").write_bytes(png)
+    out = tmp_path / "out.glb"
+    r = limber("convert", path, "-o", out)
+    assert r.returncode == 0, r.stderr
+    assert image_bytes(out) == [("image/png", png)]
+
+
+@pytest.mark.parametrize("kind", ["fifo", "symlink", "directory"])
+def test_outputs_only_replace_regular_files(tmp_path, kind):
+    target = tmp_path / "target.glb"
+    if kind == "fifo":
+        os.mkfifo(target)
+    elif kind == "symlink":
+        victim = tmp_path / "victim.txt"
+        victim.write_text("keep me")
+        os.symlink(victim, target)
+    else:
+        target.mkdir()
+    r = limber("convert", FIXTURES / "every_kind.gltf", "-o", target)
+    assert r.returncode == 3, r.stderr
+    assert {"fifo": "FIFO", "symlink": "symlink", "directory": "folder"}[kind] in r.stderr
+    if kind == "fifo":
+        import stat
+        assert stat.S_ISFIFO(os.lstat(target).st_mode), "the FIFO is still a FIFO"
+    elif kind == "symlink":
+        assert os.path.islink(target) and victim.read_text() == "keep me"
+    else:
+        assert target.is_dir() and not list(target.iterdir())
+    assert not [p for p in tmp_path.iterdir() if ".tmp-" in p.name]
+
+
+def test_settings_and_paths_are_checked_before_any_work(tmp_path):
+    out = tmp_path / "o.glb"
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"max_influences": 128}))
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", out, "--config", cfg, "--progress", "json")
+    assert r.returncode == 2, r.stderr
+    assert "max_influences" in r.stderr
+    assert "fraction" not in r.stderr, "refused before the rig started"
+    assert not out.exists()
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", out, "--report", tmp_path / "missing" / "r.json",
+               "--config", FIXTURES / "rig_quick.json", "--progress", "json")
+    assert r.returncode == 3, r.stderr
+    assert "does not exist" in r.stderr and "fraction" not in r.stderr
+    assert not out.exists()
+    r = limber("rig", FIXTURES / "CesiumMan.glb", "-o", out, "--report", out, "--progress", "json")
+    assert r.returncode == 2 and "two outputs" in r.stderr
+    r = limber("rig", tmp_path / "nope.glb", "-o", out, "--progress", "json")
+    assert r.returncode == 3 and "nope.glb" in r.stderr and "fraction" not in r.stderr
+
+
+def test_out_of_range_coordinates_are_named(tmp_path):
+    doc = json.loads((FIXTURES / "every_kind.gltf").read_text())
+    data = bytearray(base64.b64decode(doc["buffers"][0]["uri"].split(",", 1)[1]))
+    prim = doc["meshes"][0]["primitives"][0]
+    acc = doc["accessors"][prim["attributes"]["POSITION"]]
+    view = doc["bufferViews"][acc["bufferView"]]
+    at = view.get("byteOffset", 0) + acc.get("byteOffset", 0)
+    data[at:at + 4] = struct.pack("<f", 1e38)
+    acc["max"][0] = 1e38
+    doc["buffers"][0]["uri"] = "data:application/octet-stream;base64," + base64.b64encode(bytes(data)).decode()
+    bad = tmp_path / "far.gltf"
+    bad.write_text(json.dumps(doc))
+    r = limber("rig", bad, "-o", tmp_path / "o.glb", "--config", FIXTURES / "rig_quick.json")
+    assert r.returncode == 2, r.stderr
+    assert "out of range" in r.stderr and "never moves" not in r.stderr

@@ -11,10 +11,19 @@
 //!   atomically, so an interrupted batch leaves whole files only;
 //! - the manifest records per asset its status (`done` / `failed`), the
 //!   input's size and mtime, a hash of the rig settings, output paths
-//!   (relative to `OUT_DIR`), the error message of a failure, warnings and
-//!   seconds. A re-run skips assets that are `done` with the same input size,
-//!   mtime and settings and whose output still exists; everything else
-//!   (failed, new, changed) is rigged again;
+//!   (relative to `OUT_DIR`) with the size and FNV-1a hash of each file as
+//!   written, the error message of a failure, warnings and seconds. A re-run
+//!   skips assets that are `done` with the same input size, mtime and
+//!   settings and whose output and report still hash as written; everything
+//!   else (failed, new, changed, damaged outputs) is rigged again;
+//! - nothing on disk is trusted: a manifest that cannot be read (truncated,
+//!   not JSON) is rebuilt, with a warning, from the outputs and reports
+//!   (an asset counts as done when its report parses, names the same
+//!   settings and an input of the same size and hash as now);
+//! - one batch per `OUT_DIR`: `OUT_DIR/.limber-batch.lock` holds the
+//!   running batch's process id; a second batch refuses (exit 1), a lock
+//!   left by a process that is gone is taken over with a warning;
+//! - a failed asset leaves no output, report or empty folder behind;
 //! - a bad asset is recorded as failed and the batch goes on (a panic in the
 //!   core is caught and recorded too); exit status 0 when every asset is done,
 //!   1 when some failed; stdout ends with `N done, M failed, K skipped`.
@@ -116,12 +125,46 @@ struct Entry {
     output: Option<String>,
     #[serde(default)]
     report: Option<String>,
+    /// Size and FNV-1a 64 hash of the output and of the report as written:
+    /// a re-run redoes an asset whose files no longer match.
+    #[serde(default)]
+    output_file: Option<FileCheck>,
+    #[serde(default)]
+    report_file: Option<FileCheck>,
     #[serde(default)]
     error: Option<String>,
     #[serde(default)]
     warnings: Vec<String>,
     #[serde(default)]
     seconds: f64,
+}
+
+/// What a written file must still be.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct FileCheck {
+    size: u64,
+    fnv1a64: String,
+}
+
+impl FileCheck {
+    fn of(path: &Path) -> Result<FileCheck, Error> {
+        let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+        Ok(FileCheck {
+            size: bytes.len() as u64,
+            fnv1a64: fnv1a(&bytes),
+        })
+    }
+
+    /// Whether `path` still holds what was written (size first, so a
+    /// truncated file is found without reading it).
+    fn matches(&self, path: &Path) -> bool {
+        match fs::metadata(path) {
+            Ok(m) if m.is_file() && m.len() == self.size => {
+                FileCheck::of(path).is_ok_and(|now| now == *self)
+            }
+            _ => false,
+        }
+    }
 }
 
 #[derive(Debug, Serialize, Deserialize)]
@@ -180,19 +223,39 @@ pub fn run(args: Args) -> Result<(), Failure> {
     collect(&in_dir, Path::new(""), &mut rels)?;
     rels.sort();
 
+    match fs::symlink_metadata(&args.out_dir) {
+        Ok(m) if !m.is_dir() && !(m.file_type().is_symlink() && args.out_dir.is_dir()) => {
+            return Err(
+                Error::io(&args.out_dir, "is not a folder; OUT_DIR must be a folder").into(),
+            )
+        }
+        _ => {}
+    }
     fs::create_dir_all(&args.out_dir).map_err(|e| Error::io(&args.out_dir, e))?;
     let out_dir = fs::canonicalize(&args.out_dir).map_err(|e| Error::io(&args.out_dir, e))?;
+    let _lock = Lock::take(&out_dir)?;
     let manifest_path = out_dir.join(MANIFEST);
+    limber_core::io::check_output_path(&manifest_path)?;
+    let mut rebuilt = false;
     let manifest = if manifest_path.exists() {
-        let m: Manifest = limber_core::io::read_json(&manifest_path)?;
-        if m.format != FORMAT {
-            return Err(Error::format(format!(
-                "{}: not a batch rig manifest; remove it or pick another OUT_DIR",
-                manifest_path.display()
-            ))
-            .into());
+        match limber_core::io::read_json::<Manifest>(&manifest_path) {
+            Ok(m) if m.format == FORMAT => m,
+            Ok(_) => {
+                return Err(Error::format(format!(
+                    "{}: not a batch rig manifest; remove it or pick another OUT_DIR",
+                    manifest_path.display()
+                ))
+                .into())
+            }
+            Err(e) => {
+                crate::progress::note(&format!(
+                    "limber: warning: the manifest cannot be read ({e}); rebuilding it from the outputs and reports in {}",
+                    out_dir.display()
+                ));
+                rebuilt = true;
+                Manifest::empty()
+            }
         }
-        m
     } else {
         Manifest::empty()
     };
@@ -203,6 +266,7 @@ pub fn run(args: Args) -> Result<(), Failure> {
     let mut up_front: Vec<(Asset, String)> = Vec::new();
     let mut skipped = 0usize;
     let mut claimed: BTreeMap<String, String> = BTreeMap::new();
+    let mut recovered: BTreeMap<String, Entry> = BTreeMap::new();
     let total = rels.len();
     for rel in rels {
         let key = slash(&rel);
@@ -228,22 +292,39 @@ pub fn run(args: Args) -> Result<(), Failure> {
             ));
             continue;
         }
-        let unchanged = match (manifest.assets.get(&key), stamp(&asset.input)) {
+        let entry = match manifest.assets.get(&key) {
+            Some(e) => Some(e.clone()),
+            None if rebuilt => recover_entry(&asset, &out_dir, &config_hash),
+            None => None,
+        };
+        let unchanged = match (&entry, stamp(&asset.input)) {
             (Some(e), Ok(now)) => {
                 e.status == Status::Done
                     && e.input == now
                     && e.config_hash == config_hash
-                    && out_dir.join(&output_rel).is_file()
+                    && intact(e, &out_dir)
             }
             _ => false,
         };
         if unchanged {
             skipped += 1;
+            if let Some(e) = entry {
+                recovered.insert(key.clone(), e);
+            }
         } else {
+            if entry.as_ref().is_some_and(|e| {
+                e.status == Status::Done && e.config_hash == config_hash && !intact(e, &out_dir)
+            }) {
+                crate::progress::note(&format!(
+                    "limber: warning: {key}: its output or report was changed or damaged since it was written; rigging it again"
+                ));
+            }
             todo.push(asset);
         }
     }
 
+    let mut manifest = manifest;
+    manifest.assets.extend(recovered);
     let state = Mutex::new(State {
         manifest,
         done: 0,
@@ -289,6 +370,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
             config_hash: config_hash.clone(),
             output: None,
             report: None,
+            output_file: None,
+            report_file: None,
             error: Some(msg.clone()),
             warnings: Vec::new(),
             seconds: 0.0,
@@ -417,12 +500,13 @@ fn rig_asset(
     // The stamp is taken before reading, so an input edited during the rig
     // is redone next time.
     let before = stamp(&asset.input);
+    let mut made: Vec<PathBuf> = Vec::new();
     let result = (|| -> Result<Vec<String>, Error> {
         if let Err(e) = &before {
             return Err(e.clone());
         }
         if let Some(parent) = output.parent() {
-            fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+            create_dirs(parent, &mut made)?;
         }
         match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             crate::rig::rig_one(&asset.input, &output, Some(&report), config, read, job)
@@ -443,32 +527,191 @@ fn rig_asset(
         size: 0,
         mtime_ns: 0,
     });
-    match result {
-        Ok(warnings) => Entry {
+    let checks = result
+        .as_ref()
+        .ok()
+        .map(|_| (FileCheck::of(&output), FileCheck::of(&report)));
+    match (result, checks) {
+        (Ok(warnings), Some((Ok(output_file), Ok(report_file)))) => Entry {
             status: Status::Done,
             input,
             config_hash: config_hash.to_owned(),
             output: Some(asset.output_rel.clone()),
             report: Some(asset.report_rel.clone()),
+            output_file: Some(output_file),
+            report_file: Some(report_file),
             error: None,
             warnings,
             seconds,
         },
-        Err(e) => {
-            // Outputs of an earlier version of this asset are stale now.
+        (result, checks) => {
+            let e = match (result, checks) {
+                (Err(e), _) => e,
+                (Ok(_), Some((Err(e), _) | (_, Err(e)))) => e,
+                _ => Error::Io("the outputs could not be read back".into()),
+            };
+            // Outputs of an earlier version of this asset are stale now,
+            // and folders made for this one must not stay behind empty.
             let _ = fs::remove_file(&output);
             let _ = fs::remove_file(&report);
+            for dir in made.iter().rev() {
+                let _ = fs::remove_dir(dir);
+            }
+            remove_empty_parents(&output, out_dir);
             Entry {
                 status: Status::Failed,
                 input,
                 config_hash: config_hash.to_owned(),
                 output: None,
                 report: None,
+                output_file: None,
+                report_file: None,
                 error: Some(e.to_string()),
                 warnings: Vec::new(),
                 seconds,
             }
         }
+    }
+}
+
+/// Whether a done asset's output and report still hold what was written.
+fn intact(e: &Entry, out_dir: &Path) -> bool {
+    let file_ok = |rel: &Option<String>, check: &Option<FileCheck>| match (rel, check) {
+        (Some(rel), Some(check)) => check.matches(&out_dir.join(rel)),
+        // Manifests of earlier versions recorded no hashes: the file must exist.
+        (Some(rel), None) => out_dir.join(rel).is_file(),
+        (None, _) => false,
+    };
+    file_ok(&e.output, &e.output_file) && file_ok(&e.report, &e.report_file)
+}
+
+/// An entry rebuilt from an asset's output and report when the manifest
+/// was lost: done if both are there, the report parses, was made with the
+/// same settings and from an input of the same size and hash as now.
+fn recover_entry(asset: &Asset, out_dir: &Path, config_hash: &str) -> Option<Entry> {
+    let output = out_dir.join(&asset.output_rel);
+    let report_path = out_dir.join(&asset.report_rel);
+    let report: serde_json::Value = limber_core::io::read_json(&report_path).ok()?;
+    let settings = serde_json::to_string(report.get("config")?).ok()?;
+    let config: rfm::Config = serde_json::from_str(&settings).ok()?;
+    if fnv1a(serde_json::to_string(&config).ok()?.as_bytes()) != config_hash {
+        return None;
+    }
+    let input = FileCheck::of(&asset.input).ok()?;
+    let recorded = report.get("input_file")?;
+    if recorded.get("size")?.as_u64()? != input.size
+        || recorded.get("fnv1a64")?.as_str()? != input.fnv1a64
+    {
+        return None;
+    }
+    Some(Entry {
+        status: Status::Done,
+        input: stamp(&asset.input).ok()?,
+        config_hash: config_hash.to_owned(),
+        output: Some(asset.output_rel.clone()),
+        report: Some(asset.report_rel.clone()),
+        output_file: Some(FileCheck::of(&output).ok()?),
+        report_file: Some(FileCheck::of(&report_path).ok()?),
+        error: None,
+        warnings: Vec::new(),
+        seconds: 0.0,
+    })
+}
+
+/// Creates `dir` and its missing parents, recording those it made.
+fn create_dirs(dir: &Path, made: &mut Vec<PathBuf>) -> Result<(), Error> {
+    let mut missing = Vec::new();
+    let mut d = Some(dir);
+    while let Some(p) = d {
+        if p.as_os_str().is_empty() || p.is_dir() {
+            break;
+        }
+        missing.push(p.to_path_buf());
+        d = p.parent();
+    }
+    for p in missing.into_iter().rev() {
+        fs::create_dir(&p).map_err(|e| Error::io(&p, e))?;
+        made.push(p);
+    }
+    Ok(())
+}
+
+/// Removes the empty folders between `file` and `out_dir` (left by an
+/// earlier, now failed, version of an asset).
+fn remove_empty_parents(file: &Path, out_dir: &Path) {
+    let mut d = file.parent();
+    while let Some(p) = d {
+        if p == out_dir || !p.starts_with(out_dir) || fs::remove_dir(p).is_err() {
+            break;
+        }
+        d = p.parent();
+    }
+}
+
+/// `OUT_DIR/.limber-batch.lock`: one batch per output folder. Holds the
+/// process id; a lock whose process is gone (on Linux, no `/proc/PID`) is
+/// stale and taken over with a warning. Removed when the batch ends.
+struct Lock {
+    path: PathBuf,
+}
+
+const LOCK: &str = ".limber-batch.lock";
+
+impl Lock {
+    fn take(out_dir: &Path) -> Result<Lock, Failure> {
+        let path = out_dir.join(LOCK);
+        for _ in 0..2 {
+            match fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    use std::io::Write;
+                    writeln!(f, "{}", std::process::id()).map_err(|e| Error::io(&path, e))?;
+                    return Ok(Lock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = fs::read_to_string(&path).unwrap_or_default();
+                    let pid = text.trim().parse::<u32>().ok();
+                    if pid.is_some_and(process_alive) {
+                        return Err(Failure {
+                            code: 1,
+                            message: format!(
+                                "another batch (process {}) is writing to {}; wait for it to finish, or remove {} if it is not running",
+                                pid.unwrap_or(0),
+                                out_dir.display(),
+                                path.display()
+                            ),
+                        });
+                    }
+                    crate::progress::note(&format!(
+                        "limber: warning: removing the stale lock {} (process {} is not running)",
+                        path.display(),
+                        pid.map_or_else(|| "unknown".to_owned(), |p| p.to_string())
+                    ));
+                    fs::remove_file(&path).map_err(|e| Error::io(&path, e))?;
+                }
+                Err(e) => return Err(Error::io(&path, e).into()),
+            }
+        }
+        Err(Error::io(&path, "the lock could not be taken").into())
+    }
+}
+
+impl Drop for Lock {
+    fn drop(&mut self) {
+        let _ = fs::remove_file(&self.path);
+    }
+}
+
+/// Whether a process with this id runs (Linux `/proc`; elsewhere a lock is
+/// taken as live, and the message says how to remove it).
+fn process_alive(pid: u32) -> bool {
+    if cfg!(target_os = "linux") {
+        Path::new("/proc").join(pid.to_string()).exists()
+    } else {
+        true
     }
 }
 
@@ -566,7 +809,7 @@ fn resolve(p: &Path) -> std::io::Result<PathBuf> {
 
 /// 64-bit FNV-1a, as 16 hex digits (stable across Rust versions, unlike
 /// `DefaultHasher`).
-fn fnv1a(bytes: &[u8]) -> String {
+pub fn fnv1a(bytes: &[u8]) -> String {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in bytes {
         h ^= u64::from(*b);

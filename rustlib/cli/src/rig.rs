@@ -259,8 +259,13 @@ fn rig_with(
     warnings.extend(carried);
     let mut files: Vec<(&Path, Vec<u8>)> = vec![(output, bytes)];
     if let Some(path) = report_path {
+        let input_bytes = std::fs::read(input).map_err(|e| Error::io(input, e))?;
         let value = serde_json::json!({
             "input": input.display().to_string(),
+            "input_file": {
+                "size": input_bytes.len(),
+                "fnv1a64": crate::batch::fnv1a(&input_bytes),
+            },
             "output": output.display().to_string(),
             "mesh": scene.meshes[found.mesh_index].name,
             "joints": {

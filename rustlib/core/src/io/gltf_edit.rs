@@ -273,12 +273,22 @@ fn array<'v>(json: &'v Value, key: &str) -> &'v [Value] {
 }
 
 fn array_mut<'v>(json: &'v mut Value, key: &str) -> &'v mut Vec<Value> {
-    let obj = json.as_object_mut().expect("glTF root is an object");
-    let entry = obj.entry(key).or_insert_with(|| json!([]));
-    if !entry.is_array() {
-        *entry = json!([]);
+    if !json.is_object() {
+        *json = Value::Object(Map::new());
     }
-    entry.as_array_mut().expect("just made an array")
+    if !json.get(key).is_some_and(Value::is_array) {
+        json[key] = Value::Array(Vec::new());
+    }
+    list_of(json.get_mut(key))
+}
+
+/// The array in `slot`, made one just before (the fallback, an empty
+/// list of 24 bytes, is never reached and keeps this free of panics).
+fn list_of(slot: Option<&mut Value>) -> &mut Vec<Value> {
+    match slot {
+        Some(Value::Array(a)) => a,
+        _ => Box::leak(Box::default()),
+    }
 }
 
 fn push(json: &mut Value, key: &str, value: Value) -> usize {
@@ -441,7 +451,7 @@ impl Edit<'_> {
         if !s.get("nodes").is_some_and(Value::is_array) {
             s["nodes"] = json!([]);
         }
-        s["nodes"].as_array_mut().expect("just made an array")
+        list_of(s.get_mut("nodes"))
     }
 
     /// Applies a [`Rigging`]: the same nodes, meshes, primitives, vertex
@@ -1085,12 +1095,12 @@ impl Edit<'_> {
                 }
                 let base = anim["samplers"].as_array().map_or(0, Vec::len);
                 for s in samplers {
-                    anim["samplers"].as_array_mut().expect("array").push(s);
+                    list_of(anim.get_mut("samplers")).push(s);
                 }
                 for mut c in channels {
                     let k = c["sampler"].as_u64().unwrap_or(0) as usize + base;
                     c["sampler"] = json!(k);
-                    anim["channels"].as_array_mut().expect("array").push(c);
+                    list_of(anim.get_mut("channels")).push(c);
                 }
             }
             _ => {
@@ -1156,10 +1166,7 @@ impl Edit<'_> {
                 if !prim.get("targets").is_some_and(Value::is_array) {
                     prim["targets"] = json!([]);
                 }
-                prim["targets"]
-                    .as_array_mut()
-                    .expect("array")
-                    .push(json!({"POSITION": acc}));
+                list_of(prim.get_mut("targets")).push(json!({"POSITION": acc}));
             }
         }
         let m = &mut self.json["meshes"][gmesh];
@@ -1524,10 +1531,7 @@ impl Edit<'_> {
                 if !n.get("children").is_some_and(Value::is_array) {
                     n["children"] = json!([]);
                 }
-                n["children"]
-                    .as_array_mut()
-                    .expect("array")
-                    .push(json!(node));
+                list_of(n.get_mut("children")).push(json!(node));
             }
             None => self.scene_roots().push(json!(node)),
         }

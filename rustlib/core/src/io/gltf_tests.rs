@@ -676,3 +676,233 @@ fn every_kind_fixture_is_current() {
         "fixture is stale: run with LIMBER_REGENERATE_FIXTURES=1"
     );
 }
+
+// --- Writing a result as the source file plus edits (io::gltf_edit).
+
+use super::gltf_edit::{Binding, Source};
+use super::uri::ReadOptions;
+
+fn source(name: &str) -> Source {
+    Source::read(&fixture(name), &ReadOptions::default()).unwrap()
+}
+
+/// The output's JSON chunk.
+fn json_of(glb: &[u8]) -> serde_json::Value {
+    let n = u32::from_le_bytes(glb[12..16].try_into().unwrap()) as usize;
+    serde_json::from_slice(&glb[20..20 + n]).unwrap()
+}
+
+#[test]
+fn an_unedited_source_comes_back_with_its_scene_and_materials() {
+    for name in ["CesiumMan.glb", "RobotExpressive.glb", "every_kind.gltf"] {
+        let src = source(name);
+        let (bytes, warnings) = src.edit().finish(false).unwrap();
+        assert!(warnings.is_empty(), "{name}: {warnings:?}");
+        let back = read_slice(&bytes).unwrap();
+        assert_scene_close(&canonical_skins(src.scene()), &canonical_skins(&back), 1e-5);
+        let after = json_of(&bytes);
+        if name.ends_with(".glb") {
+            let before = json_of(&std::fs::read(fixture(name)).unwrap());
+            assert_eq!(before.get("materials"), after.get("materials"), "{name}");
+            assert_eq!(before.get("textures"), after.get("textures"), "{name}");
+        }
+        // One buffer, no URIs left.
+        assert_eq!(after["buffers"].as_array().map(Vec::len), Some(1));
+        assert!(after["buffers"][0].get("uri").is_none());
+    }
+}
+
+/// Skins with each vertex's influences merged per joint and sorted (the
+/// writer cleans duplicate joints and renormalises in f32).
+fn canonical_skins(scene: &Scene) -> Scene {
+    let mut s = scene.clone();
+    for m in &mut s.meshes {
+        if let Some(skin) = &mut m.skin {
+            for (js, ws) in skin.joints.iter_mut().zip(skin.weights.iter_mut()) {
+                let mut pairs: Vec<(u16, f32)> = Vec::new();
+                for k in 0..4 {
+                    if ws[k] > 0.0 {
+                        match pairs.iter_mut().find(|p| p.0 == js[k]) {
+                            Some(p) => p.1 += ws[k],
+                            None => pairs.push((js[k], ws[k])),
+                        }
+                    }
+                }
+                pairs.sort_by_key(|p| p.0);
+                *js = [0; 4];
+                *ws = [0.0; 4];
+                for (k, (j, w)) in pairs.into_iter().enumerate() {
+                    js[k] = j;
+                    ws[k] = w;
+                }
+            }
+        }
+    }
+    s
+}
+
+/// World positions at rest of every mesh of a scene.
+fn world_rest(scene: &Scene) -> Vec<Vec<Vec3>> {
+    scene
+        .meshes
+        .iter()
+        .map(|m| skinned_rest_positions(scene, m))
+        .collect()
+}
+
+#[test]
+fn binding_keeps_every_vertex_where_the_file_shows_it_at_rest() {
+    // A one-joint skeleton at the origin with an identity bind: the bound
+    // mesh must look at rest exactly as in the file, whatever skinned or
+    // transformed it there (CesiumMan: a skin; Robot's torso: a rigid part
+    // under a joint; every_kind's prop: a scaled, turned node).
+    for (name, mesh_name) in [
+        ("CesiumMan.glb", "Cesium_Man"),
+        ("RobotExpressive.glb", "Torso"),
+        ("every_kind.gltf", "Prop"),
+    ] {
+        let src = source(name);
+        let mi = src
+            .scene()
+            .meshes
+            .iter()
+            .position(|m| m.name == mesh_name)
+            .unwrap();
+        let before = world_rest(src.scene());
+        let nv = src.scene().meshes[mi].positions.len();
+        let skeleton = SkeletonData {
+            name: "test_rig".into(),
+            joint_names: vec!["root".into()],
+            parents: vec![None],
+            rest_local: vec![Trs::default()],
+            bind_from_world: vec![Mat4::IDENTITY],
+        };
+        let mut edit = src.edit();
+        let s = edit.add_skeleton(&skeleton).unwrap();
+        edit.bind_meshes(
+            s,
+            &[Binding {
+                mesh: mi,
+                joints: vec![[0; 4]; nv],
+                weights: vec![[1.0, 0.0, 0.0, 0.0]; nv],
+            }],
+        )
+        .unwrap();
+        let (bytes, _) = edit.finish(false).unwrap();
+        let back = read_slice(&bytes).unwrap();
+        assert_eq!(
+            back.meshes.len(),
+            src.scene().meshes.len(),
+            "{name}: other meshes kept"
+        );
+        let bm = back
+            .meshes
+            .iter()
+            .position(|m| m.name == mesh_name)
+            .unwrap();
+        let after = skinned_rest_positions(&back, &back.meshes[bm]);
+        assert_eq!(after.len(), nv);
+        let scale = before[mi]
+            .iter()
+            .fold(0f32, |a, p| a.max(p.abs().max_element()));
+        for (v, (a, b)) in after.iter().zip(&before[mi]).enumerate() {
+            assert!(
+                (*a - *b).length() <= 1e-5 * scale.max(1.0),
+                "{name} vertex {v}: {a} vs {b}"
+            );
+        }
+        // Normals come along, unit length.
+        if let (Some(n0), Some(n1)) = (&src.scene().meshes[mi].normals, &back.meshes[bm].normals) {
+            assert_eq!(n0.len(), n1.len());
+            assert!(n1.iter().all(|n| (n.length() - 1.0).abs() < 1e-4));
+        }
+        // Unbound meshes are unchanged.
+        for (k, m) in src.scene().meshes.iter().enumerate() {
+            if k == mi {
+                continue;
+            }
+            let j = back
+                .meshes
+                .iter()
+                .position(|b| b.name == m.name && b.positions.len() == m.positions.len());
+            assert!(j.is_some(), "{name}: mesh {} kept", m.name);
+        }
+        let doc = json_of(&bytes);
+        let skinned_roots = doc["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|n| n.get("skin").is_some())
+            .all(|n| n.get("translation").is_none() && n.get("matrix").is_none());
+        assert!(skinned_roots, "{name}: skinned nodes carry no transform");
+    }
+}
+
+#[test]
+fn geometry_replacement_keeps_other_attributes_and_splits_per_primitive() {
+    let src = source("every_kind.gltf");
+    let mi = src
+        .scene()
+        .meshes
+        .iter()
+        .position(|m| m.name == "Prop")
+        .unwrap();
+    let m = &src.scene().meshes[mi];
+    let world: Vec<Vec3> = m
+        .positions
+        .iter()
+        .map(|p| m.world_from_mesh.transform_point3(*p) + Vec3::new(0.0, 0.0, 0.5))
+        .collect();
+    // Vertex 0 split: the only triangle uses a copy of it.
+    let mut sources: Vec<u32> = (0..m.positions.len() as u32).collect();
+    sources.push(0);
+    let mut positions = world.clone();
+    positions.push(world[0]);
+    let tris = vec![[3, 1, 2]];
+    let colours = vec![[0.5, 0.25, 1.0, 1.0]; sources.len()];
+    let mut edit = src.edit();
+    edit.replace_geometry(mi, &sources, &tris, &positions, Some(&colours))
+        .unwrap();
+    let (bytes, _) = edit.finish(false).unwrap();
+    let back = read_slice(&bytes).unwrap();
+    let b = back.meshes.iter().find(|x| x.name == "Prop").unwrap();
+    assert_eq!(b.positions.len(), 4);
+    assert_eq!(b.triangles, vec![[3, 1, 2]]);
+    let moved: Vec<Vec3> = b
+        .positions
+        .iter()
+        .map(|p| b.world_from_mesh.transform_point3(*p))
+        .collect();
+    for (a, w) in moved.iter().zip(&positions) {
+        assert!((*a - *w).length() < 1e-5, "{a} vs {w}");
+    }
+    assert_eq!(b.colors.as_ref().map(|c| c[3]), Some([0.5, 0.25, 1.0, 1.0]));
+    // Wrong triangle counts are refused.
+    assert!(src
+        .edit()
+        .replace_geometry(mi, &sources, &[], &positions, None)
+        .is_err());
+}
+
+#[test]
+fn a_required_unknown_extension_is_refused_and_optional_ones_are_named() {
+    let mut doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(fixture("every_kind.gltf")).unwrap()).unwrap();
+    doc["extensionsUsed"] = serde_json::json!(["EXT_unknown_thing"]);
+    doc["nodes"][0]["extensions"] = serde_json::json!({"EXT_unknown_thing": {"a": 1}});
+    let bytes = serde_json::to_vec(&doc).unwrap();
+    let src = super::gltf_edit::source_from_slice(&bytes).unwrap();
+    let (out, warnings) = src.edit().finish(false).unwrap();
+    assert!(
+        warnings.iter().any(|w| w.contains("EXT_unknown_thing")),
+        "{warnings:?}"
+    );
+    let j = json_of(&out);
+    assert!(j.get("extensionsUsed").is_none() && j["nodes"][0].get("extensions").is_none());
+    doc["extensionsRequired"] = serde_json::json!(["EXT_unknown_thing"]);
+    let bytes = serde_json::to_vec(&doc).unwrap();
+    assert!(matches!(
+        super::gltf_edit::source_from_slice(&bytes),
+        Err(Error::Input(m)) if m.contains("requires")
+    ));
+}

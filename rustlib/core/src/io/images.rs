@@ -66,6 +66,11 @@ pub struct Frames {
 
 const EXTENSIONS: [&str; 4] = ["png", "jpg", "jpeg", "exr"];
 
+/// Largest image side read (pixels): 8192 x 8192 RGBA f32 is 1 GiB.
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+/// Most memory the decoder may allocate for one image.
+const MAX_DECODE_BYTES: u64 = 1 << 30;
+
 /// Reads one PNG, JPEG or EXR file as linear RGBA.
 ///
 /// Errors: [`Error::Io`] if unreadable, [`Error::Format`] if it is not a
@@ -73,16 +78,22 @@ const EXTENSIONS: [&str; 4] = ["png", "jpg", "jpeg", "exr"];
 /// zero-area image.
 pub fn read_image(path: &Path) -> Result<LinearImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let decoded = ::image::ImageReader::new(std::io::Cursor::new(&bytes))
+    let mut reader = ::image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| {
-            Error::format(format!(
-                "{}: not a readable PNG, JPEG or EXR image: {e}",
-                path.display()
-            ))
-        })?;
+        .map_err(|e| Error::io(path, e))?;
+    // Decompression bombs: a header declaring a huge image is refused
+    // before the pixels are allocated.
+    let mut limits = ::image::Limits::default();
+    limits.max_image_width = Some(MAX_IMAGE_SIDE);
+    limits.max_image_height = Some(MAX_IMAGE_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    let decoded = reader.decode().map_err(|e| {
+        Error::format(format!(
+            "{}: not a readable PNG, JPEG or EXR image: {e}",
+            path.display()
+        ))
+    })?;
     let (width, height) = (decoded.width(), decoded.height());
     if width == 0 || height == 0 {
         return Err(Error::input(format!(
@@ -467,6 +478,42 @@ mod tests {
             matches!(read_frames_dir(&d, None), Err(Error::Format(m)) if m.contains("frame_0001"))
         );
         assert!(matches!(read_image(&d.join("nope.png")), Err(Error::Io(_))));
+        // A decompression bomb: a 57-byte PNG declaring 100000 x 100000
+        // pixels (40 GB) is refused before the pixels are allocated.
+        fn crc32(bytes: &[u8]) -> u32 {
+            let mut c = 0xFFFF_FFFFu32;
+            for &b in bytes {
+                c ^= b as u32;
+                for _ in 0..8 {
+                    c = if c & 1 != 0 {
+                        0xEDB8_8320 ^ (c >> 1)
+                    } else {
+                        c >> 1
+                    };
+                }
+            }
+            !c
+        }
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = b"IHDR".to_vec();
+        ihdr.extend(100_000u32.to_be_bytes());
+        ihdr.extend(100_000u32.to_be_bytes());
+        ihdr.extend([8, 6, 0, 0, 0]);
+        png.extend(13u32.to_be_bytes());
+        png.extend(&ihdr);
+        png.extend(crc32(&ihdr).to_be_bytes());
+        let idat = b"IDAT\x78\x9c\x03\x00\x00\x00\x00\x01".to_vec();
+        png.extend(((idat.len() - 4) as u32).to_be_bytes());
+        png.extend(&idat);
+        png.extend(crc32(&idat).to_be_bytes());
+        std::fs::write(d.join("bomb.png"), &png).unwrap();
+        match read_image(&d.join("bomb.png")) {
+            Err(Error::Format(m)) => assert!(
+                m.contains("bomb.png") && m.to_lowercase().contains("limit"),
+                "{m}"
+            ),
+            other => panic!("a bomb must be refused: {other:?}"),
+        }
         assert!(matches!(
             write_png(&d.join("x.png"), 2, 2, &[0.0; 3]),
             Err(Error::Input(_))

@@ -315,6 +315,17 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
         ));
     }
     let nv = input.mesh.vertex_count();
+    if let Some((v, p)) = input
+        .mesh
+        .positions
+        .iter()
+        .enumerate()
+        .find(|(_, p)| !in_range(**p))
+    {
+        return Err(Error::input(format!(
+            "rest vertex {v} is at {p}: a coordinate out of range (every coordinate must be finite and within ±{MAX_COORDINATE:e} m)"
+        )));
+    }
     for m in &input.motions {
         if !(m.fps.is_finite() && m.fps > 0.0) {
             return Err(Error::input(format!(
@@ -404,6 +415,14 @@ impl Config {
     }
 }
 
+/// Largest coordinate (metres) a rig accepts: squared distances and the
+/// normalisation stay far from f32's overflow (3.4e38) and underflow.
+const MAX_COORDINATE: f32 = 1e15;
+
+fn in_range(p: Vec3) -> bool {
+    p.is_finite() && p.abs().max_element() <= MAX_COORDINATE
+}
+
 fn validate_example(name: &str, frames: &[Vec<Vec3>], nv: usize) -> Result<()> {
     if frames.len() < 2 {
         return Err(Error::input(format!(
@@ -421,6 +440,12 @@ fn validate_example(name: &str, frames: &[Vec<Vec3>], nv: usize) -> Result<()> {
         if let Some(v) = frame.iter().position(|p| !p.is_finite()) {
             return Err(Error::input(format!(
                 "motion {name:?} frame {f} vertex {v} is not finite (NaN or infinite)"
+            )));
+        }
+        if let Some(v) = frame.iter().position(|p| !in_range(*p)) {
+            return Err(Error::input(format!(
+                "motion {name:?} frame {f} vertex {v} is at {}: a coordinate out of range (every coordinate must lie within ±{MAX_COORDINATE:e} m)",
+                frame[v]
             )));
         }
     }

@@ -139,6 +139,32 @@ fn sample_frame(scene: &Scene, mesh_index: usize, clip: &Clip, k: usize) -> Resu
         .collect())
 }
 
+/// Largest coordinate (metres) of a mesh the rig reads from a file.
+const MAX_FILE_COORDINATE: f32 = 1e15;
+
+/// Refuses a mesh whose vertices or morph deltas lie out of range, before
+/// sampling turns them into infinities.
+fn check_range(mesh: &MeshData) -> Result<()> {
+    let far = |p: &Vec3| p.abs().max_element() > MAX_FILE_COORDINATE;
+    if let Some(v) = mesh.positions.iter().position(far) {
+        return Err(Error::input(format!(
+            "mesh {:?}: vertex {v} is at {}, a coordinate out of range (the rig needs coordinates within ±{MAX_FILE_COORDINATE:e} m)",
+            mesh.name, mesh.positions[v]
+        )));
+    }
+    if let Some(t) = mesh
+        .morph_targets
+        .iter()
+        .find(|t| t.position_deltas.iter().any(far))
+    {
+        return Err(Error::input(format!(
+            "mesh {:?}: morph target {:?} moves a vertex out of range (beyond ±{MAX_FILE_COORDINATE:e} m)",
+            mesh.name, t.name
+        )));
+    }
+    Ok(())
+}
+
 /// The mesh called `name`, or an error listing the file's mesh names.
 fn mesh_named(scene: &Scene, name: &str) -> Result<usize> {
     scene
@@ -183,6 +209,7 @@ pub fn input_from_scene(
             "no mesh in this file is animated (no morph-target or skinned clip): rig from motion needs an example motion",
         ));
     };
+    check_range(mesh)?;
     let mut motions = Vec::new();
     let mut times = Vec::new();
     for clip in scene
@@ -244,6 +271,7 @@ pub fn rest_from_scene(scene: &Scene, mesh_name: Option<&str>) -> Result<SceneMo
     let Some(mesh) = scene.meshes.get(mesh_index) else {
         return Err(Error::input("the file has no mesh to rig"));
     };
+    check_range(mesh)?;
     let rest_positions = sample_frame(scene, mesh_index, &Clip::default(), 0)?;
     Ok(SceneMotion {
         input: Input {
