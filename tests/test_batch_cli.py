@@ -253,7 +253,7 @@ def test_a_second_batch_on_the_same_output_folder_refuses(tmp_path):
     (lib / "man.glb").write_bytes(MAN)
     out = tmp_path / "out"
     # Two batches at once: the second refuses while the first runs.
-    first = subprocess.Popen([str(LIMBER), "batch", "rig", str(lib), "-o", str(out), "--config", str(QUICK)],
+    first = subprocess.Popen([str(LIMBER), "batch", "rig", str(lib), "-o", str(out), "--config", str(QUICK), "--seed", "1"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lock = out / ".limber-batch.lock"
     while not lock.exists() and first.poll() is None:

@@ -114,7 +114,9 @@ def test_options_take_their_value_after_an_equals_sign(tmp_path):
 
 
 def test_own_usage_errors_are_one_line_too(tmp_path):
-    r = limber("rig", "a.glb", "-o", "a.glb")
+    src = tmp_path / "a.glb"
+    src.write_bytes((FIXTURES / "CesiumMan.glb").read_bytes())
+    r = limber("rig", src, "-o", src)
     assert r.returncode == 2
     assert "never overwrites its input" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1, r.stderr
