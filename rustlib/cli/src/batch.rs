@@ -224,7 +224,8 @@ pub fn run(args: Args) -> Result<(), Failure> {
     rels.sort();
 
     match fs::symlink_metadata(&args.out_dir) {
-        Ok(m) if !m.is_dir() && !(m.file_type().is_symlink() && args.out_dir.is_dir()) => {
+        // A folder, or a symlink to one, will do.
+        Ok(_) if !args.out_dir.is_dir() => {
             return Err(
                 Error::io(&args.out_dir, "is not a folder; OUT_DIR must be a folder").into(),
             )

@@ -2009,7 +2009,7 @@ impl Edit<'_> {
             let mut nv = v.clone();
             nv["buffer"] = json!(0);
             nv["byteOffset"] = json!(bin.len());
-            if bin.len() == 0 {
+            if bin.is_empty() {
                 nv.as_object_mut().map(|o| o.remove("byteOffset"));
             }
             bin.extend_from_slice(bytes);
