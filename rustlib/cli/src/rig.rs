@@ -1,0 +1,292 @@
+//! `limber rig IN.glb -o OUT.glb`: rig from motion on a glTF file.
+//!
+//! The body, [`rig_one`], is shared with `limber batch rig`.
+
+use std::path::{Path, PathBuf};
+
+use limber_core::io::gltf::{self, ReadOptions};
+use limber_core::io::gltf_edit::Source;
+use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
+use limber_core::{Error, Job};
+
+use crate::common::{
+    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
+};
+use crate::progress::{run_job, Phase, Phases};
+
+/// Discover a skeleton and skin weights from an animated mesh's clips (rig
+/// from motion). OUT keeps the mesh's vertices and gets the skin and one
+/// skeletal clip per input clip.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The animated character (.glb or .gltf).
+    #[arg(value_name = "IN.glb")]
+    pub input: PathBuf,
+    /// Where to write the rigged character.
+    #[arg(short, long, value_name = "OUT.glb")]
+    pub output: PathBuf,
+    /// Rig the mesh with this name instead of the first animated one.
+    #[arg(long, value_name = "NAME")]
+    pub mesh: Option<String>,
+    #[command(flatten)]
+    pub video: VideoArgs,
+    #[command(flatten)]
+    pub job: JobArgs,
+}
+
+/// The video source of `limber rig --video`.
+#[derive(Debug, Clone, PartialEq, clap::Args)]
+pub struct VideoArgs {
+    /// Take the motion from DIR/frame_0000.png, ... instead of the file's
+    /// clips (their alpha is the mask; IN.glb may then be a static mesh).
+    #[arg(long = "video", value_name = "DIR", requires = "camera")]
+    pub frames: Option<PathBuf>,
+    /// The fixed camera that filmed the video (Blender world; its fps,
+    /// else 24, times the frames).
+    #[arg(long, value_name = "CAMERA.json", requires = "frames")]
+    pub camera: Option<PathBuf>,
+    /// Masks from DIR/mask_NNNN files instead of the frames' alpha.
+    #[arg(long, value_name = "DIR", requires = "frames")]
+    pub masks: Option<PathBuf>,
+    /// The frames are normal-grey renders: fit their shading too.
+    #[arg(long = "video-shaded", requires = "frames")]
+    pub shaded: bool,
+}
+
+/// Rough shares of a rig's run time by stage, for the overall fraction.
+pub const PHASES: Phases = Phases(&[
+    Phase {
+        weight: 2.0,
+        prefixes: &["reading"],
+    },
+    Phase {
+        weight: 8.0,
+        prefixes: &["dense skeleton"],
+    },
+    Phase {
+        weight: 20.0,
+        prefixes: &["warm-up"],
+    },
+    Phase {
+        weight: 30.0,
+        prefixes: &["refinement"],
+    },
+    Phase {
+        weight: 2.0,
+        prefixes: &["post-process"],
+    },
+    Phase {
+        weight: 8.0,
+        prefixes: &["rigid parts"],
+    },
+    Phase {
+        weight: 25.0,
+        prefixes: &["skin"],
+    },
+    Phase {
+        weight: 1.0,
+        prefixes: &["output"],
+    },
+    Phase {
+        weight: 2.0,
+        prefixes: &["writing"],
+    },
+]);
+
+pub fn run(args: Args) -> Result<(), Failure> {
+    // Every setting, input and output is checked before the rig starts.
+    check_input_file(&args.input)?;
+    let mut outputs = vec![args.output.as_path()];
+    outputs.extend(args.job.report.as_deref());
+    check_outputs(&[&args.input], &outputs, "rig")?;
+    let config: rfm::Config = load_config(&args.job.settings)?;
+    check_rig_config(&config)?;
+    if let (Some(frames), Some(camera)) = (&args.video.frames, &args.video.camera) {
+        check_input_dir(frames)?;
+        check_input_file(camera)?;
+        if let Some(masks) = &args.video.masks {
+            check_input_dir(masks)?;
+        }
+    }
+    let video = args.video.frames.is_some().then_some(&args.video);
+    let warnings = run_job(&args.job.progress, &PHASES, |job| {
+        rig_with(
+            &args.input,
+            &args.output,
+            args.job.report.as_deref(),
+            &config,
+            &RigOptions {
+                mesh: args.mesh.as_deref(),
+                video,
+                read: args.job.read.options(),
+            },
+            job,
+        )
+        .map_err(Failure::from)
+    })?;
+    print_warnings(&args.job.progress, &warnings);
+    Ok(())
+}
+
+/// The settings' own checks plus what a glTF output needs, before any work.
+pub fn check_rig_config(config: &rfm::Config) -> Result<(), Failure> {
+    config.validate()?;
+    gltf_io::check_output_config(config.max_influences)?;
+    Ok(())
+}
+
+/// What `limber rig` adds to [`rig_one`]'s inputs.
+#[derive(Default)]
+pub struct RigOptions<'a> {
+    pub mesh: Option<&'a str>,
+    pub video: Option<&'a VideoArgs>,
+    pub read: ReadOptions,
+}
+
+/// Frames sampled per clip at most (evenly spaced over the clip's keys).
+const RIG_MAX_FRAMES: usize = 60;
+
+/// Rigs one asset: reads `input`, discovers the skin from its first animated
+/// mesh, writes `output` (and `report`, if given) atomically, and returns the
+/// pipeline's warnings. Used by `limber rig` and by each asset of
+/// `limber batch rig`.
+pub fn rig_one(
+    input: &Path,
+    output: &Path,
+    report_path: Option<&Path>,
+    config: &rfm::Config,
+    read: ReadOptions,
+    job: &Job,
+) -> Result<Vec<String>, Error> {
+    let options = RigOptions {
+        read,
+        ..Default::default()
+    };
+    rig_with(input, output, report_path, config, &options, job)
+}
+
+/// The video motion of `--video`: masks from the frames' alpha (or the mask
+/// files), grey in display values when the frames are normal-grey renders.
+fn video_motion(
+    args: &VideoArgs,
+    frames_dir: &Path,
+    camera_path: &Path,
+    mesh: &limber_core::io::scene::MeshData,
+) -> Result<rfm::Motion, Error> {
+    use limber_core::io::images::{linear_to_srgb, read_frames_dir, MaskSource};
+    use rfm::{Ground, Motion, MotionSource, VideoSource};
+    let camera = limber_core::io::camera::read_camera(camera_path)?;
+    let frames = read_frames_dir(frames_dir, args.masks.as_deref())?;
+    if frames.mask == MaskSource::Opaque {
+        return Err(Error::input(format!(
+            "the frames in {} have no alpha channel and no --masks were given; the video path needs a mask per frame",
+            frames_dir.display()
+        )));
+    }
+    let masks = frames
+        .frames
+        .iter()
+        .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
+        .collect();
+    let grey = args.shaded.then(|| {
+        frames
+            .frames
+            .iter()
+            .map(|f| {
+                f.chunks_exact(4)
+                    .map(|p| linear_to_srgb((p[0] + p[1] + p[2]) / 3.0))
+                    .collect()
+            })
+            .collect()
+    });
+    Ok(Motion {
+        name: frames_dir
+            .file_name()
+            .map_or_else(|| "video".into(), |n| n.to_string_lossy().into_owned()),
+        fps: camera.fps.unwrap_or(24.0) as f32,
+        ground: Ground::Grounded,
+        source: MotionSource::Video(VideoSource {
+            camera,
+            world_from_mesh: mesh.world_from_mesh,
+            masks,
+            grey,
+        }),
+    })
+}
+
+/// [`rig_one`], optionally with a named mesh or the motion from a video
+/// instead of the file's clips. The output is the input file plus the rig
+/// (`limber_core::io::gltf_edit`); it and the report are written together.
+fn rig_with(
+    input: &Path,
+    output: &Path,
+    report_path: Option<&Path>,
+    config: &rfm::Config,
+    options: &RigOptions<'_>,
+    job: &Job,
+) -> Result<Vec<String>, Error> {
+    job.stage("reading the input");
+    let source = Source::read(input, &options.read)?;
+    let scene = source.scene();
+    let found = match options.video {
+        Some(
+            v @ VideoArgs {
+                frames: Some(frames),
+                camera: Some(camera),
+                ..
+            },
+        ) => {
+            let mut found = gltf_io::rest_from_scene(scene, options.mesh)?;
+            let mesh = scene
+                .meshes
+                .get(found.mesh_index)
+                .ok_or_else(|| Error::input("the file has no mesh to rig"))?;
+            found
+                .input
+                .motions
+                .push(video_motion(v, frames, camera, mesh)?);
+            found
+        }
+        _ => gltf_io::input_from_scene(scene, RIG_MAX_FRAMES, options.mesh)?,
+    };
+    let (out, report) = rfm::run(&found.input, config, job)?;
+    job.stage("writing the output");
+    let rigging = gltf_io::rigging(scene, &found, &out)?;
+    let mut edit = source.edit();
+    edit.apply_rigging(&rigging)?;
+    let (bytes, carried) = gltf::encode_edit(output, edit)?;
+    let mut warnings = report.warnings.clone();
+    warnings.extend(carried);
+    let mut files: Vec<(&Path, Vec<u8>)> = vec![(output, bytes)];
+    if let Some(path) = report_path {
+        let input_bytes = std::fs::read(input).map_err(|e| Error::io(input, e))?;
+        let value = serde_json::json!({
+            "input": input.display().to_string(),
+            "input_file": {
+                "size": input_bytes.len(),
+                "fnv1a64": crate::batch::fnv1a(&input_bytes),
+            },
+            "output": output.display().to_string(),
+            "mesh": scene.meshes[found.mesh_index].name,
+            "joints": {
+                "dense": report.dense_joints,
+                "active_after_pruning": report.active_joints_after_pruning,
+                "bones": report.bones,
+            },
+            "bone_names": out.bone_names,
+            "clips": out.clips.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
+            "sources": report.sources,
+            "video_iou_final": report.video_iou_final,
+            "fit_rmse_percent_diagonal": report.fit_rmse_percent_diagonal,
+            "fit_mae_percent_diagonal": report.fit_mae_percent_diagonal,
+            "timings_s": report.timings,
+            "warnings": warnings,
+            "config": config,
+            "report": report,
+        });
+        files.push((path, limber_core::io::json_bytes(path, &value)?));
+    }
+    let refs: Vec<(&Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
+    limber_core::io::write_all_atomic(&refs)?;
+    Ok(warnings)
+}
