@@ -52,7 +52,7 @@ const UNSIGNED_INT: u32 = 5125;
 /// Extensions whose data Limber carries unchanged (they reference no
 /// accessor, buffer view or node that edits could renumber, or only ones
 /// [`Edit::finish`] renumbers). Others are dropped with a warning.
-const KNOWN_EXTENSIONS: &[&str] = &[
+pub(crate) const KNOWN_EXTENSIONS: &[&str] = &[
     "KHR_materials_emissive_strength",
     "KHR_materials_unlit",
     "KHR_materials_clearcoat",
@@ -116,19 +116,8 @@ impl Source {
             origins,
         } = parsed;
         let mut warnings = Vec::new();
-        if let Some(required) = json.get("extensionsRequired").and_then(Value::as_array) {
-            let unknown: Vec<String> = required
-                .iter()
-                .filter_map(Value::as_str)
-                .filter(|e| !KNOWN_EXTENSIONS.contains(e))
-                .map(str::to_owned)
-                .collect();
-            if !unknown.is_empty() {
-                return Err(Error::input(format!(
-                    "the file requires the glTF extension(s) {unknown:?}, which Limber does not support"
-                )));
-            }
-        }
+        // A file requiring an unknown extension was refused on reading
+        // (`gltf_read::refuse_unknown_required_extensions`).
         let mut dropped = BTreeSet::new();
         drop_unknown_extensions(&mut json, &mut dropped);
         if let Some(used) = json.get_mut("extensionsUsed").and_then(Value::as_array_mut) {

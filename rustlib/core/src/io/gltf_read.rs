@@ -763,6 +763,29 @@ pub(crate) static PANICS_CAUGHT: std::sync::atomic::AtomicUsize =
 /// hostile file the checks here do not anticipate could still panic inside
 /// it. Such a panic is caught and returned as an [`Error::Format`] rather
 /// than crossing into the CLI or Python.
+/// An [`Error::Input`] naming the extensions a file lists in
+/// `extensionsRequired` that Limber does not carry: such a file cannot be
+/// read faithfully, so it is refused before gltf-json's validator (which
+/// would call it a format error) sees it.
+fn refuse_unknown_required_extensions(json: &serde_json::Value) -> Result<()> {
+    let Some(required) = json.get("extensionsRequired").and_then(serde_json::Value::as_array)
+    else {
+        return Ok(());
+    };
+    let unknown: Vec<&str> = required
+        .iter()
+        .filter_map(serde_json::Value::as_str)
+        .filter(|e| !super::gltf_edit::KNOWN_EXTENSIONS.contains(e))
+        .collect();
+    if unknown.is_empty() {
+        Ok(())
+    } else {
+        Err(Error::input(format!(
+            "the file requires the glTF extension(s) {unknown:?}, which Limber does not support"
+        )))
+    }
+}
+
 pub(crate) fn read(bytes: &[u8], resolver: &Resolver) -> Result<Parsed> {
     match std::panic::catch_unwind(|| read_unguarded(bytes, resolver)) {
         Ok(result) => result,
@@ -881,6 +904,7 @@ fn read_unguarded(bytes: &[u8], resolver: &Resolver) -> Result<Parsed> {
     let ::gltf::Gltf { document, blob } = gltf;
     let json: serde_json::Value = serde_json::from_slice(&json_text(bytes)?)
         .map_err(|e| Error::format(format!("not a valid glTF 2.0 file: {e}")))?;
+    refuse_unknown_required_extensions(&json)?;
     let root = document.into_json();
     // gltf-json's validator indexes `accessors` with a primitive's POSITION
     // index unchecked (a panic on corrupt files), so check that first.
