@@ -768,7 +768,9 @@ pub(crate) static PANICS_CAUGHT: std::sync::atomic::AtomicUsize =
 /// read faithfully, so it is refused before gltf-json's validator (which
 /// would call it a format error) sees it.
 fn refuse_unknown_required_extensions(json: &serde_json::Value) -> Result<()> {
-    let Some(required) = json.get("extensionsRequired").and_then(serde_json::Value::as_array)
+    let Some(required) = json
+        .get("extensionsRequired")
+        .and_then(serde_json::Value::as_array)
     else {
         return Ok(());
     };
