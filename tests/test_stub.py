@@ -22,7 +22,7 @@ import pytest
 
 import limber_core
 
-from conftest import REPO
+from conftest import REPO, enable_addon
 
 
 @pytest.fixture(autouse=True)
@@ -31,7 +31,11 @@ def _extension(extension_zip):
 
 
 @pytest.fixture(scope="module")
-def stub():
+def stub(extension_zip):
+    # Blender removes a disabled extension's wheels from site-packages (an
+    # earlier test's factory settings disable it; the imported module stays
+    # in memory), so the stub is on disk only while the extension is enabled.
+    enable_addon()
     path = pathlib.Path(limber_core.__file__).with_name("__init__.pyi")
     assert path.is_file(), f"the wheel ships no stub next to {limber_core.__file__}"
     module = types.ModuleType("limber_core_stub")
