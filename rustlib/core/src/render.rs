@@ -18,7 +18,13 @@
 //! whose cost grows with the silhouette length, not with pixels x faces.
 //! [`soft`] gives a SoftRas-like soft silhouette with a wider basin for the
 //! start of an optimisation; [`splat`] composites screen-space Gaussians
-//! front to back (RfM supplement A, MorphGS).
+//! front to back (RfM supplement A, MorphGS), and [`ewa`] projects
+//! anisotropic 3D Gaussians to them (3DGS Eq. 5-6, EWA splatting):
+//!
+//! ```text
+//! (centre, log_scale, quaternion) --ewa::project_ewa--> (mean, depth, Sigma')
+//!   --splat::splat_covariance--> colour + alpha image
+//! ```
 //!
 //! Conventions (DESIGN.md section 3): pixel centres at `i + 0.5`, image row 0
 //! at the top, images stored row-major with channels innermost. Every output
@@ -29,6 +35,7 @@
 pub mod antialias;
 pub mod bins;
 pub mod camera;
+pub mod ewa;
 pub mod interp;
 pub mod raster;
 pub mod shade;
@@ -40,6 +47,10 @@ pub use antialias::{
     antialias, antialias_backward, antialias_events, AntialiasEvents, EdgeTopology,
 };
 pub use camera::{Camera, CameraKind, CameraView, Projection, SensorFit};
+pub use ewa::{
+    covariance_3d, project_ewa, project_ewa_backward, EwaGradients, EwaProjection, WorldGaussians,
+    DILATION_PX2,
+};
 pub use interp::{interpolate, interpolate_backward};
 pub use raster::{
     rasterize, rasterize_backward, rasterize_backward_reference, rasterize_reference, Raster,
@@ -47,7 +58,8 @@ pub use raster::{
 };
 pub use soft::{soft_silhouette, soft_silhouette_backward, SoftSilhouette};
 pub use splat::{
-    project_isotropic, project_isotropic_backward, splat, splat_backward, GaussianGradients,
-    ScreenGaussians, Splat,
+    project_isotropic, project_isotropic_backward, splat, splat_backward, splat_covariance,
+    splat_covariance_backward, splat_covariance_backward_reference, splat_covariance_reference,
+    CovarianceGaussians, CovarianceGradients, GaussianGradients, ScreenGaussians, Splat,
 };
 pub use texture::{sample_bilinear, sample_bilinear_backward, Texture};
