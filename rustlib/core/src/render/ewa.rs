@@ -90,6 +90,24 @@ pub struct EwaProjection<T> {
     pub cov: Vec<[T; 3]>,
 }
 
+impl<T: Real> EwaProjection<T> {
+    /// The projected Gaussians with their colours and opacities, ready for
+    /// [`super::splat::splat_covariance`] (which validates the lengths).
+    pub fn with_appearance(
+        self,
+        colour: Vec<[T; 3]>,
+        opacity: Vec<T>,
+    ) -> super::splat::CovarianceGaussians<T> {
+        super::splat::CovarianceGaussians {
+            mean: self.mean,
+            depth: self.depth,
+            cov: self.cov,
+            colour,
+            opacity,
+        }
+    }
+}
+
 /// Gradients of a scalar with respect to the world Gaussians' parameters.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EwaGradients<T> {
@@ -672,6 +690,7 @@ mod tests {
             let numeric = numeric_gradient(&mut |x| loss(x), &pack(&g), 1e-6);
             let err = max_relative_error(&analytic, &numeric);
             assert!(err < 1e-6, "{kind:?} {err}\n{analytic:?}\n{numeric:?}");
+            eprintln!("EWA backward vs central differences, {kind:?}: {err:e}");
         }
     }
 
@@ -855,13 +874,7 @@ mod tests {
         };
         for (k, v) in views.iter().enumerate() {
             let p = project_ewa(v, g).unwrap();
-            let cov = CovarianceGaussians {
-                mean: p.mean,
-                depth: p.depth,
-                cov: p.cov,
-                colour: colour.to_vec(),
-                opacity: opacity.to_vec(),
-            };
+            let cov = p.with_appearance(colour.to_vec(), opacity.to_vec());
             let s = splat_covariance(&cov, v.width, v.height).unwrap();
             if let Some(target) = target {
                 let m = s.colour.len() as f64;
@@ -964,13 +977,15 @@ mod tests {
                 *o = [c[0], c[1], c[2], c[3]];
             }
         }
-        assert!(last < first * 1e-3, "loss {first:e} -> {last:e}");
+        eprintln!("EWA recovery: image L2 {first:e} -> {last:e}");
+        assert!(last < first * 1e-5, "loss {first:e} -> {last:e}");
         for i in 0..3 {
             let dc = (0..3)
                 .map(|c| (g.centre[i][c] - truth.centre[i][c]).powi(2))
                 .sum::<f64>()
                 .sqrt();
-            assert!(dc < 5e-3, "Gaussian {i}: centre off by {dc}");
+            assert!(dc < 1e-4, "Gaussian {i}: centre off by {dc}");
+            eprintln!("Gaussian {i}: centre error {dc:e} m");
             let s = covariance_3d(g.log_scale[i], g.rotation[i]);
             let t = covariance_3d(truth.log_scale[i], truth.rotation[i]);
             let (mut num, mut den) = (0.0, 0.0);
@@ -981,7 +996,78 @@ mod tests {
                 }
             }
             let rel = (num / den).sqrt();
-            assert!(rel < 0.05, "Gaussian {i}: covariance off by {rel}");
+            assert!(rel < 1e-2, "Gaussian {i}: covariance off by {rel}");
+            eprintln!("Gaussian {i}: relative covariance error {rel:e}");
         }
+    }
+
+    /// Timing, not a test: `cargo test -p limber-core --lib
+    /// render::ewa::tests::timing -- --ignored --nocapture`. EWA projection,
+    /// covariance splat and both backwards for 20k Gaussians at 512x512, f32,
+    /// beside the isotropic path (projection + `splat`) on the same input.
+    #[test]
+    #[ignore]
+    fn timing() {
+        let mut cam = Camera::model_sheet(0.0, [0.0, 0.0, 1.0], 3.0, 2.0, [512, 512]);
+        cam.kind = CameraKind::Perspective;
+        let v = cam.view().unwrap();
+        let n = 20_000;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let g = WorldGaussians::<f32> {
+            centre: (0..n)
+                .map(|_| [0; 3].map(|_| rng.random_range(-0.6f32..0.6)))
+                .map(|c| [c[0], c[1], c[2] + 1.0])
+                .collect(),
+            log_scale: (0..n)
+                .map(|_| [0; 3].map(|_| rng.random_range(-5.0f32..-3.5)))
+                .collect(),
+            rotation: (0..n)
+                .map(|_| [0; 4].map(|_| rng.random_range(-1.0f32..1.0)))
+                .collect(),
+        };
+        let colour = vec![[0.6f32, 0.4, 0.2]; n];
+        let opacity = vec![0.6f32; n];
+        let (w, h) = (512, 512);
+        let dc = vec![0.1f32; w * h * 3];
+        let da = vec![0.1f32; w * h];
+        let best = |f: &mut dyn FnMut()| {
+            (0..5)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let ewa = best(&mut || {
+            let p = project_ewa(&v, &g).unwrap();
+            let c = p.with_appearance(colour.clone(), opacity.clone());
+            let s = splat_covariance(&c, w, h).unwrap();
+            let gs = splat_covariance_backward(&c, &s, &dc, &da).unwrap();
+            project_ewa_backward(&v, &g, &gs.mean, &gs.cov).unwrap();
+        });
+        let radius: Vec<f32> = g.log_scale.iter().map(|l| l[0].exp()).collect();
+        let iso = best(&mut || {
+            let proj = v.project(&g.centre).unwrap();
+            let (mean, depth, scale) = project_isotropic(&v, &proj, &radius).unwrap();
+            let sg = ScreenGaussians {
+                mean,
+                depth,
+                scale,
+                rotation: vec![0.0; n],
+                colour: colour.clone(),
+                opacity: opacity.clone(),
+            };
+            let s = splat(&sg, w, h).unwrap();
+            let gs = splat_backward(&sg, &s, &dc, &da).unwrap();
+            project_isotropic_backward(&v, &proj, &radius, &gs.mean, &gs.scale).unwrap();
+        });
+        eprintln!(
+            "20k Gaussians, 512x512, forward + backward, {} threads: EWA {:.1} ms, isotropic {:.1} ms, ratio {:.2}",
+            rayon::current_num_threads(),
+            ewa * 1e3,
+            iso * 1e3,
+            ewa / iso
+        );
     }
 }
