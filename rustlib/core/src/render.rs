@@ -17,7 +17,7 @@
 //! edges through the antialias pass ([`antialias::antialias_backward`]),
 //! whose cost grows with the silhouette length, not with pixels x faces.
 //! [`soft`] gives a SoftRas-like soft silhouette with a wider basin for the
-//! start of an optimisation; [`splat`] composites screen-space Gaussians
+//! start of an optimisation; [`splat`](mod@splat) composites screen-space Gaussians
 //! front to back (RfM supplement A, MorphGS), and [`ewa`] projects
 //! anisotropic 3D Gaussians to them (3DGS Eq. 5-6, EWA splatting):
 //!
