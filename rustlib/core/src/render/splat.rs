@@ -624,7 +624,7 @@ fn conic_to_cov_gradient<T: Real>(q: [T; 3], d_q: [T; 3]) -> [T; 3] {
 
 /// Splats covariance-form Gaussians into a `width x height` image: the
 /// image formation of the module doc with the footprint
-/// `exp(-(p - mu)^T Sigma'^-1 (p - mu) / 2)` (3DGS Eq. 2 in screen space),
+/// `exp(-(p - mu)^T Sigma'^-1 (p - mu) / 2)` (3DGS Eq. 4 in screen space),
 /// the same depth sort, 1/255 cut, 0.99 clamp and 1e-4 early stop, the
 /// same tile binning (by an opacity-aware box that never changes the image,
 /// see [`splat_covariance_reference`]) and the same deterministic
