@@ -2,6 +2,10 @@
 //! decals rebuilt from hand-drawn turnaround drawings.
 //!
 //! Stages, in the order `run` calls them:
+//! - [`weld`] and [`manifold`]: the base mesh's seam copies welded into one
+//!   vertex and the result repaired into a two-manifold mesh (Sec. 5.2's
+//!   preprocessing); every output is mapped back to the input's own
+//!   vertices and triangles;
 //! - [`decompose`]: drawing decomposition (Sec. 4): line layer, global
 //!   palette (Eq. 1), per-drawing palette labels (Eq. 2-3), decals;
 //! - [`cameras`]: orthographic views from the yaw angles with per-view scale
@@ -28,6 +32,7 @@ pub mod manifold;
 pub mod metrics;
 pub mod types;
 pub mod warps;
+pub mod weld;
 
 use std::path::Path;
 use std::time::Instant;
@@ -63,7 +68,8 @@ pub struct Input {
 }
 
 /// What the pipeline makes. Per-vertex and per-face arrays follow the INPUT
-/// mesh's vertex and triangle order (the manifold repair is undone), so the
+/// mesh's vertex and triangle order (the weld and the manifold repair are
+/// undone; input vertices welded together get the same position), so the
 /// positions can be written back as a shape key.
 #[derive(Debug, Clone)]
 pub struct Output {
@@ -109,6 +115,7 @@ pub struct Report {
     pub triangles: usize,
     pub palette_size: usize,
     pub decal_points: usize,
+    pub weld: weld::WeldReport,
     pub manifold: manifold::ManifoldReport,
     pub decompose: decompose::DecomposeLog,
     pub cameras: cameras::CameraLog,
@@ -170,14 +177,16 @@ fn silhouettes_iou(
 /// triangle passes its label to the input triangle it came from; an input
 /// triangle the repair dropped (degenerate or duplicate) takes the label of
 /// a kept triangle sharing a vertex with it (0 if it touches none).
+/// `input_triangles` carry welded vertex indices (so "sharing a vertex"
+/// reaches across seams) and `vertex_count` is the welded count.
 fn labels_to_input(
     input_triangles: &[[u32; 3]],
     vertex_count: usize,
-    map: &manifold::ManifoldMap,
+    triangle_to_input: &[u32],
     labels: &[u32],
 ) -> Vec<u32> {
     let mut out = vec![BACKGROUND; input_triangles.len()];
-    for (t, &label) in map.triangle_to_input.iter().zip(labels) {
+    for (t, &label) in triangle_to_input.iter().zip(labels) {
         if let Some(slot) = out.get_mut(*t as usize) {
             *slot = label;
         }
@@ -228,9 +237,9 @@ pub fn run(
     job.checkpoint()?;
 
     job.stage("repairing the base mesh");
-    let (mesh, map, manifold_report) = manifold::make_two_manifold(&input.mesh)?;
+    let (mesh, map, weld_report, manifold_report) = weld::prepare_base(&input.mesh)?;
     let colours = match &input.vertex_colours {
-        Some(c) => Some(map.gather(c)?),
+        Some(c) => Some(map.gather_colours(c)?),
         None => None,
     };
     let colours = colours.as_deref();
@@ -381,15 +390,15 @@ pub fn run(
         job,
     )?;
     for f in cloud.nearest_face.iter_mut() {
-        *f = map.triangle_to_input.get(*f as usize).copied().unwrap_or(0);
+        *f = map.triangle_to_input().get(*f as usize).copied().unwrap_or(0);
     }
     tick("decals", &mut lap);
 
     let final_positions = map.to_input_order(&colouring.positions)?;
     let face_labels = labels_to_input(
-        &input.mesh.triangles,
-        input.mesh.vertex_count(),
-        &map,
+        &map.welded_triangles(&input.mesh.triangles),
+        map.weld.welded_vertex_count,
+        map.triangle_to_input(),
         &colouring.face_labels,
     );
     let face_colours = face_labels
@@ -402,17 +411,7 @@ pub fn run(
                 .unwrap_or([0.0; 3])
         })
         .collect();
-    let mut boundary_edges: Vec<[u32; 2]> = colouring
-        .boundary_edges
-        .iter()
-        .filter_map(|&[a, b]| {
-            let a = *map.output_to_input.get(a as usize)?;
-            let b = *map.output_to_input.get(b as usize)?;
-            (a != b).then(|| [a.min(b), a.max(b)])
-        })
-        .collect();
-    boundary_edges.sort_unstable();
-    boundary_edges.dedup();
+    let boundary_edges = map.edges_to_input(&input.mesh.triangles, &colouring.boundary_edges);
 
     let mut warnings = job.warnings();
     if decomposition.palette.len() < 2 {
@@ -427,6 +426,7 @@ pub fn run(
         triangles: input.mesh.triangle_count(),
         palette_size: decomposition.palette.len(),
         decal_points: cloud.points.len(),
+        weld: weld_report,
         manifold: manifold_report,
         decompose: decompose_log,
         cameras: camera_log,
