@@ -390,7 +390,11 @@ pub fn run(
         job,
     )?;
     for f in cloud.nearest_face.iter_mut() {
-        *f = map.triangle_to_input().get(*f as usize).copied().unwrap_or(0);
+        *f = map
+            .triangle_to_input()
+            .get(*f as usize)
+            .copied()
+            .unwrap_or(0);
     }
     tick("decals", &mut lap);
 
