@@ -5,6 +5,7 @@
 
 use glam::Vec3;
 use limber_core::job::Job;
+use limber_core::mesh::TriMesh;
 use limber_core::pipeline::model_sheet::{self as sheet, metrics, Config, Input};
 use limber_core::provider::dark_strokes::DarkStrokes;
 use limber_core::Error;
@@ -256,4 +257,112 @@ fn the_truth_scores_itself_perfectly_and_the_base_does_not() {
     assert!(score.unseen.faces > 0, "3 views leave faces unseen");
     assert_eq!(score.unseen.accuracy, Some(1.0));
     assert!(score.decals.iter().all(|d| d.as_ref().unwrap().max < 1e-6));
+}
+
+/// `mesh` renumbered in order of first use by its triangles, and its
+/// flat-shaded export (every triangle with its own three vertices, as
+/// Blender's glTF exporter writes hard edges) with, per exported vertex,
+/// the renumbered vertex it copies.
+fn renumbered_and_flat_shaded(mesh: &TriMesh) -> (TriMesh, TriMesh, Vec<u32>) {
+    let mut new_index = vec![u32::MAX; mesh.vertex_count()];
+    let mut positions = Vec::new();
+    let triangles: Vec<[u32; 3]> = mesh
+        .triangles
+        .iter()
+        .map(|tri| {
+            tri.map(|v| {
+                if new_index[v as usize] == u32::MAX {
+                    new_index[v as usize] = positions.len() as u32;
+                    positions.push(mesh.positions[v as usize]);
+                }
+                new_index[v as usize]
+            })
+        })
+        .collect();
+    let renumbered = TriMesh::new(positions, triangles).unwrap();
+    let source: Vec<u32> = renumbered.triangles.iter().flatten().copied().collect();
+    let flat = TriMesh::new(
+        source
+            .iter()
+            .map(|&v| renumbered.positions[v as usize])
+            .collect(),
+        (0..renumbered.triangle_count() as u32)
+            .map(|t| [3 * t, 3 * t + 1, 3 * t + 2])
+            .collect(),
+    )
+    .unwrap();
+    (renumbered, flat, source)
+}
+
+/// Issue 17 item 7: a base split at hard edges is welded for the stages and
+/// split again on output: the output keeps the split vertices, copies of
+/// one point stay together, and the result is the unsplit base's.
+#[test]
+fn a_base_split_at_hard_edges_gives_the_welded_result_without_tears() {
+    let s = synthetic_sheet(&SheetSpec::at_resolution(3, 96, 2)).unwrap();
+    let (whole, flat, source) = renumbered_and_flat_shaded(&s.base);
+    let colours_of = |mesh: &TriMesh| -> Vec<[f32; 3]> {
+        mesh.positions
+            .iter()
+            .map(|p| [0.5 + 0.3 * p.x, 0.5 + 0.2 * p.z, 0.5 - 0.3 * p.y])
+            .collect()
+    };
+    let input_of = |mesh: &TriMesh| Input {
+        mesh: mesh.clone(),
+        vertex_colours: Some(colours_of(mesh)),
+        views: s.views.clone(),
+        decals: s.decal_masks.clone(),
+    };
+    let mut config = Config::default();
+    config.deform.iterations = 20;
+    config.warps.steps = 30;
+    let lines = DarkStrokes::default();
+    let (split_out, split_report) =
+        sheet::run(&input_of(&flat), &config, &lines, &Job::new()).unwrap();
+    let (whole_out, whole_report) =
+        sheet::run(&input_of(&whole), &config, &lines, &Job::new()).unwrap();
+    assert_eq!(split_report.weld.input_vertices, flat.vertex_count());
+    assert_eq!(split_report.weld.welded_vertices, whole.vertex_count());
+    assert_eq!(whole_report.weld.vertices_merged, 0);
+    // The output follows the split input, vertex for vertex.
+    assert_eq!(split_out.positions.len(), flat.vertex_count());
+    assert_eq!(split_out.face_labels.len(), flat.triangle_count());
+    // No tears: every copy of a point sits where the unsplit result has it.
+    let diagonal = metrics::bounding_diagonal(&s.base) as f32;
+    let mut gap = 0.0f32;
+    for (p, &v) in split_out.positions.iter().zip(&source) {
+        gap = gap.max((Vec3::from(*p) - Vec3::from(whole_out.positions[v as usize])).length());
+    }
+    let moved = whole_out
+        .positions
+        .iter()
+        .zip(&whole.positions)
+        .map(|(a, b)| (Vec3::from(*a) - *b).length())
+        .fold(0.0f32, f32::max);
+    eprintln!(
+        "{} exported vertices welded to {}; largest gap between copies {gap:e} ({} of the diagonal); largest move {:.3} of the diagonal",
+        flat.vertex_count(),
+        whole.vertex_count(),
+        gap / diagonal,
+        moved / diagonal
+    );
+    assert_eq!(gap, 0.0);
+    assert!(moved > 1e-3 * diagonal);
+    // Labels, colours and decals are the unsplit base's.
+    assert_eq!(split_out.face_labels, whole_out.face_labels);
+    assert_eq!(split_out.decals.points, whole_out.decals.points);
+    assert_eq!(split_out.decals.nearest_face, whole_out.decals.nearest_face);
+    // Boundary edges: every unsplit one comes back as its split copies.
+    let back: std::collections::BTreeSet<[u32; 2]> = split_out
+        .boundary_edges
+        .iter()
+        .map(|e| {
+            let [a, b] = e.map(|v| source[v as usize]);
+            [a.min(b), a.max(b)]
+        })
+        .collect();
+    let expected: std::collections::BTreeSet<[u32; 2]> =
+        whole_out.boundary_edges.iter().copied().collect();
+    assert!(!expected.is_empty());
+    assert_eq!(back, expected);
 }
