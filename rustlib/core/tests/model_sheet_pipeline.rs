@@ -321,14 +321,32 @@ fn a_base_split_at_hard_edges_gives_the_welded_result_without_tears() {
         sheet::run(&input_of(&flat), &config, &lines, &Job::new()).unwrap();
     let (whole_out, whole_report) =
         sheet::run(&input_of(&whole), &config, &lines, &Job::new()).unwrap();
-    assert_eq!(split_report.weld.input_vertices, flat.vertex_count());
-    assert_eq!(split_report.weld.welded_vertices, whole.vertex_count());
-    assert_eq!(whole_report.weld.vertices_merged, 0);
     // The output follows the split input, vertex for vertex.
     assert_eq!(split_out.positions.len(), flat.vertex_count());
     assert_eq!(split_out.face_labels.len(), flat.triangle_count());
-    // No tears: every copy of a point sits where the unsplit result has it.
+    // No tears: the copies of a point stay together ...
     let diagonal = metrics::bounding_diagonal(&s.base) as f32;
+    let mut first: Vec<Option<Vec3>> = vec![None; whole.vertex_count()];
+    let mut copies_gap = vec![0.0f32; whole.vertex_count()];
+    for (p, &v) in split_out.positions.iter().zip(&source) {
+        let p = Vec3::from(*p);
+        match first[v as usize] {
+            None => first[v as usize] = Some(p),
+            Some(q) => copies_gap[v as usize] = copies_gap[v as usize].max((p - q).length()),
+        }
+    }
+    let apart = copies_gap.iter().filter(|&&g| g > 1e-6 * diagonal).count();
+    let widest = copies_gap.iter().copied().fold(0.0f32, f32::max);
+    eprintln!(
+        "{apart} of {} points come apart, by up to {:.3} % of the diagonal",
+        whole.vertex_count(),
+        100.0 * widest / diagonal
+    );
+    assert_eq!(widest, 0.0);
+    assert_eq!(split_report.weld.input_vertices, flat.vertex_count());
+    assert_eq!(split_report.weld.welded_vertices, whole.vertex_count());
+    assert_eq!(whole_report.weld.vertices_merged, 0);
+    // ... where the unsplit result has it.
     let mut gap = 0.0f32;
     for (p, &v) in split_out.positions.iter().zip(&source) {
         gap = gap.max((Vec3::from(*p) - Vec3::from(whole_out.positions[v as usize])).length());
