@@ -468,12 +468,13 @@ mod tests {
                 .map(|i| [i as f32, 0.0, 1.0])
                 .collect();
             let gathered = map.gather_colours(&colours).unwrap();
-            for w in 0..m.vertex_count() {
+            assert_eq!(gathered.len(), m.vertex_count());
+            for (w, g) in gathered.iter().enumerate() {
                 let copies: Vec<usize> = (0..s.vertex_count())
                     .filter(|&i| src[i] as usize == w)
                     .collect();
                 let mean = copies.iter().sum::<usize>() as f32 / copies.len() as f32;
-                assert!((gathered[w][0] - mean).abs() < 1e-3, "{w}");
+                assert!((g[0] - mean).abs() < 1e-3, "{w}");
             }
             // Edges: a working edge comes back as every input edge on it.
             let seam_edge = m.triangles[0];
