@@ -265,3 +265,50 @@ def test_object_up_is_world_z_in_object_space(addon):
     obj.scale = (0.0, 1.0, 1.0)
     bpy.context.view_layer.update()
     assert object_up(obj) is None
+
+
+def _push_to_muted_track(holder, name, frame=1):
+    """Moves `holder`'s active action into a new muted NLA track `name`."""
+    data = holder.animation_data
+    track = data.nla_tracks.new()
+    track.name = name
+    track.strips.new(name, frame, data.action)
+    track.mute = True
+    return track
+
+
+def test_motion_only_in_muted_nla_tracks_is_named(addon):
+    # Issue 17 item 6: a clip kept in muted NLA tracks (as Blender's glTF
+    # importer leaves clips) does not play; the operator names the tracks.
+    rfm = addon.operators.rig_from_motion
+    source = _shape_key_tube(bpy.context)
+    assert rfm.muted_motion_tracks(source) == [] and rfm.muted_motion_warning(source) is None
+    keys = source.data.shape_keys
+    _push_to_muted_track(keys, "Bend")
+    keys.animation_data.action = None
+    assert rfm.muted_motion_tracks(source) == [("tube shape keys", ["Bend"])]
+    message = rfm.muted_motion_warning(source)
+    assert "only by muted NLA tracks" in message and "'Bend'" in message, message
+    keys.animation_data.nla_tracks["Bend"].mute = False
+    assert rfm.muted_motion_warning(source) is None
+
+
+def test_operator_warns_about_muted_nla_tracks(addon):
+    # The active action plays; a second clip sits in a muted track: the rig
+    # is learnt and the report's warnings name the muted track.
+    source = _shape_key_tube(bpy.context)
+    keys = source.data.shape_keys
+    action = keys.animation_data.action
+    track = keys.animation_data.nla_tracks.new()
+    track.name = "Other Clip"
+    track.strips.new("Other Clip", 1, action)
+    track.mute = True
+    result = bpy.ops.limber.rig_from_motion(
+        frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
+        config_json=json.dumps(FAST),
+    )
+    assert result == {"FINISHED"}
+    last = json.loads(bpy.context.window_manager["limber_last_report"])
+    assert last["source"] == source.name
+    warnings = last["report"]["warnings"]
+    assert any("'Other Clip'" in w and "muted" in w for w in warnings), warnings

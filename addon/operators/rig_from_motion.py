@@ -215,7 +215,12 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         up = object_up(obj)
         if up is not None:
             inputs["up"] = up
+        self._warnings = []
         if self.source == "EXAMPLE":
+            muted = muted_motion_warning(obj)
+            if muted is not None:
+                self.report({"WARNING"}, muted)
+                self._warnings.append(muted)
             inputs["frames"] = scene_read.sample_mesh_animation(
                 obj, context.evaluated_depsgraph_get(), start, end, context
             )
@@ -262,6 +267,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
 
     def finish(self, context, result):
         payload, report = result
+        warnings = getattr(self, "_warnings", [])
+        if warnings:
+            report["warnings"] = [*warnings, *report.get("warnings", [])]
         for action in payload.get("actions", []):
             action["frame_start"] = int(self._frame_start)
 
@@ -330,6 +338,86 @@ def read_rest_mesh(obj, context, frame):
         scene.frame_set(saved_frame, subframe=saved_subframe)
 
 
+def _motion_holders(obj):
+    """The data blocks whose animation moves `obj`, in the order
+    `_animation_range` looks at them: armatures deforming it (modifier or
+    parent), its shape keys, the object itself."""
+    holders = [m.object for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None]
+    if obj.parent is not None and obj.parent.type == "ARMATURE":
+        holders.append(obj.parent)
+    if obj.data.shape_keys is not None:
+        holders.append(obj.data.shape_keys)
+    holders.append(obj)
+    return holders
+
+
+def muted_motion_tracks(obj):
+    """[(holder name, [muted track names])] of the NLA tracks that would move
+    `obj` but are muted (a track with at least one strip holding an action):
+    the sampled frames do not play them. Blender's glTF importer leaves
+    every clip but the active one in such tracks, and with no active action
+    all of them."""
+    found = []
+    if obj is None or obj.type != "MESH":
+        return found
+    seen = set()
+    for holder in _motion_holders(obj):
+        key = holder.as_pointer()
+        if key in seen:
+            continue
+        seen.add(key)
+        data = getattr(holder, "animation_data", None)
+        if data is None:
+            continue
+        names = [
+            track.name
+            for track in data.nla_tracks
+            if track.mute and any(s.action is not None for s in track.strips)
+        ]
+        if names:
+            label = f"{obj.name} shape keys" if isinstance(holder, bpy.types.Key) else holder.name
+            found.append((label, names))
+    return found
+
+
+def _plays_motion(obj):
+    """Whether some holder of `obj` has an active action or an unmuted NLA
+    strip with an action (what the sampled frames play)."""
+    for holder in _motion_holders(obj):
+        data = getattr(holder, "animation_data", None)
+        if data is None:
+            continue
+        if data.action is not None:
+            return True
+        for track in data.nla_tracks:
+            if not track.mute and any(not s.mute and s.action is not None for s in track.strips):
+                return True
+    return False
+
+
+def muted_motion_warning(obj):
+    """The warning for `obj`'s muted motion tracks (`muted_motion_tracks`),
+    naming them, or None when it has none. When nothing unmuted plays, the
+    motion sampled is only what drivers or modifiers make (often none: a
+    still mesh fits a trivial rig), and the message says so."""
+    muted = muted_motion_tracks(obj)
+    if not muted:
+        return None
+    named = "; ".join(
+        f"'{holder}': " + ", ".join(f"'{name}'" for name in names) for holder, names in muted
+    )
+    if _plays_motion(obj):
+        return (
+            f"muted NLA tracks are not sampled ({named}); only the active action and unmuted "
+            "tracks give the motion: unmute a track to learn from it"
+        )
+    return (
+        f"'{obj.name}' is moved only by muted NLA tracks ({named}): the sampled frames do not "
+        "play them, so the rig would learn from a still mesh; unmute the track (or make its "
+        "action the active one) and run again"
+    )
+
+
 def _animation_range(obj):
     """(start, end) frames of the animation moving `obj`: of its armature's,
     its shape keys' or its own animation data, the first that has any, over
@@ -337,13 +425,7 @@ def _animation_range(obj):
     action moves it."""
     if obj is None or obj.type != "MESH":
         return None
-    holders = [m.object for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None]
-    if obj.parent is not None and obj.parent.type == "ARMATURE":
-        holders.append(obj.parent)
-    if obj.data.shape_keys is not None:
-        holders.append(obj.data.shape_keys)
-    holders.append(obj)
-    for holder in holders:
+    for holder in _motion_holders(obj):
         data = getattr(holder, "animation_data", None)
         if data is None:
             continue
