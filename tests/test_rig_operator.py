@@ -289,6 +289,15 @@ def test_motion_only_in_muted_nla_tracks_is_named(addon):
     assert rfm.muted_motion_tracks(source) == [("tube shape keys", ["Bend"])]
     message = rfm.muted_motion_warning(source)
     assert "only by muted NLA tracks" in message and "'Bend'" in message, message
+    # The operator still runs (a still mesh: the issue's "3 bones, RMSE
+    # 0.00 %") and its report carries the warning.
+    result = bpy.ops.limber.rig_from_motion(
+        frame_start=1, frame_end=FRAMES, warmup_steps=100, refine_steps=100,
+        config_json=json.dumps(FAST),
+    )
+    assert result == {"FINISHED"}
+    last = json.loads(bpy.context.window_manager["limber_last_report"])
+    assert message in last["report"]["warnings"], last["report"]["warnings"]
     keys.animation_data.nla_tracks["Bend"].mute = False
     assert rfm.muted_motion_warning(source) is None
 
