@@ -3,6 +3,12 @@
 //! any, the base colours), and the result is written as the deformed mesh
 //! with flat palette colours in COLOR_0 plus the decals as a coloured POINTS
 //! primitive.
+//!
+//! The base is read as the file has it, vertices split at UV seams and hard
+//! edges included; `run` welds them for its stages ([`super::weld`]) and
+//! returns one position per file vertex (copies of a point get the same
+//! one), so the output keeps the file's vertices, in order, each with its
+//! own attributes, and no seam tears.
 
 use glam::{Mat4, Vec3};
 
