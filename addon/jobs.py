@@ -15,14 +15,30 @@ the three parts in a row (background mode: no timers fire there, and
 ``INVOKE_DEFAULT`` runs ``execute``), ``invoke()`` runs ``compute`` on a
 worker with a modal timer, the window manager's progress bar, a status-bar
 message and Esc to cancel. Warnings the core recorded are replayed with
-``self.report``. With ``bl_options = {'REGISTER', 'UNDO'}`` one undo step
-reverts the whole job.
+``self.report``. With ``bl_options = {'UNDO'}`` one undo step reverts the
+whole job; pipelines leave ``REGISTER`` out, so no Adjust Last Operation
+panel re-runs minutes of work synchronously on every tweak (their options
+live in the Limber tab instead).
+
+The source object is protected while the job runs: ``prepare`` stores a
+``result_copy.SourceGuard`` in ``self.source_guard``; the modal loop polls
+it on every timer tick and cancels the worker as soon as the source is
+deleted (the job then reports that, as an error, instead of "cancelled"),
+and the write-back checks it in full (``result_copy.write_onto_copy``), so
+a source deleted, replaced or edited meanwhile is reported and nothing is
+written.
+
+The native module is loaded through ``native``: where it is missing or
+broken, the operator reports ``native.problem()`` (what is wrong, how to
+fix it) and cancels, never a traceback.
 """
 
 import threading
 import time
 
 import bpy
+
+from . import native
 
 _POLL_SECONDS = 0.1
 
@@ -78,9 +94,9 @@ class WorkerJob:
 def _core():
     # Imported lazily: the wheel's module lives in the extensions' shared
     # site-packages, which Blender adds to sys.path when the add-on enables.
-    import limber_core
-
-    return limber_core
+    # Raises native.NativeModuleError (a message, no traceback) where it
+    # cannot be loaded.
+    return native.core()
 
 
 class LimberJobOperator:
@@ -89,6 +105,10 @@ class LimberJobOperator:
 
     _worker = None
     _timer = None
+    # A result_copy.SourceGuard of the job's source, set by prepare().
+    source_guard = None
+    # Why the modal loop cancelled the worker (the source was deleted), or None.
+    _source_lost = None
 
     # Subclasses define prepare(context) -> inputs, compute(inputs, job) ->
     # result and finish(context, result) -> summary text or None.
@@ -98,8 +118,14 @@ class LimberJobOperator:
             self.report({"WARNING"}, message)
 
     def _fail(self, error):
-        core = _core()
-        if isinstance(error, core.Cancelled):
+        if isinstance(error, native.NativeModuleError):
+            self.report({"ERROR"}, str(error))
+            return {"CANCELLED"}
+        try:
+            cancelled = isinstance(error, _core().Cancelled)
+        except native.NativeModuleError:
+            cancelled = False
+        if cancelled:
             self.report({"WARNING"}, "Limber: cancelled")
             return {"CANCELLED"}
         self.report({"ERROR"}, f"Limber: {error}")
@@ -116,8 +142,10 @@ class LimberJobOperator:
         return {"FINISHED"}
 
     def execute(self, context):
-        core = _core()
-        core_job = core.Job()
+        try:
+            core_job = _core().Job()
+        except native.NativeModuleError as error:
+            return self._fail(error)
         try:
             inputs = self.prepare(context)
             result = self.compute(inputs, core_job)
@@ -133,8 +161,9 @@ class LimberJobOperator:
 
     def start_modal(self, context):
         """Reads the scene, starts the worker and the modal timer."""
-        core = _core()
+        self._source_lost = None
         try:
+            core = _core()
             inputs = self.prepare(context)
         except Exception as error:
             return self._fail(error)
@@ -170,6 +199,11 @@ class LimberJobOperator:
             self._status(context, "cancelling")
         if event.type != "TIMER" and not worker.done:
             return {"PASS_THROUGH"}
+        if not worker.done and self._source_lost is None and self.source_guard is not None:
+            self._source_lost = self.source_guard.lost()
+            if self._source_lost is not None:  # no use computing for nothing
+                worker.cancel()
+                self._status(context, "source deleted, cancelling")
         if not worker.done:
             stage, fraction = worker.progress()
             context.window_manager.progress_update(int(1000 * fraction))
@@ -177,6 +211,10 @@ class LimberJobOperator:
             return {"RUNNING_MODAL"}
         self._cleanup(context)
         self._worker = None
+        if self._source_lost is not None:
+            self._replay_warnings(worker.core_job)
+            self.report({"ERROR"}, f"Limber: {self._source_lost} while the job ran; nothing was written")
+            return {"CANCELLED"}
         if worker.error is not None:
             self._replay_warnings(worker.core_job)
             return self._fail(worker.error)

@@ -4,10 +4,15 @@ import json
 
 import bpy
 
+from . import native
 from .result_copy import LAST_REPORT
 
 
 class LIMBER_PT_main(bpy.types.Panel):
+    """The Limber tab: what is wrong, if anything (a missing or broken
+    native module, with how to fix it), then one sub-panel per pipeline
+    holding its options and its button."""
+
     bl_idname = "LIMBER_PT_main"
     bl_label = "Limber"
     bl_space_type = "VIEW_3D"
@@ -16,13 +21,55 @@ class LIMBER_PT_main(bpy.types.Panel):
 
     def draw(self, context):
         layout = self.layout
+        native.draw_problem(layout)
         obj = context.active_object
-        col = layout.column(align=True)
         if obj is None or obj.type != "MESH":
-            col.label(text="Select a mesh character", icon="INFO")
-        # One button per pipeline; the model sheet's inputs need a list, so its
-        # button sits in the Model Sheet sub-panel below.
-        col.operator("limber.rig_from_motion", icon="BONE_DATA")
+            layout.column(align=True).label(text="Select a mesh character", icon="INFO")
+
+
+class LIMBER_PT_rig(bpy.types.Panel):
+    """Rig From Motion's options (``scene.limber_rig``) and its button: the
+    job runs once with them, on the worker thread (progress, Esc)."""
+
+    bl_idname = "LIMBER_PT_rig"
+    bl_label = "Rig From Motion"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Limber"
+    bl_parent_id = "LIMBER_PT_main"
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "limber_rig", None)
+        if settings is None:
+            layout.label(text="Rig settings are not registered", icon="ERROR")
+            return
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(settings, "source")
+        if settings.source == "EXAMPLE":
+            layout.prop(settings, "use_animation_range")
+            if not settings.use_animation_range:
+                col = layout.column(align=True)
+                col.prop(settings, "frame_start", text="Frame Start")
+                col.prop(settings, "frame_end", text="End")
+        elif settings.source == "VIDEO":
+            layout.prop(settings, "video_dir")
+            layout.prop(settings, "camera")
+            layout.prop(settings, "video_shaded")
+        else:
+            layout.prop(settings, "prompt")
+            layout.prop(settings, "checkpoint")
+        layout.prop(settings, "seed")
+        col = layout.column(align=True)
+        col.prop(settings, "warmup_steps")
+        col.prop(settings, "refine_steps")
+        layout.prop(settings, "max_bones")
+        if settings.source == "EXAMPLE":
+            layout.prop(settings, "solve_skin")
+        layout.prop(settings, "grounded")
+        layout.prop(settings, "config_json")
+        layout.operator("limber.rig_from_motion", icon="BONE_DATA")
 
 
 class LIMBER_PT_last_run(bpy.types.Panel):
@@ -120,8 +167,8 @@ class LIMBER_PT_model_sheet(bpy.types.Panel):
         preview.use_scene_settings = True
 
 
-classes = (LIMBER_PT_main, LIMBER_PT_last_run, LIMBER_UL_sheet_views, LIMBER_UL_sheet_decals,
-           LIMBER_PT_model_sheet)
+classes = (LIMBER_PT_main, LIMBER_PT_rig, LIMBER_UL_sheet_views, LIMBER_UL_sheet_decals,
+           LIMBER_PT_model_sheet, LIMBER_PT_last_run)
 
 
 def register():

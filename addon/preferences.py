@@ -1,7 +1,10 @@
 """Add-on preferences: settings of the pipelines a user keeps across runs
-(per-run settings are the operators' own)."""
+(per-run settings live in the Limber tab, on the scene). Where the native
+module cannot be loaded, they say so first, with how to fix it."""
 
 import bpy
+
+from . import native
 
 # The add-on's package name (``bl_ext.<repo>.limber`` when installed as an
 # extension): preferences are stored under it.
@@ -30,6 +33,8 @@ class LimberPreferences(bpy.types.AddonPreferences):
 
     def draw(self, context):
         layout = self.layout
+        # A missing or broken native module: what is wrong and how to fix it.
+        native.draw_problem(layout)
         layout.use_property_split = True
         for name in ("max_influences", "max_frames"):
             layout.prop(self, name)

@@ -8,10 +8,15 @@ is that convention, shared by the operators:
 - `name_payload`: free names for every datablock a ``scene_write`` payload
   creates (armature, actions, point clouds), derived from the copy's name;
 - `bare_copy`: the copy itself, with the core's positions;
-- `write_onto_copy`: the whole write-back (copy, write, select, record the
-  report), all or nothing: when writing fails the copy is removed again.
+- `SourceGuard`: what a job remembers of its source when it starts, checked
+  before writing back so a source deleted, replaced or edited while the job
+  ran is reported instead of written onto;
+- `write_onto_copy`: the whole write-back (check the source, copy, write,
+  select, record the report), all or nothing: when writing fails the copy
+  is removed again.
 """
 
+import hashlib
 import json
 
 import bpy
@@ -83,8 +88,88 @@ def remove_copy(obj):
     bpy.data.meshes.remove(mesh)
 
 
-def write_onto_copy(context, source_name, positions, write, report, error=ValueError):
-    """Writes a result onto a bare copy of the object named `source_name`.
+def mesh_signature(mesh):
+    """(vertices, edges, corners, faces, digest) of a mesh datablock: its
+    element counts and a BLAKE2b digest of every vertex position as stored
+    (one ``foreach_get``, a few ms per million vertices). Equal signatures:
+    the geometry a job read from the mesh is still there."""
+    co = np.empty(len(mesh.vertices) * 3, dtype=np.float32)
+    mesh.vertices.foreach_get("co", co)
+    digest = hashlib.blake2b(co.tobytes(), digest_size=16).hexdigest()
+    return (len(mesh.vertices), len(mesh.edges), len(mesh.loops), len(mesh.polygons), digest)
+
+
+class SourceGuard:
+    """The source object of a running job, as it was when the job read it.
+
+    Remembers the object's name, its address (``as_pointer()``: a new object
+    given the old one's name is another object), its mesh datablock's
+    address and `mesh_signature`. Holds no bpy reference (one would dangle
+    once the object is deleted or an undo reloads the file).
+
+    `lost()` is the cheap check the job runtime polls while the worker runs:
+    None while an object with that address exists, else the reason.
+    `check(error)` is the full check before writing back: it returns the
+    source object, found by address (so a rename meanwhile is harmless), or
+    raises `error` saying what happened: deleted, replaced by another object
+    of that name, given another mesh, its mesh edited (other element counts
+    or positions), or in Edit Mode (its mesh data would be stale).
+    """
+
+    def __init__(self, obj):
+        self.name = obj.name
+        self.pointer = obj.as_pointer()
+        self.mesh_pointer = obj.data.as_pointer() if obj.data is not None else 0
+        self.signature = mesh_signature(obj.data) if obj.type == "MESH" else None
+
+    def _find(self):
+        obj = bpy.data.objects.get(self.name)
+        if obj is not None and obj.as_pointer() == self.pointer:
+            return obj
+        for candidate in bpy.data.objects:  # renamed meanwhile
+            if candidate.as_pointer() == self.pointer:
+                return candidate
+        return None
+
+    def lost(self):
+        """None while the source object exists, else why the job cannot write."""
+        if self._find() is not None:
+            return None
+        if bpy.data.objects.get(self.name) is not None:
+            return f"the source object '{self.name}' was replaced by another object of that name"
+        return f"the source object '{self.name}' was deleted"
+
+    def check(self, error=ValueError):
+        """The source object, unchanged since the job read it; else raises `error`."""
+        obj = self._find()
+        if obj is None:
+            raise error(f"{self.lost()} while the job ran; nothing was written")
+        if obj.mode == "EDIT":
+            raise error(
+                f"the source object '{obj.name}' is in Edit Mode; nothing was written "
+                "(leave Edit Mode and run the job again)"
+            )
+        mesh_pointer = obj.data.as_pointer() if obj.data is not None else 0
+        if mesh_pointer != self.mesh_pointer:
+            raise error(
+                f"the source object '{obj.name}' was given another mesh while the job ran; "
+                "nothing was written (run the job again)"
+            )
+        if self.signature is not None and mesh_signature(obj.data) != self.signature:
+            raise error(
+                f"the source object '{obj.name}' was edited while the job ran; nothing was "
+                "written (run the job again on the edited mesh)"
+            )
+        return obj
+
+
+def write_onto_copy(context, source, positions, write, report, error=ValueError):
+    """Writes a result onto a bare copy of the job's source object.
+
+    `source` is the job's `SourceGuard` (checked first with
+    ``SourceGuard.check(error)``: a source deleted, replaced or edited while
+    the job ran raises `error` and nothing is written), or, for older
+    callers, the source's name (then only its existence is checked).
 
     `write(target)` writes the result onto the copy (one
     ``scene_write.write_character`` call, itself all or nothing) and returns
@@ -93,13 +178,16 @@ def write_onto_copy(context, source_name, positions, write, report, error=ValueE
     only selected object and the active one, and `report` (the core's
     report dict) is recorded under ``window_manager[LAST_REPORT]`` as
     {"object", "source", "created", "report"}. `error` is the exception
-    class raised when the source was removed while the job ran.
+    class raised when the source was removed or changed while the job ran.
 
     Returns (source, target, created).
     """
-    source = bpy.data.objects.get(source_name)
-    if source is None:
-        raise error(f"the source object '{source_name}' was removed meanwhile")
+    if isinstance(source, SourceGuard):
+        source = source.check(error)
+    else:
+        name, source = source, bpy.data.objects.get(source)
+        if source is None:
+            raise error(f"the source object '{name}' was removed meanwhile")
     target = bare_copy(context, source, positions)
     try:
         created = write(target)

@@ -14,10 +14,12 @@ def classes():
 def register():
     for cls in classes():
         bpy.utils.register_class(cls)
+    rig_from_motion.register_scene_settings()
     model_sheet.register_scene_settings()
 
 
 def unregister():
     model_sheet.unregister_scene_settings()
+    rig_from_motion.unregister_scene_settings()
     for cls in reversed(classes()):
         bpy.utils.unregister_class(cls)

@@ -36,7 +36,7 @@ import os
 import bpy
 import numpy as np
 
-from .. import jobs, layered_render, result_copy, scene_read, scene_write
+from .. import jobs, layered_render, native, result_copy, scene_read, scene_write
 from ..result_copy import unique_name
 
 SHAPE_KEY = "Limber Sheet"
@@ -466,7 +466,10 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
 
     bl_idname = "limber.reconstruct_from_model_sheet"
     bl_label = "Reconstruct From Model Sheet"
-    bl_options = {"REGISTER", "UNDO"}
+    # One undo step for the result; no REGISTER, so no Adjust Last Operation
+    # panel re-running the fit synchronously (the panel's button reads the
+    # scene's Model Sheet settings: use_scene_settings).
+    bl_options = {"UNDO"}
 
     use_scene_settings: bpy.props.BoolProperty(
         name="Use Panel Settings",
@@ -489,7 +492,14 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
 
     @classmethod
     def poll(cls, context):
-        return context.mode == "OBJECT"
+        problem = native.problem()
+        if problem:
+            cls.poll_message_set(problem)
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Reconstruct From Model Sheet runs in Object Mode")
+            return False
+        return True
 
     def _inputs(self, context):
         """(folder, [(image, yaw)], [(image, view)], seed, config_json)."""
@@ -544,7 +554,7 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
             )
         if len(mesh_data["triangles"]) == 0:
             raise SheetInputError(f"'{obj.name}' has no faces; the base mesh needs a surface")
-        self._source_name = obj.name
+        self.source_guard = result_copy.SourceGuard(obj)
         self._rest = mesh_data["positions"]
         self._tri_polygon = triangle_polygons(mesh, mesh_data["tri_loops"])
         self._view_sources = [
@@ -560,9 +570,7 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
         }
 
     def compute(self, inputs, job):
-        import limber_core
-
-        return limber_core.model_sheet(job=job, **inputs)
+        return native.core().model_sheet(job=job, **inputs)
 
     def finish(self, context, result):
         def write(target):
@@ -571,7 +579,7 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
             )
 
         source, target, _ = result_copy.write_onto_copy(
-            context, self._source_name, self._rest, write, result.get("report", {}),
+            context, self.source_guard, self._rest, write, result.get("report", {}),
             error=SheetInputError,
         )
         return (

@@ -18,6 +18,13 @@ bare copy of the mesh at its rest shape (armatures in their rest position,
 the shape-key basis; see `read_rest_mesh`): an armature, one vertex group per
 bone, an Armature modifier and the fitted action. The source object is left
 as it was. Progress shows in the status bar; Esc cancels (``jobs``).
+
+The options live in the Limber tab (``scene.limber_rig``,
+`LIMBER_PG_rig_settings`), so the job runs once, on the worker thread; the
+operator's own properties are overrides for scripts (an option given to the
+call wins over the scene setting, see `LIMBER_OT_rig_from_motion.resolved_options`).
+A source deleted or changed while the job runs is reported and nothing is
+written (``result_copy.SourceGuard``).
 """
 
 import json
@@ -28,85 +35,69 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from .. import jobs, result_copy, scene_read, scene_write
+from .. import jobs, native, result_copy, scene_read, scene_write
 from ..preferences import rig_settings
 
 
-class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
-    """Learn a skeleton, skin weights and an action from the active mesh's
-    animation and write them onto a copy of the mesh"""
+_SOURCES = (
+    ("EXAMPLE", "Animation", "The active mesh's own animation over the frame range"),
+    ("VIDEO", "Video", "A masked image sequence from a fixed camera"),
+    ("SCORE", "Text (Video Diffusion)", "A text prompt through a local video-diffusion model"),
+)
 
-    bl_idname = "limber.rig_from_motion"
-    bl_label = "Rig From Motion"
-    bl_options = {"REGISTER", "UNDO"}
 
-    source: bpy.props.EnumProperty(
-        name="Source",
-        description="Where the motion comes from",
-        items=(
-            ("EXAMPLE", "Animation", "The active mesh's own animation over the frame range"),
-            ("VIDEO", "Video", "A masked image sequence from a fixed camera"),
-            ("SCORE", "Text (Video Diffusion)", "A text prompt through a local video-diffusion model"),
-        ),
-        default="EXAMPLE",
-    )
+def _is_camera(self, obj):
+    return obj.type == "CAMERA"
+
+
+class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
+    """The Limber tab's Rig From Motion options (``scene.limber_rig``): what
+    the operator runs with when a property is not given explicitly (see
+    `LIMBER_OT_rig_from_motion`). Saved with the .blend."""
+
+    source: bpy.props.EnumProperty(name="Source", description="Where the motion comes from",
+                                   items=_SOURCES, default="EXAMPLE")
     video_dir: bpy.props.StringProperty(
         name="Video Folder",
         description="Folder of frame_0000.png, frame_0001.png, ... with alpha as the mask",
         subtype="DIR_PATH",
-        default="",
     )
-    camera: bpy.props.StringProperty(
-        name="Camera",
-        description="The camera object that filmed the video (default: the scene camera)",
-        default="",
+    camera: bpy.props.PointerProperty(
+        name="Camera", type=bpy.types.Object, poll=_is_camera,
+        description="The camera object that filmed the video (empty: the scene camera)",
     )
     video_shaded: bpy.props.BoolProperty(
         name="Normal-Grey Frames",
         description="The frames are normal-grey renders: also fit their shading (RfM Eq. S1)",
         default=False,
     )
-    prompt: bpy.props.StringProperty(
-        name="Prompt",
-        description="The motion to distil from the video-diffusion model",
-        default="",
-    )
+    prompt: bpy.props.StringProperty(name="Prompt", description="The motion to distil from the video-diffusion model")
     checkpoint: bpy.props.StringProperty(
         name="Checkpoint",
         description="Local folder of a ModelScope text-to-video checkpoint (never downloaded)",
         subtype="DIR_PATH",
-        default="",
     )
-
-    frame_start: bpy.props.IntProperty(
-        name="Start Frame",
-        description="First frame of the motion to learn from (default: the scene's)",
-        default=1,
+    use_animation_range: bpy.props.BoolProperty(
+        name="Animation's Range",
+        description="Learn from the frames the mesh's animation covers (its action, else the "
+        "scene's range); off: the Start and End frames below",
+        default=True,
     )
-    frame_end: bpy.props.IntProperty(
-        name="End Frame",
-        description="Last frame of the motion to learn from (default: the scene's)",
-        default=250,
-    )
+    frame_start: bpy.props.IntProperty(name="Start Frame", description="First frame of the motion to learn from", default=1)
+    frame_end: bpy.props.IntProperty(name="End Frame", description="Last frame of the motion to learn from", default=250)
     seed: bpy.props.IntProperty(name="Seed", description="Random seed of the fit", default=0, min=0)
     warmup_steps: bpy.props.IntProperty(
-        name="Warm-up Steps",
-        description="Optimisation steps of the gated dense skeleton",
-        default=2000,
-        min=1,
+        name="Warm-up Steps", description="Optimisation steps of the gated dense skeleton",
+        default=2000, min=1,
     )
     refine_steps: bpy.props.IntProperty(
-        name="Refine Steps",
-        description="Optimisation steps of the pruned rig",
-        default=3000,
-        min=0,
+        name="Refine Steps", description="Optimisation steps of the pruned rig", default=3000, min=0,
     )
     max_bones: bpy.props.IntProperty(
         name="Max Bones",
         description="Most bones the rig may have (0: as many as the motion asks for); "
         "the joints the fit is least sure of go first",
-        default=0,
-        min=0,
+        default=0, min=0,
     )
     solve_skin: bpy.props.BoolProperty(
         name="Skin from Motion",
@@ -115,88 +106,148 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         default=True,
     )
     grounded: bpy.props.BoolProperty(
-        name="Grounded",
-        description="The motion touches the ground (off for swimming or flying)",
+        name="Grounded", description="The motion touches the ground (off for swimming or flying)",
         default=True,
     )
     config_json: bpy.props.StringProperty(
         name="Advanced Config",
         description="Extra rig-from-motion settings as a JSON object (overrides the above)",
-        default="",
-        options={"HIDDEN"},
     )
 
-    def draw(self, context):
-        layout = self.layout
-        layout.prop(self, "source")
-        if self.source == "EXAMPLE":
-            layout.prop(self, "frame_start")
-            layout.prop(self, "frame_end")
-        elif self.source == "VIDEO":
-            layout.prop(self, "video_dir")
-            layout.prop_search(self, "camera", context.scene, "objects")
-            layout.prop(self, "video_shaded")
-        else:
-            layout.prop(self, "prompt")
-            layout.prop(self, "checkpoint")
-        layout.prop(self, "seed")
-        layout.prop(self, "warmup_steps")
-        layout.prop(self, "refine_steps")
-        layout.prop(self, "max_bones")
-        if self.source == "EXAMPLE":
-            layout.prop(self, "solve_skin")
-        layout.prop(self, "grounded")
+
+# Options the operator reads from the scene settings unless given explicitly
+# (the camera is resolved apart: a name on the operator, an object in the settings).
+_OPTIONS = ("source", "video_dir", "video_shaded", "prompt", "checkpoint", "seed", "warmup_steps",
+            "refine_steps", "max_bones", "solve_skin", "grounded", "config_json")
+
+
+def scene_settings(context):
+    """``scene.limber_rig``, or None where the settings are not registered."""
+    return getattr(context.scene, "limber_rig", None)
+
+
+class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
+    """Learn a skeleton, skin weights and an action from the active mesh's
+    motion (Limber tab > Rig From Motion options) and write them onto a copy
+    of the mesh"""
+
+    bl_idname = "limber.rig_from_motion"
+    bl_label = "Rig From Motion"
+    # UNDO: the result is one undo step. No REGISTER: no Adjust Last
+    # Operation panel, whose every tweak would re-run the whole fit
+    # synchronously; the options live in the Limber tab (scene.limber_rig).
+    bl_options = {"UNDO"}
+
+    # Overrides for scripts. The rule: an option given to the call
+    # (``bpy.ops.limber.rig_from_motion(max_bones=3)``, i.e.
+    # ``self.properties.is_property_set``) wins; every option not given is
+    # the scene's ``limber_rig`` setting (the panel's), and the defaults
+    # below only where those settings are not registered. SKIP_SAVE: Blender
+    # never fills them in from the last run, so "not given" means not set.
+    # The frame range
+    # not given comes from the settings: the animation's range when
+    # "Animation's Range" is on, else their start and end frames.
+    source: bpy.props.EnumProperty(name="Source", items=_SOURCES, default="EXAMPLE", options={"SKIP_SAVE"})
+    video_dir: bpy.props.StringProperty(name="Video Folder", subtype="DIR_PATH", default="", options={"SKIP_SAVE"})
+    camera: bpy.props.StringProperty(
+        name="Camera", description="Name of the camera object that filmed the video",
+        default="", options={"SKIP_SAVE"},
+    )
+    video_shaded: bpy.props.BoolProperty(name="Normal-Grey Frames", default=False, options={"SKIP_SAVE"})
+    prompt: bpy.props.StringProperty(name="Prompt", default="", options={"SKIP_SAVE"})
+    checkpoint: bpy.props.StringProperty(name="Checkpoint", subtype="DIR_PATH", default="", options={"SKIP_SAVE"})
+    frame_start: bpy.props.IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"})
+    frame_end: bpy.props.IntProperty(name="End Frame", default=250, options={"SKIP_SAVE"})
+    seed: bpy.props.IntProperty(name="Seed", default=0, min=0, options={"SKIP_SAVE"})
+    warmup_steps: bpy.props.IntProperty(name="Warm-up Steps", default=2000, min=1, options={"SKIP_SAVE"})
+    refine_steps: bpy.props.IntProperty(name="Refine Steps", default=3000, min=0, options={"SKIP_SAVE"})
+    max_bones: bpy.props.IntProperty(name="Max Bones", default=0, min=0, options={"SKIP_SAVE"})
+    solve_skin: bpy.props.BoolProperty(name="Skin from Motion", default=True, options={"SKIP_SAVE"})
+    grounded: bpy.props.BoolProperty(name="Grounded", default=True, options={"SKIP_SAVE"})
+    config_json: bpy.props.StringProperty(
+        name="Advanced Config", default="", options={"HIDDEN", "SKIP_SAVE"},
+    )
 
     @classmethod
     def poll(cls, context):
+        problem = native.problem()
+        if problem:
+            cls.poll_message_set(problem)
+            return False
         obj = context.active_object
-        return obj is not None and obj.type == "MESH" and context.mode == "OBJECT"
+        if obj is None or obj.type != "MESH":
+            cls.poll_message_set("Select the mesh to rig (make it the active object)")
+            return False
+        if context.mode != "OBJECT":
+            cls.poll_message_set("Rig From Motion runs in Object Mode")
+            return False
+        return True
 
-    def _default_range(self, context):
-        # The action that moves the mesh gives the range (a glTF import keeps
-        # the scene's 1-250 however short its clip); a mesh cache or a
-        # driver-only rig has no action, so the scene's range is used.
-        scene = context.scene
-        found = _animation_range(context.active_object)
-        start, end = found if found is not None else (scene.frame_start, scene.frame_end)
-        if not self.properties.is_property_set("frame_start"):
-            self.frame_start = start
-        if not self.properties.is_property_set("frame_end"):
-            self.frame_end = end
+    def resolved_options(self, context):
+        """The options this run uses, as a dict of `_OPTIONS` plus
+        "frame_start", "frame_end" and "camera" (an object name, "" for the
+        scene camera), by the rule above."""
+        settings = scene_settings(context)
+        given = self.properties.is_property_set
 
-    def invoke(self, context, event):
-        self._default_range(context)
-        return super().invoke(context, event)
+        def pick(name):
+            if given(name) or settings is None:
+                return getattr(self, name)
+            return getattr(settings, name)
+
+        out = {name: pick(name) for name in _OPTIONS}
+        if given("camera") or settings is None:
+            out["camera"] = self.camera.strip()
+        else:
+            out["camera"] = settings.camera.name if settings.camera is not None else ""
+        # The action that moves the mesh gives the default range (a glTF
+        # import keeps the scene's 1-250 however short its clip); a mesh
+        # cache or a driver-only rig has no action, so the scene's range.
+        if settings is None or settings.use_animation_range:
+            scene = context.scene
+            found = _animation_range(context.active_object)
+            start, end = found if found is not None else (scene.frame_start, scene.frame_end)
+        else:
+            start, end = settings.frame_start, settings.frame_end
+        out["frame_start"] = int(self.frame_start if given("frame_start") else start)
+        out["frame_end"] = int(self.frame_end if given("frame_end") else end)
+        return out
 
     def prepare(self, context):
-        self._default_range(context)
         obj = context.active_object
+        if obj is None or obj.type != "MESH":
+            raise ValueError("select the mesh to rig (make it the active object)")
         scene = context.scene
-        start, end = int(self.frame_start), int(self.frame_end)
-        if self.source == "EXAMPLE" and end <= start:
+        opts = self.resolved_options(context)
+        source = opts["source"]
+        start, end = opts["frame_start"], opts["frame_end"]
+        if source == "EXAMPLE" and end <= start:
             raise ValueError(
                 f"frame range {start}..{end} has fewer than 2 frames; motion needs at least 2"
             )
         preferred, max_frames = rig_settings(context)
-        if self.source == "EXAMPLE" and end - start + 1 > max_frames:
+        if source == "EXAMPLE" and end - start + 1 > max_frames:
             raise ValueError(
                 f"frame range {start}..{end} has {end - start + 1} frames, more than Max Frames "
                 f"({max_frames}) in Limber's preferences; shorten the range or raise Max Frames"
             )
         config = {
             **preferred,
-            "seed": int(self.seed),
-            "warmup_steps_per_motion": int(self.warmup_steps),
-            "refine_steps": int(self.refine_steps),
-            "max_bones": int(self.max_bones),
-            "solve_skin_weights": bool(self.solve_skin),
+            "seed": int(opts["seed"]),
+            "warmup_steps_per_motion": int(opts["warmup_steps"]),
+            "refine_steps": int(opts["refine_steps"]),
+            "max_bones": int(opts["max_bones"]),
+            "solve_skin_weights": bool(opts["solve_skin"]),
         }
-        if self.config_json.strip():
-            extra = json.loads(self.config_json)
+        if opts["config_json"].strip():
+            try:
+                extra = json.loads(opts["config_json"])
+            except ValueError as error:
+                raise ValueError(f"Advanced Config is not valid JSON: {error}") from error
             if not isinstance(extra, dict):
                 raise ValueError("config_json must be a JSON object")
             config.update(extra)
-        rest_frame = start if self.source == "EXAMPLE" else scene.frame_current
+        rest_frame = start if source == "EXAMPLE" else scene.frame_current
         rest = read_rest_mesh(obj, context, rest_frame)
         vertex_count = len(obj.data.vertices)
         if rest["positions"].shape[0] != vertex_count:
@@ -209,19 +260,19 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             "triangles": rest["triangles"],
             "fps": scene.render.fps / scene.render.fps_base,
             "name": obj.name,
-            "grounded": bool(self.grounded),
+            "grounded": bool(opts["grounded"]),
             "config": config,
         }
         up = object_up(obj)
         if up is not None:
             inputs["up"] = up
-        if self.source == "EXAMPLE":
+        if source == "EXAMPLE":
             inputs["frames"] = scene_read.sample_mesh_animation(
                 obj, context.evaluated_depsgraph_get(), start, end, context
             )
-        elif self.source == "VIDEO":
-            masks, grey = read_video(bpy.path.abspath(self.video_dir), bool(self.video_shaded))
-            camera = self._camera_object(context)
+        elif source == "VIDEO":
+            masks, grey = read_video(bpy.path.abspath(opts["video_dir"]), bool(opts["video_shaded"]))
+            camera = self._camera_object(context, opts["camera"])
             cam = camera_json(camera, scene)
             inputs["video"] = masks
             inputs["camera"] = cam
@@ -232,20 +283,21 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             if grey is not None:
                 inputs["video_grey"] = grey
         else:
-            if not self.prompt.strip():
+            prompt = opts["prompt"].strip()
+            if not prompt:
                 raise ValueError("give a prompt describing the motion to distil")
             from ..providers import modelscope_t2v
 
-            inputs["score"] = modelscope_t2v.ModelScopeScore(bpy.path.abspath(self.checkpoint))
+            inputs["score"] = modelscope_t2v.ModelScopeScore(bpy.path.abspath(opts["checkpoint"]))
             inputs["score_name"] = "modelscope-t2v"
-            inputs["prompts"] = [self.prompt.strip()]
-        self._source_name = obj.name
+            inputs["prompts"] = [prompt]
+        # Taken last, after read_rest_mesh and sampling restored the scene.
+        self.source_guard = result_copy.SourceGuard(obj)
         self._rest = rest["positions"]
-        self._frame_start = start if self.source == "EXAMPLE" else scene.frame_start
+        self._frame_start = start if source == "EXAMPLE" else scene.frame_start
         return inputs
 
-    def _camera_object(self, context):
-        name = self.camera.strip()
+    def _camera_object(self, context, name):
         camera = bpy.data.objects.get(name) if name else context.scene.camera
         if camera is None:
             raise ValueError(
@@ -256,9 +308,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         return camera
 
     def compute(self, inputs, job):
-        import limber_core
-
-        return limber_core.rig_from_motion(job=job, **inputs)
+        return native.core().rig_from_motion(job=job, **inputs)
 
     def finish(self, context, result):
         payload, report = result
@@ -270,7 +320,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             return scene_write.write_character(context, target, writable)
 
         source, target, _ = result_copy.write_onto_copy(
-            context, self._source_name, self._rest, write, report
+            context, self.source_guard, self._rest, write, report
         )
         rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
         iou = (report.get("video_iou_final") or [None])[0]
@@ -425,4 +475,13 @@ def read_video(folder, shaded):
     return masks, grey
 
 
-classes = (LIMBER_OT_rig_from_motion,)
+property_groups = (LIMBER_PG_rig_settings,)
+classes = property_groups + (LIMBER_OT_rig_from_motion,)
+
+
+def register_scene_settings():
+    bpy.types.Scene.limber_rig = bpy.props.PointerProperty(type=LIMBER_PG_rig_settings)
+
+
+def unregister_scene_settings():
+    del bpy.types.Scene.limber_rig
