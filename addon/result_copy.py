@@ -102,15 +102,16 @@ def mesh_signature(mesh):
 class SourceGuard:
     """The source object of a running job, as it was when the job read it.
 
-    Remembers the object's name, its address (``as_pointer()``: a new object
-    given the old one's name is another object), its mesh datablock's
-    address and `mesh_signature`. Holds no bpy reference (one would dangle
-    once the object is deleted or an undo reloads the file).
+    Remembers the object's name, its ``session_uid`` (unique in a Blender
+    session, never reused, kept across undo: a new object given the old
+    one's name is another object), its mesh datablock's ``session_uid`` and
+    `mesh_signature`. Holds no bpy reference (one would dangle once the
+    object is deleted or an undo reloads the file).
 
     `lost()` is the cheap check the job runtime polls while the worker runs:
-    None while an object with that address exists, else the reason.
+    None while an object with that uid exists, else the reason.
     `check(error)` is the full check before writing back: it returns the
-    source object, found by address (so a rename meanwhile is harmless), or
+    source object, found by uid (so a rename meanwhile is harmless), or
     raises `error` saying what happened: deleted, replaced by another object
     of that name, given another mesh, its mesh edited (other element counts
     or positions), or in Edit Mode (its mesh data would be stale).
@@ -118,16 +119,16 @@ class SourceGuard:
 
     def __init__(self, obj):
         self.name = obj.name
-        self.pointer = obj.as_pointer()
-        self.mesh_pointer = obj.data.as_pointer() if obj.data is not None else 0
+        self.uid = obj.session_uid
+        self.mesh_uid = obj.data.session_uid if obj.data is not None else None
         self.signature = mesh_signature(obj.data) if obj.type == "MESH" else None
 
     def _find(self):
         obj = bpy.data.objects.get(self.name)
-        if obj is not None and obj.as_pointer() == self.pointer:
+        if obj is not None and obj.session_uid == self.uid:
             return obj
         for candidate in bpy.data.objects:  # renamed meanwhile
-            if candidate.as_pointer() == self.pointer:
+            if candidate.session_uid == self.uid:
                 return candidate
         return None
 
@@ -149,8 +150,8 @@ class SourceGuard:
                 f"the source object '{obj.name}' is in Edit Mode; nothing was written "
                 "(leave Edit Mode and run the job again)"
             )
-        mesh_pointer = obj.data.as_pointer() if obj.data is not None else 0
-        if mesh_pointer != self.mesh_pointer:
+        mesh_uid = obj.data.session_uid if obj.data is not None else None
+        if mesh_uid != self.mesh_uid:
             raise error(
                 f"the source object '{obj.name}' was given another mesh while the job ran; "
                 "nothing was written (run the job again)"

@@ -115,10 +115,12 @@ def test_sidebar_tab_shows_the_pipelines_and_preferences_serve_them(addon):
     assert (panel.bl_space_type, panel.bl_region_type, panel.bl_category) == (
         "VIEW_3D", "UI", "Limber")
     assert hasattr(bpy.types, "LIMBER_PT_last_run")
-    # The tab's buttons are the pipelines' (the model sheet's sits in its
-    # sub-panel with its inputs); the read/write round trip is no product.
+    # The tab's buttons are the pipelines', each in its sub-panel with its
+    # options; the read/write round trip is no product.
     drawn = [c[1] for c in _drawn(panel) if c[0] == "operator"]
-    drawn += [c[1] for c in _drawn(bpy.types.LIMBER_PT_model_sheet) if c[0] == "operator"]
+    for sub in (bpy.types.LIMBER_PT_rig, bpy.types.LIMBER_PT_model_sheet):
+        assert sub.bl_parent_id == "LIMBER_PT_main"
+        drawn += [c[1] for c in _drawn(sub) if c[0] == "operator"]
     assert "limber.rig_from_motion" in drawn and "limber.reconstruct_from_model_sheet" in drawn
     assert not any("roundtrip" in name for name in drawn), drawn
     assert not hasattr(bpy.types, "LIMBER_OT_roundtrip")
@@ -127,7 +129,8 @@ def test_sidebar_tab_shows_the_pipelines_and_preferences_serve_them(addon):
                        (bpy.types.LIMBER_OT_reconstruct_from_model_sheet,
                         "limber.reconstruct_from_model_sheet")):
         assert op.bl_idname == idname
-        assert {"REGISTER", "UNDO"} <= set(op.bl_options)
+        # One undo step; no Adjust Last Operation redo re-running the job.
+        assert set(op.bl_options) == {"UNDO"}
     # Poll: rigging needs an active mesh.
     assert not bpy.ops.limber.rig_from_motion.poll()
     prefs = bpy.context.preferences.addons[ADDON_MODULE].preferences

@@ -604,7 +604,7 @@ def test_panel_and_operators_are_registered(mods):
     assert hasattr(bpy.ops.limber, "reconstruct_from_model_sheet")
     assert hasattr(bpy.ops.limber, "model_sheet_preview")
     cls = mods["sheet"].LIMBER_OT_reconstruct_from_model_sheet
-    assert cls.bl_options == {"REGISTER", "UNDO"}
+    assert cls.bl_options == {"UNDO"}  # no Adjust Last Operation redo of the fit
     assert bpy.context.scene.limber_sheet.seed == 0
 
 
