@@ -143,9 +143,11 @@ def _rig_open_file(args, config):
         obj.select_set(True)
         context.view_layer.objects.active = obj
         try:
+            # Every option given: a file's saved Limber-tab settings
+            # (scene.limber_rig) must not change what the batch does.
             result = bpy.ops.limber.rig_from_motion(
-                frame_start=start, frame_end=end, seed=int(config["seed"]),
-                config_json=json.dumps(config),
+                source="EXAMPLE", grounded=True, frame_start=start, frame_end=end,
+                seed=int(config["seed"]), config_json=json.dumps(config),
             )
         except RuntimeError as error:
             raise RuntimeError(f"'{name}': {str(error).strip()}") from None

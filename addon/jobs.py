@@ -203,11 +203,11 @@ class LimberJobOperator:
             self._source_lost = self.source_guard.lost()
             if self._source_lost is not None:  # no use computing for nothing
                 worker.cancel()
-                self._status(context, "source deleted, cancelling")
         if not worker.done:
             stage, fraction = worker.progress()
             context.window_manager.progress_update(int(1000 * fraction))
-            self._status(context, f"{stage} {100 * fraction:.0f}%")
+            lost = self._source_lost is not None
+            self._status(context, "source deleted, cancelling" if lost else f"{stage} {100 * fraction:.0f}%")
             return {"RUNNING_MODAL"}
         self._cleanup(context)
         self._worker = None
