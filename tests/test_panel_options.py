@@ -271,12 +271,13 @@ def test_a_source_changed_while_the_rig_job_runs_is_reported_and_nothing_written
         return {"actions": []}, {"bones": 0}  # never looked at: the check comes first
 
     _patch_compute(monkeypatch, RIG, change)
+    last = bpy.context.window_manager.get("limber_last_report")
     with pytest.raises(RuntimeError, match=EXPECTED[case]):
         bpy.ops.limber.rig_from_motion()
     if case == "edit_mode":
         bpy.ops.object.mode_set(mode="OBJECT")
     assert _datablocks() == before
-    assert "limber_last_report" not in bpy.context.window_manager
+    assert bpy.context.window_manager.get("limber_last_report") == last
 
 
 def test_a_renamed_or_moved_source_is_still_the_source(addon):
@@ -366,6 +367,7 @@ def _guarded_operator(addon, obj):
             return limber_core._roundtrip_fixture(job=job, **inputs)
 
         def finish(self, context, result):
+            self.source_guard.check()  # as result_copy.write_onto_copy does
             self.finished_with = result
             return "done"
 
