@@ -32,7 +32,7 @@ class _Stop(Exception):
 def _datablocks():
     data = bpy.data
     return {kind: sorted(x.name for x in getattr(data, kind))
-            for kind in ("objects", "meshes", "armatures", "actions", "collections", "point_clouds")}
+            for kind in ("objects", "meshes", "armatures", "actions", "collections", "pointclouds")}
 
 
 def _patch_compute(monkeypatch, op_name, compute):
