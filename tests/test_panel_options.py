@@ -161,6 +161,34 @@ def test_video_camera_from_the_settings_or_the_call(addon, monkeypatch):
     assert folders == ["/videos"] * 3
 
 
+def _opaque_image(name, size=16):
+    image = bpy.data.images.new(name, size, size, alpha=True)
+    image.pixels.foreach_set(np.ones(size * size * 4, np.float32))
+    return image
+
+
+def test_model_sheet_runs_with_the_panel_settings_unless_the_call_gives_inputs(addon, monkeypatch):
+    bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
+    front, side, back = (_opaque_image(n) for n in ("front", "side", "back"))
+    settings = bpy.context.scene.limber_sheet
+    settings.source, settings.seed = "IMAGES", 4
+    view = settings.views.add()
+    view.image, view.yaw = front, 0.0
+    calls = _patch_compute(monkeypatch, SHEET, _stop)
+    with pytest.raises(RuntimeError, match="inputs seen"):
+        bpy.ops.limber.reconstruct_from_model_sheet()  # F3 / a plain call: the panel's
+    assert len(calls[-1]["views"]) == 1 and calls[-1]["config"]["seed"] == 4
+    with pytest.raises(RuntimeError, match="inputs seen"):
+        bpy.ops.limber.reconstruct_from_model_sheet(
+            views=[{"name": side.name, "yaw": 0.0}, {"name": back.name, "yaw": 180.0}])
+    assert len(calls[-1]["views"]) == 2 and calls[-1]["config"]["seed"] == 0
+    with pytest.raises(RuntimeError, match="no drawings"):
+        bpy.ops.limber.reconstruct_from_model_sheet(use_scene_settings=False)
+    with pytest.raises(RuntimeError, match="inputs seen"):
+        bpy.ops.limber.reconstruct_from_model_sheet(use_scene_settings=True)
+    assert len(calls) == 3
+
+
 class _Recorder:
     """A layout that checks every prop and operator it is given exists."""
 
@@ -295,8 +323,7 @@ def test_a_renamed_or_moved_source_is_still_the_source(addon):
 def test_a_source_deleted_while_the_model_sheet_job_runs_is_reported(addon, monkeypatch):
     bpy.ops.mesh.primitive_uv_sphere_add(segments=8, ring_count=4)
     sphere = bpy.context.active_object
-    image = bpy.data.images.new("view", 16, 16, alpha=True)
-    image.pixels.foreach_set(np.ones(16 * 16 * 4, np.float32))
+    image = _opaque_image("view")
     before = {}
 
     def change(self, inputs, job, run):

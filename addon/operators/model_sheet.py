@@ -467,8 +467,12 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
     bl_idname = "limber.reconstruct_from_model_sheet"
     bl_label = "Reconstruct From Model Sheet"
     # One undo step for the result; no REGISTER, so no Adjust Last Operation
-    # panel re-running the fit synchronously (the panel's button reads the
-    # scene's Model Sheet settings: use_scene_settings).
+    # panel re-running the fit synchronously. The inputs are the scene's
+    # Model Sheet settings (the panel's) unless the call gives its own:
+    # use_scene_settings given decides; else a call giving any of folder,
+    # views, decals, seed or config_json runs with the call's (all of them),
+    # one giving none with the scene's. SKIP_SAVE: nothing is remembered
+    # from the last run.
     bl_options = {"UNDO"}
 
     use_scene_settings: bpy.props.BoolProperty(
@@ -477,17 +481,17 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
         default=False,
         options={"HIDDEN", "SKIP_SAVE"},
     )
-    folder: bpy.props.StringProperty(name="Sheet Folder", subtype="DIR_PATH", description="Folder with sheet.json and its drawings (empty: use Views)")
-    views: bpy.props.CollectionProperty(type=LIMBER_PG_sheet_view_name)
-    decals: bpy.props.CollectionProperty(type=LIMBER_PG_sheet_decal_name)
-    seed: bpy.props.IntProperty(name="Seed", description="Random seed of the fit", default=0, min=0)
+    folder: bpy.props.StringProperty(name="Sheet Folder", subtype="DIR_PATH", description="Folder with sheet.json and its drawings (empty: use Views)", options={"SKIP_SAVE"})
+    views: bpy.props.CollectionProperty(type=LIMBER_PG_sheet_view_name, options={"SKIP_SAVE"})
+    decals: bpy.props.CollectionProperty(type=LIMBER_PG_sheet_decal_name, options={"SKIP_SAVE"})
+    seed: bpy.props.IntProperty(name="Seed", description="Random seed of the fit", default=0, min=0, options={"SKIP_SAVE"})
     decal_radius_px: bpy.props.FloatProperty(
         name="Decal Radius", description="Decal point radius in pixels of the first view",
-        default=DEFAULT_DECAL_RADIUS_PX, min=0.05,
+        default=DEFAULT_DECAL_RADIUS_PX, min=0.05, options={"SKIP_SAVE"},
     )
     config_json: bpy.props.StringProperty(
         name="Advanced Config", description="Extra model-sheet settings as a JSON object (overrides seed)",
-        default="",
+        default="", options={"SKIP_SAVE"},
     )
 
     @classmethod
@@ -501,9 +505,17 @@ class LIMBER_OT_reconstruct_from_model_sheet(jobs.LimberJobOperator, bpy.types.O
             return False
         return True
 
+    def uses_scene_settings(self):
+        """Whether this run takes its inputs from ``scene.limber_sheet`` (the
+        rule above)."""
+        given = self.properties.is_property_set
+        if given("use_scene_settings"):
+            return bool(self.use_scene_settings)
+        return not any(given(name) for name in ("folder", "views", "decals", "seed", "config_json"))
+
     def _inputs(self, context):
         """(folder, [(image, yaw)], [(image, view)], seed, config_json)."""
-        if self.use_scene_settings:
+        if self.uses_scene_settings():
             settings = context.scene.limber_sheet
             folder = settings.folder if settings.source == "FOLDER" else ""
             views = [(v.image, v.yaw) for v in settings.views] if settings.source == "IMAGES" else []
