@@ -7,6 +7,7 @@ background path (``execute``) and on the modal worker path; and a missing
 or broken native module gives a clear message in the poll, the panel, the
 Preferences and the job runtime, never a traceback."""
 
+import importlib
 import json
 import sys
 import time
@@ -476,3 +477,24 @@ def test_message_lines_fit_a_panel(addon):
     lines = addon.native.wrap("word " * 40 + "x" * 80, width=30)
     assert all(len(line) <= 30 for line in lines[:-1]) and lines[-1] == "x" * 80
     assert " ".join(lines) == ("word " * 40).strip() + " " + "x" * 80
+
+
+def test_the_extension_enables_without_its_native_module(addon, native, monkeypatch):
+    """Registration imports nothing native: with ``limber_core`` unloadable
+    the add-on still enables, and says what is wrong instead of failing."""
+    import addon_utils
+
+    addon_utils.disable(ADDON_MODULE, default_set=True)
+    monkeypatch.setitem(sys.modules, "limber_core", None)
+    native.reset()
+    addon_utils.enable(ADDON_MODULE, default_set=True)
+    assert ADDON_MODULE in bpy.context.preferences.addons
+    assert hasattr(bpy.types, "LIMBER_PT_rig") and hasattr(bpy.context.scene, "limber_rig")
+    labels = [text for kind, text in _draw(bpy.types.LIMBER_PT_main) if kind == "label"]
+    assert labels[0] == "Limber cannot run here"
+    assert not bpy.ops.limber.rig_from_motion.poll()
+    monkeypatch.undo()
+    # Enabling may have imported the add-on afresh: reset the loader it uses now.
+    loader = importlib.import_module(ADDON_MODULE + ".native")
+    loader.reset()
+    assert loader.problem() is None
