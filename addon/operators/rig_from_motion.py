@@ -71,7 +71,9 @@ class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
         description="The frames are normal-grey renders: also fit their shading (RfM Eq. S1)",
         default=False,
     )
-    prompt: bpy.props.StringProperty(name="Prompt", description="The motion to distil from the video-diffusion model")
+    prompt: bpy.props.StringProperty(
+        name="Prompt", description="The motion to distil from the video-diffusion model",
+    )
     checkpoint: bpy.props.StringProperty(
         name="Checkpoint",
         description="Local folder of a ModelScope text-to-video checkpoint (never downloaded)",
@@ -83,8 +85,12 @@ class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
         "scene's range); off: the Start and End frames below",
         default=True,
     )
-    frame_start: bpy.props.IntProperty(name="Start Frame", description="First frame of the motion to learn from", default=1)
-    frame_end: bpy.props.IntProperty(name="End Frame", description="Last frame of the motion to learn from", default=250)
+    frame_start: bpy.props.IntProperty(
+        name="Start Frame", description="First frame of the motion to learn from", default=1,
+    )
+    frame_end: bpy.props.IntProperty(
+        name="End Frame", description="Last frame of the motion to learn from", default=250,
+    )
     seed: bpy.props.IntProperty(name="Seed", description="Random seed of the fit", default=0, min=0)
     warmup_steps: bpy.props.IntProperty(
         name="Warm-up Steps", description="Optimisation steps of the gated dense skeleton",
@@ -126,6 +132,10 @@ def scene_settings(context):
     return getattr(context.scene, "limber_rig", None)
 
 
+def _over(label):
+    return f"Overrides the Limber tab's {label} for this call (not given: the tab's)"
+
+
 class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
     """Learn a skeleton, skin weights and an action from the active mesh's
     motion (Limber tab > Rig From Motion options) and write them onto a copy
@@ -144,28 +154,57 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
     # the scene's ``limber_rig`` setting (the panel's), and the defaults
     # below only where those settings are not registered. SKIP_SAVE: Blender
     # never fills them in from the last run, so "not given" means not set.
-    # The frame range
-    # not given comes from the settings: the animation's range when
-    # "Animation's Range" is on, else their start and end frames.
-    source: bpy.props.EnumProperty(name="Source", items=_SOURCES, default="EXAMPLE", options={"SKIP_SAVE"})
-    video_dir: bpy.props.StringProperty(name="Video Folder", subtype="DIR_PATH", default="", options={"SKIP_SAVE"})
-    camera: bpy.props.StringProperty(
-        name="Camera", description="Name of the camera object that filmed the video",
-        default="", options={"SKIP_SAVE"},
+    # The frame range not given comes from the settings: the animation's
+    # range when "Animation's Range" is on, else their start and end frames.
+    source: bpy.props.EnumProperty(
+        name="Source", description=_over("Source"), items=_SOURCES, default="EXAMPLE",
+        options={"SKIP_SAVE"},
     )
-    video_shaded: bpy.props.BoolProperty(name="Normal-Grey Frames", default=False, options={"SKIP_SAVE"})
-    prompt: bpy.props.StringProperty(name="Prompt", default="", options={"SKIP_SAVE"})
-    checkpoint: bpy.props.StringProperty(name="Checkpoint", subtype="DIR_PATH", default="", options={"SKIP_SAVE"})
-    frame_start: bpy.props.IntProperty(name="Start Frame", default=1, options={"SKIP_SAVE"})
-    frame_end: bpy.props.IntProperty(name="End Frame", default=250, options={"SKIP_SAVE"})
-    seed: bpy.props.IntProperty(name="Seed", default=0, min=0, options={"SKIP_SAVE"})
-    warmup_steps: bpy.props.IntProperty(name="Warm-up Steps", default=2000, min=1, options={"SKIP_SAVE"})
-    refine_steps: bpy.props.IntProperty(name="Refine Steps", default=3000, min=0, options={"SKIP_SAVE"})
-    max_bones: bpy.props.IntProperty(name="Max Bones", default=0, min=0, options={"SKIP_SAVE"})
-    solve_skin: bpy.props.BoolProperty(name="Skin from Motion", default=True, options={"SKIP_SAVE"})
-    grounded: bpy.props.BoolProperty(name="Grounded", default=True, options={"SKIP_SAVE"})
+    video_dir: bpy.props.StringProperty(
+        name="Video Folder", description=_over("Video Folder"), subtype="DIR_PATH",
+        options={"SKIP_SAVE"},
+    )
+    camera: bpy.props.StringProperty(
+        name="Camera", description="Name of the camera object that filmed the video "
+        "(overrides the Limber tab's Camera for this call)",
+        options={"SKIP_SAVE"},
+    )
+    video_shaded: bpy.props.BoolProperty(
+        name="Normal-Grey Frames", description=_over("Normal-Grey Frames"), options={"SKIP_SAVE"},
+    )
+    prompt: bpy.props.StringProperty(name="Prompt", description=_over("Prompt"), options={"SKIP_SAVE"})
+    checkpoint: bpy.props.StringProperty(
+        name="Checkpoint", description=_over("Checkpoint"), subtype="DIR_PATH", options={"SKIP_SAVE"},
+    )
+    frame_start: bpy.props.IntProperty(
+        name="Start Frame", description=_over("Start Frame"), default=1, options={"SKIP_SAVE"},
+    )
+    frame_end: bpy.props.IntProperty(
+        name="End Frame", description=_over("End Frame"), default=250, options={"SKIP_SAVE"},
+    )
+    seed: bpy.props.IntProperty(
+        name="Seed", description=_over("Seed"), default=0, min=0, options={"SKIP_SAVE"},
+    )
+    warmup_steps: bpy.props.IntProperty(
+        name="Warm-up Steps", description=_over("Warm-up Steps"), default=2000, min=1,
+        options={"SKIP_SAVE"},
+    )
+    refine_steps: bpy.props.IntProperty(
+        name="Refine Steps", description=_over("Refine Steps"), default=3000, min=0,
+        options={"SKIP_SAVE"},
+    )
+    max_bones: bpy.props.IntProperty(
+        name="Max Bones", description=_over("Max Bones"), default=0, min=0, options={"SKIP_SAVE"},
+    )
+    solve_skin: bpy.props.BoolProperty(
+        name="Skin from Motion", description=_over("Skin from Motion"), default=True,
+        options={"SKIP_SAVE"},
+    )
+    grounded: bpy.props.BoolProperty(
+        name="Grounded", description=_over("Grounded"), default=True, options={"SKIP_SAVE"},
+    )
     config_json: bpy.props.StringProperty(
-        name="Advanced Config", default="", options={"HIDDEN", "SKIP_SAVE"},
+        name="Advanced Config", description=_over("Advanced Config"), options={"HIDDEN", "SKIP_SAVE"},
     )
 
     @classmethod
