@@ -262,3 +262,109 @@ def test_modelscope_adapter_fails_clearly_without_torch(tmp_path, monkeypatch):
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no model_index.json"):
         adapter.ModelScopeScore(str(tmp_path / "empty"))
+
+
+def tube_gltf(path, positions, triangles):
+    """A minimal glTF of one static mesh (positions and indices in a data
+    URI), placed so that Blender's world (Z up) sees it as built: glTF is
+    Y up, Blender's importer maps glTF (x, y, z) to (x, -z, y), so the file
+    stores (x, z, -y)."""
+    import base64
+
+    pos = np.ascontiguousarray(positions[:, [0, 2, 1]] * np.array([1, 1, -1]), dtype="<f4")
+    idx = np.ascontiguousarray(triangles, dtype="<u4").reshape(-1)
+    blob = pos.tobytes() + idx.tobytes()
+    doc = {
+        "asset": {"version": "2.0"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"name": "tube", "mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "buffers": [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64," + base64.b64encode(blob).decode()}],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": pos.nbytes},
+            {"buffer": 0, "byteOffset": pos.nbytes, "byteLength": idx.nbytes},
+        ],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(pos), "type": "VEC3",
+             "min": pos.min(axis=0).tolist(), "max": pos.max(axis=0).tolist()},
+            {"bufferView": 1, "componentType": 5125, "count": len(idx), "type": "SCALAR"},
+        ],
+    }
+    path.write_text(json.dumps(doc))
+
+
+def footage(masks, subject, seed=0):
+    """Plain RGB frames (no alpha): the subject's colour where the mask is set,
+    over a textured background (gradient and checker) with a little noise,
+    and the clean plate of that background."""
+    rng = np.random.default_rng(seed)
+    ys, xs = np.mgrid[0:RES, 0:RES]
+    checker = ((xs // 6 + ys // 6) % 2) * 0.08
+    plate = np.stack([0.2 + 0.5 * xs / RES + checker, 0.6 - 0.3 * ys / RES, 0.5 - checker], axis=-1)
+    frames = []
+    for m in masks:
+        f = np.where(m[..., None] > 0.5, np.asarray(subject), plate)
+        frames.append(np.clip(f + rng.normal(0.0, 0.004, f.shape), 0.0, 1.0))
+    return frames, plate
+
+
+def write_rgb(path, rgb):
+    from PIL import Image
+
+    Image.fromarray((np.asarray(rgb) * 255.0 + 0.5).astype(np.uint8), "RGB").save(path)
+
+
+def test_cli_rigs_plain_footage_through_a_segmenter(bending, tmp_path):
+    """`limber rig --video DIR --segment plate=IMAGE` on RGB frames with no
+    alpha (as real footage comes): the clean-plate segmenter finds the tube,
+    the rig fits its silhouettes, and the report names the segmenter. Without
+    --segment the same frames are refused with a message that names it."""
+    import subprocess
+
+    positions, triangles, _, masks = bending
+    mesh = tmp_path / "tube.gltf"
+    tube_gltf(mesh, positions, triangles)
+    frames_dir = tmp_path / "frames"
+    frames_dir.mkdir()
+    frames, plate = footage(masks, [0.85, 0.25, 0.1])
+    for f, rgb in enumerate(frames):
+        write_rgb(frames_dir / f"frame_{f:04d}.png", rgb)
+    write_rgb(tmp_path / "plate.png", plate)
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(side_camera()))
+    config = tmp_path / "fast.json"
+    config.write_text(json.dumps(FAST))
+    limber = REPO / "target" / "release" / "limber"
+    base = [limber, "rig", mesh, "--video", frames_dir, "--camera", camera, "--config", config, "--quiet"]
+    out, report = tmp_path / "out.glb", tmp_path / "r.json"
+
+    refused = subprocess.run(base + ["-o", out], capture_output=True, text=True, timeout=1800)
+    assert refused.returncode == 2 and "--segment" in refused.stderr, refused.stderr
+    assert not out.exists()
+    unknown = subprocess.run(base + ["-o", out, "--segment", "mean"], capture_output=True, text=True, timeout=1800)
+    assert unknown.returncode == 2 and "unknown segmenter" in unknown.stderr, unknown.stderr
+
+    r = subprocess.run(
+        base + ["-o", out, "--report", report, "--segment", f"plate={tmp_path / 'plate.png'}"],
+        capture_output=True, text=True, timeout=1800,
+    )
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert rep["video_masks"] == f"segmenter plate={tmp_path / 'plate.png'}"
+    assert rep["sources"] == ["video"]
+    assert rep["video_iou_final"][0] > 0.8, rep["video_iou_final"]
+    assert rep["video_camera_estimate"] is None
+
+    # Without camera.json the camera is estimated from the first mask.
+    r = subprocess.run(
+        [limber, "rig", mesh, "--video", frames_dir, "--config", config, "--quiet", "--fps", "12",
+         "-o", out, "--report", report, "--segment", f"plate={tmp_path / 'plate.png'}"],
+        capture_output=True, text=True, timeout=1800,
+    )
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    est = rep["video_camera_estimate"]
+    assert est["iou"] > 0.9 and est["camera"]["type"] == "PERSP", est
+    assert est["camera"]["fps"] == 12.0
+    assert rep["video_iou_final"][0] > 0.8, rep["video_iou_final"]

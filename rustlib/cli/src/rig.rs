@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 use limber_core::io::gltf::{self, ReadOptions};
 use limber_core::io::gltf_edit::Source;
 use limber_core::pipeline::rig_from_motion::{self as rfm, gltf_io};
+use limber_core::pipeline::video_camera::{estimate_camera, CameraEstimate, CameraSearch};
 use limber_core::{Error, Job};
 
 use crate::common::{
@@ -39,15 +40,31 @@ pub struct Args {
 pub struct VideoArgs {
     /// Take the motion from DIR/frame_0000.png, ... instead of the file's
     /// clips (their alpha is the mask; IN.glb may then be a static mesh).
-    #[arg(long = "video", value_name = "DIR", requires = "camera")]
+    #[arg(long = "video", value_name = "DIR")]
     pub frames: Option<PathBuf>,
     /// The fixed camera that filmed the video (Blender world; its fps,
-    /// else 24, times the frames).
+    /// else --fps, times the frames). Without it the camera is estimated
+    /// from the first frame's mask (a level 50 mm camera; the report gives
+    /// the estimate).
     #[arg(long, value_name = "CAMERA.json", requires = "frames")]
     pub camera: Option<PathBuf>,
+    /// Frames per second of the video when camera.json gives none.
+    #[arg(long, value_name = "FPS", requires = "frames", default_value_t = 24.0)]
+    pub fps: f64,
     /// Masks from DIR/mask_NNNN files instead of the frames' alpha.
-    #[arg(long, value_name = "DIR", requires = "frames")]
+    #[arg(
+        long,
+        value_name = "DIR",
+        requires = "frames",
+        conflicts_with = "segment"
+    )]
     pub masks: Option<PathBuf>,
+    /// Plain footage: find the subject in every frame with a segmenter
+    /// instead of alpha or mask files. `median` (the fixed camera's
+    /// background is the frames' median), `plate=IMAGE` (a clean plate
+    /// shot without the subject) or `key=RRGGBB` (a chroma key).
+    #[arg(long, value_name = "SEGMENTER", requires = "frames")]
+    pub segment: Option<String>,
     /// The frames are normal-grey renders: fit their shading too.
     #[arg(long = "video-shaded", requires = "frames")]
     pub shaded: bool,
@@ -101,11 +118,24 @@ pub fn run(args: Args) -> Result<(), Failure> {
     check_outputs(&[&args.input], &outputs, "rig")?;
     let config: rfm::Config = load_config(&args.job.settings)?;
     check_rig_config(&config)?;
-    if let (Some(frames), Some(camera)) = (&args.video.frames, &args.video.camera) {
+    if let Some(frames) = &args.video.frames {
         check_input_dir(frames)?;
-        check_input_file(camera)?;
+        if let Some(camera) = &args.video.camera {
+            check_input_file(camera)?;
+        }
+        if !(args.video.fps.is_finite() && args.video.fps > 0.0) {
+            return Err(Error::input(format!(
+                "--fps must be a positive number, got {}",
+                args.video.fps
+            ))
+            .into());
+        }
         if let Some(masks) = &args.video.masks {
             check_input_dir(masks)?;
+        }
+        if let Some(spec) = &args.video.segment {
+            // Parses the spec (and reads a clean plate) before the rig starts.
+            limber_core::provider::segment::from_spec(spec)?;
         }
     }
     let video = args.video.frames.is_some().then_some(&args.video);
@@ -166,28 +196,40 @@ pub fn rig_one(
 }
 
 /// The video motion of `--video`: masks from the frames' alpha (or the mask
-/// files), grey in display values when the frames are normal-grey renders.
+/// files, or the segmenter), grey in display values when the frames are
+/// normal-grey renders; the camera from camera.json or, without one,
+/// estimated from the first mask (returned for the report).
 fn video_motion(
     args: &VideoArgs,
     frames_dir: &Path,
-    camera_path: &Path,
     mesh: &limber_core::io::scene::MeshData,
-) -> Result<rfm::Motion, Error> {
+    job: &Job,
+) -> Result<(rfm::Motion, Option<CameraEstimate>), Error> {
     use limber_core::io::images::{linear_to_srgb, read_frames_dir, MaskSource};
     use rfm::{Ground, Motion, MotionSource, VideoSource};
-    let camera = limber_core::io::camera::read_camera(camera_path)?;
+    let given = args
+        .camera
+        .as_deref()
+        .map(limber_core::io::camera::read_camera)
+        .transpose()?;
     let frames = read_frames_dir(frames_dir, args.masks.as_deref())?;
-    if frames.mask == MaskSource::Opaque {
-        return Err(Error::input(format!(
-            "the frames in {} have no alpha channel and no --masks were given; the video path needs a mask per frame",
-            frames_dir.display()
-        )));
-    }
-    let masks = frames
-        .frames
-        .iter()
-        .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
-        .collect();
+    let masks = match (&args.segment, frames.mask) {
+        (Some(spec), _) => {
+            let segmenter = limber_core::provider::segment::from_spec(spec)?;
+            segmenter.segment(&frames.to_srgb()?)?
+        }
+        (None, MaskSource::Opaque) => {
+            return Err(Error::input(format!(
+                "the frames in {} have no alpha channel and no --masks were given; the video path needs a mask per frame (for plain footage from a fixed camera, --segment median finds the subject against the background)",
+                frames_dir.display()
+            )))
+        }
+        (None, _) => frames
+            .frames
+            .iter()
+            .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
+            .collect(),
+    };
     let grey = args.shaded.then(|| {
         frames
             .frames
@@ -199,11 +241,38 @@ fn video_motion(
             })
             .collect()
     });
-    Ok(Motion {
+    let (camera, estimate) = match given {
+        Some(camera) => (camera, None),
+        None => {
+            job.stage("estimating the camera");
+            let world: Vec<[f64; 3]> = mesh
+                .positions
+                .iter()
+                .map(|&p| {
+                    mesh.world_from_mesh
+                        .transform_point3(p)
+                        .as_dvec3()
+                        .to_array()
+                })
+                .collect();
+            let estimate = estimate_camera(
+                &world,
+                &mesh.triangles,
+                &masks[0],
+                frames.width as usize,
+                frames.height as usize,
+                &CameraSearch::default(),
+            )?;
+            let mut camera = estimate.camera.clone();
+            camera.fps = Some(args.fps);
+            (camera, Some(estimate))
+        }
+    };
+    let motion = Motion {
         name: frames_dir
             .file_name()
             .map_or_else(|| "video".into(), |n| n.to_string_lossy().into_owned()),
-        fps: camera.fps.unwrap_or(24.0) as f32,
+        fps: camera.fps.unwrap_or(args.fps) as f32,
         ground: Ground::Grounded,
         source: MotionSource::Video(VideoSource {
             camera,
@@ -211,7 +280,8 @@ fn video_motion(
             masks,
             grey,
         }),
-    })
+    };
+    Ok((motion, estimate))
 }
 
 /// [`rig_one`], optionally with a named mesh or the motion from a video
@@ -228,11 +298,11 @@ fn rig_with(
     job.stage("reading the input");
     let source = Source::read(input, &options.read)?;
     let scene = source.scene();
+    let mut estimate = None;
     let found = match options.video {
         Some(
             v @ VideoArgs {
                 frames: Some(frames),
-                camera: Some(camera),
                 ..
             },
         ) => {
@@ -241,10 +311,9 @@ fn rig_with(
                 .meshes
                 .get(found.mesh_index)
                 .ok_or_else(|| Error::input("the file has no mesh to rig"))?;
-            found
-                .input
-                .motions
-                .push(video_motion(v, frames, camera, mesh)?);
+            let (motion, estimated) = video_motion(v, frames, mesh, job)?;
+            found.input.motions.push(motion);
+            estimate = estimated;
             found
         }
         _ => gltf_io::input_from_scene(scene, RIG_MAX_FRAMES, options.mesh)?,
@@ -256,6 +325,14 @@ fn rig_with(
     edit.apply_rigging(&rigging)?;
     let (bytes, carried) = gltf::encode_edit(output, edit)?;
     let mut warnings = report.warnings.clone();
+    if let Some(e) = estimate.as_ref().filter(|e| e.ambiguous) {
+        warnings.push(format!(
+            "the estimated camera (azimuth {:.0}, elevation {:.0} degrees) is ambiguous: a view from azimuth {:.0} explains the first mask almost as well; give --camera if the rig looks mirrored",
+            e.azimuth_deg,
+            e.elevation_deg,
+            e.runner_up.map_or(f64::NAN, |r| r.0)
+        ));
+    }
     warnings.extend(carried);
     let mut files: Vec<(&Path, Vec<u8>)> = vec![(output, bytes)];
     if let Some(path) = report_path {
@@ -276,6 +353,12 @@ fn rig_with(
             "bone_names": out.bone_names,
             "clips": out.clips.iter().map(|c| c.name.clone()).collect::<Vec<_>>(),
             "sources": report.sources,
+            "video_camera_estimate": estimate,
+            "video_masks": options.video.map(|v| match (&v.segment, &v.masks) {
+                (Some(spec), _) => format!("segmenter {spec}"),
+                (None, Some(_)) => "mask files".to_owned(),
+                (None, None) => "frame alpha".to_owned(),
+            }),
             "video_iou_final": report.video_iou_final,
             "fit_rmse_percent_diagonal": report.fit_rmse_percent_diagonal,
             "fit_mae_percent_diagonal": report.fit_mae_percent_diagonal,

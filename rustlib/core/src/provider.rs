@@ -8,6 +8,7 @@
 
 pub mod dark_strokes;
 pub mod quadratic_score;
+pub mod segment;
 
 use crate::error::Result;
 use crate::image::Image;
@@ -44,4 +45,20 @@ pub trait ScoreProvider: Send + Sync {
         t: f32,
         guidance_scale: f32,
     ) -> Result<Vec<f32>>;
+}
+
+/// A foreground segmenter for plain footage (SFG and MorphGS take masks
+/// with their videos; real footage comes without them). Contract: given
+/// the frames of one fixed camera (sRGB-encoded, values in [0, 1], all the
+/// same size), return one mask per frame, `width * height` values in
+/// [0, 1] row-major like the images, 1 where the subject is. An answer
+/// with another count or size is a provider error; a frame where nothing
+/// is found is an [`crate::error::Error::Input`] naming it. The classical
+/// defaults are in [`segment`] (median-frame background subtraction, a
+/// clean plate, a chroma key).
+pub trait SegmentProvider: Send + Sync {
+    /// A short name for reports ("median-background", "chroma-key").
+    fn name(&self) -> &str;
+    /// One mask per frame.
+    fn segment(&self, frames: &[Image]) -> Result<Vec<Vec<f32>>>;
 }

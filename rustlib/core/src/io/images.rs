@@ -64,6 +64,40 @@ pub struct Frames {
     pub mask: MaskSource,
 }
 
+/// Linear RGBA values of one image as a [`crate::image::Image`] of
+/// sRGB-encoded colour (alpha kept), the form providers take.
+fn srgb_image(width: u32, height: u32, rgba: &[f32]) -> Result<crate::image::Image> {
+    let data = rgba
+        .chunks_exact(4)
+        .map(|p| {
+            [
+                linear_to_srgb(p[0]),
+                linear_to_srgb(p[1]),
+                linear_to_srgb(p[2]),
+                p[3],
+            ]
+        })
+        .collect();
+    crate::image::Image::new(width as usize, height as usize, data)
+}
+
+impl LinearImage {
+    /// The image with sRGB-encoded colour (see [`srgb_image`]).
+    pub fn to_srgb(&self) -> Result<crate::image::Image> {
+        srgb_image(self.width, self.height, &self.rgba)
+    }
+}
+
+impl Frames {
+    /// Every frame with sRGB-encoded colour, for the segment provider.
+    pub fn to_srgb(&self) -> Result<Vec<crate::image::Image>> {
+        self.frames
+            .iter()
+            .map(|f| srgb_image(self.width, self.height, f))
+            .collect()
+    }
+}
+
 const EXTENSIONS: [&str; 4] = ["png", "jpg", "jpeg", "exr"];
 
 /// Largest image side read (pixels): 8192 x 8192 RGBA f32 is 1 GiB.

@@ -2,3 +2,4 @@
 //! `Output`, `Report` and `run(&Input, &Config, &Job)`.
 pub mod model_sheet;
 pub mod rig_from_motion;
+pub mod video_camera;
