@@ -12,7 +12,7 @@
 
 use std::path::{Path, PathBuf};
 
-use limber_core::image::{linear_to_srgb, Image, Mask};
+use limber_core::image::{Image, Mask};
 use limber_core::io::gltf_edit::Source;
 use limber_core::io::{gltf, images};
 use limber_core::pipeline::model_sheet::{self as sheet, gltf_io, DecalMask, SheetView};
@@ -161,22 +161,7 @@ fn parse_decal(text: &str) -> Result<DecalArg, String> {
 /// it carried alpha.
 fn read_drawing(path: &Path) -> Result<(Image, bool), Error> {
     let decoded = images::read_image(path)?;
-    let data = decoded
-        .rgba
-        .chunks_exact(4)
-        .map(|p| {
-            [
-                linear_to_srgb(p[0]),
-                linear_to_srgb(p[1]),
-                linear_to_srgb(p[2]),
-                p[3],
-            ]
-        })
-        .collect();
-    Ok((
-        Image::new(decoded.width as usize, decoded.height as usize, data)?,
-        decoded.has_alpha,
-    ))
+    Ok((decoded.to_srgb()?, decoded.has_alpha))
 }
 
 /// A mask file: alpha > 0.5 where the file has transparent pixels, else
