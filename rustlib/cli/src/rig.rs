@@ -255,7 +255,7 @@ fn video_motion(
                         .to_array()
                 })
                 .collect();
-            let estimate = estimate_camera(
+            let mut estimate = estimate_camera(
                 &world,
                 &mesh.triangles,
                 &masks[0],
@@ -263,9 +263,8 @@ fn video_motion(
                 frames.height as usize,
                 &CameraSearch::default(),
             )?;
-            let mut camera = estimate.camera.clone();
-            camera.fps = Some(args.fps);
-            (camera, Some(estimate))
+            estimate.camera.fps = Some(args.fps);
+            (estimate.camera.clone(), Some(estimate))
         }
     };
     let motion = Motion {
