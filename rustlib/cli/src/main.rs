@@ -201,6 +201,11 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
+        // A video without camera.json has its camera estimated.
+        assert!(matches!(
+            parse("rig a.glb -o b.glb --video frames --segment median").map(|c| c.command),
+            Ok(Command::Rig(_))
+        ));
         for bad in [
             "",
             "rig",
@@ -217,8 +222,10 @@ mod tests {
             "batch rig in -o out --jobs 0",
             "batch rig in -o out --jobs x",
             "batch rig in -o out --seed -1",
-            "rig a.glb -o b.glb --video frames",
             "rig a.glb -o b.glb --camera c.json",
+            "rig a.glb -o b.glb --fps 30",
+            "rig a.glb -o b.glb --segment median",
+            "rig a.glb -o b.glb --video f --masks m --segment median",
             "rig a.glb -o b.glb --video-shaded",
             "rig a.glb -o b.glb --progress sometimes",
         ] {
