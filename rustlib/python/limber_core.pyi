@@ -408,6 +408,16 @@ class SilhouetteIou(TypedDict):
     deformation: list[float]
     ray_warps: list[float]
 
+class WeldReport(TypedDict):
+    """The base's copies of one point (split at UV seams or hard edges)
+    welded before every stage; `tolerance` in metres."""
+
+    input_vertices: int
+    welded_vertices: int
+    vertices_merged: int
+    triangles_collapsed: int
+    tolerance: float
+
 class ManifoldReport(TypedDict):
     degenerate_triangles_removed: int
     duplicate_triangles_removed: int
@@ -548,6 +558,7 @@ class SheetReport(TypedDict):
     triangles: int
     palette_size: int
     decal_points: int
+    weld: WeldReport
     manifold: ManifoldReport
     decompose: DecomposeLog
     cameras: CameraLog
