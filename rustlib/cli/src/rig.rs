@@ -216,7 +216,17 @@ fn video_motion(
     let masks = match (&args.segment, frames.mask) {
         (Some(spec), _) => {
             let segmenter = limber_core::provider::segment::from_spec(spec)?;
-            segmenter.segment(&frames.to_srgb()?)?
+            let masks = segmenter.segment(&frames.to_srgb()?)?;
+            let pixels = frames.width as usize * frames.height as usize;
+            if masks.len() != frames.frames.len() || masks.iter().any(|m| m.len() != pixels) {
+                return Err(Error::Provider(format!(
+                    "the {} segmenter returned {} masks for {} frames of {pixels} pixels",
+                    segmenter.name(),
+                    masks.len(),
+                    frames.frames.len()
+                )));
+            }
+            masks
         }
         (None, MaskSource::Opaque) => {
             return Err(Error::input(format!(
@@ -258,7 +268,9 @@ fn video_motion(
             let mut estimate = estimate_camera(
                 &world,
                 &mesh.triangles,
-                &masks[0],
+                masks
+                    .first()
+                    .ok_or_else(|| Error::input("the video has no frames"))?,
                 frames.width as usize,
                 frames.height as usize,
                 &CameraSearch::default(),
