@@ -353,15 +353,7 @@ pub fn project_ewa<T: Real>(view: &CameraView, g: &WorldGaussians<T>) -> Result<
         check_in_front(view, i, cam.p_in_camera(g.centre[i]))?;
     }
     let one = |i: usize| project_one(&cam, g.centre[i], g.log_scale[i], g.rotation[i]);
-    let out: Vec<([T; 2], T, [T; 3])> = if n < PARALLEL_MIN {
-        (0..n).map(one).collect()
-    } else {
-        (0..n)
-            .into_par_iter()
-            .with_min_len(PARALLEL_MIN)
-            .map(one)
-            .collect()
-    };
+    let out = map_gaussians(n, one);
     let mut proj = EwaProjection {
         mean: Vec::with_capacity(n),
         depth: Vec::with_capacity(n),
@@ -373,6 +365,21 @@ pub fn project_ewa<T: Real>(view: &CameraView, g: &WorldGaussians<T>) -> Result<
         proj.cov.push(c);
     }
     Ok(proj)
+}
+
+/// `one(i)` for every Gaussian in index order: sequential below
+/// [`PARALLEL_MIN`], where threads cost more than they save; the result
+/// is the same either way (each entry is computed alone).
+fn map_gaussians<R: Send>(n: usize, one: impl Fn(usize) -> R + Sync + Send) -> Vec<R> {
+    if n < PARALLEL_MIN {
+        (0..n).map(one).collect()
+    } else {
+        (0..n)
+            .into_par_iter()
+            .with_min_len(PARALLEL_MIN)
+            .map(one)
+            .collect()
+    }
 }
 
 /// Backward of one Gaussian's projection: `(d p, d log_scale, d q)` from
@@ -489,15 +496,7 @@ pub fn project_ewa_backward<T: Real>(
             d_cov[i],
         )
     };
-    let out: Vec<([T; 3], [T; 3], [T; 4])> = if n < PARALLEL_MIN {
-        (0..n).map(one).collect()
-    } else {
-        (0..n)
-            .into_par_iter()
-            .with_min_len(PARALLEL_MIN)
-            .map(one)
-            .collect()
-    };
+    let out = map_gaussians(n, one);
     let mut grads = EwaGradients {
         centre: Vec::with_capacity(n),
         log_scale: Vec::with_capacity(n),
