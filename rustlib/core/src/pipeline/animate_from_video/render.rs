@@ -1,0 +1,1 @@
+//! Differentiable colour and silhouette renders of the animated mesh.
