@@ -19,7 +19,10 @@ pub struct Config {
     pub epochs: usize,
     /// Epochs (from the start) on which the silhouette is the soft
     /// silhouette: a wide basin while the root is still far off; the
-    /// antialiased silhouette (exact edges) after.
+    /// antialiased silhouette (exact edges) after. Default 0: the root is
+    /// initialised from the masks (centroid and area), which puts the mesh
+    /// inside the antialiased silhouette's basin already; on the quadruped
+    /// walk soft epochs cost 98% of the run time and lowered the final IoU.
     pub soft_epochs: usize,
     /// Soft-silhouette sharpness (squared pixels).
     pub soft_sigma: f32,
@@ -35,11 +38,17 @@ pub struct Config {
     /// cues silhouettes lack; the frames and the mesh colours must agree
     /// in colour space for it to help.
     pub w_colour: f32,
-    /// Weight of Eq. 9's L_shape (when guidance is given).
+    /// Weight of Eq. 9's L_shape (when guidance is given). 100, measured on
+    /// the cabinet of rigid parts with exact guidance: vertex error 18% of
+    /// the diagonal at 1, 4.4% at 10, 2.3% at 100, 2.0% at 1000 (where the
+    /// IoU starts to fall); the distances are squared fractions of the
+    /// diagonal, so a weight of 1 leaves them negligible beside L_recon.
     pub w_shape: f32,
     /// Inner weights of the regularisers under lambda_reg (each term is
     /// dimensionless: positions are divided by the mesh's bounding-box
-    /// diagonal).
+    /// diagonal). `w_joint` weighs the squared joint acceleration; 0.3 was
+    /// measured on the quadruped walk (1.0 over-smooths a walk's footfalls,
+    /// 0.1 leaves 4x the true jitter).
     pub w_joint: f32,
     pub w_arap: f32,
     pub w_normal: f32,
@@ -62,14 +71,20 @@ pub struct Config {
     pub advection_diffusion: bool,
 
     // --- Post-skinning correction (Sec. 4.2) ---
-    /// Use the correction network (false: plain LBS, Table 3's "w/o PSC").
-    pub correction: bool,
+    /// When to fit the correction network (Table 3's "w/o PSC" is `never`).
+    /// Default `with_guidance`: under one fixed view the network can move
+    /// vertices along the camera's rays at no cost to the rendering loss,
+    /// and Eq. 9's 3D shape guidance is what pins that depth down; on the
+    /// quadruped walk without guidance it raised the vertex error from
+    /// 1.6% to 3.5% of the diagonal at 8x the run time.
+    pub correction: CorrectionUse,
     /// Hidden widths of the correction MLP.
     pub correction_hidden: Vec<usize>,
     /// NeRF positional-encoding frequencies of the rest position.
     pub correction_frequencies: usize,
-    /// The network's output is this fraction of the mesh diagonal (a
-    /// bounded correction: tanh output times this scale).
+    /// The network's linear output is multiplied by this fraction of the
+    /// mesh diagonal, so its unit-scale initialisation means corrections
+    /// of a few percent of the character's size.
     pub correction_scale: f32,
 
     // --- Learning rates (Adam) ---
@@ -77,7 +92,9 @@ pub struct Config {
     pub lr_rotation: f64,
     /// Root rotation.
     pub lr_root_rotation: f64,
-    /// Root translation, as a fraction of the mesh diagonal per step.
+    /// Root translation, as a fraction of the mesh diagonal per step (0.02:
+    /// the mask-based initialisation leaves depth errors of a few percent
+    /// that 0.005 could not close in 200 epochs).
     pub lr_root_translation: f64,
     /// Correction network parameters.
     pub lr_correction: f64,
@@ -85,18 +102,39 @@ pub struct Config {
     pub lr_final_factor: f64,
 }
 
+/// When the post-skinning correction network is fitted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CorrectionUse {
+    Never,
+    Always,
+    /// Only when 3D shape guidance is given.
+    WithGuidance,
+}
+
+impl CorrectionUse {
+    /// Whether the network is fitted, given whether guidance is present.
+    pub fn applies(self, guided: bool) -> bool {
+        match self {
+            Self::Never => false,
+            Self::Always => true,
+            Self::WithGuidance => guided,
+        }
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         Self {
             seed: 0,
             epochs: 200,
-            soft_epochs: 40,
+            soft_epochs: 0,
             soft_sigma: 4.0,
             lambda_reg: 10.0,
             w_silhouette: 1.0,
             w_colour: 1.0,
-            w_shape: 1.0,
-            w_joint: 1.0,
+            w_shape: 100.0,
+            w_joint: 0.3,
             w_arap: 1.0,
             w_normal: 0.01,
             anchors: 4096,
@@ -105,13 +143,13 @@ impl Default for Config {
             lambda_diffusion: 0.1,
             flow_steps: 25,
             advection_diffusion: true,
-            correction: true,
-            correction_hidden: vec![64, 64],
+            correction: CorrectionUse::WithGuidance,
+            correction_hidden: vec![32, 32],
             correction_frequencies: 4,
             correction_scale: 0.05,
             lr_rotation: 0.02,
             lr_root_rotation: 0.01,
-            lr_root_translation: 0.005,
+            lr_root_translation: 0.02,
             lr_correction: 1e-3,
             lr_final_factor: 0.1,
         }

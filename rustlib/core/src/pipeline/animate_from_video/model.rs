@@ -662,7 +662,10 @@ mod tests {
             vec![None, Some(0), Some(1)],
             vec![
                 Mat4::IDENTITY,
-                Mat4::from_rotation_translation(Quat::from_rotation_z(0.2), Vec3::new(1.0, 0.0, 0.0)),
+                Mat4::from_rotation_translation(
+                    Quat::from_rotation_z(0.2),
+                    Vec3::new(1.0, 0.0, 0.0),
+                ),
                 Mat4::from_translation(Vec3::new(2.0, 0.1, 0.0)),
             ],
         )
@@ -705,7 +708,12 @@ mod tests {
     fn loss(tape: &Tape<f64>) -> f64 {
         let mut s = 0.0;
         let mut k = 0.0f64;
-        for f in tape.object.iter().chain(&tape.root_space).chain(&tape.joints) {
+        for f in tape
+            .object
+            .iter()
+            .chain(&tape.root_space)
+            .chain(&tape.joints)
+        {
             for v in f {
                 for c in v {
                     k += 1.0;
@@ -790,7 +798,11 @@ mod tests {
             );
             let analytic = flatten(&grad);
             let err = limber_testkit::gradient::max_relative_error(&analytic, &numeric);
-            assert!(err < 1e-5, "relative error {err} (correction: {})", correction.is_some());
+            assert!(
+                err < 1e-5,
+                "relative error {err} (correction: {})",
+                correction.is_some()
+            );
             // Roots' rotations are not parameters: zero gradient.
             for l in 0..3 {
                 assert_eq!(&analytic[l * 9..l * 9 + 3], &[0.0; 3]);
@@ -826,7 +838,11 @@ mod tests {
         let deltas = model.bind_space_offsets(&tape);
         // Skinning rest + delta with the root-space matrices gives r_l.
         for l in 0..2 {
-            let moved: Vec<V3<f64>> = rest.iter().zip(&deltas[l]).map(|(a, b)| add3(*a, *b)).collect();
+            let moved: Vec<V3<f64>> = rest
+                .iter()
+                .zip(&deltas[l])
+                .map(|(a, b)| add3(*a, *b))
+                .collect();
             let skinned = lbs_forward(&LbsInput {
                 rest: &moved,
                 weights: &weights,

@@ -132,7 +132,9 @@ impl Render {
         };
         if let Some(dc) = d_colour {
             if dc.len() != 3 * n {
-                return Err(Error::input("colour gradient does not match the render size"));
+                return Err(Error::input(
+                    "colour gradient does not match the render size",
+                ));
             }
             let (d_flat, d_edge) = antialias_backward(
                 &self.flat_colour,
