@@ -179,8 +179,75 @@ impl Source {
             added: Vec::new(),
             orphaned_skins: BTreeSet::new(),
             bound_nodes: BTreeSet::new(),
+            added_targets: BTreeMap::new(),
             warnings: self.warnings.clone(),
         }
+    }
+
+    /// The file's JSON as read (less the extensions Limber does not carry),
+    /// for readers of what [`Scene`] leaves out: materials, textures,
+    /// samplers.
+    pub fn json(&self) -> &Value {
+        &self.json
+    }
+
+    /// The glTF primitives merged into scene mesh `mesh`, in merge order,
+    /// each with its vertex range in the merged [`super::scene::MeshData`];
+    /// `None` for a mesh the scene does not have.
+    pub fn mesh_primitives(&self, mesh: usize) -> Option<Vec<PrimitiveVertices>> {
+        let origin = self.origins.meshes.get(mesh)?;
+        Some(
+            origin
+                .primitives
+                .iter()
+                .map(|s| PrimitiveVertices {
+                    gltf_mesh: origin.mesh,
+                    primitive: s.primitive,
+                    first_vertex: s.first_vertex,
+                    vertex_count: s.vertex_count,
+                })
+                .collect(),
+        )
+    }
+
+    /// The encoded bytes of image `image` (PNG, JPEG, ...): what its URI
+    /// names, or its buffer view's slice of a buffer.
+    ///
+    /// Errors: [`Error::Format`] for an image index, buffer view or range
+    /// the file does not have.
+    pub fn image_bytes(&self, image: usize) -> Result<&[u8]> {
+        if let Some(Some((bytes, _))) = self.images.get(image) {
+            return Ok(bytes);
+        }
+        let what = format!("image {image}");
+        let json = array(&self.json, "images")
+            .get(image)
+            .ok_or_else(|| Error::format(format!("{what} does not exist")))?;
+        let view_index = index_of(json.get("bufferView"))
+            .ok_or_else(|| Error::format(format!("{what} has neither a uri nor a bufferView")))?;
+        let view = array(&self.json, "bufferViews")
+            .get(view_index)
+            .ok_or_else(|| Error::format(format!("{what}: buffer view {view_index} does not exist")))?;
+        let buffer = index_of(view.get("buffer"))
+            .and_then(|b| self.buffers.get(b))
+            .ok_or_else(|| Error::format(format!("{what}: buffer view {view_index} names a missing buffer")))?;
+        let offset = index_of(view.get("byteOffset")).unwrap_or(0);
+        let length = index_of(view.get("byteLength")).unwrap_or(0);
+        offset
+            .checked_add(length)
+            .and_then(|end| buffer.get(offset..end))
+            .ok_or_else(|| {
+                Error::format(format!(
+                    "{what}: buffer view {view_index} runs past the end of its buffer"
+                ))
+            })
+    }
+
+    /// Float values of accessor `index` (normalised integers decoded),
+    /// `want` listing the accepted component counts per element; `what`
+    /// names it in errors.
+    pub fn accessor_f32(&self, index: usize, want: &[usize], what: &str) -> Result<Vec<f32>> {
+        self.floats(index, want, what)
     }
 
     fn accessor(&self, index: usize) -> Result<::gltf::Accessor<'_>> {
@@ -290,6 +357,19 @@ fn index_of(v: Option<&Value>) -> Option<usize> {
     v.and_then(Value::as_u64).map(|i| i as usize)
 }
 
+/// One glTF primitive's share of a merged scene mesh
+/// ([`Source::mesh_primitives`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PrimitiveVertices {
+    /// The glTF mesh (`meshes[gltf_mesh]` in the file's JSON).
+    pub gltf_mesh: usize,
+    /// The primitive's index in that glTF mesh.
+    pub primitive: usize,
+    /// Its first vertex in the merged scene mesh.
+    pub first_vertex: usize,
+    pub vertex_count: usize,
+}
+
 /// One mesh bound to an added skeleton: per vertex of the scene mesh (the
 /// merged primitives, in file order), joint indices into that skeleton and
 /// weights.
@@ -332,6 +412,8 @@ pub struct Edit<'s> {
     added: Vec<Vec<usize>>,
     orphaned_skins: BTreeSet<usize>,
     bound_nodes: BTreeSet<usize>,
+    /// Morph targets added per scene mesh ([`Edit::add_morph_targets`]).
+    added_targets: BTreeMap<usize, usize>,
     warnings: Vec<String>,
 }
 
@@ -953,9 +1035,35 @@ impl Edit<'_> {
     /// (replacing its channels on the same targets), else becomes a new one.
     pub fn add_clip(&mut self, clip: &Clip) -> Result<()> {
         let nsrc = self.src.scene.skeletons.len();
-        // Validate against a scene holding the skeletons it references.
+        // Validate against a scene holding the skeletons it references and,
+        // per mesh, as many morph targets as the file has now (the source's
+        // and those this edit added): a one-vertex stand-in is all the
+        // clip's checks read of a mesh.
         let mut check = Scene {
-            meshes: self.src.scene.meshes.clone(),
+            meshes: self
+                .src
+                .scene
+                .meshes
+                .iter()
+                .enumerate()
+                .map(|(m, mesh)| {
+                    let targets = mesh.morph_targets.len()
+                        + self.added_targets.get(&m).copied().unwrap_or(0);
+                    super::scene::MeshData {
+                        positions: vec![Vec3::ZERO],
+                        triangles: vec![[0, 0, 0]],
+                        morph_targets: vec![
+                            MorphTarget {
+                                name: String::new(),
+                                position_deltas: vec![Vec3::ZERO],
+                            };
+                            targets
+                        ],
+                        world_from_mesh: Mat4::IDENTITY,
+                        ..Default::default()
+                    }
+                })
+                .collect(),
             skeletons: self.src.scene.skeletons.clone(),
             clips: vec![clip.clone()],
             ..Default::default()
@@ -1120,6 +1228,12 @@ impl Edit<'_> {
 
     /// Appends morph targets (scene space deltas, one per vertex of the
     /// scene mesh) to every primitive of a mesh, with default weight 0.
+    /// For a mesh [`Edit::bind_meshes`] bound, whose vertices now lie
+    /// where the file showed them at rest in world space, the deltas are in
+    /// that world space (for a skinned mesh bound at its bind pose, the
+    /// same as scene space). A clip added after this may animate the new
+    /// targets' weights (a [`Channel::MorphWeights`] with one weight per
+    /// target, the source's first).
     pub fn add_morph_targets(&mut self, mesh: usize, targets: &[MorphTarget]) -> Result<()> {
         let origin = self
             .src
@@ -1142,7 +1256,11 @@ impl Edit<'_> {
             )));
         }
         let gmesh = self.own_mesh(origin.node, origin.mesh);
-        let file_from_scene = Mat3::from_mat4(origin.file_from_scene);
+        let file_from_scene = if self.bound_nodes.contains(&origin.node) {
+            Mat3::IDENTITY
+        } else {
+            Mat3::from_mat4(origin.file_from_scene)
+        };
         for span in &origin.primitives {
             for t in targets {
                 let d: Vec<f32> = t.position_deltas
@@ -1180,6 +1298,14 @@ impl Edit<'_> {
             }
             m["extras"]["targetNames"] = Value::Array(names);
         }
+        // A node's own weights override the mesh's: keep them one per target.
+        if let Some(w) = self.json["nodes"][origin.node]
+            .get_mut("weights")
+            .and_then(Value::as_array_mut)
+        {
+            w.resize(count, json!(0.0));
+        }
+        *self.added_targets.entry(mesh).or_insert(0) += targets.len();
         Ok(())
     }
 

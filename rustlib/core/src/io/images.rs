@@ -112,9 +112,19 @@ const MAX_DECODE_BYTES: u64 = 1 << 30;
 /// zero-area image.
 pub fn read_image(path: &Path) -> Result<LinearImage> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let mut reader = ::image::ImageReader::new(std::io::Cursor::new(&bytes))
+    decode_image(&bytes, &path.display().to_string())
+}
+
+/// Decodes one PNG, JPEG or EXR image held in memory (a glTF texture, say)
+/// as linear RGBA, with the same rules and limits as [`read_image`];
+/// `what` names it in errors.
+///
+/// Errors: [`Error::Format`] if it is not a decodable image,
+/// [`Error::Input`] for a zero-area image.
+pub fn decode_image(bytes: &[u8], what: &str) -> Result<LinearImage> {
+    let mut reader = ::image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
+        .map_err(|e| Error::format(format!("{what}: not a readable image: {e}")))?;
     // Decompression bombs: a header declaring a huge image is refused
     // before the pixels are allocated.
     let mut limits = ::image::Limits::default();
@@ -124,16 +134,12 @@ pub fn read_image(path: &Path) -> Result<LinearImage> {
     reader.limits(limits);
     let decoded = reader.decode().map_err(|e| {
         Error::format(format!(
-            "{}: not a readable PNG, JPEG or EXR image: {e}",
-            path.display()
+            "{what}: not a readable PNG, JPEG or EXR image: {e}"
         ))
     })?;
     let (width, height) = (decoded.width(), decoded.height());
     if width == 0 || height == 0 {
-        return Err(Error::input(format!(
-            "{}: the image has zero area",
-            path.display()
-        )));
+        return Err(Error::input(format!("{what}: the image has zero area")));
     }
     let has_alpha = decoded.color().has_alpha();
     let linear_source = matches!(
@@ -150,8 +156,7 @@ pub fn read_image(path: &Path) -> Result<LinearImage> {
     }
     if rgba.iter().any(|x| !x.is_finite()) {
         return Err(Error::format(format!(
-            "{}: the image holds NaN or infinite values",
-            path.display()
+            "{what}: the image holds NaN or infinite values"
         )));
     }
     Ok(LinearImage {
