@@ -11,6 +11,7 @@
 //! Exit status: 0 ok, 2 bad input or usage, 3 I/O error, 4 malformed file,
 //! 130 cancelled, 1 any other failure.
 
+mod animate;
 mod batch;
 mod common;
 mod completions;
@@ -45,6 +46,7 @@ Commands at a glance:
   limber info FILE.glb
   limber convert IN.glb -o OUT.glb
   limber rig IN.glb -o OUT.glb [--mesh NAME] [--report REPORT.json] [--config CONFIG.json]
+  limber animate MESH.glb --video DIR -o OUT.glb [--camera CAMERA.json] [--masks DIR | --segment SPEC] [--fps N]
   limber sheet BASE.glb --view IMAGE:YAW ... -o OUT.glb [--decal MASK:VIEW ...] [--layers DIR]
   limber batch rig IN_DIR -o OUT_DIR [--config CONFIG.json] [--jobs N]
   limber completions bash|zsh|fish|elvish|powershell
@@ -67,6 +69,7 @@ enum Command {
     Info(info::Args),
     Convert(convert::Args),
     Rig(rig::Args),
+    Animate(animate::Args),
     Sheet(sheet::Args),
     #[command(subcommand)]
     Batch(batch::Command),
@@ -78,6 +81,7 @@ fn run(command: Command) -> Result<(), Failure> {
         Command::Info(args) => info::run(args),
         Command::Convert(args) => convert::run(args),
         Command::Rig(args) => rig::run(args),
+        Command::Animate(args) => animate::run(args),
         Command::Sheet(args) => sheet::run(args),
         Command::Batch(batch::Command::Rig(args)) => batch::run(args),
         Command::Completions(args) => completions::run(args, Cli::command()),
@@ -206,9 +210,35 @@ mod tests {
             parse("rig a.glb -o b.glb --video frames --segment median").map(|c| c.command),
             Ok(Command::Rig(_))
         ));
+        match parse(
+            "animate a.glb --video frames -o b.glb --camera c.json --masks m --fps 30 --seed 3 --report r.json --config c2.json",
+        )
+        .map(|c| c.command)
+        {
+            Ok(Command::Animate(a)) => {
+                assert_eq!(a.input, std::path::PathBuf::from("a.glb"));
+                assert_eq!(a.frames, std::path::PathBuf::from("frames"));
+                assert_eq!(a.output, std::path::PathBuf::from("b.glb"));
+                assert_eq!(a.camera, Some(std::path::PathBuf::from("c.json")));
+                assert_eq!(a.masks, Some(std::path::PathBuf::from("m")));
+                assert_eq!(a.fps, 30.0);
+                assert_eq!(a.job.settings.seed, Some(3));
+            }
+            other => panic!("{other:?}"),
+        }
+        // Without camera.json the camera is estimated.
+        assert!(matches!(
+            parse("animate a.glb --video frames -o b.glb --segment median").map(|c| c.command),
+            Ok(Command::Animate(_))
+        ));
         for bad in [
             "",
             "rig",
+            "animate a.glb -o b.glb",
+            "animate a.glb --video frames",
+            "animate --video frames -o b.glb",
+            "animate a.glb --video frames -o b.glb --masks m --segment median",
+            "animate a.glb --video frames -o b.glb --fps x",
             "rig a.glb",
             "info",
             "info a b",

@@ -1,0 +1,308 @@
+//! `limber animate MESH.glb --video DIR -o OUT.glb`: animate a rigged mesh
+//! from a fixed-view video (paper 000, Shape Flow Guidance).
+//!
+//! The mesh's own skin is the rig (every mesh skinned to the file's first
+//! skin, merged; `animate_from_video::gltf_io`). OUT is MESH.glb with the
+//! same meshes and vertices, a skin of the same joints and one clip of
+//! the video's frames, the per-frame correction as morph targets.
+
+use std::path::{Path, PathBuf};
+
+use limber_core::io::gltf::{self, ReadOptions};
+use limber_core::io::gltf_edit::Source;
+use limber_core::io::images::{read_frames_dir, MaskSource};
+use limber_core::mesh::TriMesh;
+use limber_core::pipeline::animate_from_video::{self as afv, gltf_io};
+use limber_core::pipeline::video_camera::{estimate_camera, CameraEstimate, CameraSearch};
+use limber_core::{Error, Job};
+
+use crate::common::{
+    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
+};
+use crate::progress::{run_job, Phase, Phases};
+
+/// Animate a rigged character from a video of it filmed by a fixed camera
+/// (its own skin is the rig). OUT keeps the character's meshes and
+/// vertices and gets one clip of the video's frames.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The rigged character (.glb or .gltf), at rest.
+    #[arg(value_name = "MESH.glb")]
+    pub input: PathBuf,
+    /// Where to write the animated character.
+    #[arg(short, long, value_name = "OUT.glb")]
+    pub output: PathBuf,
+    /// The video: DIR/frame_0000.png, ... (their alpha is the mask unless
+    /// --masks or --segment says otherwise); at least two frames.
+    #[arg(long = "video", value_name = "DIR")]
+    pub frames: PathBuf,
+    /// The fixed camera that filmed the video (Blender world; its fps,
+    /// else --fps, times the frames). Without it the camera is estimated
+    /// from the first frame's mask (a level 50 mm camera; the report gives
+    /// the estimate).
+    #[arg(long, value_name = "CAMERA.json")]
+    pub camera: Option<PathBuf>,
+    /// Frames per second of the video when camera.json gives none.
+    #[arg(long, value_name = "FPS", default_value_t = 24.0)]
+    pub fps: f64,
+    /// Masks from DIR/mask_NNNN files instead of the frames' alpha.
+    #[arg(long, value_name = "DIR", conflicts_with = "segment")]
+    pub masks: Option<PathBuf>,
+    /// Plain footage: find the subject in every frame with a segmenter
+    /// instead of alpha or mask files. `median` (the fixed camera's
+    /// background is the frames' median), `plate=IMAGE` (a clean plate
+    /// shot without the subject) or `key=RRGGBB` (a chroma key).
+    #[arg(long, value_name = "SEGMENTER")]
+    pub segment: Option<String>,
+    #[command(flatten)]
+    pub job: JobArgs,
+}
+
+/// Rough shares of a run's time by stage, for the overall fraction.
+pub const PHASES: Phases = Phases(&[
+    Phase {
+        weight: 2.0,
+        prefixes: &["reading"],
+    },
+    Phase {
+        weight: 3.0,
+        prefixes: &["estimating the camera", "segmenting"],
+    },
+    Phase {
+        weight: 1.0,
+        prefixes: &["validat"],
+    },
+    Phase {
+        weight: 10.0,
+        prefixes: &["guidance", "shape flow"],
+    },
+    Phase {
+        weight: 1.0,
+        prefixes: &["initialis"],
+    },
+    Phase {
+        weight: 80.0,
+        prefixes: &["optimis"],
+    },
+    Phase {
+        weight: 1.0,
+        prefixes: &["evaluat"],
+    },
+    Phase {
+        weight: 2.0,
+        prefixes: &["writing"],
+    },
+]);
+
+pub fn run(args: Args) -> Result<(), Failure> {
+    // Every setting, input and output is checked before the work starts.
+    check_input_file(&args.input)?;
+    check_input_dir(&args.frames)?;
+    let mut outputs = vec![args.output.as_path()];
+    outputs.extend(args.job.report.as_deref());
+    check_outputs(&[&args.input], &outputs, "animate")?;
+    let config: afv::Config = load_config(&args.job.settings)?;
+    if let Some(camera) = &args.camera {
+        check_input_file(camera)?;
+    }
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        return Err(Error::input(format!(
+            "--fps must be a positive number, got {}",
+            args.fps
+        ))
+        .into());
+    }
+    if let Some(masks) = &args.masks {
+        check_input_dir(masks)?;
+    }
+    if let Some(spec) = &args.segment {
+        // Parses the spec (and reads a clean plate) before the work starts.
+        limber_core::provider::segment::from_spec(spec)?;
+    }
+    let read = args.job.read.options();
+    let warnings = run_job(&args.job.progress, &PHASES, |job| {
+        animate(&args, &config, read, job).map_err(Failure::from)
+    })?;
+    print_warnings(&args.job.progress, &warnings);
+    Ok(())
+}
+
+/// The video as the pipeline takes it, the fps and, when estimated, the
+/// camera estimate for the report.
+struct ReadVideo {
+    video: afv::Video,
+    camera: limber_core::render::Camera,
+    estimate: Option<CameraEstimate>,
+    mask_source: &'static str,
+}
+
+/// Frames (linear RGB), masks (alpha, --masks or --segment), the camera
+/// (camera.json or estimated from the first mask on the rest mesh, whose
+/// object space is the file's world). Errors ([`Error::Input`]): fewer
+/// than two frames, an empty mask, frames of different sizes.
+fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error> {
+    let given = args
+        .camera
+        .as_deref()
+        .map(limber_core::io::camera::read_camera)
+        .transpose()?;
+    let frames = read_frames_dir(&args.frames, args.masks.as_deref())?;
+    if frames.frames.len() < 2 {
+        return Err(Error::input(format!(
+            "{} holds {} frame; animating from video needs at least two",
+            args.frames.display(),
+            frames.frames.len()
+        )));
+    }
+    let pixels = frames.width as usize * frames.height as usize;
+    let (masks, mask_source) = match (&args.segment, frames.mask) {
+        (Some(spec), _) => {
+            job.stage("segmenting the frames");
+            let segmenter = limber_core::provider::segment::from_spec(spec)?;
+            let masks = segmenter.segment(&frames.to_srgb()?)?;
+            if masks.len() != frames.frames.len() || masks.iter().any(|m| m.len() != pixels) {
+                return Err(Error::Provider(format!(
+                    "the {} segmenter returned {} masks for {} frames of {pixels} pixels",
+                    segmenter.name(),
+                    masks.len(),
+                    frames.frames.len()
+                )));
+            }
+            (masks, "segmenter")
+        }
+        (None, MaskSource::Opaque) => {
+            return Err(Error::input(format!(
+                "the frames in {} have no alpha channel and no --masks were given; animating needs a mask per frame (for plain footage from a fixed camera, --segment median finds the subject against the background)",
+                args.frames.display()
+            )))
+        }
+        (None, source) => (
+            frames
+                .frames
+                .iter()
+                .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
+                .collect(),
+            if source == MaskSource::Files {
+                "mask files"
+            } else {
+                "frame alpha"
+            },
+        ),
+    };
+    if let Some(k) = masks
+        .iter()
+        .position(|m: &Vec<f32>| !m.iter().any(|&x| x > 0.5))
+    {
+        return Err(Error::input(format!(
+            "the mask of frame {k} is empty (no pixel above 0.5): every frame must show the character; trim the video or fix its masks"
+        )));
+    }
+    let (camera, estimate) = match given {
+        Some(camera) => (camera, None),
+        None => {
+            job.stage("estimating the camera");
+            let world: Vec<[f64; 3]> = mesh
+                .positions
+                .iter()
+                .map(|p| p.as_dvec3().to_array())
+                .collect();
+            let mut estimate = estimate_camera(
+                &world,
+                &mesh.triangles,
+                &masks[0],
+                frames.width as usize,
+                frames.height as usize,
+                &CameraSearch::default(),
+            )?;
+            estimate.camera.fps = Some(args.fps);
+            (estimate.camera.clone(), Some(estimate))
+        }
+    };
+    let fps = camera.fps.unwrap_or(args.fps) as f32;
+    let rgb = frames
+        .frames
+        .iter()
+        .map(|f| {
+            f.chunks_exact(4)
+                .flat_map(|p| [p[0], p[1], p[2]])
+                .collect()
+        })
+        .collect();
+    Ok(ReadVideo {
+        video: afv::Video { rgb, masks, fps },
+        camera,
+        estimate,
+        mask_source,
+    })
+}
+
+/// Reads MESH.glb and the video, runs the pipeline, writes OUT (and the
+/// report) atomically and returns the warnings.
+fn animate(
+    args: &Args,
+    config: &afv::Config,
+    read: ReadOptions,
+    job: &Job,
+) -> Result<Vec<String>, Error> {
+    job.stage("reading the input");
+    let source = Source::read(&args.input, &read)?;
+    let rig = gltf_io::rig_from_source(&source)?;
+    let read_video = read_video(args, &rig.mesh, job)?;
+    let fps = read_video.video.fps;
+    let input = afv::Input {
+        mesh: rig.mesh.clone(),
+        skeleton: rig.skeleton.clone(),
+        weights: rig.weights.clone(),
+        colours: rig.colours.clone(),
+        camera: read_video.camera.clone(),
+        // Object space is the file's world (gltf_io's module docs).
+        world_from_object: glam::Mat4::IDENTITY,
+        video: read_video.video,
+        rig_source: "mesh skin".into(),
+    };
+    let (out, report) = afv::run(&input, config, None, job)?;
+    job.stage("writing the output");
+    let (bytes, carried) =
+        gltf_io::write_output(&source, &rig, &out, fps, gltf::is_gltf_json(&args.output))?;
+    let mut warnings = rig.warnings.clone();
+    warnings.extend(report.warnings.iter().cloned());
+    if let Some(e) = read_video.estimate.as_ref().filter(|e| e.ambiguous) {
+        warnings.push(format!(
+            "the estimated camera (azimuth {:.0}, elevation {:.0} degrees) is ambiguous: a view from azimuth {:.0} explains the first mask almost as well; give --camera if the motion looks mirrored",
+            e.azimuth_deg,
+            e.elevation_deg,
+            e.runner_up.map_or(f64::NAN, |r| r.0)
+        ));
+    }
+    warnings.extend(carried);
+    let mut files: Vec<(&Path, Vec<u8>)> = vec![(args.output.as_path(), bytes)];
+    if let Some(path) = args.job.report.as_deref() {
+        let input_bytes = std::fs::read(&args.input).map_err(|e| Error::io(&args.input, e))?;
+        let value = serde_json::json!({
+            "input": args.input.display().to_string(),
+            "input_file": {
+                "size": input_bytes.len(),
+                "fnv1a64": crate::batch::fnv1a(&input_bytes),
+            },
+            "output": args.output.display().to_string(),
+            "meshes": rig.parts.iter().map(|p| serde_json::json!({
+                "name": p.name,
+                "vertices": p.vertex_count,
+            })).collect::<Vec<_>>(),
+            "skin": rig.skeleton_name,
+            "bone_names": rig.skeleton.names,
+            "clip": gltf_io::CLIP_NAME,
+            "fps": fps,
+            "video": args.frames.display().to_string(),
+            "video_masks": read_video.mask_source,
+            "video_camera_estimate": read_video.estimate,
+            "warnings": warnings,
+            "config": config,
+            "report": report,
+        });
+        files.push((path, limber_core::io::json_bytes(path, &value)?));
+    }
+    let refs: Vec<(&Path, &[u8])> = files.iter().map(|(p, b)| (*p, b.as_slice())).collect();
+    limber_core::io::write_all_atomic(&refs)?;
+    Ok(warnings)
+}
