@@ -106,11 +106,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
         check_input_file(camera)?;
     }
     if !(args.fps.is_finite() && args.fps > 0.0) {
-        return Err(Error::input(format!(
-            "--fps must be a positive number, got {}",
-            args.fps
-        ))
-        .into());
+        return Err(
+            Error::input(format!("--fps must be a positive number, got {}", args.fps)).into(),
+        );
     }
     if let Some(masks) = &args.masks {
         check_input_dir(masks)?;
@@ -222,11 +220,7 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
     let rgb = frames
         .frames
         .iter()
-        .map(|f| {
-            f.chunks_exact(4)
-                .flat_map(|p| [p[0], p[1], p[2]])
-                .collect()
-        })
+        .map(|f| f.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect())
         .collect();
     Ok(ReadVideo {
         video: afv::Video { rgb, masks, fps },

@@ -227,10 +227,16 @@ impl Source {
             .ok_or_else(|| Error::format(format!("{what} has neither a uri nor a bufferView")))?;
         let view = array(&self.json, "bufferViews")
             .get(view_index)
-            .ok_or_else(|| Error::format(format!("{what}: buffer view {view_index} does not exist")))?;
+            .ok_or_else(|| {
+                Error::format(format!("{what}: buffer view {view_index} does not exist"))
+            })?;
         let buffer = index_of(view.get("buffer"))
             .and_then(|b| self.buffers.get(b))
-            .ok_or_else(|| Error::format(format!("{what}: buffer view {view_index} names a missing buffer")))?;
+            .ok_or_else(|| {
+                Error::format(format!(
+                    "{what}: buffer view {view_index} names a missing buffer"
+                ))
+            })?;
         let offset = index_of(view.get("byteOffset")).unwrap_or(0);
         let length = index_of(view.get("byteLength")).unwrap_or(0);
         offset
@@ -1047,8 +1053,8 @@ impl Edit<'_> {
                 .iter()
                 .enumerate()
                 .map(|(m, mesh)| {
-                    let targets = mesh.morph_targets.len()
-                        + self.added_targets.get(&m).copied().unwrap_or(0);
+                    let targets =
+                        mesh.morph_targets.len() + self.added_targets.get(&m).copied().unwrap_or(0);
                     super::scene::MeshData {
                         positions: vec![Vec3::ZERO],
                         triangles: vec![[0, 0, 0]],

@@ -173,11 +173,7 @@ pub fn rig_from_source(source: &Source) -> Result<FileRig> {
             }
         }
         positions.extend(rest);
-        triangles.extend(
-            mesh.triangles
-                .iter()
-                .map(|t| t.map(|i| i + base as u32)),
-        );
+        triangles.extend(mesh.triangles.iter().map(|t| t.map(|i| i + base as u32)));
         colours.extend(mesh_colours(source, m, &mut images, &mut warnings)?);
         parts.push(MeshPart {
             mesh: m,
@@ -563,10 +559,20 @@ pub fn write_output(
                 mesh: part.mesh,
                 joints: rows
                     .clone()
-                    .map(|v| std::array::from_fn(|i| if i < w.k { w.indices[v * w.k + i] as u16 } else { 0 }))
+                    .map(|v| {
+                        std::array::from_fn(|i| {
+                            if i < w.k {
+                                w.indices[v * w.k + i] as u16
+                            } else {
+                                0
+                            }
+                        })
+                    })
                     .collect(),
                 weights: rows
-                    .map(|v| std::array::from_fn(|i| if i < w.k { w.values[v * w.k + i] } else { 0.0 }))
+                    .map(|v| {
+                        std::array::from_fn(|i| if i < w.k { w.values[v * w.k + i] } else { 0.0 })
+                    })
                     .collect(),
             }
         })
@@ -612,11 +618,7 @@ pub fn write_output(
             values: rotations,
         });
     }
-    let any_delta = out
-        .morph_deltas
-        .iter()
-        .flatten()
-        .any(|d| *d != Vec3::ZERO);
+    let any_delta = out.morph_deltas.iter().flatten().any(|d| *d != Vec3::ZERO);
     if any_delta {
         for part in &rig.parts {
             let rows = part.first_vertex..part.first_vertex + part.vertex_count;

@@ -222,7 +222,9 @@ fn posed(ch: &Character, rest: &[Vec<Vec3>], weights: &SparseWeights<f32>) -> Ve
 
 fn diagonal(p: &[Vec3]) -> f32 {
     let lo = p.iter().fold(Vec3::splat(f32::INFINITY), |a, b| a.min(*b));
-    let hi = p.iter().fold(Vec3::splat(f32::NEG_INFINITY), |a, b| a.max(*b));
+    let hi = p
+        .iter()
+        .fold(Vec3::splat(f32::NEG_INFINITY), |a, b| a.max(*b));
     (hi - lo).length()
 }
 
@@ -230,7 +232,12 @@ fn diagonal(p: &[Vec3]) -> f32 {
 /// of the merged mesh: "body" then "body_reversed").
 fn check_out(bytes: &[u8], ch: &Character, truth: &[Vec<Vec3>], morphs: bool) {
     let out = crate::io::gltf::read_slice(bytes).unwrap();
-    assert_eq!(out.clips.len(), 1, "one clip: {:?}", out.clips.iter().map(|c| &c.name).collect::<Vec<_>>());
+    assert_eq!(
+        out.clips.len(),
+        1,
+        "one clip: {:?}",
+        out.clips.iter().map(|c| &c.name).collect::<Vec<_>>()
+    );
     let clip = &out.clips[0];
     assert_eq!(clip.name, CLIP_NAME);
     let frames = ch.clip.len();
@@ -251,7 +258,10 @@ fn check_out(bytes: &[u8], ch: &Character, truth: &[Vec<Vec3>], morphs: bool) {
             for (v, g) in got.iter().enumerate() {
                 worst = worst.max((*g - truth[k][mi * n + v]).length());
             }
-            assert!(worst <= tol, "mesh {mi} frame {k}: off by {worst} (tolerance {tol})");
+            assert!(
+                worst <= tol,
+                "mesh {mi} frame {k}: off by {worst} (tolerance {tol})"
+            );
         }
     }
 }
@@ -363,12 +373,22 @@ fn per_frame_morph_deltas_are_applied_before_skinning() {
         .map(|k| (0..n).map(|v| ch.mesh.positions[v] + delta(k, v)).collect())
         .collect();
     let rev: Vec<Vec<Vec3>> = (0..frames)
-        .map(|k| (0..n).map(|v| ch.mesh.positions[v] + delta(k, 2 * n - 1 - v)).collect())
+        .map(|k| {
+            (0..n)
+                .map(|v| ch.mesh.positions[v] + delta(k, 2 * n - 1 - v))
+                .collect()
+        })
         .collect();
     let pb = posed(&ch, &body, &ch.weights);
     let pr = posed(&ch, &rev, &ch.weights);
     let truth: Vec<Vec<Vec3>> = (0..frames)
-        .map(|k| pb[k].iter().copied().chain(pr[k].iter().rev().copied()).collect())
+        .map(|k| {
+            pb[k]
+                .iter()
+                .copied()
+                .chain(pr[k].iter().rev().copied())
+                .collect()
+        })
         .collect();
     check_out(&bytes, &ch, &truth, true);
     std::fs::remove_dir_all(&dir).unwrap();
@@ -445,8 +465,11 @@ fn png_2x2() -> Vec<u8> {
         img.put_pixel((i % 2) as u32, (i / 2) as u32, ::image::Rgb(*t));
     }
     let mut bytes = Vec::new();
-    img.write_to(&mut std::io::Cursor::new(&mut bytes), ::image::ImageFormat::Png)
-        .unwrap();
+    img.write_to(
+        &mut std::io::Cursor::new(&mut bytes),
+        ::image::ImageFormat::Png,
+    )
+    .unwrap();
     bytes
 }
 
@@ -513,11 +536,19 @@ fn colours_come_from_the_texture_the_factor_and_color_0() {
     // Texel centres, times the factor (0.5, 1, 1).
     for (v, i) in [(0, 0), (1, 1), (2, 3)] {
         let t = texel(i);
-        assert!(close(c[v], [0.5 * t[0], t[1], t[2]]), "vertex {v}: {:?}", c[v]);
+        assert!(
+            close(c[v], [0.5 * t[0], t[1], t[2]]),
+            "vertex {v}: {:?}",
+            c[v]
+        );
     }
     // Halfway between red and green texels.
     let (r, g) = (texel(0), texel(1));
-    let mid = [0.5 * 0.5 * (r[0] + g[0]), 0.5 * (r[1] + g[1]), 0.5 * (r[2] + g[2])];
+    let mid = [
+        0.5 * 0.5 * (r[0] + g[0]),
+        0.5 * (r[1] + g[1]),
+        0.5 * (r[2] + g[2]),
+    ];
     assert!(close(c[3], mid), "{:?} vs {mid:?}", c[3]);
     // COLOR_0 times the factor.
     for v in 4..8 {
@@ -543,7 +574,10 @@ fn color_0_alone_and_a_texture_in_a_buffer_view() {
         }
         let offset = bytes.len();
         bytes.extend_from_slice(&png);
-        j["buffers"][0]["uri"] = json!(format!("data:application/octet-stream;base64,{}", base64(&bytes)));
+        j["buffers"][0]["uri"] = json!(format!(
+            "data:application/octet-stream;base64,{}",
+            base64(&bytes)
+        ));
         j["buffers"][0]["byteLength"] = json!(bytes.len());
         let views = j["bufferViews"].as_array_mut().unwrap();
         views.push(json!({"buffer": 0, "byteOffset": offset, "byteLength": png.len()}));
@@ -558,10 +592,22 @@ fn color_0_alone_and_a_texture_in_a_buffer_view() {
     let rig = rig_from_source(&src).unwrap();
     let lin = |b: u8| crate::io::images::srgb_to_linear(b as f32 / 255.0);
     let close = |a: [f32; 3], b: [f32; 3]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-4);
-    assert!(close(rig.colours[0], TEXELS[0].map(lin)), "{:?}", rig.colours[0]);
-    assert!(close(rig.colours[2], TEXELS[3].map(lin)), "{:?}", rig.colours[2]);
+    assert!(
+        close(rig.colours[0], TEXELS[0].map(lin)),
+        "{:?}",
+        rig.colours[0]
+    );
+    assert!(
+        close(rig.colours[2], TEXELS[3].map(lin)),
+        "{:?}",
+        rig.colours[2]
+    );
     for v in 4..8 {
-        assert!(close(rig.colours[v], [0.1, 0.2, 0.3]), "{:?}", rig.colours[v]);
+        assert!(
+            close(rig.colours[v], [0.1, 0.2, 0.3]),
+            "{:?}",
+            rig.colours[v]
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -579,9 +625,9 @@ fn decode_b64(s: &str) -> Vec<u8> {
     let mut out = Vec::new();
     for chunk in s.as_bytes().chunks(4) {
         let pad = chunk.iter().filter(|&&c| c == b'=').count();
-        let n = chunk
-            .iter()
-            .fold(0u32, |acc, &c| (acc << 6) | if c == b'=' { 0 } else { val(c) });
+        let n = chunk.iter().fold(0u32, |acc, &c| {
+            (acc << 6) | if c == b'=' { 0 } else { val(c) }
+        });
         let bytes = [(n >> 16) as u8, (n >> 8) as u8, n as u8];
         out.extend_from_slice(&bytes[..3 - pad]);
     }

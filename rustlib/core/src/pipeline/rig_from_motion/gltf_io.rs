@@ -46,7 +46,12 @@ fn frame_indices(n: usize, max: usize) -> Vec<usize> {
 /// at key `k` of `clip`: morph targets (the mesh's default weights, as the
 /// clip overrides them) then skinning (the skeleton's rest transforms, as
 /// the clip overrides them); an empty clip gives the rest pose.
-pub(crate) fn sample_frame(scene: &Scene, mesh_index: usize, clip: &Clip, k: usize) -> Result<Vec<Vec3>> {
+pub(crate) fn sample_frame(
+    scene: &Scene,
+    mesh_index: usize,
+    clip: &Clip,
+    k: usize,
+) -> Result<Vec<Vec3>> {
     let mesh = &scene.meshes[mesh_index];
     let mut positions = mesh.positions.clone();
     // Morph targets: default weights overridden by the clip's channel.
