@@ -308,8 +308,8 @@ fn sample_bilinear(img: &LinearImage, uv: [f32; 2], wrap_s: u64, wrap_t: u64) ->
             let px = wrap(x0 + dx, w, wrap_s);
             let py = wrap(y0 + dy, h, wrap_t);
             let o = (py * w + px) * 4;
-            for c in 0..3 {
-                out[c] += weight * img.rgba[o + c];
+            for (acc, x) in out.iter_mut().zip(&img.rgba[o..o + 3]) {
+                *acc += weight * x;
             }
         }
     }

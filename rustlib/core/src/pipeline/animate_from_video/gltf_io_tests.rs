@@ -2,6 +2,9 @@
 //! glTF, read as the pipeline's rig, animated by its true clip through
 //! [`write_output`] and read back with `crate::io`.
 
+// Index loops mirror the frames x vertices layout.
+#![allow(clippy::needless_range_loop)]
+
 use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Quat, Vec3};
@@ -672,5 +675,222 @@ fn files_without_a_usable_skin_are_refused_with_what_to_do() {
     .unwrap();
     let m = input_error(rig_from_source(&src));
     assert!(m.contains("no faces"), "{m}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+// ---- Real assets: the rig read, an animation written, read back ----
+
+/// Posed vertices of `rig`'s rest mesh plus `deltas[k]` under `out`'s pose
+/// `k`, by this crate's FK and LBS (the pipeline's model, SFG Eq. 8).
+fn expected_frames(rig: &FileRig, out: &Output) -> Vec<Vec<Vec3>> {
+    let fk = FkRig::<f32>::new(&rig.skeleton).unwrap();
+    (0..out.rotations.len())
+        .map(|k| {
+            let pose = Pose {
+                rotations: Rotations::AxisAngle(out.rotations[k].clone()),
+                root_rotation: out.root_rotation[k],
+                root_translation: out.root_translation[k],
+            };
+            let tapes = clip_forward(&fk, &[pose], &fk.rest_lengths).unwrap();
+            let (skinning, roots) = stack_frames(&tapes);
+            let r: Vec<[f32; 3]> = rig
+                .mesh
+                .positions
+                .iter()
+                .enumerate()
+                .map(|(v, p)| {
+                    (*p + out.morph_deltas.get(k).map_or(Vec3::ZERO, |d| d[v])).to_array()
+                })
+                .collect();
+            lbs_forward(&LbsInput {
+                rest: &r,
+                weights: &rig.weights,
+                skinning: &skinning,
+                world_from_root: &roots,
+            })
+            .unwrap()
+            .into_iter()
+            .map(Vec3::from_array)
+            .collect()
+        })
+        .collect()
+}
+
+/// A three-frame animation of every bone of `rig` (roots at rest, their
+/// motion in `T0`), with a correction on the middle frame.
+fn wiggle(rig: &FileRig) -> Output {
+    let nb = rig.skeleton.len();
+    let nv = rig.mesh.vertex_count();
+    let d = diagonal(&rig.mesh.positions);
+    let frames = 3;
+    Output {
+        root_rotation: (0..frames).map(|k| [0.0, 0.0, 0.3 * k as f32]).collect(),
+        root_translation: (0..frames)
+            .map(|k| [0.1 * d * k as f32, 0.0, 0.02 * d])
+            .collect(),
+        rotations: (0..frames)
+            .map(|k| {
+                (0..nb)
+                    .map(|b| {
+                        if rig.skeleton.parents[b].is_none() {
+                            [0.0; 3]
+                        } else {
+                            let a = 0.2 * (k as f32 + 1.0) * ((b % 5) as f32 - 2.0) / 2.0;
+                            [a, 0.5 * a, -0.3 * a]
+                        }
+                    })
+                    .collect()
+            })
+            .collect(),
+        morph_deltas: (0..frames)
+            .map(|k| {
+                (0..nv)
+                    .map(|v| {
+                        if k == 1 {
+                            Vec3::new((v as f32).sin(), 0.5, (v as f32 * 0.3).cos()) * 0.01 * d
+                        } else {
+                            Vec3::ZERO
+                        }
+                    })
+                    .collect()
+            })
+            .collect(),
+        vertices: Vec::new(),
+    }
+}
+
+/// Reads OUT, checks one clip, the parts' names, counts and that every
+/// frame of every part matches `expected` within 1e-4 of the diagonal.
+fn check_parts(bytes: &[u8], rig: &FileRig, source: &Scene, expected: &[Vec<Vec3>]) {
+    let out = crate::io::gltf::read_slice(bytes).unwrap();
+    let ours: Vec<&Clip> = out.clips.iter().filter(|c| c.name == CLIP_NAME).collect();
+    assert_eq!(ours.len(), 1);
+    let skeletal = out
+        .clips
+        .iter()
+        .filter(|c| {
+            c.channels
+                .iter()
+                .any(|ch| !matches!(ch, Channel::MorphWeights { .. }))
+        })
+        .count();
+    assert_eq!(skeletal, 1, "one skeletal clip");
+    assert_eq!(out.meshes.len(), source.meshes.len());
+    let tol = 1e-4 * diagonal(&rig.mesh.positions);
+    for part in &rig.parts {
+        let m = &out.meshes[part.mesh];
+        assert_eq!(m.name, part.name);
+        assert_eq!(m.positions.len(), part.vertex_count);
+        assert_eq!(m.triangles, source.meshes[part.mesh].triangles);
+        for (k, want) in expected.iter().enumerate() {
+            let got = sample_frame(&out, part.mesh, ours[0], k).unwrap();
+            let worst = got
+                .iter()
+                .zip(&want[part.first_vertex..part.first_vertex + part.vertex_count])
+                .map(|(g, w)| (*g - *w).length())
+                .fold(0.0f32, f32::max);
+            assert!(
+                worst <= tol,
+                "{} frame {k}: off by {worst} (tolerance {tol})",
+                part.name
+            );
+        }
+    }
+}
+
+fn fixture(name: &str) -> Source {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(name);
+    Source::read(&path, &ReadOptions::default()).unwrap()
+}
+
+#[test]
+fn cesium_man_reads_textured_and_writes_back_its_animation() {
+    let src = fixture("CesiumMan.glb");
+    let rig = rig_from_source(&src).unwrap();
+    assert_eq!(rig.parts.len(), 1);
+    assert_eq!(rig.skeleton.len(), 19);
+    assert_eq!(rig.mesh.vertex_count(), 3273);
+    // The texture is read: colours vary and are not the fallback grey.
+    let first = rig.colours[0];
+    assert!(rig.colours.iter().any(|c| (c[0] - first[0]).abs() > 0.05));
+    assert!(rig.colours.iter().all(|c| *c != [DEFAULT_GREY; 3]));
+    assert!(rig.warnings.is_empty(), "{:?}", rig.warnings);
+    let out = wiggle(&rig);
+    let (bytes, _) = write_output(&src, &rig, &out, 30.0, false).unwrap();
+    check_parts(&bytes, &rig, src.scene(), &expected_frames(&rig, &out));
+}
+
+#[test]
+fn robot_expressive_reads_every_part_and_writes_back_its_animation() {
+    let src = fixture("RobotExpressive.glb");
+    let rig = rig_from_source(&src).unwrap();
+    let scene = src.scene();
+    // Every mesh of the first skin, skinned and rigid parts alike.
+    assert!(rig.parts.len() > 1, "{:?}", rig.parts);
+    let skinned = scene
+        .meshes
+        .iter()
+        .filter(|m| {
+            m.skin
+                .as_ref()
+                .is_some_and(|s| s.skeleton == rig.skeleton_index)
+        })
+        .count();
+    assert_eq!(rig.parts.len(), skinned);
+    let total: usize = rig.parts.iter().map(|p| p.vertex_count).sum();
+    assert_eq!(rig.mesh.vertex_count(), total);
+    // Rest: the mesh as the file shows it (skinned at rest).
+    for p in &rig.parts {
+        let rest = sample_frame(scene, p.mesh, &Clip::default(), 0).unwrap();
+        assert_eq!(
+            &rig.mesh.positions[p.first_vertex..p.first_vertex + p.vertex_count],
+            &rest[..]
+        );
+    }
+    let out = wiggle(&rig);
+    let (bytes, _) = write_output(&src, &rig, &out, 30.0, false).unwrap();
+    check_parts(&bytes, &rig, scene, &expected_frames(&rig, &out));
+}
+
+#[test]
+fn a_rigid_part_under_a_joint_takes_its_morph_deltas_in_object_space() {
+    // "plain" unskinned and hung under joint "child" with a transform of
+    // its own: io reads it as a part skinned to that joint.
+    let dir = temp_dir("rigid");
+    let mut scene = small_scene();
+    scene.meshes[2].skin = None;
+    let src = patched(&dir, &scene, |j| {
+        let plain = j["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .position(|n| n["mesh"] == json!(mesh_index(j, "plain")))
+            .unwrap();
+        let child = j["nodes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .position(|n| n["name"] == "child")
+            .unwrap();
+        j["nodes"][plain]["rotation"] = json!([0.0, 0.3826834, 0.0, 0.9238795]);
+        j["nodes"][plain]["translation"] = json!([0.5, 0.0, 0.0]);
+        j["nodes"][plain]["scale"] = json!([2.0, 2.0, 2.0]);
+        let roots = j["scenes"][0]["nodes"].as_array_mut().unwrap();
+        roots.retain(|n| *n != json!(plain));
+        let children = j["nodes"][child]
+            .as_object_mut()
+            .unwrap()
+            .entry("children")
+            .or_insert(json!([]));
+        children.as_array_mut().unwrap().push(json!(plain));
+    })
+    .unwrap();
+    let rig = rig_from_source(&src).unwrap();
+    assert_eq!(rig.parts.len(), 3);
+    let out = wiggle(&rig);
+    let (bytes, _) = write_output(&src, &rig, &out, 24.0, false).unwrap();
+    check_parts(&bytes, &rig, src.scene(), &expected_frames(&rig, &out));
     std::fs::remove_dir_all(&dir).unwrap();
 }
