@@ -1,0 +1,139 @@
+"""`limber animate MESH.glb --video DIR -o OUT.glb`: the command line of the
+animate-from-video pipeline (paper 000).
+
+CesiumMan (tests/fixtures, its own skin the rig) is animated from a few tiny
+frames whose alpha is a box where the man stands in front of an orthographic
+camera; the run is cut to a handful of epochs, so only the plumbing is
+checked here (the output keeps the mesh and gets one clip of the video's
+frames, the report says what ran), not the motion's quality (the core's
+tests measure that). Bad input exits 2 and leaves nothing behind.
+The CLI is built by `make cli` before pytest runs.
+"""
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+ROOT = Path(__file__).resolve().parent.parent
+FIXTURES = ROOT / "tests" / "fixtures"
+LIMBER = ROOT / "target" / "release" / "limber"
+# Guards against a hung process only.
+HANG_GUARD_S = 600
+RES = 32
+FRAMES = 3
+QUICK = {"epochs": 3, "soft_epochs": 1, "anchors": 256, "guidance_samples": 256, "correction_hidden": [8]}
+
+
+def limber(*args):
+    if not LIMBER.exists():
+        pytest.fail(f"{LIMBER} is missing: build it with `make cli` (cargo build --release -p limber-cli)")
+    return subprocess.run([str(LIMBER), *map(str, args)], capture_output=True, text=True, timeout=HANG_GUARD_S)
+
+
+def front_camera():
+    """An orthographic camera on -Y looking along +Y (image right = +X,
+    up = +Z), RES x RES pixels, 2.5 m across."""
+    return {
+        "type": "ORTHO",
+        "ortho_scale": 2.5,
+        "resolution": [RES, RES],
+        "world_from_camera": [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 0.0, -1.0, -5.0],
+            [0.0, 1.0, 0.0, 0.75],
+            [0.0, 0.0, 0.0, 1.0],
+        ],
+        "clip_start": 0.1,
+        "fps": 12.0,
+    }
+
+
+def write_frames(folder, frames=FRAMES, sizes=None, empty=()):
+    """RGBA frames: a grey box (the man, 0.6 m wide and 1.5 m tall, moving
+    right a pixel a frame) on a transparent background."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(frames):
+        w, h = (sizes or {}).get(k, (RES, RES))
+        img = np.zeros((h, w, 4), dtype=np.uint8)
+        if k not in empty:
+            x0 = w // 2 - 4 + k
+            img[2:h - 2, x0:x0 + 8] = [150, 120, 100, 255]
+        Image.fromarray(img, "RGBA").save(folder / f"frame_{k:04d}.png")
+    return folder
+
+
+@pytest.fixture
+def inputs(tmp_path):
+    cam = tmp_path / "camera.json"
+    cam.write_text(json.dumps(front_camera()))
+    cfg = tmp_path / "quick.json"
+    cfg.write_text(json.dumps(QUICK))
+    return tmp_path, cam, cfg
+
+
+def test_animate_writes_the_mesh_with_one_clip_of_the_video(inputs):
+    tmp, cam, cfg = inputs
+    frames = write_frames(tmp / "frames")
+    out = tmp / "animated.glb"
+    report = tmp / "report.json"
+    r = limber("animate", FIXTURES / "CesiumMan.glb", "--video", frames, "--camera", cam,
+               "-o", out, "--report", report, "--config", cfg, "--seed", "2")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert rep["config"]["seed"] == 2 and rep["config"]["epochs"] == QUICK["epochs"]
+    assert rep["report"]["frames"] == FRAMES
+    assert rep["video_masks"] == "frame alpha"
+    assert rep["clip"] == "animate_from_video" and rep["fps"] == 12.0
+    info = json.loads(limber("info", out).stdout)
+    src = json.loads(limber("info", FIXTURES / "CesiumMan.glb").stdout)
+    assert [m["vertices"] for m in info["meshes"]] == [m["vertices"] for m in src["meshes"]]
+    assert info["skins"][0]["joints"] == src["skins"][0]["joints"]
+    ours = [c for c in info["clips"] if c["name"] == "animate_from_video"]
+    assert len(ours) == 1 and ours[0]["keys"] == FRAMES
+    assert abs(ours[0]["duration_s"] - (FRAMES - 1) / 12.0) < 1e-4
+
+
+@pytest.mark.parametrize("case, needle", [
+    ("sizes", "same size"),
+    ("empty", "frame 1 is empty"),
+    ("one", "at least two"),
+    ("opaque", "no alpha"),
+])
+def test_bad_videos_exit_2_and_write_nothing(inputs, case, needle):
+    tmp, cam, cfg = inputs
+    folder = tmp / "frames"
+    if case == "sizes":
+        write_frames(folder, sizes={2: (RES + 2, RES)})
+    elif case == "empty":
+        write_frames(folder, empty=(1,))
+    elif case == "one":
+        write_frames(folder, frames=1)
+    else:
+        folder.mkdir()
+        for k in range(FRAMES):
+            Image.fromarray(np.full((RES, RES, 3), 90, np.uint8), "RGB").save(folder / f"frame_{k:04d}.png")
+    out, report = tmp / "o.glb", tmp / "r.json"
+    r = limber("animate", FIXTURES / "CesiumMan.glb", "--video", folder, "--camera", cam,
+               "-o", out, "--report", report, "--config", cfg)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr, r.stderr
+    assert not out.exists() and not report.exists()
+
+
+def test_a_mesh_without_a_skin_is_refused(inputs):
+    tmp, cam, cfg = inputs
+    doc = json.loads((FIXTURES / "every_kind.gltf").read_text())
+    for node in doc.get("nodes", []):
+        node.pop("skin", None)
+    doc.pop("skins", None)
+    doc.pop("animations", None)
+    still = tmp / "still.gltf"
+    still.write_text(json.dumps(doc))
+    out = tmp / "o.glb"
+    r = limber("animate", still, "--video", write_frames(tmp / "frames"), "--camera", cam, "-o", out)
+    assert r.returncode == 2, r.stderr
+    assert "limber rig" in r.stderr
+    assert not out.exists()
