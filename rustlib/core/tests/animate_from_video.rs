@@ -4,14 +4,21 @@
 //! per-vertex positions with the truth.
 
 use glam::{Mat4, Vec3};
+use limber_core::io::gltf::ReadOptions;
+use limber_core::io::gltf_edit::Source;
+use limber_core::io::scene::Clip;
 use limber_core::job::Job;
 use limber_core::mesh::TriMesh;
+use limber_core::pipeline::animate_from_video::gltf_io::rig_from_source;
 use limber_core::pipeline::animate_from_video::render::{render, Look, Silhouette};
 use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
 use limber_core::pipeline::animate_from_video::{run, Config, Input, ShapeFlowProvider, Video};
+use limber_core::pipeline::rig_from_motion::gltf_io::sample_frame;
 use limber_core::pipeline::rig_from_motion::sds::orbit_camera;
 use limber_core::render::{Camera, EdgeTopology};
+use limber_core::skel::{Skeleton, SparseWeights};
 use limber_testkit::synth::{self, Character, Spec};
+use std::path::Path;
 
 /// A colour per vertex from its strongest bone: distinct limbs look
 /// distinct, as a texture's parts do.
@@ -34,8 +41,8 @@ fn bone_colours(c: &Character) -> Vec<[f32; 3]> {
         .collect()
 }
 
-fn camera_for(c: &Character, resolution: u32) -> Camera {
-    let (lo, hi) = c.mesh.bounds();
+fn camera_for(mesh: &TriMesh, resolution: u32) -> Camera {
+    let (lo, hi) = mesh.bounds();
     let centre = (lo + hi) / 2.0;
     let diag = (hi - lo).length() as f64;
     let mut cam = orbit_camera(35.0, 15.0, 2.2 * diag, 40.0, resolution);
@@ -51,42 +58,61 @@ struct Case {
     diagonal: f32,
 }
 
-fn case(c: &Character, resolution: u32) -> Case {
-    let camera = camera_for(c, resolution);
+/// The video of `frames` (true vertex positions per frame) through a
+/// fixed camera, rendered by the core renderer in the mesh's colours.
+fn case_of(
+    mesh: &TriMesh,
+    skeleton: &Skeleton,
+    weights: &SparseWeights<f32>,
+    colours: Vec<[f32; 3]>,
+    frames: Vec<Vec<Vec3>>,
+    fps: f32,
+    resolution: u32,
+) -> Case {
+    let camera = camera_for(mesh, resolution);
     let view = camera.view().unwrap();
-    let colours = bone_colours(c);
     let look = Look {
-        triangles: c.mesh.triangles.clone(),
-        topology: EdgeTopology::new(&c.mesh.triangles, c.mesh.vertex_count()).unwrap(),
+        triangles: mesh.triangles.clone(),
+        topology: EdgeTopology::new(&mesh.triangles, mesh.vertex_count()).unwrap(),
         colours: colours.iter().flatten().copied().collect(),
         world_from_object: Mat4::IDENTITY,
     };
     let mut rgb = Vec::new();
     let mut masks = Vec::new();
-    for f in &c.frames {
+    for f in &frames {
         let r = render(&view, &look, f, Silhouette::Antialiased).unwrap();
         rgb.push(r.colour.clone());
-        masks.push(r.silhouette.clone());
+        // A mask is a coverage in [0, 1]; the antialiased silhouette of
+        // overlapping parts can step past it by the overlap.
+        masks.push(r.silhouette.iter().map(|v| v.clamp(0.0, 1.0)).collect());
     }
-    let (lo, hi) = c.mesh.bounds();
+    let (lo, hi) = mesh.bounds();
     Case {
         input: Input {
-            mesh: c.mesh.clone(),
-            skeleton: c.skeleton.clone(),
-            weights: c.weights.clone(),
+            mesh: mesh.clone(),
+            skeleton: skeleton.clone(),
+            weights: weights.clone(),
             colours,
             camera,
             world_from_object: Mat4::IDENTITY,
-            video: Video {
-                rgb,
-                masks,
-                fps: c.clip.fps,
-            },
+            video: Video { rgb, masks, fps },
             rig_source: "mesh skin".into(),
         },
-        truth: c.frames.clone(),
+        truth: frames,
         diagonal: (hi - lo).length(),
     }
+}
+
+fn case(c: &Character, resolution: u32) -> Case {
+    case_of(
+        &c.mesh,
+        &c.skeleton,
+        &c.weights,
+        bone_colours(c),
+        c.frames.clone(),
+        c.clip.fps,
+        resolution,
+    )
 }
 
 /// Mean per-vertex error over frames, % of the rest diagonal.
@@ -141,16 +167,19 @@ fn score(
     config: &Config,
     guidance: Option<&GuidanceMeshes>,
 ) -> Scores {
-    let case = case(c, resolution);
+    score_case(&case(c, resolution), config, guidance)
+}
+
+fn score_case(case: &Case, config: &Config, guidance: Option<&GuidanceMeshes>) -> Scores {
     let provider = guidance.map(|g| g as &dyn ShapeFlowProvider);
     let (out, report) = run(&case.input, config, provider, &Job::new()).expect("animate");
-    assert_eq!(out.vertices.len(), c.frames.len());
+    assert_eq!(out.vertices.len(), case.truth.len());
     assert_eq!(
         report.correction_fitted,
         guidance.is_some(),
         "the correction is fitted with guidance only"
     );
-    let static_mesh: Vec<Vec<Vec3>> = vec![c.mesh.positions.clone(); c.frames.len()];
+    let static_mesh: Vec<Vec<Vec3>> = vec![case.input.mesh.positions.clone(); case.truth.len()];
     Scores {
         error: mean_error(&out.vertices, &case.truth, case.diagonal),
         floor: mean_error(&static_mesh, &case.truth, case.diagonal),
@@ -158,6 +187,50 @@ fn score(
         jitter: jitter(&out.vertices, case.diagonal),
         true_jitter: jitter(&case.truth, case.diagonal),
     }
+}
+
+/// A real character read by `gltf_io` (its own skin, texture colours) and
+/// `frames` evenly spaced keys of its clip named like `clip` as the truth.
+fn asset_case(file: &str, clip: &str, frames: usize, resolution: u32) -> Case {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(file);
+    let source = Source::read(&path, &ReadOptions::default()).unwrap();
+    let rig = rig_from_source(&source).unwrap();
+    let scene = source.scene();
+    let clip = scene
+        .clips
+        .iter()
+        .find(|c| c.name.contains(clip))
+        .unwrap_or_else(|| panic!("{file} has no clip named like {clip:?}"));
+    let keys = clip.times.len();
+    assert!(keys >= frames, "{file}'s {} has {keys} keys", clip.name);
+    let sample = |clip: &Clip, k: usize| -> Vec<Vec3> {
+        rig.parts
+            .iter()
+            .flat_map(|part| sample_frame(scene, part.mesh, clip, k).unwrap())
+            .collect()
+    };
+    // The merged rest mesh is what the file shows with nothing animating.
+    let rest = sample(&Clip::default(), 0);
+    assert!(rest
+        .iter()
+        .zip(&rig.mesh.positions)
+        .all(|(a, b)| (*a - *b).length() < 1e-4));
+    let truth: Vec<Vec<Vec3>> = (0..frames)
+        .map(|i| sample(clip, i * (keys - 1) / (frames - 1)))
+        .collect();
+    let span = clip.times[keys - 1] - clip.times[0];
+    let fps = (frames - 1) as f32 / span.max(1e-3);
+    case_of(
+        &rig.mesh,
+        &rig.skeleton,
+        &rig.weights,
+        rig.colours.clone(),
+        truth,
+        fps,
+        resolution,
+    )
 }
 
 #[test]
@@ -226,4 +299,48 @@ fn shape_guidance_settles_the_cabinet_a_single_view_leaves_ambiguous() {
     );
     assert!(guided.error < 0.5 * unguided.error);
     assert!(guided.iou > 0.95, "IoU {}", guided.iou);
+}
+
+/// CesiumMan's walk (one textured skinned mesh, 19 joints) from twelve
+/// frames of the whole cycle at 128 px: limbs cross in front of each other
+/// and frame 0 is far from the rest pose. Measured at the defaults: error
+/// 4.4% of the diagonal (rest pose 7.2%), IoU 0.80, well short of the
+/// procedural walk's 0.97: a guard against regressions and the open gap
+/// the note records, not a claim of quality.
+#[test]
+fn cesium_mans_walk_is_recovered_from_a_video_of_it() {
+    let case = asset_case("CesiumMan.glb", "", 12, 128);
+    let s = score_case(&case, &Config::default(), None);
+    eprintln!(
+        "CesiumMan: error {:.2}% (static {:.2}%), IoU {:.3}, jitter {:.3} (truth {:.3})",
+        s.error, s.floor, s.iou, s.jitter, s.true_jitter
+    );
+    assert!(
+        s.error < 0.7 * s.floor,
+        "error {}% vs static {}%",
+        s.error,
+        s.floor
+    );
+    assert!(s.iou > 0.75, "IoU {}", s.iou);
+}
+
+/// RobotExpressive's walk: a character of separate rigid parts (several
+/// meshes, hard 0/1 weights on the limbs) under 43 joints, twelve frames
+/// of the cycle at 128 px. Measured at the defaults: error 3.2% (rest pose
+/// 4.2%), IoU 0.94.
+#[test]
+fn the_robot_of_rigid_parts_walks_from_a_video_of_it() {
+    let case = asset_case("RobotExpressive.glb", "Walking", 12, 128);
+    let s = score_case(&case, &Config::default(), None);
+    eprintln!(
+        "RobotExpressive: error {:.2}% (static {:.2}%), IoU {:.3}, jitter {:.3} (truth {:.3})",
+        s.error, s.floor, s.iou, s.jitter, s.true_jitter
+    );
+    assert!(
+        s.error < 0.9 * s.floor,
+        "error {}% vs static {}%",
+        s.error,
+        s.floor
+    );
+    assert!(s.iou > 0.9, "IoU {}", s.iou);
 }
