@@ -16,3 +16,4 @@
 
 pub mod gradient;
 pub mod synth;
+pub mod video;

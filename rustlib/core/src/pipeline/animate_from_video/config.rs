@@ -74,9 +74,10 @@ pub struct Config {
     /// When to fit the correction network (Table 3's "w/o PSC" is `never`).
     /// Default `with_guidance`: under one fixed view the network can move
     /// vertices along the camera's rays at no cost to the rendering loss,
-    /// and Eq. 9's 3D shape guidance is what pins that depth down; on the
-    /// quadruped walk without guidance it raised the vertex error from
-    /// 1.6% to 3.5% of the diagonal at 8x the run time.
+    /// and Eq. 9's 3D shape guidance is what pins that depth down. Without
+    /// guidance it bought nothing measurable on the quadruped walk (vertex
+    /// error 1.21% -> 1.15% of the diagonal) at 8x the run time
+    /// (`bench/RESULTS.md`).
     pub correction: CorrectionUse,
     /// Hidden widths of the correction MLP.
     pub correction_hidden: Vec<usize>,

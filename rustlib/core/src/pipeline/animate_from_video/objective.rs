@@ -169,7 +169,7 @@ pub fn evaluate(
             let (arap, g_arap) = arap_edge_lengths(targets.rest, r, targets.edges)?;
             add(
                 &g_arap,
-                (w.lambda_reg * w.arap) as f32 / d2 as f32 * per_frame as f32,
+                w.lambda_reg * w.arap / d2 as f32 * per_frame as f32,
             );
             let (nc, g_nc) = if targets.face_pairs.is_empty() {
                 (0.0, vec![[0.0; 3]; n])
