@@ -17,6 +17,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from test_gltf_validator import validate
+
 ROOT = Path(__file__).resolve().parent.parent
 FIXTURES = ROOT / "tests" / "fixtures"
 LIMBER = ROOT / "target" / "release" / "limber"
@@ -94,6 +96,8 @@ def test_animate_writes_the_mesh_with_one_clip_of_the_video(inputs):
     ours = [c for c in info["clips"] if c["name"] == "animate_from_video"]
     assert len(ours) == 1 and ours[0]["keys"] == FRAMES
     assert abs(ours[0]["duration_s"] - (FRAMES - 1) / 12.0) < 1e-4
+    (val,) = validate([out])
+    assert val["errors"] == 0, val["messages"][:5]
 
 
 @pytest.mark.parametrize("case, needle", [
