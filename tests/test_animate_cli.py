@@ -141,3 +141,44 @@ def test_a_mesh_without_a_skin_is_refused(inputs):
     assert r.returncode == 2, r.stderr
     assert "limber rig" in r.stderr
     assert not out.exists()
+
+
+def guidance_dir(folder, numbers):
+    """CesiumMan's own file as every frame's guidance mesh (its rest shape,
+    which is its root-space shape: the man stands where the file has him)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    data = (FIXTURES / "CesiumMan.glb").read_bytes()
+    for k in numbers:
+        (folder / f"mesh_{k:04d}.glb").write_bytes(data)
+    return folder
+
+
+def test_guidance_meshes_turn_on_the_shape_loss_and_the_correction(inputs):
+    tmp, cam, cfg = inputs
+    out, report = tmp / "guided.glb", tmp / "guided.json"
+    r = limber("animate", FIXTURES / "CesiumMan.glb", "--video", write_frames(tmp / "frames"), "--camera", cam,
+               "--guidance", guidance_dir(tmp / "guidance", range(FRAMES)),
+               "-o", out, "--report", report, "--config", cfg)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())["report"]
+    assert rep["guidance"] == "guidance-meshes"
+    assert rep["correction_fitted"] is True
+    assert rep["final_losses"]["shape"] > 0.0
+    (val,) = validate([out])
+    assert val["errors"] == 0, val["messages"][:5]
+
+
+@pytest.mark.parametrize("numbers, needle", [
+    (range(FRAMES - 1), "guidance"),
+    ([0, 2], "without gaps"),
+    ([], "no mesh_NNNN.glb"),
+])
+def test_bad_guidance_exits_2_and_writes_nothing(inputs, numbers, needle):
+    tmp, cam, cfg = inputs
+    out, report = tmp / "o.glb", tmp / "r.json"
+    r = limber("animate", FIXTURES / "CesiumMan.glb", "--video", write_frames(tmp / "frames"), "--camera", cam,
+               "--guidance", guidance_dir(tmp / "guidance", numbers),
+               "-o", out, "--report", report, "--config", cfg)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr, r.stderr
+    assert not out.exists() and not report.exists()

@@ -11,8 +11,11 @@ use std::path::{Path, PathBuf};
 use limber_core::io::gltf::{self, ReadOptions};
 use limber_core::io::gltf_edit::Source;
 use limber_core::io::images::{read_frames_dir, MaskSource};
+use limber_core::io::scene::Clip;
 use limber_core::mesh::TriMesh;
+use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
 use limber_core::pipeline::animate_from_video::{self as afv, gltf_io};
+use limber_core::pipeline::rig_from_motion::gltf_io::sample_frame;
 use limber_core::pipeline::video_camera::{estimate_camera, CameraEstimate, CameraSearch};
 use limber_core::{Error, Job};
 
@@ -54,6 +57,13 @@ pub struct Args {
     /// shot without the subject) or `key=RRGGBB` (a chroma key).
     #[arg(long, value_name = "SEGMENTER")]
     pub segment: Option<String>,
+    /// 3D shape guidance (Eq. 9): DIR/mesh_0000.glb, ... one per frame,
+    /// each file's first mesh giving the character's shape at that frame
+    /// in its own space with the travel removed (root space), all of one
+    /// topology; smoothed across frames by the shape flow's
+    /// advection-diffusion (Eq. 7) before use.
+    #[arg(long, value_name = "DIR")]
+    pub guidance: Option<PathBuf>,
     #[command(flatten)]
     pub job: JobArgs,
 }
@@ -112,6 +122,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
     }
     if let Some(masks) = &args.masks {
         check_input_dir(masks)?;
+    }
+    if let Some(dir) = &args.guidance {
+        check_input_dir(dir)?;
     }
     if let Some(spec) = &args.segment {
         // Parses the spec (and reads a clean plate) before the work starts.
@@ -230,6 +243,56 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
     })
 }
 
+/// The guidance meshes DIR/mesh_0000.glb (or .gltf), mesh_0001, ... in
+/// order, numbered from 0 without gaps; each file's first mesh at rest.
+/// Errors ([`Error::Input`]): no mesh files, a gap in the numbering, a file
+/// without a mesh, meshes of different topologies.
+fn read_guidance(dir: &Path, read: &ReadOptions) -> Result<GuidanceMeshes, Error> {
+    let mut numbered: Vec<(usize, PathBuf)> = Vec::new();
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    for entry in entries {
+        let path = entry.map_err(|e| Error::io(dir, e))?.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let Some(rest) = name.strip_prefix("mesh_") else {
+            continue;
+        };
+        let Some((digits, ext)) = rest.split_once('.') else {
+            continue;
+        };
+        if !matches!(ext.to_ascii_lowercase().as_str(), "glb" | "gltf") {
+            continue;
+        }
+        if let Ok(k) = digits.parse::<usize>() {
+            numbered.push((k, path));
+        }
+    }
+    numbered.sort();
+    if numbered.is_empty() {
+        return Err(Error::input(format!(
+            "the guidance folder {} has no mesh_NNNN.glb files",
+            dir.display()
+        )));
+    }
+    let mut meshes = Vec::with_capacity(numbered.len());
+    for (i, (k, path)) in numbered.iter().enumerate() {
+        if *k != i {
+            return Err(Error::input(format!(
+                "the guidance meshes must be numbered mesh_0000, mesh_0001, ... without gaps; {} comes where mesh_{i:04} should",
+                path.display()
+            )));
+        }
+        let scene = gltf::read_path_with(path, read)?;
+        if scene.meshes.is_empty() {
+            return Err(Error::input(format!("{} has no mesh", path.display())));
+        }
+        let positions = sample_frame(&scene, 0, &Clip::default(), 0)?;
+        meshes.push(TriMesh::new(positions, scene.meshes[0].triangles.clone())?);
+    }
+    GuidanceMeshes::new(meshes)
+}
+
 /// Reads MESH.glb and the video, runs the pipeline, writes OUT (and the
 /// report) atomically and returns the warnings.
 fn animate(
@@ -254,7 +317,15 @@ fn animate(
         video: read_video.video,
         rig_source: "mesh skin".into(),
     };
-    let (out, report) = afv::run(&input, config, None, job)?;
+    let guidance = match &args.guidance {
+        None => None,
+        Some(dir) => {
+            job.stage("reading the guidance");
+            Some(read_guidance(dir, &read)?)
+        }
+    };
+    let provider = guidance.as_ref().map(|g| g as &dyn afv::ShapeFlowProvider);
+    let (out, report) = afv::run(&input, config, provider, job)?;
     job.stage("writing the output");
     let (bytes, carried) =
         gltf_io::write_output(&source, &rig, &out, fps, gltf::is_gltf_json(&args.output))?;
