@@ -39,6 +39,7 @@ pub mod ewa;
 pub mod interp;
 pub mod raster;
 pub mod shade;
+pub mod shaded;
 pub mod soft;
 pub mod splat;
 pub mod texture;

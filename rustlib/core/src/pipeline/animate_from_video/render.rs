@@ -15,11 +15,8 @@
 use glam::{Mat4, Vec3};
 
 use crate::error::{Error, Result};
-use crate::render::{
-    antialias, antialias_backward, antialias_events, interpolate, interpolate_backward, rasterize,
-    rasterize_backward, soft_silhouette, soft_silhouette_backward, AntialiasEvents, CameraView,
-    EdgeTopology, Projection, Raster, SoftSilhouette, NO_TRIANGLE,
-};
+use crate::render::shaded::{render_shaded, ShadedTape};
+use crate::render::{CameraView, EdgeTopology};
 
 /// The fixed parts of every render.
 #[derive(Debug, Clone)]
@@ -32,14 +29,9 @@ pub struct Look {
     pub world_from_object: Mat4,
 }
 
-/// How the silhouette channel is formed.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Silhouette {
-    /// Point-sampled coverage plus the antialias pass (exact edges).
-    Antialiased,
-    /// SoftRas silhouette with sharpness `sigma` (squared pixels).
-    Soft(f32),
-}
+/// How the silhouette channel is formed (the soft one for a wide basin
+/// while the root is still far off).
+pub use crate::render::shaded::SilhouetteMode as Silhouette;
 
 /// One render and what its backward needs.
 pub struct Render {
@@ -47,12 +39,7 @@ pub struct Render {
     pub silhouette: Vec<f32>,
     /// Premultiplied linear RGB per pixel (3 per pixel), antialiased.
     pub colour: Vec<f32>,
-    proj: Projection<f32>,
-    raster: Raster<f32>,
-    events: AntialiasEvents<f32>,
-    flat_colour: Vec<f32>,
-    coverage: Vec<f32>,
-    soft: Option<SoftSilhouette<f32>>,
+    tape: ShadedTape,
 }
 
 /// Renders object-space vertices `positions` through `view`.
@@ -73,39 +60,20 @@ pub fn render(
         .iter()
         .map(|&p| look.world_from_object.transform_point3(p).to_array())
         .collect();
-    let proj = view.project(&world)?;
-    let raster = rasterize(&proj.screen, &look.triangles)?;
-    let interpolated = interpolate(&raster, &look.triangles, &look.colours, 3)?;
-    let flat_colour: Vec<f32> = interpolated
-        .chunks_exact(3)
-        .zip(&raster.triangle)
-        .flat_map(|(c, &t)| {
-            if t == NO_TRIANGLE {
-                [0.0; 3]
-            } else {
-                [c[0], c[1], c[2]]
-            }
-        })
-        .collect();
-    let events = antialias_events(&raster, &proj.screen, &look.triangles, &look.topology)?;
-    let colour = antialias(&flat_colour, 3, &events)?;
-    let coverage = raster.coverage();
-    let (silhouette, soft) = match mode {
-        Silhouette::Antialiased => (antialias(&coverage, 1, &events)?, None),
-        Silhouette::Soft(sigma) => {
-            let s = soft_silhouette(&proj.screen, &look.triangles, sigma)?;
-            (s.image.clone(), Some(s))
-        }
-    };
+    let (shaded, tape) = render_shaded(
+        view,
+        &world,
+        &look.triangles,
+        &look.topology,
+        &look.colours,
+        3,
+        None,
+        mode,
+    )?;
     Ok(Render {
-        silhouette,
-        colour,
-        proj,
-        raster,
-        events,
-        flat_colour,
-        coverage,
-        soft,
+        silhouette: shaded.silhouette,
+        colour: shaded.shade,
+        tape,
     })
 }
 
@@ -120,80 +88,9 @@ impl Render {
         d_silhouette: Option<&[f32]>,
         d_colour: Option<&[f32]>,
     ) -> Result<Vec<Vec3>> {
-        let n = self.raster.triangle.len();
-        let screen = &self.proj.screen;
-        let mut d_screen = vec![[0.0f32; 3]; screen.xyz.len()];
-        let mut add = |g: &[[f32; 3]]| {
-            for (d, x) in d_screen.iter_mut().zip(g) {
-                for c in 0..3 {
-                    d[c] += x[c];
-                }
-            }
-        };
-        if let Some(dc) = d_colour {
-            if dc.len() != 3 * n {
-                return Err(Error::input(
-                    "colour gradient does not match the render size",
-                ));
-            }
-            let (d_flat, d_edge) = antialias_backward(
-                &self.flat_colour,
-                3,
-                &self.events,
-                screen,
-                &look.triangles,
-                dc,
-            )?;
-            add(&d_edge);
-            // The background is fixed: only mesh pixels reach the
-            // interpolation.
-            let d_mesh: Vec<f32> = d_flat
-                .chunks_exact(3)
-                .zip(&self.raster.triangle)
-                .flat_map(|(d, &t)| {
-                    if t == NO_TRIANGLE {
-                        [0.0; 3]
-                    } else {
-                        [d[0], d[1], d[2]]
-                    }
-                })
-                .collect();
-            let (_, d_bary) =
-                interpolate_backward(&self.raster, &look.triangles, &look.colours, 3, &d_mesh)?;
-            add(&rasterize_backward(
-                &self.raster,
-                screen,
-                &look.triangles,
-                &d_bary,
-            )?);
-        }
-        if let Some(ds) = d_silhouette {
-            if ds.len() != n {
-                return Err(Error::input(
-                    "silhouette gradient does not match the render size",
-                ));
-            }
-            match &self.soft {
-                Some(soft) => add(&soft_silhouette_backward(
-                    screen,
-                    &look.triangles,
-                    soft,
-                    ds,
-                )?),
-                None => {
-                    let (_, d_edge) = antialias_backward(
-                        &self.coverage,
-                        1,
-                        &self.events,
-                        screen,
-                        &look.triangles,
-                        ds,
-                    )?;
-                    add(&d_edge);
-                }
-            }
-        }
-        let d_world = view.project_backward(&self.proj, &d_screen)?;
+        let d_world =
+            self.tape
+                .backward(view, &look.triangles, &look.colours, d_silhouette, d_colour)?;
         // p_world = A p_object + t: d p_object = A^T d p_world.
         let object_from_world_t = look.world_from_object.transpose();
         Ok(d_world

@@ -19,11 +19,8 @@ use rayon::prelude::*;
 use super::dense::NormalisedFrame;
 use crate::error::{Error, Result};
 use crate::mesh::{vertex_normals, TriMesh};
-use crate::render::{
-    antialias, antialias_backward, antialias_events, interpolate, interpolate_backward, rasterize,
-    rasterize_backward, shade::normal_grey, soft_silhouette, soft_silhouette_backward,
-    AntialiasEvents, CameraView, EdgeTopology, Projection, Raster, SoftSilhouette, NO_TRIANGLE,
-};
+use crate::render::shaded::{render_shaded, ShadedTape};
+use crate::render::{shade::normal_grey, CameraView, EdgeTopology};
 use crate::skel::V3;
 
 /// The fixed parts of every render: triangles, their edge topology and the
@@ -109,14 +106,7 @@ impl CameraSpace {
     }
 }
 
-/// How the silhouette channel is formed.
-#[derive(Debug, Clone, Copy)]
-pub enum SilhouetteMode {
-    /// Point-sampled coverage plus the antialias pass.
-    Antialiased,
-    /// SoftRas silhouette with sharpness `sigma` (squared pixels).
-    Soft(f32),
-}
+pub use crate::render::shaded::SilhouetteMode;
 
 /// One render and what its backward needs.
 pub struct ViewRender {
@@ -127,13 +117,7 @@ pub struct ViewRender {
     /// Grey per pixel: Eq. S1 over the mesh, `background` elsewhere, then
     /// antialiased across the silhouette.
     pub grey: Vec<f32>,
-    proj: Projection<f32>,
-    raster: Raster<f32>,
-    events: AntialiasEvents<f32>,
-    /// Grey before the antialias pass (mesh grey or background).
-    flat_grey: Vec<f32>,
-    coverage: Vec<f32>,
-    soft: Option<SoftSilhouette<f32>>,
+    tape: ShadedTape,
     space: CameraSpace,
 }
 
@@ -154,49 +138,23 @@ pub fn render(
             look.grey.len()
         )));
     }
-    let (w, h) = (view.width, view.height);
-    if let Some(bg) = background {
-        if bg.len() != w * h {
-            return Err(Error::input(format!(
-                "background has {} pixels, the view {w}x{h}",
-                bg.len()
-            )));
-        }
-    }
     let world: Vec<V3<f32>> = posed.iter().map(|&p| space.to_camera(p)).collect();
-    let proj = view.project(&world)?;
-    let raster = rasterize(&proj.screen, &look.triangles)?;
-    let mesh_grey = interpolate(&raster, &look.triangles, &look.grey, 1)?;
-    let flat_grey: Vec<f32> = (0..w * h)
-        .map(|p| {
-            if raster.triangle[p] == NO_TRIANGLE {
-                background.map_or(0.0, |bg| bg[p])
-            } else {
-                mesh_grey[p]
-            }
-        })
-        .collect();
-    let events = antialias_events(&raster, &proj.screen, &look.triangles, &look.topology)?;
-    let grey = antialias(&flat_grey, 1, &events)?;
-    let coverage = raster.coverage();
-    let (silhouette, soft) = match mode {
-        SilhouetteMode::Antialiased => (antialias(&coverage, 1, &events)?, None),
-        SilhouetteMode::Soft(sigma) => {
-            let s = soft_silhouette(&proj.screen, &look.triangles, sigma)?;
-            (s.image.clone(), Some(s))
-        }
-    };
+    let (shaded, tape) = render_shaded(
+        view,
+        &world,
+        &look.triangles,
+        &look.topology,
+        &look.grey,
+        1,
+        background,
+        mode,
+    )?;
     Ok(ViewRender {
-        width: w,
-        height: h,
-        silhouette,
-        grey,
-        proj,
-        raster,
-        events,
-        flat_grey,
-        coverage,
-        soft,
+        width: view.width,
+        height: view.height,
+        silhouette: shaded.silhouette,
+        grey: shaded.shade,
+        tape,
         space,
     })
 }
@@ -213,75 +171,9 @@ impl ViewRender {
         d_silhouette: Option<&[f32]>,
         d_grey: Option<&[f32]>,
     ) -> Result<Vec<V3<f32>>> {
-        let n = self.width * self.height;
-        let screen = &self.proj.screen;
-        let mut d_screen = vec![[0.0f32; 3]; screen.xyz.len()];
-        let mut add = |g: &[[f32; 3]]| {
-            for (d, x) in d_screen.iter_mut().zip(g) {
-                for c in 0..3 {
-                    d[c] += x[c];
-                }
-            }
-        };
-        if let Some(dg) = d_grey {
-            if dg.len() != n {
-                return Err(Error::input("grey gradient does not match the render size"));
-            }
-            let (d_flat, d_edge) = antialias_backward(
-                &self.flat_grey,
-                1,
-                &self.events,
-                screen,
-                &look.triangles,
-                dg,
-            )?;
-            add(&d_edge);
-            // Only mesh pixels reach the interpolation (background is fixed).
-            let d_mesh: Vec<f32> = (0..n)
-                .map(|p| {
-                    if self.raster.triangle[p] == NO_TRIANGLE {
-                        0.0
-                    } else {
-                        d_flat[p]
-                    }
-                })
-                .collect();
-            let (_, d_bary) =
-                interpolate_backward(&self.raster, &look.triangles, &look.grey, 1, &d_mesh)?;
-            add(&rasterize_backward(
-                &self.raster,
-                screen,
-                &look.triangles,
-                &d_bary,
-            )?);
-        }
-        if let Some(ds) = d_silhouette {
-            if ds.len() != n {
-                return Err(Error::input(
-                    "silhouette gradient does not match the render size",
-                ));
-            }
-            match &self.soft {
-                Some(soft) => add(&soft_silhouette_backward(
-                    screen,
-                    &look.triangles,
-                    soft,
-                    ds,
-                )?),
-                None => {
-                    let (_, d_edge) = antialias_backward(
-                        &self.coverage,
-                        1,
-                        &self.events,
-                        screen,
-                        &look.triangles,
-                        ds,
-                    )?;
-                    add(&d_edge);
-                }
-            }
-        }
-        let d_world = view.project_backward(&self.proj, &d_screen)?;
+        let d_world =
+            self.tape
+                .backward(view, &look.triangles, &look.grey, d_silhouette, d_grey)?;
         Ok(d_world
             .into_iter()
             .map(|d| self.space.pull_back(d))
