@@ -170,8 +170,8 @@ def test_guidance_meshes_turn_on_the_shape_loss_and_the_correction(inputs):
 
 @pytest.mark.parametrize("numbers, needle", [
     (range(FRAMES - 1), "guidance"),
-    ([0, 2], "without gaps"),
-    ([], "no mesh_NNNN.glb"),
+    ([0, 2], "missing after"),
+    ([], "no guidance meshes found"),
 ])
 def test_bad_guidance_exits_2_and_writes_nothing(inputs, numbers, needle):
     tmp, cam, cfg = inputs

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use limber_core::io::gltf::{self, ReadOptions};
 use limber_core::io::gltf_edit::Source;
-use limber_core::io::images::{read_frames_dir, MaskSource};
+use limber_core::io::images::{list_numbered, read_frames_dir, MaskSource};
 use limber_core::io::scene::Clip;
 use limber_core::mesh::TriMesh;
 use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
@@ -244,45 +244,19 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
 }
 
 /// The guidance meshes DIR/mesh_0000.glb (or .gltf), mesh_0001, ... in
-/// order, numbered from 0 without gaps; each file's first mesh at rest.
-/// Errors ([`Error::Input`]): no mesh files, a gap in the numbering, a file
-/// without a mesh, meshes of different topologies.
+/// number order (consecutive numbers, as frames are); each file's first
+/// mesh at rest. Errors ([`Error::Input`]): no mesh files, a gap or a
+/// repeated number, a file without a mesh, meshes of different topologies.
 fn read_guidance(dir: &Path, read: &ReadOptions) -> Result<GuidanceMeshes, Error> {
-    let mut numbered: Vec<(usize, PathBuf)> = Vec::new();
-    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-    for entry in entries {
-        let path = entry.map_err(|e| Error::io(dir, e))?.path();
-        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
-            continue;
-        };
-        let Some(rest) = name.strip_prefix("mesh_") else {
-            continue;
-        };
-        let Some((digits, ext)) = rest.split_once('.') else {
-            continue;
-        };
-        if !matches!(ext.to_ascii_lowercase().as_str(), "glb" | "gltf") {
-            continue;
-        }
-        if let Ok(k) = digits.parse::<usize>() {
-            numbered.push((k, path));
-        }
-    }
-    numbered.sort();
-    if numbered.is_empty() {
-        return Err(Error::input(format!(
-            "the guidance folder {} has no mesh_NNNN.glb files",
-            dir.display()
-        )));
-    }
+    let numbered = list_numbered(
+        dir,
+        "guidance meshes",
+        &["mesh_"],
+        &["glb", "gltf"],
+        "mesh_0000.glb (or .gltf), mesh_0001.glb, ...",
+    )?;
     let mut meshes = Vec::with_capacity(numbered.len());
-    for (i, (k, path)) in numbered.iter().enumerate() {
-        if *k != i {
-            return Err(Error::input(format!(
-                "the guidance meshes must be numbered mesh_0000, mesh_0001, ... without gaps; {} comes where mesh_{i:04} should",
-                path.display()
-            )));
-        }
+    for (_, path) in &numbered {
         let scene = gltf::read_path_with(path, read)?;
         if scene.meshes.is_empty() {
             return Err(Error::input(format!("{} has no mesh", path.display())));

@@ -91,10 +91,22 @@ pub fn case_of(
     let mut masks = Vec::new();
     for f in &frames {
         let r = render(&view, &look, f, Silhouette::Antialiased)?;
-        rgb.push(r.colour.clone());
         // A mask is a coverage in [0, 1]; the antialiased silhouette of
         // overlapping parts can step past it by the overlap.
-        masks.push(r.silhouette.iter().map(|v| v.clamp(0.0, 1.0)).collect());
+        let mask: Vec<f32> = r.silhouette.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+        // Frames are straight alpha, as a PNG's are: the render over black
+        // is premultiplied, so divide the coverage back out.
+        let straight = r
+            .colour
+            .chunks_exact(3)
+            .zip(&mask)
+            .flat_map(|(c, &m)| {
+                let k = if m > 1e-6 { 1.0 / m } else { 0.0 };
+                [c[0] * k, c[1] * k, c[2] * k]
+            })
+            .collect();
+        rgb.push(straight);
+        masks.push(mask);
     }
     let (lo, hi) = mesh.bounds();
     Ok(Case {

@@ -171,6 +171,27 @@ pub fn decode_image(bytes: &[u8], what: &str) -> Result<LinearImage> {
 /// their numbers. Errors if none exist or numbers have gaps (a gap would shift
 /// every later frame's time).
 pub fn list_frames(dir: &Path, prefixes: &[&str]) -> Result<Vec<(u64, PathBuf)>> {
+    let first = prefixes.first().copied().unwrap_or("frame_");
+    list_numbered(
+        dir,
+        "frames",
+        prefixes,
+        &EXTENSIONS,
+        &format!("{first}0000.png (or .jpg, .exr), {first}0001.png, ..."),
+    )
+}
+
+/// The numbered files `<prefix>NNNN.<ext>` of a folder (ASCII digits, an
+/// extension of `extensions`, any case), in number order, with their
+/// numbers. Errors if none exist (saying "no `what` found" and naming
+/// `expected`), two share a number or numbers have gaps.
+pub fn list_numbered(
+    dir: &Path,
+    what: &str,
+    prefixes: &[&str],
+    extensions: &[&str],
+    expected: &str,
+) -> Result<Vec<(u64, PathBuf)>> {
     let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
     let mut found: Vec<(u64, PathBuf)> = Vec::new();
     for entry in entries {
@@ -182,7 +203,7 @@ pub fn list_frames(dir: &Path, prefixes: &[&str]) -> Result<Vec<(u64, PathBuf)>>
         ) else {
             continue;
         };
-        if !EXTENSIONS.contains(&ext.to_ascii_lowercase().as_str()) {
+        if !extensions.contains(&ext.to_ascii_lowercase().as_str()) {
             continue;
         }
         let Some(digits) = prefixes.iter().find_map(|p| stem.strip_prefix(p)) else {
@@ -198,10 +219,8 @@ pub fn list_frames(dir: &Path, prefixes: &[&str]) -> Result<Vec<(u64, PathBuf)>>
     }
     if found.is_empty() {
         return Err(Error::input(format!(
-            "{}: no frames found; expected files named {}0000.png (or .jpg, .exr), {}0001.png, ...",
-            dir.display(),
-            prefixes.first().copied().unwrap_or("frame_"),
-            prefixes.first().copied().unwrap_or("frame_")
+            "{}: no {what} found; expected files named {expected}",
+            dir.display()
         )));
     }
     found.sort();
@@ -215,7 +234,7 @@ pub fn list_frames(dir: &Path, prefixes: &[&str]) -> Result<Vec<(u64, PathBuf)>>
         }
         if w[1].0 != w[0].0 + 1 {
             return Err(Error::input(format!(
-                "{}: frames {} to {} are missing after {}; frame numbers must be consecutive",
+                "{}: numbers {} to {} are missing after {}; the numbers must be consecutive",
                 dir.display(),
                 w[0].0 + 1,
                 w[1].0 - 1,

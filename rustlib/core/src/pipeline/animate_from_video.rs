@@ -45,7 +45,8 @@ pub use shape_flow::ShapeFlowProvider;
 #[derive(Debug, Clone)]
 pub struct Video {
     /// Per frame `width * height * 3` linear RGB values (row 0 at the top)
-    /// at the camera's resolution.
+    /// at the camera's resolution, straight alpha (not premultiplied by
+    /// the mask: the objective compares `mask * rgb` with the render).
     pub rgb: Vec<Vec<f32>>,
     /// Per frame `width * height` mask values in [0, 1].
     pub masks: Vec<Vec<f32>>,
@@ -348,11 +349,7 @@ fn validate(
             "world_from_object must be a finite, invertible matrix",
         ));
     }
-    if !(config.epochs > 0 && config.anchors > 0 && config.guidance_samples > 0) {
-        return Err(Error::input(
-            "epochs, anchors and guidance_samples must each be at least 1",
-        ));
-    }
+    config.validate()?;
     let view = input.camera.view()?;
     let video = &input.video;
     let frames = video.masks.len();

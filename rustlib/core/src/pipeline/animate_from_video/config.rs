@@ -6,6 +6,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{Error, Result};
+
 /// All settings, serialisable to and from JSON (`limber animate --config`).
 /// Unknown fields are rejected so a typo is an error, not a silent default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -124,6 +126,63 @@ impl CorrectionUse {
     }
 }
 
+impl Config {
+    /// Checks every setting before any work: counts at least 1, weights,
+    /// strengths and rates finite and not negative, sharpness, scale and
+    /// rates positive where a zero would stall the fit.
+    pub fn validate(&self) -> Result<()> {
+        for (name, n) in [
+            ("epochs", self.epochs),
+            ("anchors", self.anchors),
+            ("guidance_samples", self.guidance_samples),
+            ("flow_steps", self.flow_steps),
+        ] {
+            if n == 0 {
+                return Err(Error::input(format!("{name} must be at least 1")));
+            }
+        }
+        for (name, v) in [
+            ("lambda_reg", self.lambda_reg),
+            ("w_silhouette", self.w_silhouette),
+            ("w_colour", self.w_colour),
+            ("w_shape", self.w_shape),
+            ("w_joint", self.w_joint),
+            ("w_arap", self.w_arap),
+            ("w_normal", self.w_normal),
+            ("lambda_advection", self.lambda_advection),
+            ("lambda_diffusion", self.lambda_diffusion),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(Error::input(format!(
+                    "{name} is {v}; it must be a finite number, 0 or more"
+                )));
+            }
+        }
+        for (name, v) in [
+            ("soft_sigma", self.soft_sigma as f64),
+            ("correction_scale", self.correction_scale as f64),
+            ("lr_rotation", self.lr_rotation),
+            ("lr_root_rotation", self.lr_root_rotation),
+            ("lr_root_translation", self.lr_root_translation),
+            ("lr_correction", self.lr_correction),
+            ("lr_final_factor", self.lr_final_factor),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(Error::input(format!(
+                    "{name} is {v}; it must be a positive number"
+                )));
+            }
+        }
+        if self.correction_hidden.is_empty() || self.correction_hidden.contains(&0) {
+            return Err(Error::input(format!(
+                "correction_hidden is {:?}; give at least one layer, each at least 1 wide",
+                self.correction_hidden
+            )));
+        }
+        Ok(())
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         Self {
@@ -154,5 +213,61 @@ impl Default for Config {
             lr_correction: 1e-3,
             lr_final_factor: 0.1,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_pass_and_bad_settings_are_named() {
+        assert!(Config::default().validate().is_ok());
+        let bad = |c: Config, needle: &str| {
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(needle), "{e}");
+        };
+        bad(
+            Config {
+                w_colour: -1.0,
+                ..Config::default()
+            },
+            "w_colour",
+        );
+        bad(
+            Config {
+                lambda_reg: f32::NAN,
+                ..Config::default()
+            },
+            "lambda_reg",
+        );
+        bad(
+            Config {
+                flow_steps: 0,
+                ..Config::default()
+            },
+            "flow_steps",
+        );
+        bad(
+            Config {
+                soft_sigma: 0.0,
+                ..Config::default()
+            },
+            "soft_sigma",
+        );
+        bad(
+            Config {
+                correction_hidden: vec![8, 0],
+                ..Config::default()
+            },
+            "correction_hidden",
+        );
+        bad(
+            Config {
+                lr_rotation: f64::INFINITY,
+                ..Config::default()
+            },
+            "lr_rotation",
+        );
     }
 }

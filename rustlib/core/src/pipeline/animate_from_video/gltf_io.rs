@@ -293,8 +293,11 @@ fn wrap(i: i64, n: usize, mode: u64) -> usize {
 /// `(i + 0.5) / n`).
 fn sample_bilinear(img: &LinearImage, uv: [f32; 2], wrap_s: u64, wrap_t: u64) -> [f32; 3] {
     let (w, h) = (img.width as usize, img.height as usize);
-    let x = uv[0] as f64 * w as f64 - 0.5;
-    let y = uv[1] as f64 * h as f64 - 0.5;
+    // Bounded so that the texel arithmetic below cannot overflow on a
+    // file's extreme (or infinite) uv: past 1e12 texels a repeat pattern
+    // has no precision left and a clamp is at its edge either way.
+    let x = (uv[0] as f64 * w as f64 - 0.5).clamp(-1e12, 1e12);
+    let y = (uv[1] as f64 * h as f64 - 0.5).clamp(-1e12, 1e12);
     let (x0, y0) = (x.floor(), y.floor());
     let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
     let (x0, y0) = (x0 as i64, y0 as i64);

@@ -35,7 +35,8 @@ pub use crate::render::shaded::SilhouetteMode as Silhouette;
 
 /// One render and what its backward needs.
 pub struct Render {
-    /// Silhouette per pixel in [0, 1].
+    /// Silhouette per pixel in [0, 1] (the antialiased one can step past 1
+    /// where separate parts overlap).
     pub silhouette: Vec<f32>,
     /// Premultiplied linear RGB per pixel (3 per pixel), antialiased.
     pub colour: Vec<f32>,

@@ -9,8 +9,9 @@ use crate::mesh::TriMesh;
 /// at `tau = 1` and a shape at `tau = 0`; [`ShapeFlowProvider::velocity`]
 /// returns `dx / dtau` under frame `frame`'s conditioning (frame 0 is the
 /// static mesh's frame); [`ShapeFlowProvider::decode`] turns a latent into a
-/// triangle mesh in the static mesh's object space, posed like frame 0's
-/// root (local deformation only, as the paper's guidance is).
+/// triangle mesh in root space: the static mesh's object coordinates with
+/// the frame's root motion removed (local deformation only, as the paper's
+/// guidance is), where Eq. 9 compares it with the skinned anchors.
 pub trait ShapeFlowProvider: Send + Sync {
     /// A short name for reports ("guidance-meshes", "trellis").
     fn name(&self) -> &str;
@@ -216,7 +217,9 @@ impl GuidanceMeshes {
         let Some(first) = meshes.first() else {
             return Err(Error::input("the guidance folder has no meshes"));
         };
-        if let Some(l) = meshes.iter().position(|m| m.triangles != first.triangles) {
+        if let Some(l) = meshes.iter().position(|m| {
+            m.triangles != first.triangles || m.vertex_count() != first.vertex_count()
+        }) {
             return Err(Error::input(format!(
                 "guidance mesh {l} has {} vertices and {} triangles but mesh 0 has {} and {}; the shape flow (Eq. 7) couples the frames vertex by vertex, so give guidance meshes of one topology",
                 meshes[l].vertex_count(),
