@@ -104,8 +104,8 @@ fn shape_guidance_settles_the_cabinet_a_single_view_leaves_ambiguous() {
 /// CesiumMan's walk (one textured skinned mesh, 19 joints) from twelve
 /// frames of the whole cycle at 128 px: limbs cross in front of each other
 /// and frame 0 is far from the rest pose. Measured at the defaults: error
-/// 4.4% of the diagonal (rest pose 7.2%), IoU 0.80, well short of the
-/// procedural walk's 0.97: a guard against regressions and the open gap
+/// 3.8% of the diagonal (rest pose 7.2%), IoU 0.79, well short of the
+/// procedural walk's 0.99: a guard against regressions and the open gap
 /// the note records, not a claim of quality.
 #[test]
 fn cesium_mans_walk_is_recovered_from_a_video_of_it() {
@@ -126,8 +126,8 @@ fn cesium_mans_walk_is_recovered_from_a_video_of_it() {
 
 /// RobotExpressive's walk: a character of separate rigid parts (several
 /// meshes, hard 0/1 weights on the limbs) under 43 joints, twelve frames
-/// of the cycle at 128 px. Measured at the defaults: error 3.2% (rest pose
-/// 4.2%), IoU 0.94.
+/// of the cycle at 128 px. Measured at the defaults: error 3.1% (rest pose
+/// 4.2%), IoU 0.95.
 #[test]
 fn the_robot_of_rigid_parts_walks_from_a_video_of_it() {
     let case = asset_case("RobotExpressive.glb", "Walking", 12, 128).expect("video");

@@ -78,7 +78,7 @@ pub struct Config {
     /// vertices along the camera's rays at no cost to the rendering loss,
     /// and Eq. 9's 3D shape guidance is what pins that depth down. Without
     /// guidance it bought nothing measurable on the quadruped walk (vertex
-    /// error 1.21% -> 1.15% of the diagonal) at 8x the run time
+    /// error 1.11% -> 1.19% of the diagonal) at about 9x the run time
     /// (`bench/RESULTS.md`).
     pub correction: CorrectionUse,
     /// Hidden widths of the correction MLP.
