@@ -467,6 +467,9 @@ fn initial_root_translations(
     let n = mesh.vertex_count() as f32;
     let centre = mesh.positions.iter().fold(Vec3::ZERO, |s, &p| s + p) / n;
     let object_from_world = look.world_from_object.inverse();
+    let (lo, hi) = mesh.bounds();
+    // Finite-difference step of the projection's Jacobian.
+    let h = 1e-3 * (hi - lo).length() as f64;
     let iou_at = |mask: &[f32], t: Vec3| -> Result<f64> {
         let moved: Vec<Vec3> = mesh.positions.iter().map(|&p| p + t).collect();
         let r = render::render(view, look, &moved, Silhouette::Antialiased)?;
@@ -502,7 +505,6 @@ fn initial_root_translations(
                         .transform_point3(centre + t)
                         .as_dvec3();
                     let base = view.project_point(c.to_array());
-                    let h = 1e-3 * (mesh.bounds().1 - mesh.bounds().0).length() as f64;
                     let mut jac = [[0f64; 3]; 2];
                     for k in 0..3 {
                         let mut q = c;

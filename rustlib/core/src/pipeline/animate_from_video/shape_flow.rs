@@ -94,20 +94,23 @@ pub fn sample_latents(
         })
         .collect();
     let dt = 1.0 / steps as f32;
-    // Frame 0's trajectory x_t^0, kept at every step.
+    // Frame 0's trajectory x_t^0 and its velocities, kept at every step
+    // (the coupled pass below needs both; a network provider is the cost).
     let mut x0 = vec![noise];
+    let mut v0s = Vec::with_capacity(steps);
     for k in 0..steps {
         let t = k as f32 * dt;
         let x = &x0[k];
         let v = paper_velocity(provider, x, t, 0)?;
         x0.push(x.iter().zip(&v).map(|(a, b)| a + dt * b).collect());
+        v0s.push(v);
     }
     let x10 = x0[steps].clone();
     let mut s: Vec<Vec<f32>> = vec![x10.clone(); frames];
     for k in 0..steps {
         job.checkpoint()?;
         let t = k as f32 * dt;
-        let v0 = paper_velocity(provider, &x0[k], t, 0)?;
+        let v0 = &v0s[k];
         let evolution: Vec<Vec<f32>> = (1..frames)
             .into_par_iter()
             .map(|l| {
@@ -118,7 +121,7 @@ pub fn sample_latents(
                     .map(|((a, b), c)| a - b + c)
                     .collect();
                 let v = paper_velocity(provider, &x, t, l)?;
-                Ok(v.iter().zip(&v0).map(|(a, b)| a - b).collect())
+                Ok(v.iter().zip(v0).map(|(a, b)| a - b).collect())
             })
             .collect::<Result<_>>()?;
         let next: Vec<Vec<f32>> = (1..frames)
