@@ -193,6 +193,22 @@ def test_rig_from_motion_result_matches_the_stub(stub):
     assert_returns(stub, "rig_from_motion", result)
 
 
+def test_animate_from_video_result_matches_the_stub(stub):
+    import test_animate_operator as afv
+
+    positions, triangles = afv.tube(rings=8, segments=8)
+    frames = np.stack([afv.bend(positions, np.radians(20) * f) for f in range(3)]).astype(np.float32)
+    masks = afv.masks_of(frames, triangles)
+    result = limber_core.animate_from_video(
+        positions=positions, triangles=triangles,
+        colors=np.full((len(positions), 3), 0.5, np.float32), armature=afv.armature_dict(),
+        weights=afv.weights_of(positions), frames=np.repeat(masks[..., None], 3, axis=3) * 0.5,
+        masks=masks, camera=afv.side_camera(), config={**afv.QUICK, "epochs": 3})
+    assert_returns(stub, "animate_from_video", result)
+    # Every optional part of the payload was exercised.
+    assert "shape_keys" in result[0]
+
+
 def disc_view(yaw, res=48):
     """A drawn disc: flat orange fill, dark outline, transparent outside."""
     y, x = (np.mgrid[0:res, 0:res] + 0.5) / res * 2 - 1
@@ -232,7 +248,8 @@ def test_gltf_scene_and_defaults_match_the_stub(stub, tmp_path):
     assert_returns(stub, "read_gltf", scene)
     assert scene["meshes"] and scene["skeletons"] and scene["clips"]
     limber_core.write_gltf(tmp_path / "again.glb", scene)
-    for name in ("_roundtrip_fixture_defaults", "rig_from_motion_defaults", "model_sheet_defaults"):
+    for name in ("_roundtrip_fixture_defaults", "rig_from_motion_defaults", "model_sheet_defaults",
+                 "animate_from_video_defaults"):
         assert_returns(stub, name, getattr(limber_core, name)())
     job = limber_core.Job()
     hints = typing.get_type_hints(stub.Job.progress)["return"]

@@ -33,6 +33,8 @@ __all__ = [
     "NumericalError",
     "ProviderError",
     "Job",
+    "animate_from_video",
+    "animate_from_video_defaults",
     "rig_from_motion",
     "rig_from_motion_defaults",
     "model_sheet",
@@ -382,6 +384,86 @@ def rig_from_motion(
 
 def rig_from_motion_defaults() -> dict[str, Any]:
     """The rig-from-motion default config."""
+
+# ------------------------------------------------------- animate from video
+
+class AnimatePayload(TypedDict):
+    """A copy of the given rig (armature named `name + "_rig"`, the same
+    bones), its skin, one action of the video's frames and, when the
+    correction network moved anything, one shape key per frame keyed 1 at
+    its frame (the correction applied before the armature)."""
+
+    armature: ArmaturePayload
+    skin: SkinPayload
+    actions: list[ActionPayload]
+    shape_keys: NotRequired[ShapeKeysPayload]
+
+class AnimateArmatureInput(TypedDict):
+    """The mesh's rig, parents first, in the mesh's object space:
+    `parents` i32[B] (-1 roots), `armature_from_bone_rest` f32[B,4,4] rows
+    first (rotation and translation only), `bone_lengths` f32[B]."""
+
+    bone_names: list[str]
+    parents: I32Array
+    armature_from_bone_rest: F32Array
+    bone_lengths: F32Array
+
+class AnimateReport(TypedDict):
+    """`report` is the core's (`pipeline::animate_from_video::Report`:
+    frames, vertices, bones, rig_source, guidance, correction_fitted,
+    timings, per-frame `iou`, `mean_iou`, final_losses, loss_history,
+    epochs, warnings); `camera` the camera used, `camera_estimate` the
+    search's result when the camera was estimated (else None); `masks`
+    "masks" or the segmenter's name."""
+
+    report: dict[str, Any]
+    camera: CameraJson
+    camera_estimate: dict[str, Any] | None
+    masks: str
+    fps: float
+    warnings: list[str]
+    config: dict[str, Any]
+
+def animate_from_video(
+    *,
+    positions: F32Array,
+    triangles: IndexArray,
+    colors: F32Array,
+    armature: AnimateArmatureInput,
+    weights: F32Array,
+    frames: F32Array,
+    masks: F32Array | None = None,
+    segment: str | None = None,
+    camera: str | CameraJson | None = None,
+    world_from_mesh: F32Array | None = None,
+    fps: float = 24.0,
+    guidance_dir: str | None = None,
+    config: Config | None = None,
+    job: Job | None = None,
+    name: str = "video",
+) -> tuple[AnimatePayload, AnimateReport, F32Array]:
+    """Animates a rigged static mesh from a fixed-view video (Shape Flow
+    Guidance, paper 000): per-frame root motion and joint rotations fitted
+    to the frames' colour and silhouette, guided by shape flow when
+    `guidance_dir` holds one mesh per frame.
+
+    - `positions` f32[V,3] at rest (bind pose), object space; `triangles`
+      u32/i32[T,3]; `colors` f32[V,3] linear RGB per vertex;
+    - `armature` (see `AnimateArmatureInput`) and `weights` f32[V,B], every
+      vertex weighted (the strongest 8 per vertex are kept);
+    - `frames` f32[F,H,W,3] linear RGB (straight alpha, row 0 at the top),
+      F >= 2; `masks` f32[F,H,W] in [0, 1], or `segment` ("median",
+      "key=RRGGBB") to find the subject in plain footage;
+    - `camera` camera.json (text or dict) or None to estimate it from the
+      first mask; `world_from_mesh` f32[4,4] rows first; `fps` when the
+      camera gives none;
+    - `guidance_dir`: mesh_0000.glb, ... in the world, one topology.
+
+    Returns (payload for `scene_write.write_character`, report, the
+    animated mesh f32[F,V,3] in object space). Releases the GIL."""
+
+def animate_from_video_defaults() -> dict[str, Any]:
+    """The animate-from-video default config."""
 
 # ------------------------------------------------------------ model sheets
 

@@ -10,13 +10,10 @@ use std::path::{Path, PathBuf};
 
 use limber_core::io::gltf::{self, ReadOptions};
 use limber_core::io::gltf_edit::Source;
-use limber_core::io::images::{list_numbered, read_frames_dir, MaskSource};
-use limber_core::io::scene::Clip;
+use limber_core::io::images::{read_frames_dir, MaskSource};
 use limber_core::mesh::TriMesh;
-use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
 use limber_core::pipeline::animate_from_video::{self as afv, gltf_io};
-use limber_core::pipeline::rig_from_motion::gltf_io::sample_frame;
-use limber_core::pipeline::video_camera::{estimate_camera, CameraEstimate, CameraSearch};
+use limber_core::pipeline::video_camera::CameraEstimate;
 use limber_core::{Error, Job};
 
 use crate::common::{
@@ -212,20 +209,14 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
         Some(camera) => (camera, None),
         None => {
             job.stage("estimating the camera");
-            let world: Vec<[f64; 3]> = mesh
-                .positions
-                .iter()
-                .map(|p| p.as_dvec3().to_array())
-                .collect();
-            let mut estimate = estimate_camera(
-                &world,
-                &mesh.triangles,
+            let estimate = afv::estimate_camera(
+                mesh,
+                glam::Mat4::IDENTITY,
                 &masks[0],
                 frames.width as usize,
                 frames.height as usize,
-                &CameraSearch::default(),
+                args.fps as f32,
             )?;
-            estimate.camera.fps = Some(args.fps);
             (estimate.camera.clone(), Some(estimate))
         }
     };
@@ -241,30 +232,6 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
         estimate,
         mask_source,
     })
-}
-
-/// The guidance meshes DIR/mesh_0000.glb (or .gltf), mesh_0001, ... in
-/// number order (consecutive numbers, as frames are); each file's first
-/// mesh at rest. Errors ([`Error::Input`]): no mesh files, a gap or a
-/// repeated number, a file without a mesh, meshes of different topologies.
-fn read_guidance(dir: &Path, read: &ReadOptions) -> Result<GuidanceMeshes, Error> {
-    let numbered = list_numbered(
-        dir,
-        "guidance meshes",
-        &["mesh_"],
-        &["glb", "gltf"],
-        "mesh_0000.glb (or .gltf), mesh_0001.glb, ...",
-    )?;
-    let mut meshes = Vec::with_capacity(numbered.len());
-    for (_, path) in &numbered {
-        let scene = gltf::read_path_with(path, read)?;
-        if scene.meshes.is_empty() {
-            return Err(Error::input(format!("{} has no mesh", path.display())));
-        }
-        let positions = sample_frame(&scene, 0, &Clip::default(), 0)?;
-        meshes.push(TriMesh::new(positions, scene.meshes[0].triangles.clone())?);
-    }
-    GuidanceMeshes::new(meshes)
 }
 
 /// Reads MESH.glb and the video, runs the pipeline, writes OUT (and the
@@ -295,7 +262,7 @@ fn animate(
         None => None,
         Some(dir) => {
             job.stage("reading the guidance");
-            Some(read_guidance(dir, &read)?)
+            Some(gltf_io::read_guidance(dir, &read, glam::Mat4::IDENTITY)?)
         }
     };
     let provider = guidance.as_ref().map(|g| g as &dyn afv::ShapeFlowProvider);
@@ -305,14 +272,12 @@ fn animate(
         gltf_io::write_output(&source, &rig, &out, fps, gltf::is_gltf_json(&args.output))?;
     let mut warnings = rig.warnings.clone();
     warnings.extend(report.warnings.iter().cloned());
-    if let Some(e) = read_video.estimate.as_ref().filter(|e| e.ambiguous) {
-        warnings.push(format!(
-            "the estimated camera (azimuth {:.0}, elevation {:.0} degrees) is ambiguous: a view from azimuth {:.0} explains the first mask almost as well; give --camera if the motion looks mirrored",
-            e.azimuth_deg,
-            e.elevation_deg,
-            e.runner_up.map_or(f64::NAN, |r| r.0)
-        ));
-    }
+    warnings.extend(
+        read_video
+            .estimate
+            .as_ref()
+            .and_then(|e| e.ambiguity_warning("give --camera if the motion looks mirrored")),
+    );
     warnings.extend(carried);
     let mut files: Vec<(&Path, Vec<u8>)> = vec![(args.output.as_path(), bytes)];
     if let Some(path) = args.job.report.as_deref() {

@@ -336,14 +336,11 @@ fn rig_with(
     edit.apply_rigging(&rigging)?;
     let (bytes, carried) = gltf::encode_edit(output, edit)?;
     let mut warnings = report.warnings.clone();
-    if let Some(e) = estimate.as_ref().filter(|e| e.ambiguous) {
-        warnings.push(format!(
-            "the estimated camera (azimuth {:.0}, elevation {:.0} degrees) is ambiguous: a view from azimuth {:.0} explains the first mask almost as well; give --camera if the rig looks mirrored",
-            e.azimuth_deg,
-            e.elevation_deg,
-            e.runner_up.map_or(f64::NAN, |r| r.0)
-        ));
-    }
+    warnings.extend(
+        estimate
+            .as_ref()
+            .and_then(|e| e.ambiguity_warning("give --camera if the rig looks mirrored")),
+    );
     warnings.extend(carried);
     let mut files: Vec<(&Path, Vec<u8>)> = vec![(output, bytes)];
     if let Some(path) = report_path {

@@ -16,6 +16,7 @@
 //!   panic crosses the boundary: each entry runs under `catch_unwind` and a
 //!   panic becomes `LimberError("internal error: ...")`.
 
+mod animate;
 mod arrays;
 mod convert;
 mod errors;
@@ -46,6 +47,8 @@ fn limber_core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     errors::register(m)?;
     m.add_class::<job::PyJob>()?;
+    m.add_function(wrap_pyfunction!(animate::animate_from_video, m)?)?;
+    m.add_function(wrap_pyfunction!(animate::animate_from_video_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(sheet::model_sheet, m)?)?;

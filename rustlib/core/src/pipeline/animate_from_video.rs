@@ -18,6 +18,7 @@ pub mod config;
 pub mod gltf_io;
 pub mod model;
 pub mod objective;
+pub mod pose_channels;
 pub mod render;
 pub mod shape_flow;
 
@@ -31,6 +32,7 @@ use crate::error::{Error, Result};
 use crate::job::Job;
 use crate::mesh::{SurfaceAnchors, Topology, TriMesh};
 use crate::optim::{Adam, ParamGroupConfig, Schedule};
+use crate::pipeline::video_camera::{self, CameraEstimate, CameraSearch};
 use crate::render::{Camera, CameraView, EdgeTopology};
 use crate::skel::{Skeleton, SparseWeights};
 
@@ -127,6 +129,39 @@ pub struct Report {
     pub loss_history: Vec<f64>,
     pub epochs: usize,
     pub warnings: Vec<String>,
+}
+
+/// The video's camera estimated as SFG does after V2M4 (issue 14 item 1):
+/// azimuth, elevation and distance searched for `mesh` at rest, placed by
+/// `world_from_object`, against `mask` (frame 0's, `width * height`
+/// values, row 0 at the top), then refined (see
+/// [`crate::pipeline::video_camera`]); the camera carries `fps`.
+///
+/// Errors ([`Error::Input`]): an empty mask, a mask of the wrong size, a
+/// mesh with no faces, non-finite positions.
+pub fn estimate_camera(
+    mesh: &TriMesh,
+    world_from_object: Mat4,
+    mask: &[f32],
+    width: usize,
+    height: usize,
+    fps: f32,
+) -> Result<CameraEstimate> {
+    let world: Vec<[f64; 3]> = mesh
+        .positions
+        .iter()
+        .map(|p| world_from_object.transform_point3(*p).as_dvec3().to_array())
+        .collect();
+    let mut estimate = video_camera::estimate_camera(
+        &world,
+        &mesh.triangles,
+        mask,
+        width,
+        height,
+        &CameraSearch::default(),
+    )?;
+    estimate.camera.fps = Some(f64::from(fps));
+    Ok(estimate)
 }
 
 fn stage_timer(timings: &mut Vec<StageTiming>, stage: &str, start: Instant) {

@@ -113,6 +113,23 @@ pub struct CameraEstimate {
     pub renders: usize,
 }
 
+impl CameraEstimate {
+    /// The warning to give the user when the estimate is
+    /// [`ambiguous`](Self::ambiguous) (its mirror view explains the mask
+    /// almost as well), ending with `advice` (what to do about it), else
+    /// None.
+    pub fn ambiguity_warning(&self, advice: &str) -> Option<String> {
+        self.ambiguous.then(|| {
+            format!(
+                "the estimated camera (azimuth {:.0}, elevation {:.0} degrees) is ambiguous: a view from azimuth {:.0} explains the first mask almost as well; {advice}",
+                self.azimuth_deg,
+                self.elevation_deg,
+                self.runner_up.map_or(f64::NAN, |r| r.0)
+            )
+        })
+    }
+}
+
 /// One point of the search space.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Pose {

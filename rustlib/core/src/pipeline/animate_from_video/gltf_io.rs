@@ -35,10 +35,12 @@ use std::collections::HashMap;
 use glam::{Mat4, Quat, Vec3};
 use serde_json::Value;
 
+use super::shape_flow::GuidanceMeshes;
 use super::Output;
 use crate::error::{Error, Result};
+use crate::io::gltf::{self, ReadOptions};
 use crate::io::gltf_edit::{Binding, Source};
-use crate::io::images::{decode_image, LinearImage};
+use crate::io::images::{decode_image, list_numbered, LinearImage};
 use crate::io::scene::{Channel, Clip, MorphTarget, Scene, SkeletonData, Trs};
 use crate::mesh::TriMesh;
 use crate::pipeline::rig_from_motion::gltf_io::sample_frame;
@@ -658,6 +660,46 @@ pub fn write_output(
         channels,
     })?;
     edit.finish(gltf_json)
+}
+
+/// The guidance meshes `dir/mesh_0000.glb` (or `.gltf`), `mesh_0001`, ...
+/// in number order (consecutive numbers, as frames are): each file's first
+/// mesh at rest in the file's world (Blender axes), carried into the
+/// pipeline's object space by `object_from_world`.
+///
+/// Errors ([`Error::Input`]): no mesh files, a gap or a repeated number, a
+/// file without a mesh, meshes of different topologies, a non-invertible
+/// `object_from_world`.
+pub fn read_guidance(
+    dir: &std::path::Path,
+    read: &ReadOptions,
+    object_from_world: Mat4,
+) -> Result<GuidanceMeshes> {
+    if !(object_from_world.is_finite() && object_from_world.determinant().abs() > 1e-12) {
+        return Err(Error::input(
+            "the mesh object's matrix is singular or not finite; guidance meshes cannot be placed in its space",
+        ));
+    }
+    let numbered = list_numbered(
+        dir,
+        "guidance meshes",
+        &["mesh_"],
+        &["glb", "gltf"],
+        "mesh_0000.glb (or .gltf), mesh_0001.glb, ...",
+    )?;
+    let mut meshes = Vec::with_capacity(numbered.len());
+    for (_, path) in &numbered {
+        let scene = gltf::read_path_with(path, read)?;
+        if scene.meshes.is_empty() {
+            return Err(Error::input(format!("{} has no mesh", path.display())));
+        }
+        let positions = sample_frame(&scene, 0, &Clip::default(), 0)?
+            .into_iter()
+            .map(|p| object_from_world.transform_point3(p))
+            .collect();
+        meshes.push(TriMesh::new(positions, scene.meshes[0].triangles.clone())?);
+    }
+    GuidanceMeshes::new(meshes)
 }
 
 #[cfg(test)]

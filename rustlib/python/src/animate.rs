@@ -1,0 +1,470 @@
+//! `limber_core.animate_from_video`: a rigged static mesh animated from a
+//! fixed-view video, root and local motion apart (core:
+//! `pipeline::animate_from_video`, paper 000 Shape Flow Guidance).
+
+use std::path::Path;
+
+use glam::{Mat3, Mat4, Vec3};
+use limber_core::image::Image;
+use limber_core::io::gltf::ReadOptions;
+use limber_core::mesh::TriMesh;
+use limber_core::pipeline::animate_from_video::pose_channels::pose_channels;
+use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
+use limber_core::pipeline::animate_from_video::{
+    self as afv, gltf_io, Config, Input, Output, ShapeFlowProvider, Video,
+};
+use limber_core::render::Camera;
+use limber_core::skel::{blender::roll_from_matrix, Skeleton, SparseWeights};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList};
+
+use crate::arrays::{self, item, Dim};
+use crate::convert::{
+    action_dict, armature_dict, config_json, config_of, job_of, json_to_py, owned, parents_out,
+    skin_dict, ActionArrays, ArmatureArrays,
+};
+use crate::errors::{self, guard, guard_detached, input};
+
+/// Most influences per vertex the skin keeps (Blender's Armature modifier
+/// takes any number; the core's sparse LBS takes the strongest few).
+const MAX_INFLUENCES: usize = 8;
+
+/// The rig argument: `armature` {"bone_names", "parents" int32[B] (-1 for
+/// roots, parents first), "armature_from_bone_rest" float32[B,4,4] rows
+/// first, rigid, in the mesh's object space, "bone_lengths" float32[B]}.
+struct Rig {
+    skeleton: Skeleton,
+    lengths: Vec<f32>,
+}
+
+fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
+    let d = arrays::dict(armature, "armature")?;
+    let names = arrays::strings(
+        &item(&d, "armature", "bone_names")?,
+        "armature['bone_names']",
+        None,
+    )?;
+    let b = names.len();
+    if b == 0 {
+        return Err(input(
+            py,
+            "armature['bone_names'] is empty; animating needs a rig with bones",
+        ));
+    }
+    let parents = arrays::parents(&item(&d, "armature", "parents")?, "armature['parents']", b)?;
+    let rest = arrays::matrices(
+        &item(&d, "armature", "armature_from_bone_rest")?,
+        "armature['armature_from_bone_rest']",
+        &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
+    )?;
+    for (i, m) in rest.iter().enumerate() {
+        let r = Mat3::from_mat4(*m);
+        let off = (r.transpose() * r - Mat3::IDENTITY)
+            .to_cols_array()
+            .iter()
+            .fold(0.0f32, |acc, x| acc.max(x.abs()));
+        if off > 1e-3 || r.determinant() <= 0.0 {
+            return Err(input(
+                py,
+                format!(
+                    "bone {:?}: its rest matrix is not a rotation and translation (scaled or sheared); apply the armature's scale first",
+                    names[i]
+                ),
+            ));
+        }
+    }
+    let (lengths, _) = arrays::f32s(
+        &item(&d, "armature", "bone_lengths")?,
+        "armature['bone_lengths']",
+        &[Dim::Is(b)],
+    )?;
+    if let Some(i) = lengths.iter().position(|l| !l.is_finite() || *l <= 0.0) {
+        return Err(input(
+            py,
+            format!(
+                "bone {:?} has length {}; bones need a positive length",
+                names[i], lengths[i]
+            ),
+        ));
+    }
+    let skeleton = Skeleton::new(names, parents, rest).map_err(|e| errors::to_py(py, e.into()))?;
+    Ok(Rig { skeleton, lengths })
+}
+
+/// Dense `weights` float32[V,B] (a vertex's weight on each bone, in the
+/// armature's bone order) as the strongest few per vertex, renormalised.
+fn skin_of(
+    py: Python<'_>,
+    weights: &Bound<'_, PyAny>,
+    vertices: usize,
+    bones: usize,
+) -> PyResult<SparseWeights<f32>> {
+    let (dense, _) = arrays::f32s(weights, "weights", &[Dim::Is(vertices), Dim::Is(bones)])?;
+    let mut most = 1;
+    for (v, row) in dense.chunks_exact(bones.max(1)).enumerate() {
+        if row.iter().any(|w| *w < 0.0) {
+            return Err(input(
+                py,
+                format!("weights: vertex {v} has a negative weight"),
+            ));
+        }
+        let used = row.iter().filter(|w| **w > 0.0).count();
+        if used == 0 {
+            return Err(input(
+                py,
+                format!(
+                    "vertex {v} has no weight on any deform bone: the armature would leave it behind; weight every vertex (Weight Paint, or Normalize All) first"
+                ),
+            ));
+        }
+        most = most.max(used);
+    }
+    SparseWeights::from_dense(&dense, bones, most.min(MAX_INFLUENCES).min(bones))
+        .map_err(|e| errors::to_py(py, e.into()))
+}
+
+/// The writeback payload of `scene_write.write_character`: a copy of the
+/// rig (same bones, in the target's object space), its skin, one action of
+/// the video's frames and, when the correction moved anything, one shape
+/// key per frame keyed 1 at its frame and 0 elsewhere.
+fn payload<'py>(
+    py: Python<'py>,
+    rig: &Rig,
+    weights: &SparseWeights<f32>,
+    out: &Output,
+    name: &str,
+    fps: f32,
+) -> PyResult<Bound<'py, PyDict>> {
+    let sk = &rig.skeleton;
+    let b = sk.len();
+    let frames = out.rotations.len();
+    let p = PyDict::new(py);
+    let heads: Vec<[f32; 3]> = sk
+        .armature_from_bone_rest
+        .iter()
+        .map(|m| m.w_axis.truncate().to_array())
+        .collect();
+    let tails = sk
+        .armature_from_bone_rest
+        .iter()
+        .zip(&rig.lengths)
+        .map(|(m, l)| (m.w_axis.truncate() + m.y_axis.truncate() * *l).to_array())
+        .collect();
+    let rolls = sk
+        .armature_from_bone_rest
+        .iter()
+        .map(|m| roll_from_matrix(Mat3::from_mat4(*m)))
+        .collect();
+    let armature = ArmatureArrays {
+        name: format!("{name}_rig"),
+        bone_names: sk.names.clone(),
+        parents: parents_out(&sk.parents),
+        heads,
+        tails,
+        rolls,
+        deform: vec![true; b],
+    };
+    p.set_item("armature", armature_dict(py, armature)?)?;
+    p.set_item(
+        "skin",
+        skin_dict(
+            py,
+            weights.k,
+            weights.indices.clone(),
+            weights.values.clone(),
+        )?,
+    )?;
+    let channels = pose_channels(sk, out).map_err(|e| errors::to_py(py, e.into()))?;
+    let action = ActionArrays {
+        name: name.to_string(),
+        fps,
+        frame_start: 1,
+        frames,
+        rotation_wxyz: channels.rotation_wxyz,
+        location: channels.location,
+        scale: None,
+    };
+    let actions = PyList::empty(py);
+    actions.append(action_dict(py, b, action)?)?;
+    p.set_item("actions", actions)?;
+    if out.morph_deltas.iter().flatten().any(|d| *d != Vec3::ZERO) {
+        let v = out.morph_deltas[0].len();
+        let keys = PyDict::new(py);
+        let names: Vec<String> = (0..frames)
+            .map(|k| format!("{}.{k:04}", gltf_io::CLIP_NAME))
+            .collect();
+        keys.set_item("names", names)?;
+        let deltas: Vec<f32> = out
+            .morph_deltas
+            .iter()
+            .flatten()
+            .flat_map(|d| d.to_array())
+            .collect();
+        keys.set_item("deltas", owned(py, deltas, &[frames, v, 3])?)?;
+        let animation = PyDict::new(py);
+        animation.set_item("name", format!("{name}_correction"))?;
+        animation.set_item("fps", fps)?;
+        animation.set_item("frame_start", 1)?;
+        let values: Vec<f32> = (0..frames * frames)
+            .map(|i| if i / frames == i % frames { 1.0 } else { 0.0 })
+            .collect();
+        animation.set_item("values", owned(py, values, &[frames, frames])?)?;
+        keys.set_item("animation", animation)?;
+        p.set_item("shape_keys", keys)?;
+    }
+    Ok(p)
+}
+
+/// Where the masks come from: given, or a segmenter run on the frames.
+enum MasksFrom {
+    Given(Vec<Vec<f32>>),
+    Segmenter(Box<dyn limber_core::provider::SegmentProvider>),
+}
+
+/// Linear RGB frames as the sRGB images a segmenter takes.
+fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Result<Vec<Image>> {
+    let encode = limber_core::image::colour::linear_to_srgb;
+    rgb.iter()
+        .map(|f| {
+            let data = f
+                .chunks_exact(3)
+                .map(|p| [encode(p[0]), encode(p[1]), encode(p[2]), 1.0])
+                .collect();
+            Image::new(width, height, data)
+        })
+        .collect()
+}
+
+/// Animates a rigged static mesh from a fixed-view video (SFG, paper 000):
+/// per-frame root motion and local joint rotations fitted to the frames'
+/// colour and silhouette (Eq. 8-12), guided by shape flow when guidance
+/// meshes are given (Eq. 2-7).
+///
+/// Keyword-only arguments (V vertices, T triangles, B bones, F frames,
+/// H x W pixels):
+/// - `positions` float32[V,3] the mesh at rest (its bind pose) in its
+///   object space; `triangles` uint32 or int32 [T,3];
+/// - `colors` float32[V,3] linear RGB per vertex (texture sampled at the
+///   vertex, colour attribute or base colour);
+/// - `armature` {"bone_names", "parents" int32[B] (-1 roots, parents
+///   first), "armature_from_bone_rest" float32[B,4,4] rows first (rigid,
+///   in the mesh's object space), "bone_lengths" float32[B]};
+/// - `weights` float32[V,B]: each vertex's weight per bone (every vertex
+///   weighted; the strongest 8 are kept);
+/// - `frames` float32[F,H,W,3] linear RGB, straight alpha, row 0 at the
+///   top; `masks` float32[F,H,W] in [0, 1], or None with `segment=`: a
+///   segmenter spec ("median", "key=RRGGBB") that finds the subject;
+/// - `camera` the fixed camera (camera.json as a JSON string or dict,
+///   Blender world), or None to estimate it from frame 0's mask;
+///   `world_from_mesh` float32[4,4] rows first places the mesh in that
+///   world (default identity); `fps` the frame rate when the camera gives
+///   none;
+/// - `guidance_dir` a folder of mesh_0000.glb, ... (one per frame, one
+///   topology, in the world; Eq. 9's guidance), or None (L_shape off);
+/// - `config` JSON string or dict of `pipeline::animate_from_video::Config`;
+///   `job` a `limber_core.Job` to poll and cancel; `name` names the action.
+///
+/// Returns `(payload, report, animated)`: the payload is what
+/// `scene_write.write_character` takes (armature named `name + "_rig"`
+/// with the given bones, skin, one action with frame k at `frame_start + k
+/// * scene_fps / fps`, and per-frame shape keys for the correction when it
+/// moved anything); the report is the core's with the camera used
+/// ("camera", "camera_estimate" when estimated) and the mask source; and
+/// `animated` float32[F,V,3] is every frame's mesh in object space. The GIL
+/// is released while the core runs.
+#[pyfunction]
+#[pyo3(signature = (
+    *, positions, triangles, colors, armature, weights, frames, masks=None, segment=None,
+    camera=None, world_from_mesh=None, fps=24.0, guidance_dir=None, config=None, job=None,
+    name="video"
+))]
+#[allow(clippy::too_many_arguments)]
+pub fn animate_from_video<'py>(
+    py: Python<'py>,
+    positions: &Bound<'py, PyAny>,
+    triangles: &Bound<'py, PyAny>,
+    colors: &Bound<'py, PyAny>,
+    armature: &Bound<'py, PyAny>,
+    weights: &Bound<'py, PyAny>,
+    frames: &Bound<'py, PyAny>,
+    masks: Option<&Bound<'py, PyAny>>,
+    segment: Option<&str>,
+    camera: Option<&Bound<'py, PyAny>>,
+    world_from_mesh: Option<&Bound<'py, PyAny>>,
+    fps: f32,
+    guidance_dir: Option<&str>,
+    config: Option<&Bound<'py, PyAny>>,
+    job: Option<&Bound<'py, PyAny>>,
+    name: &str,
+) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    guard(|| {
+        let (positions, triangles) = arrays::mesh(py, positions, triangles)?;
+        let v = positions.len();
+        let config: Config = config_of(py, config, "animate-from-video")?;
+        let job = job_of(job)?;
+        if !(fps.is_finite() && fps > 0.0) {
+            return Err(input(
+                py,
+                format!("fps must be a positive number, got {fps}"),
+            ));
+        }
+        let (colours, _) = arrays::f32_rows::<3>(colors, "colors", &[Dim::Is(v), Dim::Is(3)])?;
+        let rig = rig_of(py, armature)?;
+        let skin = skin_of(py, weights, v, rig.skeleton.len())?;
+        let (rgb, shape) = arrays::read_f32s(
+            frames,
+            "frames",
+            &[Dim::Any, Dim::Any, Dim::Any, Dim::Is(3)],
+            |data, shape| {
+                let px = (shape[1] * shape[2] * 3).max(1);
+                (
+                    data.chunks(px).map(<[f32]>::to_vec).collect::<Vec<_>>(),
+                    shape.to_vec(),
+                )
+            },
+        )?;
+        let (count, height, width) = (shape[0], shape[1], shape[2]);
+        if count < 2 {
+            return Err(input(
+                py,
+                format!("frames holds {count} frame; animating from video needs at least two"),
+            ));
+        }
+        let masks_from = match (masks, segment) {
+            (Some(_), Some(_)) => {
+                return Err(input(py, "give masks= or segment=, not both"));
+            }
+            (None, None) => {
+                return Err(input(
+                    py,
+                    "give masks= (one mask per frame) or segment= (\"median\" finds the subject against a fixed camera's background)",
+                ));
+            }
+            (None, Some(spec)) => MasksFrom::Segmenter(
+                limber_core::provider::segment::from_spec(spec)
+                    .map_err(|e| errors::to_py(py, e.into()))?,
+            ),
+            (Some(m), None) => MasksFrom::Given(arrays::read_f32s(
+                m,
+                "masks",
+                &[Dim::Is(count), Dim::Is(height), Dim::Is(width)],
+                |data, _| {
+                    data.chunks((height * width).max(1))
+                        .map(<[f32]>::to_vec)
+                        .collect::<Vec<_>>()
+                },
+            )?),
+        };
+        let camera: Option<Camera> = match camera {
+            Some(c) if !c.is_none() => Some(
+                Camera::from_json(&config_json(py, Some(c))?)
+                    .map_err(|e| input(py, format!("camera: {e}")))?,
+            ),
+            _ => None,
+        };
+        let world_from_object = match world_from_mesh {
+            Some(m) => arrays::matrix(m, "world_from_mesh")?,
+            None => Mat4::IDENTITY,
+        };
+        if !(world_from_object.is_finite() && world_from_object.determinant().abs() > 1e-12) {
+            return Err(input(py, "world_from_mesh is singular or not finite"));
+        }
+        if let Some(dir) = guidance_dir {
+            if !Path::new(dir).is_dir() {
+                return Err(input(py, format!("guidance folder {dir:?} does not exist")));
+            }
+        }
+        let guidance_dir = guidance_dir.map(str::to_string);
+        let skeleton = rig.skeleton.clone();
+        let result = py.detach(|| {
+            guard_detached(|| {
+                let mesh = TriMesh::new(positions, triangles)?;
+                let (masks, mask_source) = match masks_from {
+                    MasksFrom::Given(m) => (m, "masks".to_string()),
+                    MasksFrom::Segmenter(s) => {
+                        job.stage("segmenting the frames");
+                        let m = s.segment(&srgb_frames(&rgb, width, height)?)?;
+                        if m.len() != count || m.iter().any(|x| x.len() != width * height) {
+                            return Err(limber_core::Error::Provider(format!(
+                                "the {} segmenter returned {} masks for {count} frames",
+                                s.name(),
+                                m.len()
+                            )));
+                        }
+                        (m, s.name().to_string())
+                    }
+                };
+                let (camera, estimate) = match camera {
+                    Some(c) => (c, None),
+                    None => {
+                        job.stage("estimating the camera");
+                        let e = afv::estimate_camera(
+                            &mesh,
+                            world_from_object,
+                            &masks[0],
+                            width,
+                            height,
+                            fps,
+                        )?;
+                        (e.camera.clone(), Some(e))
+                    }
+                };
+                let fps = camera.fps.map_or(fps, |f| f as f32);
+                let guidance: Option<GuidanceMeshes> = match &guidance_dir {
+                    None => None,
+                    Some(dir) => {
+                        job.stage("reading the guidance");
+                        Some(gltf_io::read_guidance(
+                            Path::new(dir),
+                            &ReadOptions::default(),
+                            world_from_object.inverse(),
+                        )?)
+                    }
+                };
+                let input_data = Input {
+                    mesh,
+                    skeleton,
+                    weights: skin.clone(),
+                    colours,
+                    camera: camera.clone(),
+                    world_from_object,
+                    video: Video { rgb, masks, fps },
+                    rig_source: "mesh skin".into(),
+                };
+                let provider = guidance.as_ref().map(|g| g as &dyn ShapeFlowProvider);
+                let (out, report) = afv::run(&input_data, &config, provider, &job)?;
+                let mut warnings = report.warnings.clone();
+                warnings.extend(estimate.as_ref().and_then(|e| {
+                    e.ambiguity_warning("choose the camera object if the motion looks mirrored")
+                }));
+                let report = serde_json::json!({
+                    "report": report,
+                    "camera": camera,
+                    "camera_estimate": estimate,
+                    "masks": mask_source,
+                    "fps": fps,
+                    "warnings": warnings,
+                    "config": config,
+                });
+                Ok((out, report, fps, skin))
+            })
+        });
+        let (out, report, fps, skin) = result.map_err(|e| errors::to_py(py, e.into()))?;
+        let payload = payload(py, &rig, &skin, &out, name, fps)?;
+        let f = out.vertices.len();
+        let animated: Vec<f32> = out
+            .vertices
+            .iter()
+            .flatten()
+            .flat_map(|p| p.to_array())
+            .collect();
+        let animated = owned(py, animated, &[f, v, 3])?.into_any();
+        Ok((payload, json_to_py(py, &report)?, animated))
+    })
+}
+
+/// The animate-from-video default config as a dict.
+#[pyfunction]
+pub fn animate_from_video_defaults(py: Python<'_>) -> PyResult<Bound<'_, PyAny>> {
+    guard(|| json_to_py(py, &Config::default()))
+}
