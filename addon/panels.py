@@ -91,6 +91,16 @@ class LIMBER_PT_animate(bpy.types.Panel):
         if settings is None:
             layout.label(text="Animate settings are not registered", icon="ERROR")
             return
+        obj = context.active_object
+        if obj is not None and obj.type == "MESH":
+            from .operators.animate_from_video import find_armature
+
+            arm = find_armature(obj)
+            layout.label(
+                text=f"Rig: {arm.name}" if arm is not None
+                else "Rig: discovered from the video (Rig From Motion's steps)",
+                icon="ARMATURE_DATA",
+            )
         layout.use_property_split = True
         layout.use_property_decorate = False
         layout.prop(settings, "video_source")

@@ -114,6 +114,22 @@ def test_binding_animates_the_tube_from_its_video(video):
     json.dumps(report)
 
 
+def test_binding_discovers_a_rig_when_the_mesh_has_none(video):
+    """No armature: rig from motion finds one in the masks, then the video
+    animates it."""
+    from test_rig_video import FAST
+
+    positions, _, _, _ = video
+    payload, report, animated = _call(video, armature=None, weights=None, rig_config=FAST)
+    core = report["report"]
+    assert core["rig_source"] == "rig_from_motion"
+    assert report["rig_report"]["sources"] == ["video"]
+    bones = len(payload["armature"]["bone_names"])
+    assert bones >= 2 and core["bones"] == bones
+    assert payload["skin"]["weights"].shape[0] == len(positions)
+    assert core["mean_iou"] > 0.9, core["iou"]
+
+
 def test_binding_is_deterministic(video):
     _, _, first = _call(video, config={**QUICK, "epochs": 4})
     _, _, second = _call(video, config={**QUICK, "epochs": 4})
@@ -121,7 +137,8 @@ def test_binding_is_deterministic(video):
 
 
 @pytest.mark.parametrize("case", ["no_masks", "both", "one_frame", "unweighted", "scaled_bone",
-                                  "bad_config", "colours", "guidance_dir"])
+                                  "bad_config", "colours", "guidance_dir", "half_rig",
+                                  "rig_config_with_rig"])
 def test_binding_refuses_bad_input(video, case):
     positions, _, frames, masks = video
     over = {}
@@ -143,6 +160,10 @@ def test_binding_refuses_bad_input(video, case):
         over["config"] = {"epochs": 0}
     elif case == "colours":
         over["colors"] = np.zeros((3, 3), dtype=np.float32)
+    elif case == "half_rig":
+        over["weights"] = None
+    elif case == "rig_config_with_rig":
+        over["rig_config"] = {"refine_steps": 10}
     else:
         over["guidance_dir"] = "/nonexistent/guidance"
     with pytest.raises(limber_core.InputError):
@@ -298,6 +319,30 @@ def test_operator_writes_an_animated_copy_that_replays_the_core(addon, video, tm
         assert err < 1e-4, (k, err)
 
 
+def test_operator_rigs_an_unrigged_mesh_from_the_video_first(addon, video, tmp_path):
+    obj = _scene(video, tmp_path)
+    obj.modifiers.clear()
+    obj.vertex_groups.clear()
+    from test_rig_video import FAST
+
+    rig = bpy.context.scene.limber_rig
+    rig.warmup_steps, rig.refine_steps = 60, 60
+    # The tab's Advanced Config reaches the discovery too (a thin tube needs
+    # a finer voxel grid than the default to show its joint).
+    rig.config_json = json.dumps({k: v for k, v in FAST.items() if "steps" not in k})
+    result = bpy.ops.limber.animate_from_video(
+        video_dir=str(tmp_path / "video"), camera="side", config_json=json.dumps(QUICK),
+    )
+    assert result == {"FINISHED"}
+    target = bpy.context.view_layer.objects.active
+    last = json.loads(bpy.context.window_manager["limber_last_report"])
+    assert last["report"]["report"]["rig_source"] == "rig_from_motion"
+    assert last["report"]["rig_report"]["warmup"]["steps"] == 60
+    assert target.parent is not None and target.parent.type == "ARMATURE"
+    assert len(target.parent.data.bones) == last["report"]["report"]["bones"] >= 2
+    assert target.parent.animation_data.action is not None
+
+
 def test_operator_estimates_the_camera_when_asked(addon, video, tmp_path):
     _scene(video, tmp_path)
     result = bpy.ops.limber.animate_from_video(
@@ -311,20 +356,20 @@ def test_operator_estimates_the_camera_when_asked(addon, video, tmp_path):
     assert len(cameras) == 1, [o.name for o in bpy.data.objects]
 
 
-@pytest.mark.parametrize("case", ["no_armature", "no_folder", "no_alpha", "range", "resolution"])
+@pytest.mark.parametrize("case", ["no_folder", "no_alpha", "range", "resolution", "bad_config"])
 def test_operator_refuses_bad_input_and_writes_nothing(addon, video, tmp_path, case):
     obj = _scene(video, tmp_path)
     before = sorted(o.name for o in bpy.data.objects)
     kwargs = dict(video_dir=str(tmp_path / "video"), camera="side", config_json=json.dumps(QUICK))
     needle = {
-        "no_armature": "not deformed by an armature",
+        "bad_config": "not a valid animate-from-video config",
         "no_folder": "does not exist",
         "no_alpha": "no alpha",
         "range": "not in the video",
         "resolution": "set the render resolution",
     }[case]
-    if case == "no_armature":
-        obj.modifiers.clear()
+    if case == "bad_config":
+        kwargs["config_json"] = json.dumps({"epoch": 3})
     elif case == "no_folder":
         kwargs["video_dir"] = str(tmp_path / "nowhere")
     elif case == "no_alpha":

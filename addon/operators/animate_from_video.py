@@ -16,7 +16,11 @@ guidance meshes is given.
   mask (the estimate is added to the scene as a camera object).
 - The rig: the mesh's own armature and vertex groups (bones of the
   armature read in the mesh's object space; each vertex's weights over the
-  deform bones, normalised as the Armature modifier does).
+  deform bones, normalised as the Armature modifier does). A mesh with no
+  armature is rigged from the video's masks first by rig from motion (with
+  the Rig From Motion tab's steps, bone limit and Advanced Config), as the
+  paper rigs
+  unrigged meshes with a learned rigger.
 
 The result goes onto a bare copy of the mesh at its rest shape (the source
 is left as it was, ``result_copy``): a copy of the armature with the fitted
@@ -36,6 +40,7 @@ import bpy
 import numpy as np
 
 from .. import jobs, native, result_copy, scene_read, scene_write, surface_colors
+from ..preferences import rig_settings
 from .rig_from_motion import camera_json, read_rest_mesh
 
 _VIDEO_SOURCES = (
@@ -200,6 +205,28 @@ def dense_weights(obj, bone_names, deform, context):
     return weights
 
 
+def discovery_config(context, seed):
+    """Rig from motion's config for rigging a mesh from the video: the
+    preferences' rig settings and the Rig From Motion tab's steps, bone
+    limit and Advanced Config (its defaults where the tab is not
+    registered)."""
+    preferred, _ = rig_settings(context)
+    rig = getattr(context.scene, "limber_rig", None)
+    config = {**preferred, "seed": seed}
+    if rig is not None:
+        config.update(warmup_steps_per_motion=int(rig.warmup_steps),
+                      refine_steps=int(rig.refine_steps), max_bones=int(rig.max_bones))
+        if rig.config_json.strip():
+            try:
+                extra = json.loads(rig.config_json)
+            except ValueError as error:
+                raise ValueError(f"Rig From Motion's Advanced Config is not valid JSON: {error}") from error
+            if not isinstance(extra, dict):
+                raise ValueError("Rig From Motion's Advanced Config must be a JSON object")
+            config.update(extra)
+    return config
+
+
 class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
     """Animate the active rigged mesh from a fixed-view video of it (Limber
     tab > Animate From Video options), writing an action and per-frame
@@ -311,11 +338,6 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
         if obj is None or obj.type != "MESH":
             raise ValueError("select the rigged mesh to animate (make it the active object)")
         arm_obj = find_armature(obj)
-        if arm_obj is None:
-            raise ValueError(
-                f"'{obj.name}' is not deformed by an armature; give it a rig first (Limber > Rig "
-                "From Motion, or an Armature modifier with vertex groups)"
-            )
         scene = context.scene
         opts = self.resolved_options(context)
         frames, masks, segment = self._video(opts)
@@ -356,13 +378,10 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
                 f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
                 f"{rest['positions'].shape[0]}); apply or disable them first"
             )
-        armature, deform = rig_in_mesh_space(obj, arm_obj)
         inputs = {
             "positions": rest["positions"],
             "triangles": rest["triangles"],
             "colors": surface_colors.vertex_colors(obj, rest),
-            "armature": armature,
-            "weights": dense_weights(obj, armature["bone_names"], deform, context),
             "frames": frames,
             "masks": masks,
             "segment": segment,
@@ -373,6 +392,17 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
             "config": config,
             "name": f"{obj.name}_video",
         }
+        if arm_obj is not None:
+            armature, deform = rig_in_mesh_space(obj, arm_obj)
+            inputs["armature"] = armature
+            inputs["weights"] = dense_weights(obj, armature["bone_names"], deform, context)
+        else:
+            inputs["rig_config"] = discovery_config(context, int(opts["seed"]))
+            self.report(
+                {"INFO"},
+                f"'{obj.name}' has no armature: discovering a rig from the video first (Rig From "
+                "Motion's steps in the Limber tab)",
+            )
         self.source_guard = result_copy.SourceGuard(obj)
         self._rest = rest["positions"]
         self._frame_start = scene.frame_start
@@ -402,9 +432,12 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
         )
         core = report["report"]
         camera = "camera estimated" if estimated else "camera given"
+        rig = "its own rig" if core["rig_source"] == "mesh skin" else (
+            f"a rig of {core['bones']} bone{'s' if core['bones'] != 1 else ''} discovered from "
+            "the video")
         return (
-            f"Limber animated '{source.name}' as '{target.name}': {core['frames']} frames, "
-            f"mean silhouette IoU {core['mean_iou']:.3f} ({camera})"
+            f"Limber animated '{source.name}' as '{target.name}' with {rig}: {core['frames']} "
+            f"frames, mean silhouette IoU {core['mean_iou']:.3f} ({camera})"
         )
 
 

@@ -414,12 +414,14 @@ class AnimateReport(TypedDict):
     timings, per-frame `iou`, `mean_iou`, final_losses, loss_history,
     epochs, warnings); `camera` the camera used, `camera_estimate` the
     search's result when the camera was estimated (else None); `masks`
-    "masks" or the segmenter's name."""
+    "masks" or the segmenter's name; `rig_report` rig from motion's report
+    when the rig was discovered (else None)."""
 
     report: dict[str, Any]
     camera: CameraJson
     camera_estimate: dict[str, Any] | None
     masks: str
+    rig_report: RigReport | None
     fps: float
     warnings: list[str]
     config: dict[str, Any]
@@ -429,9 +431,9 @@ def animate_from_video(
     positions: F32Array,
     triangles: IndexArray,
     colors: F32Array,
-    armature: AnimateArmatureInput,
-    weights: F32Array,
     frames: F32Array,
+    armature: AnimateArmatureInput | None = None,
+    weights: F32Array | None = None,
     masks: F32Array | None = None,
     segment: str | None = None,
     camera: str | CameraJson | None = None,
@@ -439,6 +441,7 @@ def animate_from_video(
     fps: float = 24.0,
     guidance_dir: str | None = None,
     config: Config | None = None,
+    rig_config: Config | None = None,
     job: Job | None = None,
     name: str = "video",
 ) -> tuple[AnimatePayload, AnimateReport, F32Array]:
@@ -450,7 +453,9 @@ def animate_from_video(
     - `positions` f32[V,3] at rest (bind pose), object space; `triangles`
       u32/i32[T,3]; `colors` f32[V,3] linear RGB per vertex;
     - `armature` (see `AnimateArmatureInput`) and `weights` f32[V,B], every
-      vertex weighted (the strongest 8 per vertex are kept);
+      vertex weighted (the strongest 8 per vertex are kept); without both,
+      a rig is discovered from the masks by rig from motion (`rig_config`
+      its config) and then animated;
     - `frames` f32[F,H,W,3] linear RGB (straight alpha, row 0 at the top),
       F >= 2; `masks` f32[F,H,W] in [0, 1], or `segment` ("median",
       "key=RRGGBB") to find the subject in plain footage;

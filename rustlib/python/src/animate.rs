@@ -8,11 +8,13 @@ use glam::{Mat3, Mat4, Vec3};
 use limber_core::image::Image;
 use limber_core::io::gltf::ReadOptions;
 use limber_core::mesh::TriMesh;
+use limber_core::pipeline::animate_from_video::discover_rig::discover_rig;
 use limber_core::pipeline::animate_from_video::pose_channels::pose_channels;
 use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
 use limber_core::pipeline::animate_from_video::{
     self as afv, gltf_io, Config, Input, Output, ShapeFlowProvider, Video,
 };
+use limber_core::pipeline::rig_from_motion as rfm;
 use limber_core::render::Camera;
 use limber_core::skel::{blender::roll_from_matrix, Skeleton, SparseWeights};
 use pyo3::prelude::*;
@@ -250,7 +252,9 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
 ///   first), "armature_from_bone_rest" float32[B,4,4] rows first (rigid,
 ///   in the mesh's object space), "bone_lengths" float32[B]};
 /// - `weights` float32[V,B]: each vertex's weight per bone (every vertex
-///   weighted; the strongest 8 are kept);
+///   weighted; the strongest 8 are kept). Without `armature` and
+///   `weights` a rig is discovered from the video's masks by rig from
+///   motion (its config as `rig_config`), then animated;
 /// - `frames` float32[F,H,W,3] linear RGB, straight alpha, row 0 at the
 ///   top; `masks` float32[F,H,W] in [0, 1], or None with `segment=`: a
 ///   segmenter spec ("median", "key=RRGGBB") that finds the subject;
@@ -274,9 +278,9 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
 /// is released while the core runs.
 #[pyfunction]
 #[pyo3(signature = (
-    *, positions, triangles, colors, armature, weights, frames, masks=None, segment=None,
-    camera=None, world_from_mesh=None, fps=24.0, guidance_dir=None, config=None, job=None,
-    name="video"
+    *, positions, triangles, colors, frames, armature=None, weights=None, masks=None,
+    segment=None, camera=None, world_from_mesh=None, fps=24.0, guidance_dir=None, config=None,
+    rig_config=None, job=None, name="video"
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn animate_from_video<'py>(
@@ -284,9 +288,9 @@ pub fn animate_from_video<'py>(
     positions: &Bound<'py, PyAny>,
     triangles: &Bound<'py, PyAny>,
     colors: &Bound<'py, PyAny>,
-    armature: &Bound<'py, PyAny>,
-    weights: &Bound<'py, PyAny>,
     frames: &Bound<'py, PyAny>,
+    armature: Option<&Bound<'py, PyAny>>,
+    weights: Option<&Bound<'py, PyAny>>,
     masks: Option<&Bound<'py, PyAny>>,
     segment: Option<&str>,
     camera: Option<&Bound<'py, PyAny>>,
@@ -294,6 +298,7 @@ pub fn animate_from_video<'py>(
     fps: f32,
     guidance_dir: Option<&str>,
     config: Option<&Bound<'py, PyAny>>,
+    rig_config: Option<&Bound<'py, PyAny>>,
     job: Option<&Bound<'py, PyAny>>,
     name: &str,
 ) -> PyResult<(Bound<'py, PyDict>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
@@ -309,8 +314,27 @@ pub fn animate_from_video<'py>(
             ));
         }
         let (colours, _) = arrays::f32_rows::<3>(colors, "colors", &[Dim::Is(v), Dim::Is(3)])?;
-        let rig = rig_of(py, armature)?;
-        let skin = skin_of(py, weights, v, rig.skeleton.len())?;
+        let given_rig = match (armature, weights) {
+            (Some(a), Some(w)) => {
+                if rig_config.is_some() {
+                    return Err(input(
+                        py,
+                        "rig_config= configures discovering a rig; it goes without armature= and weights=",
+                    ));
+                }
+                let rig = rig_of(py, a)?;
+                let skin = skin_of(py, w, v, rig.skeleton.len())?;
+                Some((rig, skin))
+            }
+            (None, None) => None,
+            _ => {
+                return Err(input(
+                    py,
+                    "give armature= and weights= together (the mesh's rig), or neither to discover a rig from the video",
+                ))
+            }
+        };
+        let rig_config: rfm::Config = config_of(py, rig_config, "rig-from-motion")?;
         let (rgb, shape) = arrays::read_f32s(
             frames,
             "frames",
@@ -375,7 +399,6 @@ pub fn animate_from_video<'py>(
             }
         }
         let guidance_dir = guidance_dir.map(str::to_string);
-        let skeleton = rig.skeleton.clone();
         let result = py.detach(|| {
             guard_detached(|| {
                 let mesh = TriMesh::new(positions, triangles)?;
@@ -421,15 +444,39 @@ pub fn animate_from_video<'py>(
                         )?)
                     }
                 };
+                let (rig, skin, rig_report) = match given_rig {
+                    Some((rig, skin)) => (rig, skin, None),
+                    None => {
+                        job.stage("discovering a rig");
+                        let found = discover_rig(
+                            &mesh,
+                            &camera,
+                            world_from_object,
+                            &masks,
+                            fps,
+                            &rig_config,
+                            &job,
+                        )?;
+                        let rig = Rig {
+                            skeleton: found.skeleton,
+                            lengths: found.lengths,
+                        };
+                        (rig, found.weights, Some(found.report))
+                    }
+                };
                 let input_data = Input {
                     mesh,
-                    skeleton,
+                    skeleton: rig.skeleton.clone(),
                     weights: skin.clone(),
                     colours,
                     camera: camera.clone(),
                     world_from_object,
                     video: Video { rgb, masks, fps },
-                    rig_source: "mesh skin".into(),
+                    rig_source: if rig_report.is_some() {
+                        "rig_from_motion".into()
+                    } else {
+                        "mesh skin".into()
+                    },
                 };
                 let provider = guidance.as_ref().map(|g| g as &dyn ShapeFlowProvider);
                 let (out, report) = afv::run(&input_data, &config, provider, &job)?;
@@ -442,14 +489,15 @@ pub fn animate_from_video<'py>(
                     "camera": camera,
                     "camera_estimate": estimate,
                     "masks": mask_source,
+                    "rig_report": rig_report,
                     "fps": fps,
                     "warnings": warnings,
                     "config": config,
                 });
-                Ok((out, report, fps, skin))
+                Ok((out, report, fps, skin, rig))
             })
         });
-        let (out, report, fps, skin) = result.map_err(|e| errors::to_py(py, e.into()))?;
+        let (out, report, fps, skin, rig) = result.map_err(|e| errors::to_py(py, e))?;
         let payload = payload(py, &rig, &skin, &out, name, fps)?;
         let f = out.vertices.len();
         let animated: Vec<f32> = out

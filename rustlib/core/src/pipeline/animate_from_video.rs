@@ -15,6 +15,7 @@
 //! - `evaluate`: per-frame silhouette IoU against the masks.
 
 pub mod config;
+pub mod discover_rig;
 pub mod gltf_io;
 pub mod model;
 pub mod objective;

@@ -1,14 +1,14 @@
 //! The pipeline's [`Output`] as pose-bone channels, the form Blender's
 //! actions key (`rotation_quaternion`, `location` of each pose bone).
 //!
-//! Blender poses bone `b` as `armature_from_posed_b = armature_from_posed_p
-//! * rest_p^-1 * rest_b * basis_b` (parent `p`; a root has `rest_b *
+//! Blender poses bone `b` with parent `p` as `armature_from_posed_b =
+//! armature_from_posed_p rest_p^-1 rest_b basis_b` (a root as `rest_b
 //! basis_b`), with `basis = [R | loc]` in the bone's own rest frame. Eq. 8
-//! poses a root as `T0 * rest_b * R_b` (the root motion `T0` about the
-//! armature origin, then the root's local rotation) and every other bone by
-//! its local rotation alone, so:
+//! poses a root as `T0 rest_b R_b` (the root motion `T0` about the armature
+//! origin, then the root's local rotation) and every other bone by its
+//! local rotation alone, so:
 //!
-//! - a root's basis is `rest_b^-1 * T0 * rest_b * R_b` (the root motion seen
+//! - a root's basis is `rest_b^-1 T0 rest_b R_b` (the root motion seen
 //!   from the bone's rest frame; a skeleton of several roots gives each the
 //!   same `T0`);
 //! - any other bone's basis is its rotation `R_b`, location zero.
