@@ -121,7 +121,13 @@ class LIMBER_PT_animate(bpy.types.Panel):
             col = layout.column(align=True)
             col.prop(settings, "frame_first", text="Frames First")
             col.prop(settings, "frame_last", text="Last")
-        layout.prop(settings, "guidance_dir")
+        layout.prop(settings, "guidance")
+        if settings.guidance == "FOLDER":
+            layout.prop(settings, "guidance_dir")
+        elif settings.guidance == "TRELLIS":
+            layout.prop(settings, "trellis_checkpoint")
+            layout.prop(settings, "dinov2_repo")
+            layout.prop(settings, "dinov2_weights")
         layout.prop(settings, "seed")
         layout.prop(settings, "epochs")
         layout.prop(settings, "config_json")

@@ -356,13 +356,16 @@ def test_operator_estimates_the_camera_when_asked(addon, video, tmp_path):
     assert len(cameras) == 1, [o.name for o in bpy.data.objects]
 
 
-@pytest.mark.parametrize("case", ["no_folder", "no_alpha", "range", "resolution", "bad_config"])
+@pytest.mark.parametrize("case", ["no_folder", "no_alpha", "range", "resolution", "bad_config",
+                                  "no_guidance_folder", "trellis_without_checkpoint"])
 def test_operator_refuses_bad_input_and_writes_nothing(addon, video, tmp_path, case):
     obj = _scene(video, tmp_path)
     before = sorted(o.name for o in bpy.data.objects)
     kwargs = dict(video_dir=str(tmp_path / "video"), camera="side", config_json=json.dumps(QUICK))
     needle = {
         "bad_config": "not a valid animate-from-video config",
+        "no_guidance_folder": "guidance folder",
+        "trellis_without_checkpoint": "no TRELLIS checkpoint folder given",
         "no_folder": "does not exist",
         "no_alpha": "no alpha",
         "range": "not in the video",
@@ -370,6 +373,10 @@ def test_operator_refuses_bad_input_and_writes_nothing(addon, video, tmp_path, c
     }[case]
     if case == "bad_config":
         kwargs["config_json"] = json.dumps({"epoch": 3})
+    elif case == "no_guidance_folder":
+        kwargs.update(guidance="FOLDER", guidance_dir=str(tmp_path / "nowhere"))
+    elif case == "trellis_without_checkpoint":
+        kwargs["guidance"] = "TRELLIS"
     elif case == "no_folder":
         kwargs["video_dir"] = str(tmp_path / "nowhere")
     elif case == "no_alpha":
@@ -402,8 +409,9 @@ def test_panel_draws_the_options_each_choice_needs(addon):
     panel = bpy.types.LIMBER_PT_animate
     assert panel.bl_parent_id == "LIMBER_PT_main" and panel.bl_category == "Limber"
     settings = bpy.context.scene.limber_animate
-    common = {"video_source", "masks", "camera_mode", "use_all_frames", "guidance_dir", "seed",
+    common = {"video_source", "masks", "camera_mode", "use_all_frames", "guidance", "seed",
               "epochs", "config_json"}
+    trellis = {"trellis_checkpoint", "dinov2_repo", "dinov2_weights"}
     cases = [
         ({"video_source": "FOLDER"}, {"video_dir"}, {"video_image"}),
         ({"video_source": "IMAGE"}, {"video_image"}, {"video_dir"}),
@@ -414,6 +422,9 @@ def test_panel_draws_the_options_each_choice_needs(addon):
         ({"camera_mode": "ESTIMATE"}, set(), {"camera"}),
         ({"use_all_frames": False}, {"frame_first", "frame_last"}, set()),
         ({"use_all_frames": True}, set(), {"frame_first", "frame_last"}),
+        ({"guidance": "NONE"}, set(), {"guidance_dir"} | trellis),
+        ({"guidance": "FOLDER"}, {"guidance_dir"}, trellis),
+        ({"guidance": "TRELLIS"}, trellis, {"guidance_dir"}),
     ]
     for values, shown, hidden in cases:
         for key, value in values.items():
@@ -441,3 +452,70 @@ def test_the_tabs_settings_run_unless_the_call_overrides_them(addon, video, tmp_
     last = json.loads(bpy.context.window_manager["limber_last_report"])
     assert last["report"]["report"]["frames"] == 3
     assert last["report"]["report"]["epochs"] == 2
+
+
+class StraightFlow:
+    """A closed-form shape flow in Python: straight-line rectified flow to
+    known per-frame meshes (the bent tube's true frames), x the stacked
+    vertex positions, conditioned by the frame index its image encodes."""
+
+    name = "straight-python"
+
+    def __init__(self, truth, triangles):
+        self.truth, self.triangles = truth, triangles
+        self.dim = truth[0].size
+        self.images = []
+
+    def encode_cond(self, image):
+        self.images.append(image.shape)
+        return len(self.images) - 1
+
+    def velocity(self, x, t, cond):
+        return ((x - self.truth[cond].reshape(-1)) / max(t, 1e-6)).astype(np.float32)
+
+    def decode(self, x):
+        return x.reshape(-1, 3).astype(np.float32), self.triangles
+
+
+def test_a_python_shape_flow_reaches_eq_9(video):
+    """A Python provider's shape flow is the fit's guidance: its frames are
+    encoded once each, its decoded meshes enter L_shape (Eq. 9) and change
+    the fit, and the correction network runs with it. (Whether guidance
+    makes the fit better is measured in the core, on characters whose
+    motion the video leaves ambiguous: bench/RESULTS.md; a round tube of
+    one colour turns about its axis unseen by every term.)"""
+    positions, triangles, _, _ = video
+    truth = np.stack(
+        [bend(positions, math.radians(60) * f / (FRAMES - 1)) for f in range(FRAMES)]
+    ).astype(np.float32)
+    flow = StraightFlow(truth, triangles)
+    config = {**QUICK, "correction": "with_guidance"}
+    _, report, guided = _call(video, shape_flow=flow, config=config)
+    core = report["report"]
+    assert core["guidance"] == "straight-python" and core["correction_fitted"]
+    assert flow.images == [(RES, RES, 4)] * FRAMES
+    assert core["final_losses"]["shape"] > 0.0
+    _, plain, unguided = _call(video, config=config)
+    assert plain["report"]["guidance"] == "none" and plain["report"]["final_losses"]["shape"] == 0.0
+    assert not plain["report"]["correction_fitted"]
+    assert np.abs(guided - unguided).max() > 1e-3
+    with pytest.raises(limber_core.InputError, match="not both"):
+        _call(video, shape_flow=flow, guidance_dir=".")
+
+
+@pytest.mark.parametrize("case", ["no_dim", "raises", "wrong_shape", "bad_mesh"])
+def test_shape_flow_failures_are_clear(video, case):
+    positions, triangles, _, _ = video
+    flow = StraightFlow(np.stack([positions] * FRAMES), triangles)
+    error = limber_core.ProviderError
+    if case == "no_dim":
+        del flow.dim
+        error = limber_core.InputError
+    elif case == "raises":
+        flow.velocity = lambda x, t, cond: (_ for _ in ()).throw(RuntimeError("model exploded"))
+    elif case == "wrong_shape":
+        flow.velocity = lambda x, t, cond: np.zeros(3, np.float32)
+    else:
+        flow.decode = lambda x: (x.reshape(-1, 3), np.array([[0, 1, 10**6]], np.uint32))
+    with pytest.raises(error):
+        _call(video, shape_flow=flow)

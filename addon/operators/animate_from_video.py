@@ -14,6 +14,9 @@ guidance meshes is given.
 - The camera: a camera object of the scene (its camera.json; the render
   resolution must be the video's), or estimated from the first frame's
   mask (the estimate is added to the scene as a camera object).
+- Shape guidance (optional, SFG Eq. 9): a folder of per-frame meshes, or
+  the shape flow of a local TRELLIS checkpoint
+  (``providers/trellis_shape_flow.py``).
 - The rig: the mesh's own armature and vertex groups (bones of the
   armature read in the mesh's object space; each vertex's weights over the
   deform bones, normalised as the Armature modifier does). A mesh with no
@@ -53,6 +56,12 @@ _MASKS = (
     ("MEDIAN", "Background Subtraction",
      "Plain footage: the subject is what differs from the fixed camera's median frame"),
     ("KEY", "Chroma Key", "Plain footage shot against a coloured screen"),
+)
+_GUIDANCE = (
+    ("NONE", "None", "No 3D shape guidance: the video's colour and silhouettes alone"),
+    ("FOLDER", "Guidance Meshes", "A folder of per-frame meshes (mesh_0000.glb, ...)"),
+    ("TRELLIS", "TRELLIS", "Shape flow from a local TRELLIS image-to-3D checkpoint (needs PyTorch "
+     "and TRELLIS; see addon/providers/README.md)"),
 )
 _CAMERAS = (
     ("OBJECT", "Camera Object", "The camera object that filmed the video"),
@@ -109,11 +118,27 @@ def _options(for_operator):
         "frame_last": props.IntProperty(
             name="Last Frame", min=0, default=31,
             description=text("Last Frame", "Position of the last frame used"), **extra),
+        "guidance": props.EnumProperty(
+            name="Shape Guidance", items=_GUIDANCE, default="NONE",
+            description=text("Shape Guidance", "Optional 3D shape guidance of the fit (SFG Eq. 9)"),
+            **extra),
         "guidance_dir": props.StringProperty(
             name="Guidance Folder", subtype="DIR_PATH",
-            description=text("Guidance Folder", "Optional 3D shape guidance: mesh_0000.glb, ... one "
-                             "mesh per frame, one topology, in the scene's world (SFG Eq. 9)"),
+            description=text("Guidance Folder", "mesh_0000.glb, ... one mesh per frame, one "
+                             "topology, the character's shape without its root motion"),
             **extra),
+        "trellis_checkpoint": props.StringProperty(
+            name="TRELLIS Checkpoint", subtype="DIR_PATH",
+            description=text("TRELLIS Checkpoint", "Local TRELLIS-image-large folder (pipeline.json, "
+                             "ckpts/); never downloaded"), **extra),
+        "dinov2_repo": props.StringProperty(
+            name="DINOv2 Code", subtype="DIR_PATH",
+            description=text("DINOv2 Code", "Local clone of facebookresearch/dinov2 (hubconf.py), "
+                             "TRELLIS's image encoder"), **extra),
+        "dinov2_weights": props.StringProperty(
+            name="DINOv2 Weights", subtype="FILE_PATH",
+            description=text("DINOv2 Weights", "The encoder's .pth file "
+                             "(dinov2_vitl14_reg4_pretrain.pth)"), **extra),
         "seed": props.IntProperty(
             name="Seed", min=0, default=0, description=text("Seed", "Random seed of the fit"),
             **extra),
@@ -359,9 +384,11 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
                     f"the camera renders {camera['resolution'][0]}x{camera['resolution'][1]} but the "
                     f"frames are {width}x{height}; set the render resolution to the video's"
                 )
-        guidance = bpy.path.abspath(opts["guidance_dir"]).strip() if opts["guidance_dir"] else ""
-        if guidance and not os.path.isdir(guidance):
-            raise ValueError(f"guidance folder '{guidance}' does not exist")
+        guidance = ""
+        if opts["guidance"] == "FOLDER":
+            guidance = bpy.path.abspath(opts["guidance_dir"]).strip()
+            if not guidance or not os.path.isdir(guidance):
+                raise ValueError(f"guidance folder '{guidance}' does not exist")
         config = {"seed": int(opts["seed"]), "epochs": int(opts["epochs"])}
         if opts["config_json"].strip():
             try:
@@ -392,6 +419,13 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
             "config": config,
             "name": f"{obj.name}_video",
         }
+        if opts["guidance"] == "TRELLIS":
+            from ..providers import trellis_shape_flow
+
+            inputs["shape_flow"] = trellis_shape_flow.TrellisShapeFlow(
+                bpy.path.abspath(opts["trellis_checkpoint"]), bpy.path.abspath(opts["dinov2_repo"]),
+                bpy.path.abspath(opts["dinov2_weights"]), rest["positions"],
+            )
         if arm_obj is not None:
             armature, deform = rig_in_mesh_space(obj, arm_obj)
             inputs["armature"] = armature

@@ -17,7 +17,7 @@ tests/test_stub.py checks real results against the `TypedDict`s.
 """
 
 from os import PathLike
-from typing import Any, Callable, Literal, Mapping, NotRequired, Self, Sequence, TypedDict, final
+from typing import Any, Callable, Literal, Mapping, NotRequired, Protocol, Self, Sequence, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
@@ -426,6 +426,20 @@ class AnimateReport(TypedDict):
     warnings: list[str]
     config: dict[str, Any]
 
+class ShapeFlowProvider(Protocol):
+    """A rectified-flow shape generator (SFG Sec. 4.1; DESIGN.md section 5),
+    e.g. the TRELLIS adapter in addon/providers/. `dim` is the latent's
+    length; `encode_cond(image f32[H,W,4])` conditions on one video frame
+    (linear RGB, the mask as straight alpha); `velocity(x f32[dim], t,
+    cond) -> f32[dim]` is dx/dt (t = 1 noise, t = 0 shape); `decode(x) ->
+    (positions f32[N,3], triangles [T,3])` in the mesh's object space."""
+
+    dim: int
+
+    def encode_cond(self, image: F32Array) -> Any: ...
+    def velocity(self, x: F32Array, t: float, cond: Any) -> F32Array: ...
+    def decode(self, x: F32Array) -> tuple[F32Array, IndexArray]: ...
+
 def animate_from_video(
     *,
     positions: F32Array,
@@ -440,6 +454,7 @@ def animate_from_video(
     world_from_mesh: F32Array | None = None,
     fps: float = 24.0,
     guidance_dir: str | None = None,
+    shape_flow: ShapeFlowProvider | None = None,
     config: Config | None = None,
     rig_config: Config | None = None,
     job: Job | None = None,
@@ -462,7 +477,8 @@ def animate_from_video(
     - `camera` camera.json (text or dict) or None to estimate it from the
       first mask; `world_from_mesh` f32[4,4] rows first; `fps` when the
       camera gives none;
-    - `guidance_dir`: mesh_0000.glb, ... in the world, one topology.
+    - `guidance_dir`: mesh_0000.glb, ... in the world, one topology; or
+      `shape_flow` (see `ShapeFlowProvider`); the shape guidance of Eq. 9.
 
     Returns (payload for `scene_write.write_character`, report, the
     animated mesh f32[F,V,3] in object space). Releases the GIL."""

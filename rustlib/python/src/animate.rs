@@ -10,7 +10,6 @@ use limber_core::io::gltf::ReadOptions;
 use limber_core::mesh::TriMesh;
 use limber_core::pipeline::animate_from_video::discover_rig::discover_rig;
 use limber_core::pipeline::animate_from_video::pose_channels::pose_channels;
-use limber_core::pipeline::animate_from_video::shape_flow::GuidanceMeshes;
 use limber_core::pipeline::animate_from_video::{
     self as afv, gltf_io, Config, Input, Output, ShapeFlowProvider, Video,
 };
@@ -26,6 +25,7 @@ use crate::convert::{
     skin_dict, ActionArrays, ArmatureArrays,
 };
 use crate::errors::{self, guard, guard_detached, input};
+use crate::shape_flow::PyShapeFlow;
 
 /// Most influences per vertex the skin keeps (Blender's Armature modifier
 /// takes any number; the core's sparse LBS takes the strongest few).
@@ -264,7 +264,9 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
 ///   world (default identity); `fps` the frame rate when the camera gives
 ///   none;
 /// - `guidance_dir` a folder of mesh_0000.glb, ... (one per frame, one
-///   topology, in the world; Eq. 9's guidance), or None (L_shape off);
+///   topology, in the world; Eq. 9's guidance), or `shape_flow` a Python
+///   rectified-flow shape generator (see [`crate::shape_flow`]; e.g. the
+///   TRELLIS adapter in addon/providers/), or neither (L_shape off);
 /// - `config` JSON string or dict of `pipeline::animate_from_video::Config`;
 ///   `job` a `limber_core.Job` to poll and cancel; `name` names the action.
 ///
@@ -279,8 +281,8 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
 #[pyfunction]
 #[pyo3(signature = (
     *, positions, triangles, colors, frames, armature=None, weights=None, masks=None,
-    segment=None, camera=None, world_from_mesh=None, fps=24.0, guidance_dir=None, config=None,
-    rig_config=None, job=None, name="video"
+    segment=None, camera=None, world_from_mesh=None, fps=24.0, guidance_dir=None,
+    shape_flow=None, config=None, rig_config=None, job=None, name="video"
 ))]
 #[allow(clippy::too_many_arguments)]
 pub fn animate_from_video<'py>(
@@ -297,6 +299,7 @@ pub fn animate_from_video<'py>(
     world_from_mesh: Option<&Bound<'py, PyAny>>,
     fps: f32,
     guidance_dir: Option<&str>,
+    shape_flow: Option<&Bound<'py, PyAny>>,
     config: Option<&Bound<'py, PyAny>>,
     rig_config: Option<&Bound<'py, PyAny>>,
     job: Option<&Bound<'py, PyAny>>,
@@ -398,7 +401,14 @@ pub fn animate_from_video<'py>(
                 return Err(input(py, format!("guidance folder {dir:?} does not exist")));
             }
         }
+        if guidance_dir.is_some() && shape_flow.is_some() {
+            return Err(input(
+                py,
+                "give guidance_dir= or shape_flow=, not both (both are the shape guidance)",
+            ));
+        }
         let guidance_dir = guidance_dir.map(str::to_string);
+        let shape_flow = shape_flow.map(|s| s.clone().unbind());
         let result = py.detach(|| {
             guard_detached(|| {
                 let mesh = TriMesh::new(positions, triangles)?;
@@ -433,16 +443,23 @@ pub fn animate_from_video<'py>(
                     }
                 };
                 let fps = camera.fps.map_or(fps, |f| f as f32);
-                let guidance: Option<GuidanceMeshes> = match &guidance_dir {
-                    None => None,
-                    Some(dir) => {
+                let guidance: Option<Box<dyn ShapeFlowProvider>> = match (&guidance_dir, shape_flow)
+                {
+                    (Some(dir), _) => {
                         job.stage("reading the guidance");
-                        Some(gltf_io::read_guidance(
+                        Some(Box::new(gltf_io::read_guidance(
                             Path::new(dir),
                             &ReadOptions::default(),
                             world_from_object.inverse(),
-                        )?)
+                        )?))
                     }
+                    (None, Some(object)) => {
+                        job.stage("encoding the frames for the shape flow");
+                        Some(Box::new(PyShapeFlow::new(
+                            object, &rgb, &masks, width, height,
+                        )?))
+                    }
+                    (None, None) => None,
                 };
                 let (rig, skin, rig_report) = match given_rig {
                     Some((rig, skin)) => (rig, skin, None),
@@ -478,7 +495,7 @@ pub fn animate_from_video<'py>(
                         "mesh skin".into()
                     },
                 };
-                let provider = guidance.as_ref().map(|g| g as &dyn ShapeFlowProvider);
+                let provider = guidance.as_deref();
                 let (out, report) = afv::run(&input_data, &config, provider, &job)?;
                 let mut warnings = report.warnings.clone();
                 warnings.extend(estimate.as_ref().and_then(|e| {

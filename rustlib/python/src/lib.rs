@@ -24,6 +24,7 @@ mod gltf;
 mod job;
 mod rig;
 mod roundtrip_fixture;
+mod shape_flow;
 mod sheet;
 
 use pyo3::prelude::*;
