@@ -51,9 +51,9 @@ def armature_dict():
             "armature_from_bone_rest": rest, "bone_lengths": np.ones(2, dtype=np.float32)}
 
 
-@pytest.fixture(scope="module")
-def video():
-    positions, triangles = tube(rings=13, segments=12)
+def make_video(rings=13, segments=12):
+    """The tube's positions, triangles, frames f32[F,RES,RES,3] and masks."""
+    positions, triangles = tube(rings=rings, segments=segments)
     truth = np.stack(
         [bend(positions, math.radians(60) * f / (FRAMES - 1)) for f in range(FRAMES)]
     ).astype(np.float32)
@@ -62,6 +62,11 @@ def video():
     frames[:] = np.array(COLOUR, dtype=np.float32)
     frames *= masks[..., None]
     return positions, triangles, frames, masks
+
+
+@pytest.fixture(scope="module")
+def video():
+    return make_video()
 
 
 def _call(video, **over):
@@ -519,3 +524,73 @@ def test_shape_flow_failures_are_clear(video, case):
         flow.decode = lambda x: (x.reshape(-1, 3), np.array([[0, 1, 10**6]], np.uint32))
     with pytest.raises(error):
         _call(video, shape_flow=flow)
+
+
+def test_the_operator_and_the_command_line_replay_the_same_motion(addon, tmp_path):
+    """The tube exported to .glb with its rig goes through `limber animate`
+    with the same frames, camera and config as the operator; the CLI's
+    .glb, imported back, replays the operator's motion frame by frame (as
+    point sets: the exporter may reorder vertices). The tube is square
+    here: a round one turns about its axis unseen, and two fits of it
+    drift apart there from rounding alone."""
+    import subprocess
+
+    from test_animate_cli import LIMBER, HANG_GUARD_S
+
+    video = make_video(segments=4)
+    obj = _scene(video, tmp_path)
+    for polygon in obj.data.polygons:
+        polygon.use_smooth = True  # no vertex split on export
+    obj.parent = bpy.data.objects["tube_rig"]  # the exporter skins children only
+    # Colour from the material (the exporter's baseColorFactor), the same
+    # for both paths.
+    obj.data.color_attributes.remove(obj.data.color_attributes["Col"])
+    material = bpy.data.materials.new("tube")
+    bpy_compat = addon.bpy_compat
+    if not bpy_compat.material_uses_nodes(material):
+        material.use_nodes = True
+    material.node_tree.nodes["Principled BSDF"].inputs["Base Color"].default_value = (*COLOUR, 1.0)
+    obj.data.materials.append(material)
+    config = {**QUICK, "correction": "never"}
+    result = bpy.ops.limber.animate_from_video(
+        video_dir=str(tmp_path / "video"), camera="side", config_json=json.dumps(config),
+    )
+    assert result == {"FINISHED"}
+    copy = bpy.context.view_layer.objects.active
+    diagonal = float(np.linalg.norm(np.ptp(video[0], axis=0)))
+    mine = [_evaluated(copy, 1 + k) @ np.array(copy.matrix_world)[:3, :3].T
+            + np.array(copy.matrix_world)[:3, 3] for k in range(FRAMES)]
+
+    for o in bpy.context.view_layer.objects:
+        o.select_set(o.name in ("tube", "tube_rig"))
+    source_glb = tmp_path / "tube.glb"
+    bpy.ops.export_scene.gltf(filepath=str(source_glb), export_format="GLB", use_selection=True,
+                              export_animations=False)
+    camera = addon.operators.rig_from_motion.camera_json(bpy.data.objects["side"], bpy.context.scene)
+    (tmp_path / "camera.json").write_text(json.dumps(camera))
+    (tmp_path / "config.json").write_text(json.dumps(config))
+    out_glb = tmp_path / "animated.glb"
+    run = subprocess.run(
+        [str(LIMBER), "animate", str(source_glb), "--video", str(tmp_path / "video"), "--camera",
+         str(tmp_path / "camera.json"), "--config", str(tmp_path / "config.json"), "-o", str(out_glb)],
+        capture_output=True, text=True, timeout=HANG_GUARD_S,
+    )
+    assert run.returncode == 0, run.stderr
+
+    before = set(bpy.data.objects)
+    bpy.ops.import_scene.gltf(filepath=str(out_glb))
+    imported = [o for o in bpy.data.objects if o not in before]
+    # (The importer also makes an icosphere: its bone display shape.)
+    mesh = next(o for o in imported
+                if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers))
+    arm = next(o for o in imported if o.type == "ARMATURE")
+    start = round(arm.animation_data.action.frame_range[0])
+    for k in range(FRAMES):
+        theirs = _evaluated(mesh, start + k)
+        world = np.array(mesh.matrix_world)
+        theirs = theirs @ world[:3, :3].T + world[:3, 3]
+        # Symmetric nearest-point distance between the two vertex sets.
+        d = np.linalg.norm(mine[k][:, None] - theirs[None], axis=2)
+        gap = max(d.min(axis=1).max(), d.min(axis=0).max()) / diagonal
+        # Measured: about 1e-6 (float rounding of two writers and a reader).
+        assert len(theirs) == len(mine[k]) and gap < 1e-4, (k, gap)

@@ -14,20 +14,35 @@ use limber_core::pipeline::animate_from_video::{Config, CorrectionUse};
 use limber_testkit::synth::{self, Spec};
 use limber_testkit::video::{asset_case, case, score_case, Case};
 
+/// The rigid-only floor of a case: its root motion alone fitted
+/// (`local_motion: false`), vertex error % and PMD x 10^3.
+fn rigid_floor(case: &Case) -> Result<(f64, f64)> {
+    let rigid = Config {
+        local_motion: false,
+        ..Config::default()
+    };
+    let s = score_case(case, &rigid, None)?;
+    Ok((s.error, s.pmd))
+}
+
 fn row(
     name: &str,
     variant: &str,
     case: &Case,
     config: &Config,
     guidance: Option<&GuidanceMeshes>,
+    rigid: (f64, f64),
 ) -> Result<()> {
     let t = Instant::now();
     let s = score_case(case, config, guidance)?;
     println!(
-        "| {name} | {variant} | {} | {:.2} | {:.2} | {:.3} | {:.2} ({:.2}) | {:.1} |",
+        "| {name} | {variant} | {} | {:.2} | {:.1} | {:.2} / {:.2} ({:.1}) | {:.3} | {:.2} ({:.2}) | {:.1} |",
         case.truth.len(),
         s.error,
+        s.pmd,
         s.floor,
+        rigid.0,
+        rigid.1,
         s.iou,
         s.jitter,
         s.true_jitter,
@@ -38,8 +53,8 @@ fn row(
 
 fn main() -> Result<()> {
     let defaults = Config::default();
-    println!("| character | variant | frames | vertex error % | rest-pose error % | IoU | jitter % (truth) | seconds |");
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("| character | variant | frames | vertex error % | PMD x10^3 | floors: rest / rigid-only % (rigid PMD) | IoU | jitter % (truth) | seconds |");
+    println!("|---|---|---|---|---|---|---|---|---|");
 
     let quadruped = synth::quadruped_with(&Spec {
         seed: 3,
@@ -47,7 +62,15 @@ fn main() -> Result<()> {
         frames: 16,
     })?;
     let walk = case(&quadruped, 96)?;
-    row("quadruped walk (96 px)", "defaults", &walk, &defaults, None)?;
+    let walk_rigid = rigid_floor(&walk)?;
+    row(
+        "quadruped walk (96 px)",
+        "defaults",
+        &walk,
+        &defaults,
+        None,
+        walk_rigid,
+    )?;
     let always = Config {
         correction: CorrectionUse::Always,
         ..defaults.clone()
@@ -58,6 +81,7 @@ fn main() -> Result<()> {
         &walk,
         &always,
         None,
+        walk_rigid,
     )?;
 
     let cabinet = synth::hinged_box_with(&Spec {
@@ -66,6 +90,7 @@ fn main() -> Result<()> {
         frames: 12,
     })?;
     let video = case(&cabinet, 96)?;
+    let cabinet_rigid = rigid_floor(&video)?;
     // The base never moves, so the true meshes are the root-space shapes
     // Eq. 9 wants: exact guidance, the bound of what a provider can give.
     let guidance = GuidanceMeshes::new(
@@ -84,6 +109,7 @@ fn main() -> Result<()> {
         &video,
         &defaults,
         None,
+        cabinet_rigid,
     )?;
     row(
         "cabinet of rigid parts (96 px)",
@@ -91,6 +117,7 @@ fn main() -> Result<()> {
         &video,
         &defaults,
         Some(&guidance),
+        cabinet_rigid,
     )?;
     let no_adt = Config {
         advection_diffusion: false,
@@ -102,6 +129,7 @@ fn main() -> Result<()> {
         &video,
         &no_adt,
         Some(&guidance),
+        cabinet_rigid,
     )?;
     let no_psc = Config {
         correction: CorrectionUse::Never,
@@ -113,23 +141,28 @@ fn main() -> Result<()> {
         &video,
         &no_psc,
         Some(&guidance),
+        cabinet_rigid,
     )?;
 
     let cesium = asset_case("CesiumMan.glb", "", 12, 128)?;
+    let cesium_rigid = rigid_floor(&cesium)?;
     row(
         "CesiumMan walk (128 px)",
         "defaults",
         &cesium,
         &defaults,
         None,
+        cesium_rigid,
     )?;
     let robot = asset_case("RobotExpressive.glb", "Walking", 12, 128)?;
+    let robot_rigid = rigid_floor(&robot)?;
     row(
         "RobotExpressive walk (128 px)",
         "defaults",
         &robot,
         &defaults,
         None,
+        robot_rigid,
     )?;
     Ok(())
 }

@@ -151,6 +151,24 @@ pub fn mean_error(result: &[Vec<Vec3>], truth: &[Vec<Vec3>], diagonal: f32) -> f
     100.0 * s / n as f64 / diagonal as f64
 }
 
+/// PMD x 10^3: per frame both meshes centred at their vertex centroids,
+/// the mean per-vertex distance over frames as a fraction of the rest
+/// diagonal (the centring leaves out global placement, so PMD scores the
+/// shape and the local motion).
+pub fn pmd(result: &[Vec<Vec3>], truth: &[Vec<Vec3>], diagonal: f32) -> f64 {
+    let centroid = |f: &[Vec3]| f.iter().copied().sum::<Vec3>() / f.len().max(1) as f32;
+    let mut s = 0f64;
+    let mut n = 0usize;
+    for (a, b) in result.iter().zip(truth) {
+        let (ca, cb) = (centroid(a), centroid(b));
+        for (p, q) in a.iter().zip(b) {
+            s += ((*p - ca) - (*q - cb)).length() as f64;
+            n += 1;
+        }
+    }
+    1000.0 * s / n.max(1) as f64 / diagonal as f64
+}
+
 /// Mean norm of the third difference of vertex positions over frames,
 /// % of the diagonal (the jitter measure).
 pub fn jitter(frames: &[Vec<Vec3>], diagonal: f32) -> f64 {
@@ -170,6 +188,8 @@ pub fn jitter(frames: &[Vec<Vec3>], diagonal: f32) -> f64 {
 /// A result's scores against its truth (percent of the rest diagonal).
 pub struct Scores {
     pub error: f64,
+    /// PMD x 10^3 ([`pmd`]).
+    pub pmd: f64,
     /// The error of the rest mesh left standing (the floor to beat).
     pub floor: f64,
     pub iou: f64,
@@ -189,6 +209,7 @@ pub fn score_case(
     let static_mesh: Vec<Vec<Vec3>> = vec![case.input.mesh.positions.clone(); case.truth.len()];
     Ok(Scores {
         error: mean_error(&out.vertices, &case.truth, case.diagonal),
+        pmd: pmd(&out.vertices, &case.truth, case.diagonal),
         floor: mean_error(&static_mesh, &case.truth, case.diagonal),
         iou: report.mean_iou,
         jitter: jitter(&out.vertices, case.diagonal),

@@ -283,10 +283,12 @@ pub fn run(
         last = terms;
         history.push(terms.total);
         let grad = model.backward(&params, &tape, &d_out)?;
-        adam.step(0, &mut params.rotations, &grad.rotations)?;
+        if config.local_motion {
+            adam.step(0, &mut params.rotations, &grad.rotations)?;
+        }
         adam.step(1, &mut params.root_rotation, &grad.root_rotation)?;
         adam.step(2, &mut params.root_translation, &grad.root_translation)?;
-        if !params.correction.is_empty() {
+        if config.local_motion && !params.correction.is_empty() {
             adam.step(3, &mut params.correction, &grad.correction)?;
         }
     }

@@ -28,6 +28,10 @@ pub struct Config {
     pub soft_epochs: usize,
     /// Soft-silhouette sharpness (squared pixels).
     pub soft_sigma: f32,
+    /// Fit the joints' local rotations (and the correction). False: the
+    /// root's motion alone (Eq. 8's `T0`), the rigid-only floor of the
+    /// quality table, and what a prop that moves in one piece needs.
+    pub local_motion: bool,
 
     // --- Eq. 12 ---
     /// lambda_reg on L_joint + L_arap + L_nc (Sec. 5: 10).
@@ -190,6 +194,7 @@ impl Default for Config {
             epochs: 200,
             soft_epochs: 0,
             soft_sigma: 4.0,
+            local_motion: true,
             lambda_reg: 10.0,
             w_silhouette: 1.0,
             w_colour: 1.0,
