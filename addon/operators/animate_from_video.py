@@ -36,13 +36,12 @@ cancels (``jobs``). Options live in the Limber tab
 scripts (an option given to the call wins, as for Rig From Motion).
 """
 
-import json
 import os
 
 import bpy
 import numpy as np
 
-from .. import jobs, native, result_copy, scene_read, scene_write, surface_colors
+from .. import jobs, native, operator_options, result_copy, scene_read, scene_write, surface_colors
 from ..preferences import rig_settings
 from .rig_from_motion import camera_json, read_rest_mesh
 
@@ -124,8 +123,9 @@ def _options(for_operator):
             **extra),
         "guidance_dir": props.StringProperty(
             name="Guidance Folder", subtype="DIR_PATH",
-            description=text("Guidance Folder", "mesh_0000.glb, ... one mesh per frame, one "
-                             "topology, the character's shape without its root motion"),
+            description=text("Guidance Folder", "mesh_0000.glb, ... one mesh per frame, the "
+                             "character's shape without its root motion (one topology: "
+                             "smoothed across frames)"),
             **extra),
         "trellis_checkpoint": props.StringProperty(
             name="TRELLIS Checkpoint", subtype="DIR_PATH",
@@ -241,14 +241,9 @@ def discovery_config(context, seed):
     if rig is not None:
         config.update(warmup_steps_per_motion=int(rig.warmup_steps),
                       refine_steps=int(rig.refine_steps), max_bones=int(rig.max_bones))
-        if rig.config_json.strip():
-            try:
-                extra = json.loads(rig.config_json)
-            except ValueError as error:
-                raise ValueError(f"Rig From Motion's Advanced Config is not valid JSON: {error}") from error
-            if not isinstance(extra, dict):
-                raise ValueError("Rig From Motion's Advanced Config must be a JSON object")
-            config.update(extra)
+        config.update(
+            operator_options.advanced_config(rig.config_json, "Rig From Motion's Advanced Config")
+        )
     return config
 
 
@@ -277,18 +272,10 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        problem = native.problem()
-        if problem:
-            cls.poll_message_set(problem)
-            return False
-        obj = context.active_object
-        if obj is None or obj.type != "MESH":
-            cls.poll_message_set("Select the rigged mesh to animate (make it the active object)")
-            return False
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Animate From Video runs in Object Mode")
-            return False
-        return True
+        return operator_options.poll_active_mesh(
+            cls, context, "Select the rigged mesh to animate (make it the active object)",
+            "Animate From Video",
+        )
 
     def resolved_options(self, context):
         """The options of this run: an option given to the call wins, else
@@ -296,13 +283,7 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
         are datablock names ("" for none)."""
         settings = scene_settings(context)
         given = self.properties.is_property_set
-
-        def pick(name):
-            if given(name) or settings is None:
-                return getattr(self, name)
-            return getattr(settings, name)
-
-        out = {name: pick(name) for name in _OPTION_NAMES}
+        out = operator_options.resolve(self, settings, _OPTION_NAMES)
         for name in ("video_image", "camera"):
             if given(name) or settings is None:
                 out[name] = getattr(self, name).strip()
@@ -390,14 +371,7 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
             if not guidance or not os.path.isdir(guidance):
                 raise ValueError(f"guidance folder '{guidance}' does not exist")
         config = {"seed": int(opts["seed"]), "epochs": int(opts["epochs"])}
-        if opts["config_json"].strip():
-            try:
-                extra = json.loads(opts["config_json"])
-            except ValueError as error:
-                raise ValueError(f"Advanced Config is not valid JSON: {error}") from error
-            if not isinstance(extra, dict):
-                raise ValueError("Advanced Config must be a JSON object")
-            config.update(extra)
+        config.update(operator_options.advanced_config(opts["config_json"]))
         rest = read_rest_mesh(obj, context, scene.frame_current)
         vertex_count = len(obj.data.vertices)
         if rest["positions"].shape[0] != vertex_count:

@@ -27,7 +27,6 @@ A source deleted or changed while the job runs is reported and nothing is
 written (``result_copy.SourceGuard``).
 """
 
-import json
 import math
 import os
 
@@ -35,7 +34,7 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from .. import jobs, native, result_copy, scene_read, scene_write
+from .. import jobs, native, operator_options, result_copy, scene_read, scene_write
 from ..preferences import rig_settings
 
 
@@ -209,18 +208,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        problem = native.problem()
-        if problem:
-            cls.poll_message_set(problem)
-            return False
-        obj = context.active_object
-        if obj is None or obj.type != "MESH":
-            cls.poll_message_set("Select the mesh to rig (make it the active object)")
-            return False
-        if context.mode != "OBJECT":
-            cls.poll_message_set("Rig From Motion runs in Object Mode")
-            return False
-        return True
+        return operator_options.poll_active_mesh(
+            cls, context, "Select the mesh to rig (make it the active object)", "Rig From Motion"
+        )
 
     def resolved_options(self, context):
         """The options this run uses, as a dict of `_OPTIONS` plus
@@ -228,13 +218,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         scene camera), by the rule above."""
         settings = scene_settings(context)
         given = self.properties.is_property_set
-
-        def pick(name):
-            if given(name) or settings is None:
-                return getattr(self, name)
-            return getattr(settings, name)
-
-        out = {name: pick(name) for name in _OPTIONS}
+        out = operator_options.resolve(self, settings, _OPTIONS)
         if given("camera") or settings is None:
             out["camera"] = self.camera.strip()
         else:
@@ -278,14 +262,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             "max_bones": int(opts["max_bones"]),
             "solve_skin_weights": bool(opts["solve_skin"]),
         }
-        if opts["config_json"].strip():
-            try:
-                extra = json.loads(opts["config_json"])
-            except ValueError as error:
-                raise ValueError(f"Advanced Config is not valid JSON: {error}") from error
-            if not isinstance(extra, dict):
-                raise ValueError("config_json must be a JSON object")
-            config.update(extra)
+        config.update(operator_options.advanced_config(opts["config_json"]))
         rest_frame = start if source == "EXAMPLE" else scene.frame_current
         rest = read_rest_mesh(obj, context, rest_frame)
         vertex_count = len(obj.data.vertices)

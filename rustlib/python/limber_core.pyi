@@ -477,7 +477,8 @@ def animate_from_video(
     - `camera` camera.json (text or dict) or None to estimate it from the
       first mask; `world_from_mesh` f32[4,4] rows first; `fps` when the
       camera gives none;
-    - `guidance_dir`: mesh_0000.glb, ... in the world, one topology; or
+    - `guidance_dir`: mesh_0000.glb, ... in the world (one topology to be
+      smoothed across frames by Eq. 7; several are used as they are); or
       `shape_flow` (see `ShapeFlowProvider`); the shape guidance of Eq. 9.
 
     Returns (payload for `scene_write.write_character`, report, the

@@ -56,9 +56,10 @@ pub struct Args {
     pub segment: Option<String>,
     /// 3D shape guidance (Eq. 9): DIR/mesh_0000.glb, ... one per frame,
     /// each file's first mesh giving the character's shape at that frame
-    /// in its own space with the travel removed (root space), all of one
-    /// topology; smoothed across frames by the shape flow's
-    /// advection-diffusion (Eq. 7) before use.
+    /// in its own space with the travel removed (root space). Meshes of
+    /// one topology are smoothed across frames by the shape flow's
+    /// advection-diffusion (Eq. 7) before use; meshes of several
+    /// topologies are used as they are (a warning says so).
     #[arg(long, value_name = "DIR")]
     pub guidance: Option<PathBuf>,
     #[command(flatten)]

@@ -144,3 +144,57 @@ fn the_robot_of_rigid_parts_walks_from_a_video_of_it() {
     );
     assert!(s.iou > 0.9, "IoU {}", s.iou);
 }
+
+/// Same input and seed, same animation, on any thread count: the per-frame
+/// work runs in parallel but every reduction has a fixed order. Guided, so
+/// the shape flow, Eq. 9 and the correction network are covered too.
+#[test]
+fn same_seed_same_animation_on_any_thread_count() {
+    use limber_core::job::Job;
+    use limber_core::pipeline::animate_from_video::{run, ShapeFlowProvider};
+
+    let cabinet = synth::hinged_box_with(&Spec {
+        seed: 2,
+        detail: 1.0,
+        frames: 6,
+    })
+    .unwrap();
+    let video = case(&cabinet, 48).unwrap();
+    let guidance = GuidanceMeshes::new(
+        cabinet
+            .frames
+            .iter()
+            .map(|f| TriMesh {
+                positions: f.clone(),
+                triangles: cabinet.mesh.triangles.clone(),
+            })
+            .collect(),
+    )
+    .unwrap();
+    let config = Config {
+        epochs: 8,
+        anchors: 512,
+        guidance_samples: 512,
+        ..Config::default()
+    };
+    let run_in = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let provider: &dyn ShapeFlowProvider = &guidance;
+            run(&video.input, &config, Some(provider), &Job::new())
+                .unwrap()
+                .0
+        })
+    };
+    let (a, b, c) = (run_in(1), run_in(2), run_in(3));
+    for other in [&b, &c] {
+        assert_eq!(a.vertices, other.vertices);
+        assert_eq!(a.rotations, other.rotations);
+        assert_eq!(a.root_translation, other.root_translation);
+        assert_eq!(a.morph_deltas, other.morph_deltas);
+    }
+    assert!(a.morph_deltas.iter().flatten().any(|d| d.length() > 0.0));
+}

@@ -19,10 +19,10 @@ use limber_core::skel::{blender::roll_from_matrix, Skeleton, SparseWeights};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList};
 
-use crate::arrays::{self, item, Dim};
+use crate::arrays::{self, Dim};
 use crate::convert::{
     action_dict, armature_dict, config_json, config_of, job_of, json_to_py, owned, parents_out,
-    skin_dict, ActionArrays, ArmatureArrays,
+    rest_armature, skin_dict, ActionArrays, ArmatureArrays, RestArmature,
 };
 use crate::errors::{self, guard, guard_detached, input};
 use crate::shape_flow::PyShapeFlow;
@@ -41,24 +41,12 @@ struct Rig {
 
 fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
     let d = arrays::dict(armature, "armature")?;
-    let names = arrays::strings(
-        &item(&d, "armature", "bone_names")?,
-        "armature['bone_names']",
-        None,
-    )?;
-    let b = names.len();
-    if b == 0 {
-        return Err(input(
-            py,
-            "armature['bone_names'] is empty; animating needs a rig with bones",
-        ));
-    }
-    let parents = arrays::parents(&item(&d, "armature", "parents")?, "armature['parents']", b)?;
-    let rest = arrays::matrices(
-        &item(&d, "armature", "armature_from_bone_rest")?,
-        "armature['armature_from_bone_rest']",
-        &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
-    )?;
+    let RestArmature {
+        bone_names: names,
+        parents,
+        armature_from_bone_rest: rest,
+        bone_lengths: lengths,
+    } = rest_armature(py, &d)?;
     for (i, m) in rest.iter().enumerate() {
         let r = Mat3::from_mat4(*m);
         let off = (r.transpose() * r - Mat3::IDENTITY)
@@ -75,11 +63,6 @@ fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
             ));
         }
     }
-    let (lengths, _) = arrays::f32s(
-        &item(&d, "armature", "bone_lengths")?,
-        "armature['bone_lengths']",
-        &[Dim::Is(b)],
-    )?;
     if let Some(i) = lengths.iter().position(|l| !l.is_finite() || *l <= 0.0) {
         return Err(input(
             py,
@@ -263,8 +246,9 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
 ///   `world_from_mesh` float32[4,4] rows first places the mesh in that
 ///   world (default identity); `fps` the frame rate when the camera gives
 ///   none;
-/// - `guidance_dir` a folder of mesh_0000.glb, ... (one per frame, one
-///   topology, in the world; Eq. 9's guidance), or `shape_flow` a Python
+/// - `guidance_dir` a folder of mesh_0000.glb, ... (one per frame, in the
+///   world without the root motion; Eq. 9's guidance, smoothed by Eq. 7
+///   when they share one topology), or `shape_flow` a Python
 ///   rectified-flow shape generator (see [`crate::shape_flow`]; e.g. the
 ///   TRELLIS adapter in addon/providers/), or neither (L_shape off);
 /// - `config` JSON string or dict of `pipeline::animate_from_video::Config`;

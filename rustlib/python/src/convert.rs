@@ -25,6 +25,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use serde::de::DeserializeOwned;
 
+use crate::arrays::{self, item, Dim};
 use crate::errors::{self, input};
 use crate::job::PyJob;
 
@@ -118,6 +119,49 @@ pub fn mats_out(ms: &[Mat4]) -> Vec<f32> {
 /// Parent indices as int32 with -1 for roots.
 pub fn parents_out(parents: &[Option<usize>]) -> Vec<i32> {
     parents.iter().map(|p| p.map_or(-1, |i| i as i32)).collect()
+}
+
+/// The rest skeleton of an `armature=` dict argument.
+pub struct RestArmature {
+    pub bone_names: Vec<String>,
+    pub parents: Vec<Option<usize>>,
+    pub armature_from_bone_rest: Vec<Mat4>,
+    pub bone_lengths: Vec<f32>,
+}
+
+/// Reads `{"bone_names", "parents" int32[B] (-1 roots, parents first),
+/// "armature_from_bone_rest" float32[B,4,4] rows first, "bone_lengths"
+/// float32[B]}` (other keys are the caller's); B >= 1. Errors name the key.
+pub fn rest_armature(py: Python<'_>, d: &Bound<'_, PyDict>) -> PyResult<RestArmature> {
+    let names = arrays::strings(
+        &item(d, "armature", "bone_names")?,
+        "armature['bone_names']",
+        None,
+    )?;
+    let b = names.len();
+    if b == 0 {
+        return Err(input(
+            py,
+            "armature['bone_names'] is empty; an armature needs bones",
+        ));
+    }
+    let parents = arrays::parents(&item(d, "armature", "parents")?, "armature['parents']", b)?;
+    let rest = arrays::matrices(
+        &item(d, "armature", "armature_from_bone_rest")?,
+        "armature['armature_from_bone_rest']",
+        &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
+    )?;
+    let (lengths, _) = arrays::f32s(
+        &item(d, "armature", "bone_lengths")?,
+        "armature['bone_lengths']",
+        &[Dim::Is(b)],
+    )?;
+    Ok(RestArmature {
+        bone_names: names,
+        parents,
+        armature_from_bone_rest: rest,
+        bone_lengths: lengths,
+    })
 }
 
 /// An armature to write (`scene_write.write_character`'s `armature`),

@@ -14,8 +14,8 @@ use pyo3::types::{PyDict, PyList};
 
 use crate::arrays::{self, item, opt_item, Dim};
 use crate::convert::{
-    action_dict, armature_dict, config_of, job_of, json_to_py, owned, skin_dict, ActionArrays,
-    ArmatureArrays,
+    action_dict, armature_dict, config_of, job_of, json_to_py, owned, rest_armature, skin_dict,
+    ActionArrays, ArmatureArrays, RestArmature,
 };
 use crate::errors::{self, guard, guard_detached, input};
 
@@ -27,29 +27,13 @@ fn parse_armature(
     vertex_count: usize,
 ) -> PyResult<ArmatureInput> {
     let d = arrays::dict(armature, "armature")?;
-    let names = arrays::strings(
-        &item(&d, "armature", "bone_names")?,
-        "armature['bone_names']",
-        None,
-    )?;
+    let RestArmature {
+        bone_names: names,
+        parents,
+        armature_from_bone_rest: rest,
+        bone_lengths: lengths,
+    } = rest_armature(py, &d)?;
     let b = names.len();
-    if b == 0 {
-        return Err(input(
-            py,
-            "armature['bone_names'] is empty; an armature needs bones",
-        ));
-    }
-    let parents = arrays::parents(&item(&d, "armature", "parents")?, "armature['parents']", b)?;
-    let rest = arrays::matrices(
-        &item(&d, "armature", "armature_from_bone_rest")?,
-        "armature['armature_from_bone_rest']",
-        &[Dim::Is(b), Dim::Is(4), Dim::Is(4)],
-    )?;
-    let (lengths, _) = arrays::f32s(
-        &item(&d, "armature", "bone_lengths")?,
-        "armature['bone_lengths']",
-        &[Dim::Is(b)],
-    )?;
     let deform = match opt_item(&d, "deform")? {
         Some(x) => arrays::bools(&x, "armature['deform']", b)?,
         None => vec![true; b],

@@ -3,7 +3,7 @@
 //! `limber_testkit::video`), animated back at the pipeline's defaults,
 //! with SFG's ablations (Table 3: w/o guidance, w/o ADT, w/o PSC).
 //!
-//! `cargo run --release -p limber-testkit --example afv_quality`
+//! `cargo run --release -p limber-testkit --example afv_quality [-- --full]`
 
 use std::time::Instant;
 
@@ -51,8 +51,46 @@ fn row(
     Ok(())
 }
 
+/// `--full`: the video size, 24 frames at 512x512, each character
+/// at the defaults beside its floors (no ablations: minutes per row).
+fn full() -> Result<()> {
+    let defaults = Config::default();
+    let quadruped = synth::quadruped_with(&Spec {
+        seed: 3,
+        detail: 1.0,
+        frames: 24,
+    })?;
+    let cabinet = synth::hinged_box_with(&Spec {
+        seed: 2,
+        detail: 1.0,
+        frames: 24,
+    })?;
+    let cases = [
+        ("quadruped walk (512 px)", case(&quadruped, 512)?),
+        ("cabinet of rigid parts (512 px)", case(&cabinet, 512)?),
+        (
+            "CesiumMan walk (512 px)",
+            asset_case("CesiumMan.glb", "", 24, 512)?,
+        ),
+        (
+            "RobotExpressive walk (512 px)",
+            asset_case("RobotExpressive.glb", "Walking", 24, 512)?,
+        ),
+    ];
+    for (name, c) in &cases {
+        let rigid = rigid_floor(c)?;
+        row(name, "defaults", c, &defaults, None, rigid)?;
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     let defaults = Config::default();
+    if std::env::args().any(|a| a == "--full") {
+        println!("| character | variant | frames | vertex error % | PMD x10^3 | floors: rest / rigid-only % (rigid PMD) | IoU | jitter % (truth) | seconds |");
+        println!("|---|---|---|---|---|---|---|---|---|");
+        return full();
+    }
     println!("| character | variant | frames | vertex error % | PMD x10^3 | floors: rest / rigid-only % (rigid PMD) | IoU | jitter % (truth) | seconds |");
     println!("|---|---|---|---|---|---|---|---|---|");
 
@@ -80,6 +118,19 @@ fn main() -> Result<()> {
         "+ PSC without guidance",
         &walk,
         &always,
+        None,
+        walk_rigid,
+    )?;
+    let no_reg = Config {
+        w_arap: 0.0,
+        w_normal: 0.0,
+        ..defaults.clone()
+    };
+    row(
+        "quadruped walk (96 px)",
+        "w/o ARAP/NC",
+        &walk,
+        &no_reg,
         None,
         walk_rigid,
     )?;
@@ -140,6 +191,19 @@ fn main() -> Result<()> {
         "exact guidance, w/o PSC",
         &video,
         &no_psc,
+        Some(&guidance),
+        cabinet_rigid,
+    )?;
+    let no_reg = Config {
+        w_arap: 0.0,
+        w_normal: 0.0,
+        ..defaults.clone()
+    };
+    row(
+        "cabinet of rigid parts (96 px)",
+        "exact guidance, w/o ARAP/NC",
+        &video,
+        &no_reg,
         Some(&guidance),
         cabinet_rigid,
     )?;

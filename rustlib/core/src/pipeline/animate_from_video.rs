@@ -192,6 +192,12 @@ pub fn run(
     let guidance_frames = match guidance {
         None => None,
         Some(provider) => {
+            if provider.as_given().is_some() {
+                job.warn(format!(
+                    "the guidance ({}) has meshes of several topologies: they are used as given, without the shape flow's smoothing across frames (Eq. 7 couples frames vertex by vertex)",
+                    provider.name()
+                ));
+            }
             let meshes = shape_flow::elicit(provider, config, job)?;
             Some(shape_flow::guidance_frames(&meshes, config)?)
         }

@@ -52,9 +52,12 @@ pub struct Config {
     pub w_shape: f32,
     /// Inner weights of the regularisers under lambda_reg (each term is
     /// dimensionless: positions are divided by the mesh's bounding-box
-    /// diagonal). `w_joint` weighs the squared joint acceleration; 0.3 was
-    /// measured on the quadruped walk (1.0 over-smooths a walk's footfalls,
-    /// 0.1 leaves 4x the true jitter).
+    /// diagonal). `w_joint` weighs the squared acceleration of the joint
+    /// transformations (bone frame points); 0.3 was measured on the
+    /// quadruped walk (1.0 over-smooths a walk's footfalls: error 2.8% at
+    /// 24 frames against 1.6%; 0.1 and below leave 6x the true jitter and
+    /// more). Sparse clips of fast motion want less (CesiumMan's walk at
+    /// 12 frames a cycle: 3.1% at 0.03, 4.1% at 0.3).
     pub w_joint: f32,
     pub w_arap: f32,
     pub w_normal: f32,

@@ -29,11 +29,10 @@ use crate::nn::encoding::SinusoidalEncoding;
 use crate::nn::mlp::{Activation, Init, Mlp, MlpSpec, MlpTape};
 use crate::real::Real;
 use crate::skel::fk::{
-    joint_positions, joint_positions_backward, pose_backward, pose_forward,
-    skinning_grad_to_bone_grad, FkRig, Pose, PoseTape, Rotations,
+    pose_backward, pose_forward, skinning_grad_to_bone_grad, FkRig, Pose, PoseTape, Rotations,
 };
 use crate::skel::lbs::{lbs_backward, lbs_forward, LbsInput, SparseWeights};
-use crate::skel::rot::{Affine, V3};
+use crate::skel::rot::{mtv, outer, Affine, V3};
 use crate::skel::Skeleton;
 
 /// The optimised parameters, one flat slice per Adam group.
@@ -114,6 +113,74 @@ pub struct Model<T> {
     pub frames: usize,
     is_root: Vec<bool>,
     correction: Option<Correction<T>>,
+    /// Per bone, the arm of its frame points (see [`frame_points`]):
+    /// [`FRAME_ARM`] of the rest mesh's bounding-box diagonal over the
+    /// bone frame's own scale (a file's joints may carry a scale, which FK
+    /// keeps), so every arm point sits that far from its head.
+    arms: Vec<T>,
+}
+
+/// The frame points' arm as a fraction of the rest diagonal: a bone's turn
+/// by `a` radians moves its arm points by `a * 0.1` diagonals, on the scale
+/// of a limb's width, so L_joint weighs a turn like a limb-sized shift.
+pub const FRAME_ARM: f64 = 0.1;
+
+/// The world positions of four points fixed to each bone's posed frame:
+/// its head `t` and `t + arms_i * axis_k` for its three axes (`T0 G_i`
+/// applied to `0` and `arms_i e_k`). Their second differences over frames are those of
+/// the joint transformations themselves (translation and rotation, the
+/// rotation weighed by `arm`), which is what the paper's `L_joint`
+/// penalises ("abrupt changes in joint transformations"); heads alone miss
+/// a leaf bone's turn and every bone's twist.
+pub fn frame_points<T: Real>(tape: &PoseTape<T>, arms: &[T]) -> Vec<V3<T>> {
+    let w = &tape.world_from_root;
+    let mut out = Vec::with_capacity(4 * tape.fk.root_from_bone.len());
+    for (g, &arm) in tape.fk.root_from_bone.iter().zip(arms) {
+        out.push(w.apply(g.t));
+        for k in 0..3 {
+            let axis = [g.m[0][k] * arm, g.m[1][k] * arm, g.m[2][k] * arm];
+            out.push(w.apply(add3(g.t, axis)));
+        }
+    }
+    out
+}
+
+/// Backward of [`frame_points`]: adds `dL/dG_i` into `d_root_from_bone` and
+/// `dL/dT0` into `d_world_from_root`.
+fn frame_points_backward<T: Real>(
+    tape: &PoseTape<T>,
+    arms: &[T],
+    d_points: &[V3<T>],
+    d_root_from_bone: &mut [Affine<T>],
+    d_world_from_root: &mut Affine<T>,
+) {
+    let r0 = &tape.world_from_root.m;
+    for (((g, dp), dg), &arm) in tape
+        .fk
+        .root_from_bone
+        .iter()
+        .zip(d_points.chunks_exact(4))
+        .zip(d_root_from_bone.iter_mut())
+        .zip(arms)
+    {
+        for (k, d) in dp.iter().enumerate() {
+            // p = R0 (t + arm m e_k) + t0.
+            let local = mtv(r0, *d);
+            dg.t = add3(dg.t, local);
+            let mut q = g.t;
+            if k > 0 {
+                let c = k - 1;
+                for (i, row) in dg.m.iter_mut().enumerate() {
+                    row[c] += local[i] * arm;
+                }
+                q = add3(q, [g.m[0][c] * arm, g.m[1][c] * arm, g.m[2][c] * arm]);
+            }
+            d_world_from_root.add_assign(&Affine {
+                m: outer(*d, q),
+                t: *d,
+            });
+        }
+    }
 }
 
 /// What the backward needs from one forward.
@@ -123,7 +190,8 @@ pub struct Tape<T> {
     pub root_space: Vec<Vec<V3<T>>>,
     /// `p_l`, object space, per frame.
     pub object: Vec<Vec<V3<T>>>,
-    /// World (object-space) joint heads per frame.
+    /// Per frame, the world (object-space) [`frame_points`] of every bone,
+    /// four per bone: what L_joint smooths.
     pub joints: Vec<Vec<V3<T>>>,
     correction: Option<CorrectionTape<T>>,
 }
@@ -182,6 +250,32 @@ impl<T: Real> Model<T> {
                 (Some(c), params)
             }
         };
+        let (lo, hi) = rest.iter().fold(
+            ([T::of(f64::MAX); 3], [T::of(f64::MIN); 3]),
+            |(lo, hi), p| {
+                (
+                    std::array::from_fn(|k| lo[k].min(p[k])),
+                    std::array::from_fn(|k| hi[k].max(p[k])),
+                )
+            },
+        );
+        let diagonal = (0..3)
+            .map(|k| (hi[k] - lo[k]) * (hi[k] - lo[k]))
+            .fold(T::zero(), |a, b| a + b)
+            .sqrt();
+        let arm = diagonal * T::of(FRAME_ARM);
+        let arms = skeleton
+            .armature_from_bone_rest
+            .iter()
+            .map(|m| {
+                let scale = f64::from(m.x_axis.truncate().length());
+                if scale > 1e-12 {
+                    arm / T::of(scale)
+                } else {
+                    arm
+                }
+            })
+            .collect();
         Ok((
             Self {
                 rig,
@@ -190,6 +284,7 @@ impl<T: Real> Model<T> {
                 frames,
                 is_root,
                 correction,
+                arms,
             },
             params,
         ))
@@ -281,7 +376,7 @@ impl<T: Real> Model<T> {
             .zip(&poses)
             .map(|(r, tape)| r.iter().map(|&x| tape.world_from_root.apply(x)).collect())
             .collect();
-        let joints = poses.iter().map(joint_positions).collect();
+        let joints = poses.iter().map(|p| frame_points(p, &self.arms)).collect();
         Ok(Tape {
             poses,
             root_space,
@@ -390,7 +485,7 @@ impl<T: Real> Model<T> {
                 )?;
                 let mut d_bone = vec![Affine::<T>::zero(); b];
                 skinning_grad_to_bone_grad(&self.rig, &lbs.skinning, &mut d_bone);
-                joint_positions_backward(pose, &d.joints[l], &mut d_bone, &mut d_root);
+                frame_points_backward(pose, &self.arms, &d.joints[l], &mut d_bone, &mut d_root);
                 let (g, _) = pose_backward(&self.rig, pose, &d_bone, &d_root);
                 let rotations = match g.rotations {
                     Rotations::AxisAngle(v) => Rotations::AxisAngle(v),

@@ -13,10 +13,15 @@
 //!   deformed mesh's barycentric anchors in ROOT space (Eq. 10-11) and the
 //!   frame's guidance mesh ([`crate::loss::geometry::point_mesh_forward`]),
 //!   divided by the squared mesh diagonal.
-//! - `L_joint`: the mean squared second difference of the joints over
-//!   frames, over the squared diagonal ([`joint_acceleration`]): it
-//!   penalises abrupt changes of joint motion while leaving steady motion
-//!   free. Squared, not RfM Eq. 8's norm: the norm's gradient has unit size
+//! - `L_joint`: the mean squared second difference over frames of the
+//!   joint transformations ("abrupt changes in joint transformations",
+//!   Sec. 4.2), taken as four points fixed to each bone's frame
+//!   ([`super::model::frame_points`]: its head and an arm along each axis),
+//!   over the squared diagonal ([`joint_acceleration`]): it penalises
+//!   abrupt changes of joint motion while leaving steady motion free. Heads
+//!   alone (an earlier version) left leaf bones' turns and every bone's
+//!   twist unsmoothed: the quadruped's 24-frame walk shook at 13x the
+//!   truth's jitter, 3.8x with the frame points. Squared, not RfM Eq. 8's norm: the norm's gradient has unit size
 //!   however small the acceleration, so Adam keeps the joints trembling
 //!   around the optimum (measured: jitter 3.7x the truth's with the norm).
 //! - `L_arap`: the edge-length ARAP of ref. [43]

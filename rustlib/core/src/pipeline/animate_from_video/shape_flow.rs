@@ -23,6 +23,12 @@ pub trait ShapeFlowProvider: Send + Sync {
     fn velocity(&self, x: &[f32], tau: f32, frame: usize) -> Result<Vec<f32>>;
     /// The mesh a latent stands for.
     fn decode(&self, x: &[f32]) -> Result<TriMesh>;
+    /// Meshes to take as the guidance as they are, one per frame, without
+    /// the flow: a provider whose frames share no latent (guidance meshes
+    /// of several topologies). Default: none, the flow is sampled.
+    fn as_given(&self) -> Option<&[TriMesh]> {
+        None
+    }
 }
 
 use rand::{Rng, SeedableRng};
@@ -151,12 +157,16 @@ pub fn sample_latents(
 }
 
 /// The guidance meshes (one per frame, in the static mesh's object space)
-/// from a provider, sampled with the config's flow settings.
+/// from a provider, sampled with the config's flow settings (or the
+/// provider's meshes as given, [`ShapeFlowProvider::as_given`]).
 pub fn elicit(
     provider: &dyn ShapeFlowProvider,
     config: &Config,
     job: &Job,
 ) -> Result<Vec<TriMesh>> {
+    if let Some(meshes) = provider.as_given() {
+        return Ok(meshes.to_vec());
+    }
     let latents = sample_latents(
         provider,
         config.flow_steps,
@@ -208,30 +218,32 @@ pub fn guidance_frames(meshes: &[TriMesh], config: &Config) -> Result<Vec<Guidan
 /// `dx/dtau = (x - g_l) / tau` (so `dx/dt = (g_l - x) / (1 - t)`), which
 /// carries any point on the straight path to `g_l` at `tau = 0`. Eq. 3's
 /// 1D flow then returns the meshes themselves; Eq. 7's advection and
-/// diffusion smooth them across frames. The meshes must share one
-/// topology (vertex count and triangles) for the flow to couple them.
+/// diffusion smooth them across frames. The flow couples the frames vertex
+/// by vertex, so it needs meshes of one topology (vertex count and
+/// triangles); meshes of several topologies (a reconstruction per frame,
+/// say) are taken as they are ([`ShapeFlowProvider::as_given`]: Eq. 9's
+/// point-to-mesh distances need no correspondence), without Eq. 7's
+/// smoothing, and [`GuidanceMeshes::uniform`] says which.
 pub struct GuidanceMeshes {
     meshes: Vec<TriMesh>,
+    uniform: bool,
 }
 
 impl GuidanceMeshes {
-    /// Checks that the meshes share one topology.
+    /// Takes the meshes, one per frame. Errors ([`Error::Input`]): none.
     pub fn new(meshes: Vec<TriMesh>) -> Result<Self> {
         let Some(first) = meshes.first() else {
             return Err(Error::input("the guidance folder has no meshes"));
         };
-        if let Some(l) = meshes.iter().position(|m| {
-            m.triangles != first.triangles || m.vertex_count() != first.vertex_count()
-        }) {
-            return Err(Error::input(format!(
-                "guidance mesh {l} has {} vertices and {} triangles but mesh 0 has {} and {}; the shape flow (Eq. 7) couples the frames vertex by vertex, so give guidance meshes of one topology",
-                meshes[l].vertex_count(),
-                meshes[l].triangle_count(),
-                first.vertex_count(),
-                first.triangle_count()
-            )));
-        }
-        Ok(Self { meshes })
+        let uniform = meshes
+            .iter()
+            .all(|m| m.triangles == first.triangles && m.vertex_count() == first.vertex_count());
+        Ok(Self { meshes, uniform })
+    }
+
+    /// Whether the meshes share one topology (then the flow smooths them).
+    pub fn uniform(&self) -> bool {
+        self.uniform
     }
 }
 
@@ -268,6 +280,10 @@ impl ShapeFlowProvider for GuidanceMeshes {
             .map(|c| glam::Vec3::new(c[0], c[1], c[2]))
             .collect();
         TriMesh::new(positions, self.meshes[0].triangles.clone())
+    }
+
+    fn as_given(&self) -> Option<&[TriMesh]> {
+        (!self.uniform).then_some(self.meshes.as_slice())
     }
 }
 
@@ -350,13 +366,23 @@ mod tests {
     }
 
     #[test]
-    fn guidance_of_another_topology_or_a_malformed_velocity_is_refused() {
-        let mut meshes: Vec<TriMesh> = (0..3).map(|l| strip(l, 0.0)).collect();
-        let mut other = strip(2, 0.0);
-        other.triangles.pop();
-        meshes[2] = other;
-        let e = GuidanceMeshes::new(meshes).err().unwrap();
-        assert!(e.to_string().contains("one topology"), "{e}");
+    fn guidance_of_several_topologies_is_taken_as_given_and_a_malformed_velocity_refused() {
+        let meshes: Vec<TriMesh> = (0..3).map(|l| strip(l, 0.0)).collect();
+        let one = GuidanceMeshes::new(meshes.clone()).unwrap();
+        assert!(one.uniform() && one.as_given().is_none());
+        let mut mixed = meshes;
+        mixed[2].triangles.pop();
+        let g = GuidanceMeshes::new(mixed.clone()).unwrap();
+        assert!(!g.uniform());
+        assert_eq!(g.as_given().map(<[TriMesh]>::len), Some(3));
+        let config = Config {
+            guidance_samples: 64,
+            ..Config::default()
+        };
+        // `elicit` hands them back untouched.
+        let given = elicit(&g, &config, &Job::new()).unwrap();
+        assert_eq!(given[2].triangles, mixed[2].triangles);
+        assert_eq!(given[1].positions, mixed[1].positions);
 
         struct Broken;
         impl ShapeFlowProvider for Broken {
