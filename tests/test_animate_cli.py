@@ -127,20 +127,36 @@ def test_bad_videos_exit_2_and_write_nothing(inputs, case, needle):
     assert not out.exists() and not report.exists()
 
 
-def test_a_mesh_without_a_skin_is_refused(inputs):
+def test_a_mesh_without_a_skin_is_rigged_from_the_video_first(inputs):
+    """No skin: rig from motion finds a rig in the masks (its settings from
+    --rig-config), then the video animates it; OUT binds the mesh to it."""
+    from test_rig_operator import tube
+    from test_rig_video import FAST, tube_gltf
+
     tmp, cam, cfg = inputs
-    doc = json.loads((FIXTURES / "every_kind.gltf").read_text())
-    for node in doc.get("nodes", []):
-        node.pop("skin", None)
-    doc.pop("skins", None)
-    doc.pop("animations", None)
-    still = tmp / "still.gltf"
-    still.write_text(json.dumps(doc))
-    out = tmp / "o.glb"
-    r = limber("animate", still, "--video", write_frames(tmp / "frames"), "--camera", cam, "-o", out)
-    assert r.returncode == 2, r.stderr
-    assert "limber rig" in r.stderr
-    assert not out.exists()
+    positions, triangles = tube(rings=9, segments=8)
+    still = tmp / "tube.gltf"
+    tube_gltf(still, positions, triangles)
+    rig_cfg = tmp / "rig.json"
+    rig_cfg.write_text(json.dumps(FAST))
+    out, report = tmp / "o.glb", tmp / "r.json"
+    r = limber("animate", still, "--video", write_frames(tmp / "frames"), "--camera", cam,
+               "--config", cfg, "--rig-config", rig_cfg, "-o", out, "--report", report)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    assert rep["report"]["rig_source"] == "rig_from_motion"
+    assert rep["rig_report"]["sources"] == ["video"]
+    info = json.loads(limber("info", out).stdout)
+    assert info["meshes"][0]["vertices"] == len(positions)
+    assert info["skins"] and info["skins"][0]["joints"] == rep["report"]["bones"]
+    (val,) = validate([out])
+    assert val["errors"] == 0, val["messages"][:5]
+    # A bad --rig-config is named before any work.
+    rig_cfg.write_text(json.dumps({"warmup_step": 3}))
+    r = limber("animate", still, "--video", tmp / "frames", "--camera", cam, "--rig-config",
+               rig_cfg, "-o", tmp / "o2.glb")
+    assert r.returncode == 2 and "--rig-config" in r.stderr, r.stderr
+    assert not (tmp / "o2.glb").exists()
 
 
 def guidance_dir(folder, numbers):

@@ -2,7 +2,8 @@
 //! from a fixed-view video (paper 000, Shape Flow Guidance).
 //!
 //! The mesh's own skin is the rig (every mesh skinned to the file's first
-//! skin, merged; `animate_from_video::gltf_io`). OUT is MESH.glb with the
+//! skin, merged; `animate_from_video::gltf_io`); a file without a skin is
+//! rigged from the video's masks by rig from motion first. OUT is MESH.glb with the
 //! same meshes and vertices, a skin of the same joints and one clip of
 //! the video's frames, the per-frame correction as morph targets.
 
@@ -13,11 +14,13 @@ use limber_core::io::gltf_edit::Source;
 use limber_core::io::images::{read_frames_dir, MaskSource};
 use limber_core::mesh::TriMesh;
 use limber_core::pipeline::animate_from_video::{self as afv, gltf_io};
+use limber_core::pipeline::rig_from_motion as rfm;
 use limber_core::pipeline::video_camera::CameraEstimate;
 use limber_core::{Error, Job};
 
 use crate::common::{
-    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
+    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, read_config,
+    Failure, JobArgs,
 };
 use crate::progress::{run_job, Phase, Phases};
 
@@ -62,6 +65,11 @@ pub struct Args {
     /// topologies are used as they are (a warning says so).
     #[arg(long, value_name = "DIR")]
     pub guidance: Option<PathBuf>,
+    /// Rig-from-motion settings (JSON, any subset of its config) for a
+    /// MESH without a skin, which is rigged from the video's masks first
+    /// (default: rig from motion's defaults, minutes on a long video).
+    #[arg(long, value_name = "RIG.json")]
+    pub rig_config: Option<PathBuf>,
     #[command(flatten)]
     pub job: JobArgs,
 }
@@ -75,6 +83,10 @@ pub const PHASES: Phases = Phases(&[
     Phase {
         weight: 3.0,
         prefixes: &["estimating the camera", "segmenting"],
+    },
+    Phase {
+        weight: 40.0,
+        prefixes: &["discovering a rig"],
     },
     Phase {
         weight: 1.0,
@@ -124,13 +136,23 @@ pub fn run(args: Args) -> Result<(), Failure> {
     if let Some(dir) = &args.guidance {
         check_input_dir(dir)?;
     }
+    let rig_config: rfm::Config = match &args.rig_config {
+        Some(path) => {
+            check_input_file(path)?;
+            read_config(path).map_err(|e| match e {
+                Error::Input(m) => Error::Input(m.replacen("--config", "--rig-config", 1)),
+                other => other,
+            })?
+        }
+        None => rfm::Config::default(),
+    };
     if let Some(spec) = &args.segment {
         // Parses the spec (and reads a clean plate) before the work starts.
         limber_core::provider::segment::from_spec(spec)?;
     }
     let read = args.job.read.options();
     let warnings = run_job(&args.job.progress, &PHASES, |job| {
-        animate(&args, &config, read, job).map_err(Failure::from)
+        animate(&args, &config, &rig_config, read, job).map_err(Failure::from)
     })?;
     print_warnings(&args.job.progress, &warnings);
     Ok(())
@@ -240,14 +262,42 @@ fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error
 fn animate(
     args: &Args,
     config: &afv::Config,
+    rig_config: &rfm::Config,
     read: ReadOptions,
     job: &Job,
 ) -> Result<Vec<String>, Error> {
     job.stage("reading the input");
     let source = Source::read(&args.input, &read)?;
-    let rig = gltf_io::rig_from_source(&source)?;
-    let read_video = read_video(args, &rig.mesh, job)?;
+    // The file's own skin is the rig; a file without one is rigged from
+    // the video's masks first (issue 14 item 2).
+    let pending = if gltf_io::has_skin(&source) {
+        Ok(gltf_io::rig_from_source(&source)?)
+    } else {
+        Err(gltf_io::unrigged_from_source(&source)?)
+    };
+    let mesh = match &pending {
+        Ok(rig) => &rig.mesh,
+        Err(unrigged) => &unrigged.mesh,
+    };
+    let read_video = read_video(args, mesh, job)?;
     let fps = read_video.video.fps;
+    let (rig, rig_report) = match pending {
+        Ok(rig) => (rig, None),
+        Err(unrigged) => {
+            job.stage("discovering a rig");
+            let found = afv::discover_rig::discover_rig(
+                &unrigged.mesh,
+                &read_video.camera,
+                glam::Mat4::IDENTITY,
+                &read_video.video.masks,
+                fps,
+                rig_config,
+                job,
+            )?;
+            let rig = unrigged.with_rig(found.skeleton, found.weights, "limber_rig");
+            (rig, Some(found.report))
+        }
+    };
     let input = afv::Input {
         mesh: rig.mesh.clone(),
         skeleton: rig.skeleton.clone(),
@@ -257,7 +307,11 @@ fn animate(
         // Object space is the file's world (gltf_io's module docs).
         world_from_object: glam::Mat4::IDENTITY,
         video: read_video.video,
-        rig_source: "mesh skin".into(),
+        rig_source: if rig_report.is_some() {
+            "rig_from_motion".into()
+        } else {
+            "mesh skin".into()
+        },
     };
     let guidance = match &args.guidance {
         None => None,
@@ -301,6 +355,7 @@ fn animate(
             "video": args.frames.display().to_string(),
             "video_masks": read_video.mask_source,
             "video_camera_estimate": read_video.estimate,
+            "rig_report": rig_report,
             "warnings": warnings,
             "config": config,
             "report": report,

@@ -157,7 +157,7 @@ where
     Ok(config)
 }
 
-fn read_config<C: DeserializeOwned>(path: &Path) -> Result<C, Error> {
+pub fn read_config<C: DeserializeOwned>(path: &Path) -> Result<C, Error> {
     limber_core::io::read_json(path).map_err(|e| match e {
         Error::Format(m) => Error::Input(format!("bad --config: {m}")),
         other => other,

@@ -64,6 +64,132 @@ pub struct MeshPart {
     pub vertex_count: usize,
 }
 
+/// Scene meshes merged into one rest mesh (vertices concatenated in
+/// scene-mesh order), with their colours and parts.
+struct Merged {
+    positions: Vec<glam::Vec3>,
+    triangles: Vec<[u32; 3]>,
+    colours: Vec<[f32; 3]>,
+    parts: Vec<MeshPart>,
+    images: ImageCache,
+}
+
+impl Merged {
+    fn new() -> Self {
+        Self {
+            positions: Vec::new(),
+            triangles: Vec::new(),
+            colours: Vec::new(),
+            parts: Vec::new(),
+            images: ImageCache::default(),
+        }
+    }
+
+    /// Appends scene mesh `m` at rest (it must have faces); returns its
+    /// vertex count.
+    fn push(&mut self, source: &Source, m: usize, warnings: &mut Vec<String>) -> Result<usize> {
+        let scene = source.scene();
+        let mesh = &scene.meshes[m];
+        if mesh.triangles.is_empty() {
+            return Err(Error::input(format!(
+                "mesh {:?} has no faces (triangles); animating from video needs a surface",
+                mesh.name
+            )));
+        }
+        let base = self.positions.len();
+        let rest = sample_frame(scene, m, &Clip::default(), 0)?;
+        let nv = rest.len();
+        self.positions.extend(rest);
+        self.triangles
+            .extend(mesh.triangles.iter().map(|t| t.map(|i| i + base as u32)));
+        self.colours
+            .extend(mesh_colours(source, m, &mut self.images, warnings)?);
+        self.parts.push(MeshPart {
+            mesh: m,
+            name: mesh.name.clone(),
+            first_vertex: base,
+            vertex_count: nv,
+        });
+        Ok(nv)
+    }
+}
+
+/// A file's meshes without a rig, for rigging from the video
+/// ([`super::discover_rig`]) before animating: every mesh with faces,
+/// merged as [`rig_from_source`] merges skinned ones.
+#[derive(Debug, Clone)]
+pub struct Unrigged {
+    pub mesh: TriMesh,
+    pub colours: Vec<[f32; 3]>,
+    pub parts: Vec<MeshPart>,
+    pub warnings: Vec<String>,
+    /// The index the added skeleton will have in the written file.
+    skeleton_index: usize,
+}
+
+impl Unrigged {
+    /// The [`FileRig`] of these meshes under a discovered rig (its
+    /// skeleton and weights in the same object space), named `name`.
+    pub fn with_rig(self, skeleton: Skeleton, weights: SparseWeights<f32>, name: &str) -> FileRig {
+        FileRig {
+            mesh: self.mesh,
+            skeleton,
+            weights,
+            colours: self.colours,
+            parts: self.parts,
+            skeleton_index: self.skeleton_index,
+            skeleton_name: name.to_string(),
+            warnings: self.warnings,
+        }
+    }
+}
+
+/// Whether the file has a skinned mesh (then [`rig_from_source`] reads
+/// it; else [`unrigged_from_source`]).
+pub fn has_skin(source: &Source) -> bool {
+    source.scene().meshes.iter().any(|m| m.skin.is_some())
+        || source
+            .json()
+            .get("nodes")
+            .and_then(Value::as_array)
+            .is_some_and(|nodes| nodes.iter().any(|n| n.get("skin").is_some()))
+}
+
+/// Every mesh of a file without a skin, merged at rest with its colours
+/// (see [`rig_from_source`] for the colours and the space).
+///
+/// Errors ([`Error::Input`]): a file with a skin (read it with
+/// [`rig_from_source`]), no mesh with faces.
+pub fn unrigged_from_source(source: &Source) -> Result<Unrigged> {
+    if has_skin(source) {
+        return Err(Error::input(
+            "the file has a skin; its own rig is used (rig_from_source)",
+        ));
+    }
+    let scene = source.scene();
+    let mut warnings = Vec::new();
+    let mut merged = Merged::new();
+    for (m, mesh) in scene.meshes.iter().enumerate() {
+        if mesh.triangles.is_empty() {
+            warnings.push(format!("mesh {:?} has no faces and is left out", mesh.name));
+            continue;
+        }
+        merged.push(source, m, &mut warnings)?;
+    }
+    if merged.parts.is_empty() {
+        return Err(Error::input(
+            "the file has no mesh with faces (triangles); animating from video needs a surface",
+        ));
+    }
+    Ok(Unrigged {
+        mesh: TriMesh::new(merged.positions, merged.triangles)?,
+        colours: merged.colours,
+        parts: merged.parts,
+        warnings,
+        skeleton_index: scene.skeletons.len(),
+    })
+}
+
 /// The pipeline's rig inputs read from a file, and how to write back.
 #[derive(Debug, Clone)]
 pub struct FileRig {
@@ -123,13 +249,9 @@ pub fn rig_from_source(source: &Source) -> Result<FileRig> {
         armature_from_bone_rest,
     )?;
     let mut warnings = Vec::new();
-    let mut positions = Vec::new();
-    let mut triangles = Vec::new();
+    let mut merged = Merged::new();
     let mut indices = Vec::new();
     let mut values = Vec::new();
-    let mut colours = Vec::new();
-    let mut parts = Vec::new();
-    let mut images = ImageCache::default();
     for (m, mesh) in scene.meshes.iter().enumerate() {
         let Some(skin) = mesh.skin.as_ref().filter(|s| s.skeleton == skeleton_index) else {
             warnings.push(format!(
@@ -138,15 +260,7 @@ pub fn rig_from_source(source: &Source) -> Result<FileRig> {
             ));
             continue;
         };
-        if mesh.triangles.is_empty() {
-            return Err(Error::input(format!(
-                "mesh {:?} has no faces (triangles); animating from video needs a surface",
-                mesh.name
-            )));
-        }
-        let base = positions.len();
-        let rest = sample_frame(scene, m, &Clip::default(), 0)?;
-        let nv = rest.len();
+        let nv = merged.push(source, m, &mut warnings)?;
         if skin.joints.len() != nv || skin.weights.len() != nv {
             return Err(Error::format(format!(
                 "mesh {:?}: {} joints and {} weights for {nv} vertices",
@@ -174,24 +288,15 @@ pub fn rig_from_source(source: &Source) -> Result<FileRig> {
                 values.push(if *w > 0.0 { *w } else { 0.0 });
             }
         }
-        positions.extend(rest);
-        triangles.extend(mesh.triangles.iter().map(|t| t.map(|i| i + base as u32)));
-        colours.extend(mesh_colours(source, m, &mut images, &mut warnings)?);
-        parts.push(MeshPart {
-            mesh: m,
-            name: mesh.name.clone(),
-            first_vertex: base,
-            vertex_count: nv,
-        });
     }
-    let mesh = TriMesh::new(positions, triangles)?;
+    let mesh = TriMesh::new(merged.positions, merged.triangles)?;
     let weights = SparseWeights::new(4, nb, indices, values)?.normalised();
     Ok(FileRig {
         mesh,
         skeleton,
         weights,
-        colours,
-        parts,
+        colours: merged.colours,
+        parts: merged.parts,
         skeleton_index,
         skeleton_name: sk.name.clone(),
         warnings,
