@@ -16,4 +16,5 @@
 
 pub mod gradient;
 pub mod synth;
+pub mod transfer;
 pub mod video;

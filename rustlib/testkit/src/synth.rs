@@ -129,6 +129,63 @@ fn variation(seed: u64, salt: u64) -> Variation {
 
 fn finish(name: &str, b: Builder, clip: Clip) -> Result<Character> {
     let (mesh, skeleton, weights) = b.finish()?;
+    play(name, mesh, skeleton, weights, clip)
+}
+
+/// `c` with every bone's length (parent head to head) times
+/// `factor(bone name)` and its mesh carried along (each vertex moves with
+/// the heads of the bones it is bound to, as MorphGS's anchors
+/// `p_k({l_b})` do, `limber_core::skel::morph`), playing the same clip:
+/// a source of known proportions for motion transfer.
+pub fn stretched(c: &Character, factor: &dyn Fn(&str) -> f32) -> Result<Character> {
+    let rig = FkRig::<f64>::new(&c.skeleton)?;
+    let lengths: Vec<f64> = rig
+        .rest_lengths
+        .iter()
+        .zip(&c.skeleton.names)
+        .map(|(l, n)| l * f64::from(factor(n)))
+        .collect();
+    let rest: Vec<[f64; 3]> = c.mesh.positions.iter().map(|p| p.as_dvec3().to_array()).collect();
+    let weights = c.weights.cast::<f64>();
+    let zero = vec![[0.0; 3]; rest.len()];
+    let tape =
+        limber_core::skel::morph::morph_forward(&rig, &rest, &weights, &lengths, 1.0, &zero)?;
+    let mesh = TriMesh::new(
+        tape.anchors
+            .iter()
+            .map(|p| Vec3::new(p[0] as f32, p[1] as f32, p[2] as f32))
+            .collect(),
+        c.mesh.triangles.clone(),
+    )?;
+    let rest_mats = tape
+        .fk
+        .root_from_bone
+        .iter()
+        .zip(&c.skeleton.armature_from_bone_rest)
+        .map(|(q, a)| {
+            let mut m = *a;
+            m.w_axis = glam::Vec4::new(q.t[0] as f32, q.t[1] as f32, q.t[2] as f32, 1.0);
+            m
+        })
+        .collect();
+    let skeleton = Skeleton::new(c.skeleton.names.clone(), c.skeleton.parents.clone(), rest_mats)?;
+    play(
+        &format!("{}_stretched", c.name),
+        mesh,
+        skeleton,
+        c.weights.clone(),
+        c.clip.clone(),
+    )
+}
+
+/// The character of `mesh`, `skeleton` and `weights` playing `clip`.
+fn play(
+    name: &str,
+    mesh: TriMesh,
+    skeleton: Skeleton,
+    weights: SparseWeights<f32>,
+    clip: Clip,
+) -> Result<Character> {
     let rig = FkRig::<f32>::new(&skeleton)?;
     let poses: Vec<Pose<f32>> = (0..clip.len()).map(|t| clip.pose(t)).collect();
     let tapes = clip_forward(&rig, &poses, &rig.rest_lengths)?;

@@ -364,6 +364,46 @@ fn validate(
     config: &Config,
     guidance: Option<&dyn ShapeFlowProvider>,
 ) -> Result<CameraView> {
+    config.validate()?;
+    let view = validate_rig_and_video(&RigAndVideo {
+        mesh: &input.mesh,
+        skeleton: &input.skeleton,
+        weights: &input.weights,
+        colours: &input.colours,
+        camera: &input.camera,
+        world_from_object: input.world_from_object,
+        video: &input.video,
+    })?;
+    let frames = input.video.masks.len();
+    if let Some(g) = guidance {
+        if g.frames() != frames {
+            return Err(Error::input(format!(
+                "the guidance ({}) has {} frames but the video {frames}; give one guidance mesh per frame",
+                g.name(),
+                g.frames()
+            )));
+        }
+    }
+    Ok(view)
+}
+
+/// A rigged, coloured mesh and a video of one fixed camera: what animate
+/// from video and motion transfer both take.
+pub(crate) struct RigAndVideo<'a> {
+    pub mesh: &'a TriMesh,
+    pub skeleton: &'a Skeleton,
+    pub weights: &'a SparseWeights<f32>,
+    pub colours: &'a [[f32; 3]],
+    pub camera: &'a Camera,
+    pub world_from_object: Mat4,
+    pub video: &'a Video,
+}
+
+/// The checks of a rigged mesh and its video (faces, skin and colour
+/// sizes, placement, at least two frames of the camera's size with
+/// non-empty masks in [0, 1], the camera seeing the mesh at rest); returns
+/// the camera's view.
+pub(crate) fn validate_rig_and_video(input: &RigAndVideo) -> Result<CameraView> {
     let n = input.mesh.vertex_count();
     if input.mesh.triangle_count() == 0 {
         return Err(Error::input(
@@ -393,9 +433,8 @@ fn validate(
             "world_from_object must be a finite, invertible matrix",
         ));
     }
-    config.validate()?;
     let view = input.camera.view()?;
-    let video = &input.video;
+    let video = input.video;
     let frames = video.masks.len();
     if frames < 2 {
         return Err(Error::input(format!(
@@ -456,15 +495,6 @@ fn validate(
             "the camera does not see the mesh at rest (no vertex projects into the image in front of the camera); check camera.json's world_from_camera and the mesh's placement",
         ));
     }
-    if let Some(g) = guidance {
-        if g.frames() != frames {
-            return Err(Error::input(format!(
-                "the guidance ({}) has {} frames but the video {frames}; give one guidance mesh per frame",
-                g.name(),
-                g.frames()
-            )));
-        }
-    }
     Ok(view)
 }
 
@@ -480,7 +510,7 @@ fn validate(
 /// eye; an orthographic camera leaves depth to the optimisation. Per
 /// frame the rest placement, the image-plane track at rest depth and the
 /// track at area depth compete by the rest pose's silhouette IoU.
-fn initial_root_translations(
+pub(crate) fn initial_root_translations(
     view: &CameraView,
     look: &Look,
     mesh: &TriMesh,

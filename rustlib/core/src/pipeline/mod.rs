@@ -3,4 +3,5 @@
 pub mod animate_from_video;
 pub mod model_sheet;
 pub mod rig_from_motion;
+pub mod transfer_motion;
 pub mod video_camera;

@@ -309,6 +309,13 @@ fn project_one<T: Real>(
     log_scale: [T; 3],
     q: [T; 4],
 ) -> ([T; 2], T, [T; 3]) {
+    let (l, ..) = factor(log_scale, q);
+    project_factored_one(cam, p, &l)
+}
+
+/// Mean, depth and covariance of a Gaussian given by its centre and a
+/// covariance factor `L` (`Sigma = L L^T`).
+fn project_factored_one<T: Real>(cam: &Cam<T>, p: [T; 3], l: &M3<T>) -> ([T; 2], T, [T; 3]) {
     let t = cam.p_in_camera(p);
     let d = -t[2];
     let mean = if cam.perspective {
@@ -321,8 +328,7 @@ fn project_one<T: Real>(
     };
     let (j, ..) = cam.jacobian(t);
     let m = matmul_23_33(&j, &cam.w);
-    let (l, ..) = factor(log_scale, q);
-    let a = matmul_23_33(&m, &l);
+    let a = matmul_23_33(&m, l);
     let dil = T::of(DILATION_PX2);
     let cov = [
         dot3(a[0], a[0]) + dil,
@@ -392,14 +398,27 @@ fn backward_one<T: Real>(
     d_mean: [T; 2],
     d_cov: [T; 3],
 ) -> ([T; 3], [T; 3], [T; 4]) {
+    let (l, ..) = factor(log_scale, q);
+    let (d_p, d_l) = backward_factored_one(cam, p, &l, d_mean, d_cov);
+    let (d_log_scale, d_q) = covariance_factor_backward(log_scale, q, &d_l);
+    (d_p, d_log_scale, d_q)
+}
+
+/// Backward of [`project_factored_one`]: `(d p, d L)`.
+fn backward_factored_one<T: Real>(
+    cam: &Cam<T>,
+    p: [T; 3],
+    l: &M3<T>,
+    d_mean: [T; 2],
+    d_cov: [T; 3],
+) -> ([T; 3], M3<T>) {
     let zero = T::zero();
     let two = T::of(2.0);
     let half = T::of(0.5);
     let t = cam.p_in_camera(p);
     let (j, ratio, free) = cam.jacobian(t);
     let m = matmul_23_33(&j, &cam.w);
-    let (l, r, s, nq, len) = factor(log_scale, q);
-    let a = matmul_23_33(&m, &l);
+    let a = matmul_23_33(&m, l);
     // cov = A A^T + dil I: with the symmetric gradient G (off-diagonals
     // d_cov[1] / 2), dA = (G + G^T) A = 2 G A.
     let g = [[d_cov[0], half * d_cov[1]], [half * d_cov[1], d_cov[2]]];
@@ -409,14 +428,6 @@ fn backward_one<T: Real>(
     let d_m: M23<T> = [0, 1].map(|row| [0, 1, 2].map(|c| dot3(d_a[row], l[c])));
     let d_l: M3<T> =
         [0, 1, 2].map(|row| [0, 1, 2].map(|c| m[0][row] * d_a[0][c] + m[1][row] * d_a[1][c]));
-    // L = R diag(s), s = exp(log_scale).
-    let d_r: M3<T> = [0, 1, 2].map(|row| [0, 1, 2].map(|c| d_l[row][c] * s[c]));
-    let d_log_scale =
-        [0, 1, 2].map(|c| s[c] * (0..3).fold(zero, |acc, row| acc + d_l[row][c] * r[row][c]));
-    // n = q / |q|: dq = (dn - n (n . dn)) / |q|.
-    let d_n = rotation_of_backward(nq, &d_r);
-    let nd = nq[0] * d_n[0] + nq[1] * d_n[1] + nq[2] * d_n[2] + nq[3] * d_n[3];
-    let d_q = [0, 1, 2, 3].map(|c| (d_n[c] - nq[c] * nd) / len);
     // Camera-space gradient, through J (perspective) and the mean.
     let mut d_t = [zero; 3];
     let k = cam.k;
@@ -452,7 +463,122 @@ fn backward_one<T: Real>(
     }
     // t = W (p - eye).
     let d_p = [0, 1, 2].map(|c| cam.w[0][c] * d_t[0] + cam.w[1][c] * d_t[1] + cam.w[2][c] * d_t[2]);
-    (d_p, d_log_scale, d_q)
+    (d_p, d_l)
+}
+
+/// The covariance factor `L = R(q / |q|) diag(exp(log_scale))` of 3DGS
+/// Eq. 6 (`Sigma = L L^T`), row-major. A Gaussian carried by a linear map
+/// `A` (a skinning transform's linear part) has factor `A L`: that is how
+/// deformed Gaussians reach [`project_ewa_factored`].
+pub fn covariance_factor<T: Real>(log_scale: [T; 3], rotation: [T; 4]) -> [[T; 3]; 3] {
+    factor(log_scale, rotation).0
+}
+
+/// Backward of [`covariance_factor`]: `(d log_scale, d q)` from `d L`, the
+/// gradient going through the quaternion's normalisation.
+pub fn covariance_factor_backward<T: Real>(
+    log_scale: [T; 3],
+    rotation: [T; 4],
+    d_l: &[[T; 3]; 3],
+) -> ([T; 3], [T; 4]) {
+    let zero = T::zero();
+    let (_, r, s, nq, len) = factor(log_scale, rotation);
+    // L = R diag(s), s = exp(log_scale).
+    let d_r: M3<T> = [0, 1, 2].map(|row| [0, 1, 2].map(|c| d_l[row][c] * s[c]));
+    let d_log_scale =
+        [0, 1, 2].map(|c| s[c] * (0..3).fold(zero, |acc, row| acc + d_l[row][c] * r[row][c]));
+    // n = q / |q|: dq = (dn - n (n . dn)) / |q|.
+    let d_n = rotation_of_backward(nq, &d_r);
+    let nd = nq[0] * d_n[0] + nq[1] * d_n[1] + nq[2] * d_n[2] + nq[3] * d_n[3];
+    let d_q = [0, 1, 2, 3].map(|c| (d_n[c] - nq[c] * nd) / len);
+    (d_log_scale, d_q)
+}
+
+/// Gaussians given by centres and covariance factors `L` (`Sigma = L L^T`,
+/// any real 3x3 matrix, row-major), e.g. canonical Gaussians carried by
+/// linear blend skinning (`L = A L_canonical`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FactoredGaussians<T> {
+    pub centre: Vec<[T; 3]>,
+    pub factor: Vec<[[T; 3]; 3]>,
+}
+
+/// Gradients of [`project_ewa_factored_backward`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FactoredGradients<T> {
+    pub centre: Vec<[T; 3]>,
+    pub factor: Vec<[[T; 3]; 3]>,
+}
+
+fn validate_factored<T: Real>(view: &CameraView, g: &FactoredGaussians<T>) -> Result<usize> {
+    let n = g.centre.len();
+    if g.factor.len() != n {
+        return Err(Error::input(format!(
+            "factored Gaussians disagree: {n} centres but {} covariance factors",
+            g.factor.len()
+        )));
+    }
+    if let Some(i) = (0..n).find(|&i| {
+        !(g.centre[i].iter().all(|v| v.is_finite())
+            && g.factor[i].iter().flatten().all(|v| v.is_finite()))
+    }) {
+        return Err(Error::input(format!(
+            "3D Gaussian {i} has a NaN or infinite centre or covariance factor"
+        )));
+    }
+    let cam = Cam::<T>::of(view);
+    for i in 0..n {
+        check_in_front(view, i, cam.p_in_camera(g.centre[i]))?;
+    }
+    Ok(n)
+}
+
+/// [`project_ewa`] for Gaussians given by a covariance factor:
+/// `Sigma' = J W L L^T W^T J^T + 0.3 I` (3DGS Eq. 5 with Eq. 6's
+/// `Sigma = L L^T`). Same contract and errors as [`project_ewa`].
+pub fn project_ewa_factored<T: Real>(
+    view: &CameraView,
+    g: &FactoredGaussians<T>,
+) -> Result<EwaProjection<T>> {
+    let n = validate_factored(view, g)?;
+    let cam = Cam::<T>::of(view);
+    let out = map_gaussians(n, |i| project_factored_one(&cam, g.centre[i], &g.factor[i]));
+    let mut proj = EwaProjection {
+        mean: Vec::with_capacity(n),
+        depth: Vec::with_capacity(n),
+        cov: Vec::with_capacity(n),
+    };
+    for (m, d, c) in out {
+        proj.mean.push(m);
+        proj.depth.push(d);
+        proj.cov.push(c);
+    }
+    Ok(proj)
+}
+
+/// Backward of [`project_ewa_factored`]: gradients of the centres and the
+/// factors from those of the screen means and packed covariances (as
+/// [`project_ewa_backward`] takes them).
+pub fn project_ewa_factored_backward<T: Real>(
+    view: &CameraView,
+    g: &FactoredGaussians<T>,
+    d_mean: &[[T; 2]],
+    d_cov: &[[T; 3]],
+) -> Result<FactoredGradients<T>> {
+    let n = validate_factored(view, g)?;
+    if d_mean.len() != n || d_cov.len() != n {
+        return Err(Error::input(format!(
+            "EWA gradients for {} means and {} covariances, but {n} Gaussians; give one of each per Gaussian",
+            d_mean.len(),
+            d_cov.len()
+        )));
+    }
+    let cam = Cam::<T>::of(view);
+    let out = map_gaussians(n, |i| {
+        backward_factored_one(&cam, g.centre[i], &g.factor[i], d_mean[i], d_cov[i])
+    });
+    let (centre, factor) = out.into_iter().unzip();
+    Ok(FactoredGradients { centre, factor })
 }
 
 /// Backward of [`project_ewa`]: maps the gradients of the screen means and
@@ -691,6 +817,95 @@ mod tests {
             assert!(err < 1e-6, "{kind:?} {err}\n{analytic:?}\n{numeric:?}");
             eprintln!("EWA backward vs central differences, {kind:?}: {err:e}");
         }
+    }
+
+    #[test]
+    fn factored_projection_matches_the_quaternion_form_and_central_differences() {
+        for kind in [CameraKind::Perspective, CameraKind::Orthographic] {
+            let v = camera(kind);
+            let g = random_world(5, 17);
+            let mut rng = ChaCha8Rng::seed_from_u64(18);
+            // A skinning-like linear map (not a rotation) on each factor.
+            let f = FactoredGaussians {
+                centre: g.centre.clone(),
+                factor: (0..5)
+                    .map(|i| {
+                        let l = covariance_factor(g.log_scale[i], g.rotation[i]);
+                        let a: [[f64; 3]; 3] = std::array::from_fn(|r| {
+                            std::array::from_fn(|c| {
+                                f64::from(u8::from(r == c)) + rng.random_range(-0.3..0.3)
+                            })
+                        });
+                        std::array::from_fn(|r| {
+                            std::array::from_fn(|c| (0..3).map(|k| a[r][k] * l[k][c]).sum())
+                        })
+                    })
+                    .collect(),
+            };
+            // The identity map gives project_ewa's answer.
+            let plain = FactoredGaussians {
+                centre: g.centre.clone(),
+                factor: (0..5)
+                    .map(|i| covariance_factor(g.log_scale[i], g.rotation[i]))
+                    .collect(),
+            };
+            assert_eq!(
+                project_ewa_factored(&v, &plain).unwrap(),
+                project_ewa(&v, &g).unwrap()
+            );
+            let dm: Vec<[f64; 2]> = (0..5).map(|_| [0; 2].map(|_| rng.random_range(-1.0..1.0))).collect();
+            let dc: Vec<[f64; 3]> = (0..5).map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0))).collect();
+            let loss = |x: &[f64]| {
+                let h = FactoredGaussians {
+                    centre: x.chunks(12).map(|c| [c[0], c[1], c[2]]).collect(),
+                    factor: x
+                        .chunks(12)
+                        .map(|c| std::array::from_fn(|r| [c[3 + 3 * r], c[4 + 3 * r], c[5 + 3 * r]]))
+                        .collect(),
+                };
+                let p = project_ewa_factored(&v, &h).unwrap();
+                (0..5)
+                    .map(|i| {
+                        dm[i][0] * p.mean[i][0]
+                            + dm[i][1] * p.mean[i][1]
+                            + dc[i][0] * p.cov[i][0]
+                            + dc[i][1] * p.cov[i][1]
+                            + dc[i][2] * p.cov[i][2]
+                    })
+                    .sum::<f64>()
+            };
+            let mut x = Vec::new();
+            for i in 0..5 {
+                x.extend(f.centre[i]);
+                f.factor[i].iter().for_each(|r| x.extend(r));
+            }
+            let gr = project_ewa_factored_backward(&v, &f, &dm, &dc).unwrap();
+            let mut analytic = Vec::new();
+            for i in 0..5 {
+                analytic.extend(gr.centre[i]);
+                gr.factor[i].iter().for_each(|r| analytic.extend(r));
+            }
+            let numeric = numeric_gradient(&mut |x: &[f64]| loss(x), &x, 1e-6);
+            let err = max_relative_error(&analytic, &numeric);
+            assert!(err < 1e-6, "{kind:?}: relative error {err}");
+        }
+    }
+
+    #[test]
+    fn covariance_factor_backward_matches_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let ls = [0; 3].map(|_| rng.random_range(-2.0..0.0));
+        let q = [0; 4].map(|_| rng.random_range(-1.0..1.0));
+        let dl: [[f64; 3]; 3] = std::array::from_fn(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)));
+        let f = |x: &[f64]| {
+            let l = covariance_factor([x[0], x[1], x[2]], [x[3], x[4], x[5], x[6]]);
+            (0..3).map(|r| (0..3).map(|c| l[r][c] * dl[r][c]).sum::<f64>()).sum::<f64>()
+        };
+        let x: Vec<f64> = ls.iter().chain(&q).copied().collect();
+        let (a_ls, a_q) = covariance_factor_backward(ls, q, &dl);
+        let analytic: Vec<f64> = a_ls.iter().chain(&a_q).copied().collect();
+        let numeric = numeric_gradient(&mut |x: &[f64]| f(x), &x, 1e-6);
+        assert!(max_relative_error(&analytic, &numeric) < 1e-7);
     }
 
     #[test]
