@@ -11,11 +11,8 @@ use std::path::{Path, PathBuf};
 
 use limber_core::io::gltf::{self, ReadOptions};
 use limber_core::io::gltf_edit::Source;
-use limber_core::io::images::{read_frames_dir, MaskSource};
-use limber_core::mesh::TriMesh;
 use limber_core::pipeline::animate_from_video::{self as afv, gltf_io};
 use limber_core::pipeline::rig_from_motion as rfm;
-use limber_core::pipeline::video_camera::CameraEstimate;
 use limber_core::{Error, Job};
 
 use crate::common::{
@@ -23,6 +20,7 @@ use crate::common::{
     Failure, JobArgs,
 };
 use crate::progress::{run_job, Phase, Phases};
+use crate::video_input::{read_video, VideoSpec};
 
 /// Animate a rigged character from a video of it filmed by a fixed camera
 /// (its own skin is the rig). OUT keeps the character's meshes and
@@ -158,105 +156,6 @@ pub fn run(args: Args) -> Result<(), Failure> {
     Ok(())
 }
 
-/// The video as the pipeline takes it, the fps and, when estimated, the
-/// camera estimate for the report.
-struct ReadVideo {
-    video: afv::Video,
-    camera: limber_core::render::Camera,
-    estimate: Option<CameraEstimate>,
-    mask_source: &'static str,
-}
-
-/// Frames (linear RGB), masks (alpha, --masks or --segment), the camera
-/// (camera.json or estimated from the first mask on the rest mesh, whose
-/// object space is the file's world). Errors ([`Error::Input`]): fewer
-/// than two frames, an empty mask, frames of different sizes.
-fn read_video(args: &Args, mesh: &TriMesh, job: &Job) -> Result<ReadVideo, Error> {
-    let given = args
-        .camera
-        .as_deref()
-        .map(limber_core::io::camera::read_camera)
-        .transpose()?;
-    let frames = read_frames_dir(&args.frames, args.masks.as_deref())?;
-    if frames.frames.len() < 2 {
-        return Err(Error::input(format!(
-            "{} holds {} frame; animating from video needs at least two",
-            args.frames.display(),
-            frames.frames.len()
-        )));
-    }
-    let pixels = frames.width as usize * frames.height as usize;
-    let (masks, mask_source) = match (&args.segment, frames.mask) {
-        (Some(spec), _) => {
-            job.stage("segmenting the frames");
-            let segmenter = limber_core::provider::segment::from_spec(spec)?;
-            let masks = segmenter.segment(&frames.to_srgb()?)?;
-            if masks.len() != frames.frames.len() || masks.iter().any(|m| m.len() != pixels) {
-                return Err(Error::Provider(format!(
-                    "the {} segmenter returned {} masks for {} frames of {pixels} pixels",
-                    segmenter.name(),
-                    masks.len(),
-                    frames.frames.len()
-                )));
-            }
-            (masks, "segmenter")
-        }
-        (None, MaskSource::Opaque) => {
-            return Err(Error::input(format!(
-                "the frames in {} have no alpha channel and no --masks were given; animating needs a mask per frame (for plain footage from a fixed camera, --segment median finds the subject against the background)",
-                args.frames.display()
-            )))
-        }
-        (None, source) => (
-            frames
-                .frames
-                .iter()
-                .map(|f| f.chunks_exact(4).map(|p| p[3]).collect())
-                .collect(),
-            if source == MaskSource::Files {
-                "mask files"
-            } else {
-                "frame alpha"
-            },
-        ),
-    };
-    if let Some(k) = masks
-        .iter()
-        .position(|m: &Vec<f32>| !m.iter().any(|&x| x > 0.5))
-    {
-        return Err(Error::input(format!(
-            "the mask of frame {k} is empty (no pixel above 0.5): every frame must show the character; trim the video or fix its masks"
-        )));
-    }
-    let (camera, estimate) = match given {
-        Some(camera) => (camera, None),
-        None => {
-            job.stage("estimating the camera");
-            let estimate = afv::estimate_camera(
-                mesh,
-                glam::Mat4::IDENTITY,
-                &masks[0],
-                frames.width as usize,
-                frames.height as usize,
-                args.fps as f32,
-            )?;
-            (estimate.camera.clone(), Some(estimate))
-        }
-    };
-    let fps = camera.fps.unwrap_or(args.fps) as f32;
-    let rgb = frames
-        .frames
-        .iter()
-        .map(|f| f.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect())
-        .collect();
-    Ok(ReadVideo {
-        video: afv::Video { rgb, masks, fps },
-        camera,
-        estimate,
-        mask_source,
-    })
-}
-
 /// Reads MESH.glb and the video, runs the pipeline, writes OUT (and the
 /// report) atomically and returns the warnings.
 fn animate(
@@ -279,7 +178,18 @@ fn animate(
         Ok(rig) => &rig.mesh,
         Err(unrigged) => &unrigged.mesh,
     };
-    let read_video = read_video(args, mesh, job)?;
+    let read_video = read_video(
+        &VideoSpec {
+            frames: &args.frames,
+            masks: args.masks.as_deref(),
+            segment: args.segment.as_deref(),
+            camera: args.camera.as_deref(),
+            fps: args.fps,
+            purpose: "animating",
+        },
+        mesh,
+        job,
+    )?;
     let fps = read_video.video.fps;
     let (rig, rig_report) = match pending {
         Ok(rig) => (rig, None),

@@ -135,6 +135,12 @@ impl Seeded for limber_core::pipeline::animate_from_video::Config {
     }
 }
 
+impl Seeded for limber_core::pipeline::transfer_motion::Config {
+    fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
+    }
+}
+
 impl Seeded for limber_core::pipeline::model_sheet::Config {
     fn set_seed(&mut self, seed: u64) {
         self.seed = seed;

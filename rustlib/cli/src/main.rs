@@ -20,6 +20,8 @@ mod info;
 mod progress;
 mod rig;
 mod sheet;
+mod transfer;
+mod video_input;
 
 use std::process::ExitCode;
 
@@ -47,6 +49,7 @@ Commands at a glance:
   limber convert IN.glb -o OUT.glb
   limber rig IN.glb -o OUT.glb [--mesh NAME] [--report REPORT.json] [--config CONFIG.json]
   limber animate MESH.glb --video DIR -o OUT.glb [--camera CAMERA.json] [--masks DIR | --segment SPEC] [--fps N]
+  limber transfer TARGET.glb --video DIR -o OUT.glb [--camera CAMERA.json] [--masks DIR | --segment SPEC] [--seed N]
   limber sheet BASE.glb --view IMAGE:YAW ... -o OUT.glb [--decal MASK:VIEW ...] [--layers DIR]
   limber batch rig IN_DIR -o OUT_DIR [--config CONFIG.json] [--jobs N]
   limber completions bash|zsh|fish|elvish|powershell
@@ -70,6 +73,7 @@ enum Command {
     Convert(convert::Args),
     Rig(rig::Args),
     Animate(animate::Args),
+    Transfer(transfer::Args),
     Sheet(sheet::Args),
     #[command(subcommand)]
     Batch(batch::Command),
@@ -82,6 +86,7 @@ fn run(command: Command) -> Result<(), Failure> {
         Command::Convert(args) => convert::run(args),
         Command::Rig(args) => rig::run(args),
         Command::Animate(args) => animate::run(args),
+        Command::Transfer(args) => transfer::run(args),
         Command::Sheet(args) => sheet::run(args),
         Command::Batch(batch::Command::Rig(args)) => batch::run(args),
         Command::Completions(args) => completions::run(args, Cli::command()),

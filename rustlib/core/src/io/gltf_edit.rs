@@ -789,6 +789,72 @@ impl Edit<'_> {
         Ok(())
     }
 
+    /// Moves the vertices of a mesh [`Edit::bind_meshes`] bound to new
+    /// world-space positions (Blender axes, one per scene-mesh vertex in
+    /// scene order), keeping every other attribute; normals, where the
+    /// primitive has them, are re-derived from the new positions (area
+    /// weighted over each vertex's own triangles, so split vertices keep
+    /// their hard edges). For a pipeline that changes the rest shape with
+    /// the skeleton (motion transfer's adapted proportions).
+    pub fn set_bound_positions(&mut self, mesh: usize, world_positions: &[Vec3]) -> Result<()> {
+        let origin = self
+            .src
+            .origins
+            .meshes
+            .get(mesh)
+            .ok_or_else(|| {
+                Error::input(format!("positions for mesh {mesh} which the scene does not have"))
+            })?
+            .clone();
+        let scene_mesh = &self.src.scene.meshes[mesh];
+        if world_positions.len() != scene_mesh.positions.len()
+            || world_positions.iter().any(|p| !p.is_finite())
+        {
+            return Err(Error::input(format!(
+                "new positions for mesh '{}': {} finite positions are needed, one per vertex, {} given",
+                scene_mesh.name,
+                scene_mesh.positions.len(),
+                world_positions.len()
+            )));
+        }
+        if !self.bound_nodes.contains(&origin.node) {
+            return Err(Error::input(format!(
+                "mesh '{}' is not bound to an added skeleton; bind it first",
+                scene_mesh.name
+            )));
+        }
+        let mut normals = vec![Vec3::ZERO; world_positions.len()];
+        for t in &scene_mesh.triangles {
+            let [a, b, c] = t.map(|i| world_positions[i as usize]);
+            let n = (b - a).cross(c - a);
+            for &i in t {
+                normals[i as usize] += n;
+            }
+        }
+        let gmesh = index_of(self.json["nodes"][origin.node].get("mesh"))
+            .ok_or_else(|| Error::format("a bound node without a mesh"))?;
+        for span in &origin.primitives {
+            let range = span.first_vertex..span.first_vertex + span.vertex_count;
+            let positions: Vec<f32> = world_positions[range.clone()]
+                .iter()
+                .flat_map(|&p| vec_to_gltf(p).to_array())
+                .collect();
+            let acc = self.floats(&positions, "VEC3", 3, Some(ARRAY_BUFFER), true);
+            let attrs = &mut self.json["meshes"][gmesh]["primitives"][span.primitive]["attributes"];
+            attrs["POSITION"] = json!(acc);
+            if attrs.get("NORMAL").is_some() {
+                let n: Vec<f32> = normals[range]
+                    .iter()
+                    .flat_map(|&n| vec_to_gltf(n.try_normalize().unwrap_or(Vec3::Z)).to_array())
+                    .collect();
+                let acc = self.floats(&n, "VEC3", 3, Some(ARRAY_BUFFER), false);
+                self.json["meshes"][gmesh]["primitives"][span.primitive]["attributes"]["NORMAL"] =
+                    json!(acc);
+            }
+        }
+        Ok(())
+    }
+
     /// Gives `node` a mesh of its own (a copy when other nodes share it).
     fn own_mesh(&mut self, node: usize, mesh: usize) -> usize {
         let users = array(&self.json, "nodes")

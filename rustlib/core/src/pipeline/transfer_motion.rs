@@ -14,7 +14,7 @@
 
 pub mod config;
 pub mod gaussians;
-// gltf_io added below
+pub mod gltf_io;
 pub mod model;
 pub mod objective;
 

@@ -628,21 +628,27 @@ fn check_output(rig: &FileRig, out: &Output, fps: f32) -> Result<usize> {
     Ok(frames)
 }
 
-/// Writes the pipeline's [`Output`] onto its source file (see the module
-/// docs): `.gltf` JSON when `gltf_json`, else GLB. Returns the bytes and
-/// what the output cannot carry.
-///
-/// Errors ([`Error::Input`]): an output whose frame, bone or vertex counts
-/// do not match `rig`, non-finite values, a non-positive fps.
-pub fn write_output(
-    source: &Source,
+/// A clip's joint motion: per frame the root transform `T0` (axis-angle,
+/// translation) and every bone's local rotation in its rest frame.
+pub(crate) struct JointMotion<'a> {
+    pub root_rotation: &'a [[f32; 3]],
+    pub root_translation: &'a [[f32; 3]],
+    pub rotations: &'a [Vec<[f32; 3]>],
+}
+
+/// Starts the output edit shared by the pipelines that animate a file's
+/// meshes: a new skin of `rig.skeleton` (the rig's joint names and
+/// hierarchy, its rest pose as the bind pose), every part bound to it with
+/// `rig.weights`, and the joints' translation and rotation channels (the
+/// FK of [`crate::skel::fk`]: `L_i = [Q_i R_i | t_i]`, roots
+/// `T0 ∘ A_i R_i`). Returns the edit, the new skeleton's index and the
+/// channels.
+pub(crate) fn bind_and_animate_joints<'s>(
+    source: &'s Source,
     rig: &FileRig,
-    out: &Output,
-    fps: f32,
-    gltf_json: bool,
-) -> Result<(Vec<u8>, Vec<String>)> {
-    let frames = check_output(rig, out, fps)?;
-    let scene: &Scene = source.scene();
+    motion: &JointMotion,
+) -> Result<(crate::io::gltf_edit::Edit<'s>, usize, Vec<Channel>)> {
+    let frames = motion.rotations.len();
     let sk = &rig.skeleton;
     let nb = sk.len();
     let a = &sk.armature_from_bone_rest;
@@ -696,12 +702,12 @@ pub fn write_output(
         let mut translations = Vec::with_capacity(frames);
         let mut rotations: Vec<Quat> = Vec::with_capacity(frames);
         for k in 0..frames {
-            let r = Mat4::from_quat(Quat::from_scaled_axis(Vec3::from(out.rotations[k][b])));
+            let r = Mat4::from_quat(Quat::from_scaled_axis(Vec3::from(motion.rotations[k][b])));
             let local = match sk.parents[b] {
                 None => {
                     let t0 = Mat4::from_rotation_translation(
-                        Quat::from_scaled_axis(Vec3::from(out.root_rotation[k])),
-                        Vec3::from(out.root_translation[k]),
+                        Quat::from_scaled_axis(Vec3::from(motion.root_rotation[k])),
+                        Vec3::from(motion.root_translation[k]),
                     );
                     t0 * a[b] * r
                 }
@@ -728,6 +734,33 @@ pub fn write_output(
             values: rotations,
         });
     }
+    Ok((edit, skel_index, channels))
+}
+
+/// Writes the pipeline's [`Output`] onto its source file (see the module
+/// docs): `.gltf` JSON when `gltf_json`, else GLB. Returns the bytes and
+/// what the output cannot carry.
+///
+/// Errors ([`Error::Input`]): an output whose frame, bone or vertex counts
+/// do not match `rig`, non-finite values, a non-positive fps.
+pub fn write_output(
+    source: &Source,
+    rig: &FileRig,
+    out: &Output,
+    fps: f32,
+    gltf_json: bool,
+) -> Result<(Vec<u8>, Vec<String>)> {
+    let frames = check_output(rig, out, fps)?;
+    let scene: &Scene = source.scene();
+    let (mut edit, _, mut channels) = bind_and_animate_joints(
+        source,
+        rig,
+        &JointMotion {
+            root_rotation: &out.root_rotation,
+            root_translation: &out.root_translation,
+            rotations: &out.rotations,
+        },
+    )?;
     let any_delta = out.morph_deltas.iter().flatten().any(|d| *d != Vec3::ZERO);
     if any_delta {
         for part in &rig.parts {
