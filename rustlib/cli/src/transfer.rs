@@ -16,8 +16,7 @@ use limber_core::pipeline::transfer_motion::{self as tm, gltf_io};
 use limber_core::{Error, Job};
 
 use crate::common::{
-    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure,
-    JobArgs,
+    check_input_dir, check_input_file, check_outputs, load_config, print_warnings, Failure, JobArgs,
 };
 use crate::progress::{run_job, Phase, Phases};
 use crate::video_input::{read_video, VideoSpec};

@@ -120,4 +120,3 @@ pub fn read_video(args: &VideoSpec, mesh: &TriMesh, job: &Job) -> Result<ReadVid
         mask_source,
     })
 }
-

@@ -49,9 +49,9 @@ pub use antialias::{
 };
 pub use camera::{Camera, CameraKind, CameraView, Projection, SensorFit};
 pub use ewa::{
-    covariance_3d, covariance_factor, covariance_factor_backward, project_ewa, project_ewa_backward,
-    project_ewa_factored, project_ewa_factored_backward, EwaGradients, EwaProjection,
-    FactoredGaussians, FactoredGradients, WorldGaussians, DILATION_PX2,
+    covariance_3d, covariance_factor, covariance_factor_backward, project_ewa,
+    project_ewa_backward, project_ewa_factored, project_ewa_factored_backward, EwaGradients,
+    EwaProjection, FactoredGaussians, FactoredGradients, WorldGaussians, DILATION_PX2,
 };
 pub use interp::{interpolate, interpolate_backward};
 pub use raster::{

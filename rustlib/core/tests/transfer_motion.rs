@@ -24,14 +24,20 @@ fn quick(iterations: usize) -> Config {
 
 #[test]
 fn bad_input_is_refused_before_any_work() {
-    let spec = Spec { seed: 1, detail: 0.5, frames: 3 };
+    let spec = Spec {
+        seed: 1,
+        detail: 0.5,
+        frames: 3,
+    };
     let t = synth::quadruped_with(&spec).unwrap();
     let p = pair("q", &t, &t, 48).unwrap();
-    let refuse = |input: &limber_core::pipeline::transfer_motion::Input, needle: &str| {
-        match run(input, &quick(5), &Job::new()) {
-            Err(Error::Input(m)) => assert!(m.contains(needle), "{m}"),
-            other => panic!("expected an input error naming {needle:?}, got {other:?}"),
-        }
+    let refuse = |input: &limber_core::pipeline::transfer_motion::Input, needle: &str| match run(
+        input,
+        &quick(5),
+        &Job::new(),
+    ) {
+        Err(Error::Input(m)) => assert!(m.contains(needle), "{m}"),
+        other => panic!("expected an input error naming {needle:?}, got {other:?}"),
     };
     let mut one = p.input.clone();
     one.video.masks.truncate(1);
@@ -43,8 +49,14 @@ fn bad_input_is_refused_before_any_work() {
     let mut small = p.input.clone();
     small.video.masks[2].truncate(10);
     refuse(&small, "frame 2 is not");
-    let bad = Config { stage1_iterations: 10, ..quick(5) };
-    assert!(matches!(run(&p.input, &bad, &Job::new()), Err(Error::Input(_))));
+    let bad = Config {
+        stage1_iterations: 10,
+        ..quick(5)
+    };
+    assert!(matches!(
+        run(&p.input, &bad, &Job::new()),
+        Err(Error::Input(_))
+    ));
 }
 
 #[test]
@@ -53,7 +65,10 @@ fn similarity_recovers_a_known_transform() {
         .map(|i| glam::DVec3::new(i as f64, (i * i) as f64 * 0.1, (i as f64).sin()))
         .collect();
     let r = glam::DMat3::from_quat(glam::DQuat::from_euler(glam::EulerRot::XYZ, 0.3, -0.5, 1.1));
-    let b: Vec<glam::DVec3> = a.iter().map(|p| 1.7 * (r * *p) + glam::DVec3::new(1.0, 2.0, 3.0)).collect();
+    let b: Vec<glam::DVec3> = a
+        .iter()
+        .map(|p| 1.7 * (r * *p) + glam::DVec3::new(1.0, 2.0, 3.0))
+        .collect();
     let (s, rr, t) = similarity(&a, &b);
     assert!((s - 1.7).abs() < 1e-9, "{s}");
     for (p, q) in a.iter().zip(&b) {
@@ -63,7 +78,11 @@ fn similarity_recovers_a_known_transform() {
 
 #[test]
 fn the_fit_improves_on_its_start_and_is_the_same_on_any_thread_count() {
-    let spec = Spec { seed: 2, detail: 0.6, frames: 4 };
+    let spec = Spec {
+        seed: 2,
+        detail: 0.6,
+        frames: 4,
+    };
     let t = synth::quadruped_with(&spec).unwrap();
     let s = synth::stretched(&t, &|n| if n.contains("leg") { 1.25 } else { 1.0 }).unwrap();
     let p = pair("q", &t, &s, 64).unwrap();
@@ -120,7 +139,10 @@ fn the_output_file_binds_the_targets_meshes_to_the_adapted_skeleton() {
     assert_eq!(scene.meshes.len(), source.scene().meshes.len());
     for (a, b) in scene.meshes.iter().zip(&source.scene().meshes) {
         assert_eq!(a.positions.len(), b.positions.len());
-        assert!(a.morph_targets.iter().any(|t| t.name == gltf_io::OFFSETS_TARGET));
+        assert!(a
+            .morph_targets
+            .iter()
+            .any(|t| t.name == gltf_io::OFFSETS_TARGET));
     }
     let skin = scene
         .skeletons
@@ -137,7 +159,10 @@ fn the_output_file_binds_the_targets_meshes_to_the_adapted_skeleton() {
             Some(p) => world[p] * local,
         };
         let id = world[j] * skin.bind_from_world[j];
-        assert!(id.abs_diff_eq(glam::Mat4::IDENTITY, 1e-4), "joint {j}: {id}");
+        assert!(
+            id.abs_diff_eq(glam::Mat4::IDENTITY, 1e-4),
+            "joint {j}: {id}"
+        );
         let want = out.armature_from_bone_rest[j].w_axis.truncate();
         assert!((world[j].w_axis.truncate() - want).length() < 1e-4);
     }

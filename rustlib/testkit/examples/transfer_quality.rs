@@ -38,19 +38,29 @@ fn run(p: &Pair, variant: &str, config: &Config) -> Result<()> {
 }
 
 fn legs(name: &str) -> bool {
-    ["leg", "shin", "thigh", "arm", "foot"].iter().any(|k| name.contains(k))
+    ["leg", "shin", "thigh", "arm", "foot"]
+        .iter()
+        .any(|k| name.contains(k))
 }
 
 fn main() -> Result<()> {
     let full = std::env::args().any(|a| a == "--full");
-    let (frames, resolution, iterations) = if full { (32, 512, 800) } else { (12, 128, 400) };
-    let spec = Spec { seed: 3, detail: 1.0, frames };
+    let (frames, resolution, iterations) = if full { (32, 512, 400) } else { (12, 128, 200) };
+    let spec = Spec {
+        seed: 3,
+        detail: 1.0,
+        frames,
+    };
     // LIMBER_TRANSFER_CONFIG: a JSON config for experiments (default: the
     // pipeline's defaults at this run's iteration budget).
     let config: Config = match std::env::var("LIMBER_TRANSFER_CONFIG") {
         Ok(text) => serde_json::from_str(&text)
             .map_err(|e| limber_core::Error::input(format!("LIMBER_TRANSFER_CONFIG: {e}")))?,
-        Err(_) => Config { iterations, stage1_iterations: iterations / 2, ..Config::default() },
+        Err(_) => Config {
+            iterations,
+            stage1_iterations: iterations / 2,
+            ..Config::default()
+        },
     };
     let only = std::env::var("LIMBER_TRANSFER_ONLY").unwrap_or_default();
     let cases: Vec<(String, Character, Character)> = vec![
@@ -66,7 +76,15 @@ fn main() -> Result<()> {
         },
         {
             let t = synth::biped_with(&spec)?;
-            let s = synth::stretched(&t, &|n| if legs(n) { 0.75 } else if n.contains("spine") || n.contains("chest") { 1.2 } else { 1.0 })?;
+            let s = synth::stretched(&t, &|n| {
+                if legs(n) {
+                    0.75
+                } else if n.contains("spine") || n.contains("chest") {
+                    1.2
+                } else {
+                    1.0
+                }
+            })?;
             ("biped, limbs x0.75, torso x1.2".into(), t, s)
         },
     ];
@@ -74,11 +92,30 @@ fn main() -> Result<()> {
     println!("|---|---|---|---|---|---|---|---|---|");
     for (name, target, source) in cases.iter().filter(|c| c.0.contains(only.as_str())) {
         let p = pair(name, target, source, resolution)?;
-        line(name, "floor: unadapted target, true clip by name", &floor(&p), "");
+        line(
+            name,
+            "floor: unadapted target, true clip by name",
+            &floor(&p),
+            "",
+        );
         run(&p, "MorphGS (pose network)", &config)?;
         if std::env::args().any(|a| a == "--ablations") || full {
-            run(&p, "per-frame poses (Table A6)", &Config { pose_model: PoseModel::PerFrame, ..config.clone() })?;
-            run(&p, "offsets free from the start (D.4 ablation)", &Config { offsets_from_start: true, ..config.clone() })?;
+            run(
+                &p,
+                "per-frame poses (Table A6)",
+                &Config {
+                    pose_model: PoseModel::PerFrame,
+                    ..config.clone()
+                },
+            )?;
+            run(
+                &p,
+                "offsets free from the start (D.4 ablation)",
+                &Config {
+                    offsets_from_start: true,
+                    ..config.clone()
+                },
+            )?;
         }
     }
     Ok(())

@@ -145,7 +145,12 @@ pub fn stretched(c: &Character, factor: &dyn Fn(&str) -> f32) -> Result<Characte
         .zip(&c.skeleton.names)
         .map(|(l, n)| l * f64::from(factor(n)))
         .collect();
-    let rest: Vec<[f64; 3]> = c.mesh.positions.iter().map(|p| p.as_dvec3().to_array()).collect();
+    let rest: Vec<[f64; 3]> = c
+        .mesh
+        .positions
+        .iter()
+        .map(|p| p.as_dvec3().to_array())
+        .collect();
     let weights = c.weights.cast::<f64>();
     let zero = vec![[0.0; 3]; rest.len()];
     let tape =
@@ -168,7 +173,11 @@ pub fn stretched(c: &Character, factor: &dyn Fn(&str) -> f32) -> Result<Characte
             m
         })
         .collect();
-    let skeleton = Skeleton::new(c.skeleton.names.clone(), c.skeleton.parents.clone(), rest_mats)?;
+    let skeleton = Skeleton::new(
+        c.skeleton.names.clone(),
+        c.skeleton.parents.clone(),
+        rest_mats,
+    )?;
     play(
         &format!("{}_stretched", c.name),
         mesh,

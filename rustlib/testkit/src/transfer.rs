@@ -121,7 +121,12 @@ pub struct Scores {
 
 /// Rest-skeleton scores of `joints` against `truth` (roots aligned: both
 /// translated so that joint 0 sits at the origin).
-pub fn skeleton_scores(joints: &[Vec3], truth: &[Vec3], parents: &[Option<usize>], l: f64) -> (f64, f64, f64, f64) {
+pub fn skeleton_scores(
+    joints: &[Vec3],
+    truth: &[Vec3],
+    parents: &[Option<usize>],
+    l: f64,
+) -> (f64, f64, f64, f64) {
     let (a0, b0) = (joints[0], truth[0]);
     let errors: Vec<f64> = joints
         .iter()
@@ -203,7 +208,9 @@ pub fn similarity(a: &[DVec3], b: &[DVec3]) -> (f64, DMat3, DVec3) {
             }
         }
     }
-    let best = (0..4).max_by(|&i, &j| m[i][i].total_cmp(&m[j][j])).unwrap_or(0);
+    let best = (0..4)
+        .max_by(|&i, &j| m[i][i].total_cmp(&m[j][j]))
+        .unwrap_or(0);
     let q = glam::DQuat::from_xyzw(v[1][best], v[2][best], v[3][best], v[0][best]).normalize();
     let r = DMat3::from_quat(q);
     let mut dot = 0.0;
@@ -234,7 +241,8 @@ pub fn joint_jitter(frames: &[Vec<Vec3>], l: f64) -> f64 {
     let mut n = 0usize;
     for k in 3..frames.len() {
         for j in 0..frames[k].len() {
-            let d = frames[k][j] - 3.0 * frames[k - 1][j] + 3.0 * frames[k - 2][j] - frames[k - 3][j];
+            let d =
+                frames[k][j] - 3.0 * frames[k - 1][j] + 3.0 * frames[k - 2][j] - frames[k - 3][j];
             s += f64::from(d.length());
             n += 1;
         }
@@ -245,7 +253,8 @@ pub fn joint_jitter(frames: &[Vec<Vec3>], l: f64) -> f64 {
 /// Scores of a result (adapted rest heads and posed joints) on `pair`.
 pub fn scores_of(pair: &Pair, rest: &[Vec3], joints: &[Vec<Vec3>]) -> Scores {
     let parents = &pair.input.skeleton.parents;
-    let (mpjpe, pck10, pck20, bone) = skeleton_scores(rest, &pair.source_rest, parents, pair.l_char);
+    let (mpjpe, pck10, pck20, bone) =
+        skeleton_scores(rest, &pair.source_rest, parents, pair.l_char);
     Scores {
         mpjpe,
         pck10,

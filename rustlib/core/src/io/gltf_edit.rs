@@ -803,7 +803,9 @@ impl Edit<'_> {
             .meshes
             .get(mesh)
             .ok_or_else(|| {
-                Error::input(format!("positions for mesh {mesh} which the scene does not have"))
+                Error::input(format!(
+                    "positions for mesh {mesh} which the scene does not have"
+                ))
             })?
             .clone();
         let scene_mesh = &self.src.scene.meshes[mesh];

@@ -190,7 +190,9 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let area = |v: &[f32]| v.iter().filter(|&&x| x > 0.5).count() as f64;
     let rest_area = area(&rest.silhouette);
     let initial_scale = if rest_area > 0.0 {
-        (area(&input.video.masks[0]) / rest_area).sqrt().clamp(0.2, 5.0)
+        (area(&input.video.masks[0]) / rest_area)
+            .sqrt()
+            .clamp(0.2, 5.0)
     } else {
         1.0
     };
@@ -203,8 +205,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             .collect(),
         input.mesh.triangles.clone(),
     )?;
-    let translations =
-        afv::initial_root_translations(&view, &look, &scaled, &input.video.masks)?;
+    let translations = afv::initial_root_translations(&view, &look, &scaled, &input.video.masks)?;
     let mut model = Model::new(
         &input.skeleton,
         gaussians,
@@ -352,7 +353,11 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let length_ratio: Vec<f32> = (0..nb)
         .map(|b| {
             let l0 = model.rig.rest_lengths[b];
-            (if l0 > 0.0 { s * canon.lengths[b] / l0 } else { s }) as f32
+            (if l0 > 0.0 {
+                s * canon.lengths[b] / l0
+            } else {
+                s
+            }) as f32
         })
         .collect();
     let mut root_rotation = Vec::with_capacity(frames);

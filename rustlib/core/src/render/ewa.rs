@@ -853,14 +853,20 @@ mod tests {
                 project_ewa_factored(&v, &plain).unwrap(),
                 project_ewa(&v, &g).unwrap()
             );
-            let dm: Vec<[f64; 2]> = (0..5).map(|_| [0; 2].map(|_| rng.random_range(-1.0..1.0))).collect();
-            let dc: Vec<[f64; 3]> = (0..5).map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0))).collect();
+            let dm: Vec<[f64; 2]> = (0..5)
+                .map(|_| [0; 2].map(|_| rng.random_range(-1.0..1.0)))
+                .collect();
+            let dc: Vec<[f64; 3]> = (0..5)
+                .map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)))
+                .collect();
             let loss = |x: &[f64]| {
                 let h = FactoredGaussians {
                     centre: x.chunks(12).map(|c| [c[0], c[1], c[2]]).collect(),
                     factor: x
                         .chunks(12)
-                        .map(|c| std::array::from_fn(|r| [c[3 + 3 * r], c[4 + 3 * r], c[5 + 3 * r]]))
+                        .map(|c| {
+                            std::array::from_fn(|r| [c[3 + 3 * r], c[4 + 3 * r], c[5 + 3 * r]])
+                        })
                         .collect(),
                 };
                 let p = project_ewa_factored(&v, &h).unwrap();
@@ -896,10 +902,13 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(21);
         let ls = [0; 3].map(|_| rng.random_range(-2.0..0.0));
         let q = [0; 4].map(|_| rng.random_range(-1.0..1.0));
-        let dl: [[f64; 3]; 3] = std::array::from_fn(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)));
+        let dl: [[f64; 3]; 3] =
+            std::array::from_fn(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)));
         let f = |x: &[f64]| {
             let l = covariance_factor([x[0], x[1], x[2]], [x[3], x[4], x[5], x[6]]);
-            (0..3).map(|r| (0..3).map(|c| l[r][c] * dl[r][c]).sum::<f64>()).sum::<f64>()
+            (0..3)
+                .map(|r| (0..3).map(|c| l[r][c] * dl[r][c]).sum::<f64>())
+                .sum::<f64>()
         };
         let x: Vec<f64> = ls.iter().chain(&q).copied().collect();
         let (a_ls, a_q) = covariance_factor_backward(ls, q, &dl);

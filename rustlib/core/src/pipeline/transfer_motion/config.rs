@@ -29,8 +29,9 @@ pub struct Config {
     /// the frame order).
     pub seed: u64,
     /// Optimisation steps; each renders `frames_per_step` frames (the
-    /// paper optimises its objective "at each frame"). 800 at 2 cores: the
-    /// stretched quadruped's bone lengths settle by about 600.
+    /// paper optimises its objective "at each frame"). 400 steps of 4
+    /// frames: a CPU budget (minutes at 512 px on 2 cores), not the
+    /// paper's (which gives none; its step decay starts at 1000).
     pub iterations: usize,
     /// Steps of stage 1, in which the offsets `o_k` are frozen and only
     /// the skeleton (scale, lengths), the motion and the appearance move
@@ -39,7 +40,10 @@ pub struct Config {
     /// The ablation of Sec. D.4: offsets free from the first step.
     pub offsets_from_start: bool,
     /// Frames rendered per step (chosen in a seeded random order, every
-    /// frame once per pass).
+    /// frame once per pass). 4, measured: one frame a step let the shared
+    /// pose network chase each frame in turn (silhouette IoU 0.60-0.65 on
+    /// the procedural pairs at 400 single-frame steps against 0.72-0.83 at
+    /// 200 steps of 4).
     pub frames_per_step: usize,
     /// Pose network or per-frame poses (Table A6).
     pub pose_model: PoseModel,
@@ -71,6 +75,11 @@ pub struct Config {
     pub chamfer_mask_points: usize,
 
     // --- A.2 learning rates ---
+    /// The motion network's rate: 0.001, not A.2's 0.005 (measured: Adam's
+    /// first steps move every weight of the 8 x 256 trunk by the rate, and
+    /// at 0.005 that turns the joints by radians in one step; on the
+    /// stretched pairs 0.001 gave PCK@0.2 0.87-0.89 against 0.33-0.89).
+    /// Per-frame poses use it too.
     pub lr_motion: f64,
     pub lr_scale: f64,
     /// Bone lengths, in units of the target's bounding-box diagonal (the
@@ -99,10 +108,10 @@ impl Default for Config {
     fn default() -> Self {
         Self {
             seed: 0,
-            iterations: 800,
-            stage1_iterations: 400,
+            iterations: 400,
+            stage1_iterations: 200,
             offsets_from_start: false,
-            frames_per_step: 1,
+            frames_per_step: 4,
             pose_model: PoseModel::Network,
             gaussians: 3000,
             lambda_render: 1.0,
@@ -116,7 +125,7 @@ impl Default for Config {
             arap_neighbours: 8,
             chamfer_points_per_bone: 4,
             chamfer_mask_points: 400,
-            lr_motion: 0.005,
+            lr_motion: 0.001,
             lr_scale: 0.01,
             lr_lengths: 0.001,
             lr_decay_factor: 0.1,

@@ -73,7 +73,11 @@ pub fn write_output(
             "the transfer's output does not match the target's bones, vertices or frames",
         ));
     }
-    let finite = out.rest_vertices.iter().chain(&out.offsets).all(|v| v.is_finite())
+    let finite = out
+        .rest_vertices
+        .iter()
+        .chain(&out.offsets)
+        .all(|v| v.is_finite())
         && out.armature_from_bone_rest.iter().all(|m| m.is_finite())
         && out
             .rotations
@@ -84,7 +88,9 @@ pub fn write_output(
             .flatten()
             .all(|v| v.is_finite());
     if !finite {
-        return Err(Error::input("the transfer's output holds NaN or infinite values"));
+        return Err(Error::input(
+            "the transfer's output holds NaN or infinite values",
+        ));
     }
     let adapted = FileRig {
         skeleton: Skeleton::new(

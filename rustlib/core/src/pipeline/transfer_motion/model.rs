@@ -39,8 +39,8 @@ use crate::render::{covariance_factor, covariance_factor_backward};
 use crate::skel::fk::{fk_backward, fk_forward, FkRig, FkTape};
 use crate::skel::morph::{morph_backward, morph_forward, MorphTape};
 use crate::skel::rot::{
-    add, axis_angle_to_matrix, m3_add, m3_zero, mm, mmt, mtm, mtv, mv, outer,
-    pull_back3, scale, sub, Affine, M3, V3,
+    add, axis_angle_to_matrix, m3_add, m3_zero, mm, mmt, mtm, mtv, mv, outer, pull_back3, scale,
+    sub, Affine, M3, V3,
 };
 use crate::skel::Skeleton;
 
@@ -273,7 +273,13 @@ impl Model {
     fn times(&self) -> Vec<f64> {
         let f = self.frames;
         (0..f)
-            .map(|k| if f > 1 { k as f64 / (f - 1) as f64 } else { 0.0 })
+            .map(|k| {
+                if f > 1 {
+                    k as f64 / (f - 1) as f64
+                } else {
+                    0.0
+                }
+            })
             .collect()
     }
 
@@ -376,7 +382,11 @@ impl Model {
         let factor = (0..self.gaussians.len())
             .map(|k| {
                 covariance_factor(
-                    [p.log_scale[3 * k], p.log_scale[3 * k + 1], p.log_scale[3 * k + 2]],
+                    [
+                        p.log_scale[3 * k],
+                        p.log_scale[3 * k + 1],
+                        p.log_scale[3 * k + 2],
+                    ],
                     [
                         p.rotation[4 * k],
                         p.rotation[4 * k + 1],
@@ -673,10 +683,7 @@ impl Model {
         let d_rest: Vec<Affine<f64>> = cg
             .heads
             .iter()
-            .map(|&h| Affine {
-                m: m3_zero(),
-                t: h,
-            })
+            .map(|&h| Affine { m: m3_zero(), t: h })
             .collect();
         let (_, d_len_rest) = fk_backward(&self.rig, &c.morph.fk, &d_rest);
         grads.scale[0] += mg.global_scale + cg.s;
@@ -691,7 +698,11 @@ impl Model {
             }
         }
         for k in 0..self.gaussians.len() {
-            let ls = [p.log_scale[3 * k], p.log_scale[3 * k + 1], p.log_scale[3 * k + 2]];
+            let ls = [
+                p.log_scale[3 * k],
+                p.log_scale[3 * k + 1],
+                p.log_scale[3 * k + 2],
+            ];
             let q = [
                 p.rotation[4 * k],
                 p.rotation[4 * k + 1],
@@ -770,13 +781,19 @@ mod tests {
             .map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)))
             .collect();
         let dense: Vec<f64> = (0..n * nb).map(|_| rng.random_range(0.0..1.0)).collect();
-        let weights = SparseWeights::from_dense(&dense, nb, 4).unwrap().normalised();
+        let weights = SparseWeights::from_dense(&dense, nb, 4)
+            .unwrap()
+            .normalised();
         let g = RestGaussians {
             rest,
             weights,
             colour: vec![[0.5; 3]; n],
-            log_scale: (0..n).map(|_| [0; 3].map(|_| rng.random_range(-3.0..-1.0))).collect(),
-            rotation: (0..n).map(|_| [0; 4].map(|_| rng.random_range(-1.0..1.0))).collect(),
+            log_scale: (0..n)
+                .map(|_| [0; 3].map(|_| rng.random_range(-3.0..-1.0)))
+                .collect(),
+            rotation: (0..n)
+                .map(|_| [0; 4].map(|_| rng.random_range(-1.0..1.0)))
+                .collect(),
             opacity_logit: vec![1.0; n],
             vertex_count: n,
         };
@@ -806,11 +823,15 @@ mod tests {
         let n = model.gaussians.len();
         let nb = model.bones();
         (
-            (0..n).map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0))).collect(),
+            (0..n)
+                .map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)))
+                .collect(),
             (0..n)
                 .map(|_| [0; 3].map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0))))
                 .collect(),
-            (0..nb).map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0))).collect(),
+            (0..nb)
+                .map(|_| [0; 3].map(|_| rng.random_range(-1.0..1.0)))
+                .collect(),
         )
     }
 
@@ -887,7 +908,11 @@ mod tests {
         model.poses_backward(&poses, &pg, &mut grads).unwrap();
         let analytic = flatten(&grads);
         let x = flatten(&p);
-        let numeric = numeric_gradient(&mut |x: &[f64]| value(&model, &unflatten(&p, x), &pr), &x, 1e-6);
+        let numeric = numeric_gradient(
+            &mut |x: &[f64]| value(&model, &unflatten(&p, x), &pr),
+            &x,
+            1e-6,
+        );
         let err = max_relative_error(&analytic, &numeric);
         assert!(err < 1e-6, "relative error {err}");
         // At the target's proportions, the rest pose and zero offsets,
@@ -913,7 +938,10 @@ mod tests {
         model
             .frame_backward(&c, &f, &pr.0, &pr.1, &pr.2, &mut cg, &mut pg, &mut grads)
             .unwrap();
-        let (_, trunk) = model.poses_backward(&poses, &pg, &mut grads).unwrap().unwrap();
+        let (_, trunk) = model
+            .poses_backward(&poses, &pg, &mut grads)
+            .unwrap()
+            .unwrap();
         // Check a handful of the trunk's last-layer weights.
         let len = trunk.len();
         for idx in [len - 1, len - 7, len - 300] {
