@@ -45,7 +45,7 @@ fn legs(name: &str) -> bool {
 
 fn main() -> Result<()> {
     let full = std::env::args().any(|a| a == "--full");
-    let (frames, resolution, iterations) = if full { (32, 512, 400) } else { (12, 128, 200) };
+    let (frames, resolution, iterations) = if full { (32, 512, 400) } else { (12, 256, 200) };
     let spec = Spec {
         seed: 3,
         detail: 1.0,

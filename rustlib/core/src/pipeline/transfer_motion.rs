@@ -212,7 +212,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         diag,
         input.world_from_object,
         frames,
-        config.pose_model == PoseModel::Network,
+        (config.pose_model == PoseModel::Network).then(|| config.octaves(frames)),
         config.seed,
     )?;
     let mut params = model.initial_params(initial_scale, &translations);
@@ -294,7 +294,8 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             terms.chamfer += share * c;
             terms.arap += share * a;
         }
-        let (smooth, trans) = objective::motion_terms(&poses, &weights, &mut pg);
+        let (smooth, trans) =
+            objective::motion_terms(&poses, &params, &weights, &mut pg, &mut grads);
         terms.smooth = smooth;
         terms.trans = trans;
         terms.total = weights.render * terms.render

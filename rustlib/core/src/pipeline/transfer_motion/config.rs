@@ -47,6 +47,12 @@ pub struct Config {
     pub frames_per_step: usize,
     /// Pose network or per-frame poses (Table A6).
     pub pose_model: PoseModel,
+    /// Octaves of the pose network's time embedding (A.2 leaves them
+    /// open). 0: from the frame count, the most whose top frequency stays
+    /// at or below a quarter of the frames' Nyquist rate (`2^(L-1) / 2`
+    /// cycles over the clip at most `F / 8`, at least one octave), so the
+    /// network cannot fit frame-to-frame noise; see [`Config::octaves`].
+    pub time_octaves: usize,
     /// Gaussians: one on each mesh vertex (so the offsets are the mesh's
     /// shape key) plus surface samples up to this count.
     pub gaussians: usize,
@@ -113,6 +119,7 @@ impl Default for Config {
             offsets_from_start: false,
             frames_per_step: 4,
             pose_model: PoseModel::Network,
+            time_octaves: 0,
             gaussians: 3000,
             lambda_render: 1.0,
             lambda_mv: 0.25,
@@ -142,6 +149,20 @@ impl Default for Config {
 }
 
 impl Config {
+    /// The time embedding's octaves for `frames` frames (see
+    /// [`Config::time_octaves`]).
+    pub fn octaves(&self, frames: usize) -> usize {
+        if self.time_octaves > 0 {
+            return self.time_octaves;
+        }
+        // 2^(L-1) / 2 <= F / 8  <=>  2^(L-1) <= F / 4.
+        let mut l = 1;
+        while (1usize << l) <= frames / 4 {
+            l += 1;
+        }
+        l
+    }
+
     /// Every setting checked, with a message naming it.
     pub fn validate(&self) -> Result<()> {
         for (name, n) in [

@@ -5,9 +5,17 @@
 //! weights blended by its barycentrics, top 4 kept) and coloured from the
 //! vertex colours the same way.
 //!
-//! Attributes follow 3DGS's initialisation: isotropic, the standard
-//! deviation the root mean square distance to the three nearest
-//! neighbours, identity rotation. Opacity starts at 0.9, not 3DGS's 0.1:
+//! Attributes start as surface-aligned discs (as surfel-style splatting,
+//! 2DGS and SuGaR, lay Gaussians on a known surface): the two tangential
+//! standard deviations half the root mean square distance to the three
+//! nearest neighbours (3DGS's isotropic initial scale), the normal one a
+//! tenth of that, rotated so that the local z axis is the surface normal
+//! (the vertex normal, or the sampled triangle's). Measured on the
+//! procedural quadruped posed exactly as its video, at 384 px: silhouette
+//! IoU 0.88-0.90 per frame against 0.72-0.76 for 3DGS's isotropic
+//! initialisation, whose Gaussians stick out of the silhouette by their
+//! radius (the optimiser then shrank the global scale to 0.8 to pay for
+//! it). Opacity starts at 0.9, not 3DGS's 0.1:
 //! 3DGS grows its cloud by densification from a sparse start, ours is the
 //! target's surface at its final count, so the silhouette must be there
 //! from the first step.
@@ -15,11 +23,15 @@
 use glam::Vec3;
 
 use crate::error::{Error, Result};
-use crate::mesh::{KdTree, SurfaceAnchors, TriMesh};
+use crate::mesh::{face_normals, vertex_normals, KdTree, SurfaceAnchors, TriMesh};
 use crate::skel::SparseWeights;
 
 /// Initial opacity (module doc).
 pub const INITIAL_OPACITY: f64 = 0.9;
+/// Tangential standard deviation over the neighbour spacing (module doc).
+pub const TANGENT_SCALE: f64 = 0.5;
+/// Normal standard deviation over the tangential one (module doc).
+pub const FLATNESS: f64 = 0.1;
 
 /// The Gaussians at rest, in the target's object space.
 #[derive(Debug, Clone)]
@@ -70,6 +82,7 @@ impl RestGaussians {
             .map(|p| p.as_dvec3().to_array())
             .collect();
         let mut colour: Vec<[f64; 3]> = colours.iter().map(|c| c.map(f64::from)).collect();
+        let mut normal: Vec<Vec3> = vertex_normals(mesh);
         let k = 4usize;
         let bones = weights.bone_count;
         let mut indices: Vec<u32> = Vec::with_capacity((n + extra) * k);
@@ -106,6 +119,7 @@ impl RestGaussians {
             push_row(row(v));
         }
         if extra > 0 {
+            let faces = face_normals(mesh);
             let anchors = SurfaceAnchors::sample(mesh, extra, seed ^ 0x6a55)?;
             for a in 0..anchors.len() {
                 let corners = anchors.vertices[a];
@@ -128,6 +142,7 @@ impl RestGaussians {
                 }
                 rest.push(p);
                 colour.push(c);
+                normal.push(faces[anchors.triangle[a] as usize]);
                 push_row(blended);
             }
         }
@@ -147,7 +162,18 @@ impl RestGaussians {
                     .map(|&d| f64::from(d))
                     .sum::<f64>()
                     / nn.k as f64;
-                [d.sqrt().max(floor).ln(); 3]
+                let t = (TANGENT_SCALE * d.sqrt()).max(floor);
+                [t.ln(), t.ln(), (FLATNESS * t).max(floor).ln()]
+            })
+            .collect();
+        let rotation = normal
+            .iter()
+            .map(|n| {
+                let q = match n.try_normalize() {
+                    Some(n) => glam::DQuat::from_rotation_arc(glam::DVec3::Z, n.as_dvec3()),
+                    None => glam::DQuat::IDENTITY,
+                };
+                [q.w, q.x, q.y, q.z]
             })
             .collect();
         let logit = (INITIAL_OPACITY / (1.0 - INITIAL_OPACITY)).ln();
@@ -157,7 +183,7 @@ impl RestGaussians {
             weights,
             colour,
             log_scale,
-            rotation: vec![[1.0, 0.0, 0.0, 0.0]; total],
+            rotation,
             opacity_logit: vec![logit; total],
             vertex_count: n,
         })

@@ -203,28 +203,30 @@ fn angle_axis_to_m3(w: V3<f64>) -> (M3<f64>, [M3<f64>; 3]) {
 
 impl Model {
     /// The model of `skeleton` and `gaussians` over `frames` frames;
-    /// `network` picks Appendix A.2's pose network (seeded) over per-frame
-    /// poses.
+    /// `network` picks Appendix A.2's pose network (seeded, `octaves` in
+    /// its time embedding) over per-frame poses.
     pub fn new(
         skeleton: &Skeleton,
         gaussians: RestGaussians,
         diag: f64,
         world_from_object: glam::Mat4,
         frames: usize,
-        network: bool,
+        network: Option<usize>,
         seed: u64,
     ) -> Result<Self> {
         if !(diag.is_finite() && diag > 0.0) {
             return Err(Error::input("the target has no extent"));
         }
         let rig = FkRig::<f64>::new(skeleton)?;
-        let motion = if network {
-            Motion::Network(Box::new(PoseNet::new(
-                PoseNetSpec::morphgs(skeleton.len()),
+        let motion = match network {
+            Some(octaves) => Motion::Network(Box::new(PoseNet::new(
+                PoseNetSpec {
+                    time_frequencies: octaves,
+                    ..PoseNetSpec::morphgs(skeleton.len())
+                },
                 seed,
-            )?))
-        } else {
-            Motion::PerFrame
+            )?)),
+            None => Motion::PerFrame,
         };
         let rest = gaussians.rest.clone();
         Ok(Self {
@@ -801,7 +803,7 @@ mod tests {
             glam::Quat::from_rotation_z(0.3),
             glam::Vec3::new(0.1, -0.2, 0.3),
         );
-        let model = Model::new(&skel, g, 1.7, world, 3, network, 9).unwrap();
+        let model = Model::new(&skel, g, 1.7, world, 3, network.then_some(6), 9).unwrap();
         let mut p = model.initial_params(1.2, &[[0.1, 0.2, 0.3], [0.0, 0.1, 0.0], [0.2, 0.0, 0.1]]);
         for v in p.lengths.iter_mut() {
             *v *= rng.random_range(0.7..1.3);

@@ -14,7 +14,11 @@
 //!   canonical neighbours, distances in target diagonals;
 //!
 //! and over all frames (Eq. 2 and 4, means over frames):
-//! - `L_smooth = mean_t (Σ_j |θ_j^t - θ_j^{t-1}|_1 + |δ^t - δ^{t-1}|_1)`;
+//! - `L_smooth = mean_t (Σ_j |θ_j^t - θ_j^{t-1}|_1 + |δ^t - δ^{t-1}|_1)`,
+//!   plus the same L1 differences of the per-frame alignment `(ω_t, τ_t)`:
+//!   with the video's camera fixed and the target standing in its world,
+//!   the alignment carries the root's travel, and left free per frame it
+//!   shook the joints (jitter 10x the truth's on the procedural pairs);
 //! - `L_trans = mean_t (|δ^t|_1 + Σ_j |α_j^t|) / J`, `α = |θ|`.
 
 use rayon::prelude::*;
@@ -309,9 +313,16 @@ pub fn frame_terms(
     Ok((render_loss, chamfer, arap))
 }
 
-/// Eq. 2 and Eq. 4 over all frames, their weighted gradients added into
-/// `pg`. Returns `(smooth, trans)` unweighted.
-pub fn motion_terms(poses: &Poses, w: &Weights, pg: &mut PoseGrads) -> (f64, f64) {
+/// Eq. 2 (with the alignment, module doc) and Eq. 4 over all frames, their
+/// weighted gradients added into `pg` and `grads`. Returns
+/// `(smooth, trans)` unweighted.
+pub fn motion_terms(
+    poses: &Poses,
+    p: &Params,
+    w: &Weights,
+    pg: &mut PoseGrads,
+    grads: &mut Params,
+) -> (f64, f64) {
     let f = poses.delta.len();
     let j = poses.theta.first().map_or(0, Vec::len).max(1) as f64;
     let sign = |d: f64| {
@@ -339,6 +350,17 @@ pub fn motion_terms(poses: &Poses, w: &Weights, pg: &mut PoseGrads) -> (f64, f64
                     smooth += e.abs();
                     pg.theta[t][b][a] += k * sign(e);
                     pg.theta[t - 1][b][a] -= k * sign(e);
+                }
+            }
+            for (values, g) in [
+                (&p.align_rotation, &mut grads.align_rotation),
+                (&p.align_translation, &mut grads.align_translation),
+            ] {
+                for a in 0..3 {
+                    let e = values[3 * t + a] - values[3 * (t - 1) + a];
+                    smooth += e.abs();
+                    g[3 * t + a] += k * sign(e);
+                    g[3 * (t - 1) + a] -= k * sign(e);
                 }
             }
         }
