@@ -134,6 +134,59 @@ class LIMBER_PT_animate(bpy.types.Panel):
         layout.operator("limber.animate_from_video", icon="RENDER_ANIMATION")
 
 
+class LIMBER_PT_transfer(bpy.types.Panel):
+    """Motion Transfer's options (``scene.limber_transfer``) and its button:
+    the job runs once with them, on the worker thread (progress, Esc)."""
+
+    bl_idname = "LIMBER_PT_transfer"
+    bl_label = "Motion Transfer"
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = "Limber"
+    bl_parent_id = "LIMBER_PT_main"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        layout = self.layout
+        settings = getattr(context.scene, "limber_transfer", None)
+        if settings is None:
+            layout.label(text="Motion transfer settings are not registered", icon="ERROR")
+            return
+        obj = context.active_object
+        if obj is not None and obj.type in {"MESH", "ARMATURE"}:
+            from .operators.animate_from_video import find_armature
+
+            arm = obj if obj.type == "ARMATURE" else find_armature(obj)
+            layout.label(
+                text=f"Target: {arm.name}" if arm is not None
+                else "Target: no armature (rig the mesh first)",
+                icon="ARMATURE_DATA" if arm is not None else "ERROR",
+            )
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(settings, "video_source")
+        if settings.video_source == "FOLDER":
+            layout.prop(settings, "video_dir")
+        else:
+            layout.prop(settings, "video_image")
+        layout.prop(settings, "masks")
+        if settings.masks == "FOLDER":
+            layout.prop(settings, "masks_dir")
+        elif settings.masks == "KEY":
+            layout.prop(settings, "key_color")
+        layout.prop(settings, "camera_mode")
+        if settings.camera_mode == "OBJECT":
+            layout.prop(settings, "camera")
+        layout.prop(settings, "use_all_frames")
+        if not settings.use_all_frames:
+            col = layout.column(align=True)
+            col.prop(settings, "frame_first", text="Frames First")
+            col.prop(settings, "frame_last", text="Last")
+        layout.prop(settings, "seed")
+        layout.prop(settings, "config_json")
+        layout.operator("limber.transfer_motion_from_video", icon="CON_ARMATURE")
+
+
 class LIMBER_PT_last_run(bpy.types.Panel):
     bl_idname = "LIMBER_PT_last_run"
     bl_label = "Last Run"
@@ -229,8 +282,8 @@ class LIMBER_PT_model_sheet(bpy.types.Panel):
         preview.use_scene_settings = True
 
 
-classes = (LIMBER_PT_main, LIMBER_PT_rig, LIMBER_PT_animate, LIMBER_UL_sheet_views, LIMBER_UL_sheet_decals,
-           LIMBER_PT_model_sheet, LIMBER_PT_last_run)
+classes = (LIMBER_PT_main, LIMBER_PT_rig, LIMBER_PT_animate, LIMBER_PT_transfer,
+           LIMBER_UL_sheet_views, LIMBER_UL_sheet_decals, LIMBER_PT_model_sheet, LIMBER_PT_last_run)
 
 
 def register():

@@ -118,16 +118,19 @@ def test_sidebar_tab_shows_the_pipelines_and_preferences_serve_them(addon):
     # The tab's buttons are the pipelines', each in its sub-panel with its
     # options; the read/write round trip is no product.
     drawn = [c[1] for c in _drawn(panel) if c[0] == "operator"]
-    for sub in (bpy.types.LIMBER_PT_rig, bpy.types.LIMBER_PT_animate, bpy.types.LIMBER_PT_model_sheet):
+    for sub in (bpy.types.LIMBER_PT_rig, bpy.types.LIMBER_PT_animate, bpy.types.LIMBER_PT_transfer,
+                bpy.types.LIMBER_PT_model_sheet):
         assert sub.bl_parent_id == "LIMBER_PT_main"
         drawn += [c[1] for c in _drawn(sub) if c[0] == "operator"]
     assert {"limber.rig_from_motion", "limber.animate_from_video",
-            "limber.reconstruct_from_model_sheet"} <= set(drawn), drawn
+            "limber.transfer_motion_from_video", "limber.reconstruct_from_model_sheet"} <= set(drawn), drawn
     assert not any("roundtrip" in name for name in drawn), drawn
     assert not hasattr(bpy.types, "LIMBER_OT_roundtrip")
     assert not any("roundtrip" in name for name in dir(bpy.ops.limber))
     for op, idname in ((bpy.types.LIMBER_OT_rig_from_motion, "limber.rig_from_motion"),
                        (bpy.types.LIMBER_OT_animate_from_video, "limber.animate_from_video"),
+                       (bpy.types.LIMBER_OT_transfer_motion_from_video,
+                        "limber.transfer_motion_from_video"),
                        (bpy.types.LIMBER_OT_reconstruct_from_model_sheet,
                         "limber.reconstruct_from_model_sheet")):
         assert op.bl_idname == idname

@@ -209,6 +209,23 @@ def test_animate_from_video_result_matches_the_stub(stub):
     assert "shape_keys" in result[0]
 
 
+def test_transfer_motion_result_matches_the_stub(stub):
+    import test_animate_operator as afv
+
+    positions, triangles = afv.tube(rings=8, segments=8)
+    frames = np.stack([afv.bend(positions * np.float32(1.1), np.radians(20) * f, pivot_z=1.1)
+                       for f in range(3)]).astype(np.float32)
+    masks = afv.masks_of(frames, triangles)
+    armature = {**afv.armature_dict(), "deform": np.array([True, True])}
+    result = limber_core.transfer_motion(
+        positions=positions, triangles=triangles,
+        colors=np.full((len(positions), 3), 0.5, np.float32), armature=armature,
+        weights=afv.weights_of(positions), frames=np.repeat(masks[..., None], 3, axis=3) * 0.5,
+        masks=masks, camera=afv.side_camera(),
+        config={"iterations": 2, "stage1_iterations": 1, "gaussians": 200})
+    assert_returns(stub, "transfer_motion", result)
+
+
 def disc_view(yaw, res=48):
     """A drawn disc: flat orange fill, dark outline, transparent outside."""
     y, x = (np.mgrid[0:res, 0:res] + 0.5) / res * 2 - 1
@@ -249,7 +266,7 @@ def test_gltf_scene_and_defaults_match_the_stub(stub, tmp_path):
     assert scene["meshes"] and scene["skeletons"] and scene["clips"]
     limber_core.write_gltf(tmp_path / "again.glb", scene)
     for name in ("_roundtrip_fixture_defaults", "rig_from_motion_defaults", "model_sheet_defaults",
-                 "animate_from_video_defaults"):
+                 "animate_from_video_defaults", "transfer_motion_defaults"):
         assert_returns(stub, name, getattr(limber_core, name)())
     job = limber_core.Job()
     hints = typing.get_type_hints(stub.Job.progress)["return"]

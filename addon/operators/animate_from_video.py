@@ -247,6 +247,82 @@ def discovery_config(context, seed):
     return config
 
 
+def read_video(opts, purpose="animating"):
+    """The video of the tab's options `opts` (video_source, video_dir,
+    video_image, masks, masks_dir, key_color, use_all_frames, frame_first,
+    frame_last): (frames f32[F,H,W,3], masks f32[F,H,W] or None, segment
+    spec or None). ValueError naming what is wrong; `purpose` names the
+    job ("animating")."""
+    if opts["video_source"] == "IMAGE":
+        image = bpy.data.images.get(opts["video_image"]) if opts["video_image"] else None
+        if image is None:
+            raise ValueError("choose the image sequence datablock of the video")
+        source = image
+    else:
+        folder = bpy.path.abspath(opts["video_dir"])
+        if not folder or not os.path.isdir(folder):
+            raise ValueError(
+                f"video folder '{folder}' does not exist; choose the folder of the frames"
+            )
+        source = folder
+    mask_mode = opts["masks"]
+    masks_dir = None
+    if mask_mode == "FOLDER":
+        masks_dir = bpy.path.abspath(opts["masks_dir"])
+        if not masks_dir or not os.path.isdir(masks_dir):
+            raise ValueError(f"mask folder '{masks_dir}' does not exist")
+    read = scene_read.read_image_sequence(source, masks=masks_dir)
+    frames = read["frames"]
+    if mask_mode == "ALPHA" and frames.shape[-1] == 3:
+        raise ValueError(
+            "the frames have no alpha (every pixel opaque); choose Masks: Mask Folder, "
+            "Background Subtraction or Chroma Key"
+        )
+    count = len(frames)
+    if not opts["use_all_frames"]:
+        first, last = int(opts["frame_first"]), int(opts["frame_last"])
+        if last >= count or first > last:
+            raise ValueError(
+                f"frames {first}..{last} are not in the video, which has {count} (0..{count - 1})"
+            )
+        keep = slice(first, last + 1)
+    else:
+        keep = slice(0, count)
+    rgb = np.ascontiguousarray(frames[keep, ..., :3], dtype=np.float32)
+    if len(rgb) < 2:
+        raise ValueError(f"the video gives {len(rgb)} frame; {purpose} needs at least two")
+    if mask_mode in ("ALPHA", "FOLDER"):
+        return rgb, np.ascontiguousarray(read["masks"][keep], dtype=np.float32), None
+    if mask_mode == "MEDIAN":
+        return rgb, None, "median"
+    key = "".join(f"{round(255 * c):02x}" for c in opts["key_color"])
+    return rgb, None, f"key={key}"
+
+
+def video_camera(opts, scene, width, height):
+    """camera.json of the options' camera object (the scene camera when none
+    is named) for frames of `width` x `height`, or None for Camera:
+    Estimate. ValueError when there is no camera or its resolution is not
+    the video's."""
+    if opts["camera_mode"] != "OBJECT":
+        return None
+    cam_obj = bpy.data.objects.get(opts["camera"]) if opts["camera"] else scene.camera
+    if cam_obj is None:
+        raise ValueError(
+            "no camera for the video: choose the camera object, set a scene camera, or "
+            "choose Camera: Estimate"
+        )
+    if cam_obj.type != "CAMERA":
+        raise ValueError(f"'{cam_obj.name}' is a {cam_obj.type.lower()}, not a camera")
+    camera = camera_json(cam_obj, scene)
+    if tuple(camera["resolution"]) != (width, height):
+        raise ValueError(
+            f"the camera renders {camera['resolution'][0]}x{camera['resolution'][1]} but the "
+            f"frames are {width}x{height}; set the render resolution to the video's"
+        )
+    return camera
+
+
 class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
     """Animate the active rigged mesh from a fixed-view video of it (Limber
     tab > Animate From Video options), writing an action and per-frame
@@ -292,53 +368,6 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
                 out[name] = block.name if block is not None else ""
         return out
 
-    def _video(self, opts):
-        """(frames f32[F,H,W,3], masks f32[F,H,W] or None, segment spec or None)."""
-        if opts["video_source"] == "IMAGE":
-            image = bpy.data.images.get(opts["video_image"]) if opts["video_image"] else None
-            if image is None:
-                raise ValueError("choose the image sequence datablock of the video")
-            source = image
-        else:
-            folder = bpy.path.abspath(opts["video_dir"])
-            if not folder or not os.path.isdir(folder):
-                raise ValueError(
-                    f"video folder '{folder}' does not exist; choose the folder of the frames"
-                )
-            source = folder
-        mask_mode = opts["masks"]
-        masks_dir = None
-        if mask_mode == "FOLDER":
-            masks_dir = bpy.path.abspath(opts["masks_dir"])
-            if not masks_dir or not os.path.isdir(masks_dir):
-                raise ValueError(f"mask folder '{masks_dir}' does not exist")
-        read = scene_read.read_image_sequence(source, masks=masks_dir)
-        frames = read["frames"]
-        if mask_mode == "ALPHA" and frames.shape[-1] == 3:
-            raise ValueError(
-                "the frames have no alpha (every pixel opaque); choose Masks: Mask Folder, "
-                "Background Subtraction or Chroma Key"
-            )
-        count = len(frames)
-        if not opts["use_all_frames"]:
-            first, last = int(opts["frame_first"]), int(opts["frame_last"])
-            if last >= count or first > last:
-                raise ValueError(
-                    f"frames {first}..{last} are not in the video, which has {count} (0..{count - 1})"
-                )
-            keep = slice(first, last + 1)
-        else:
-            keep = slice(0, count)
-        rgb = np.ascontiguousarray(frames[keep, ..., :3], dtype=np.float32)
-        if len(rgb) < 2:
-            raise ValueError(f"the video gives {len(rgb)} frame; animating needs at least two")
-        if mask_mode in ("ALPHA", "FOLDER"):
-            return rgb, np.ascontiguousarray(read["masks"][keep], dtype=np.float32), None
-        if mask_mode == "MEDIAN":
-            return rgb, None, "median"
-        key = "".join(f"{round(255 * c):02x}" for c in opts["key_color"])
-        return rgb, None, f"key={key}"
-
     def prepare(self, context):
         obj = context.active_object
         if obj is None or obj.type != "MESH":
@@ -346,25 +375,10 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
         arm_obj = find_armature(obj)
         scene = context.scene
         opts = self.resolved_options(context)
-        frames, masks, segment = self._video(opts)
+        frames, masks, segment = read_video(opts)
         height, width = frames.shape[1:3]
         fps = scene.render.fps / scene.render.fps_base
-        camera = None
-        if opts["camera_mode"] == "OBJECT":
-            cam_obj = bpy.data.objects.get(opts["camera"]) if opts["camera"] else scene.camera
-            if cam_obj is None:
-                raise ValueError(
-                    "no camera for the video: choose the camera object, set a scene camera, or "
-                    "choose Camera: Estimate"
-                )
-            if cam_obj.type != "CAMERA":
-                raise ValueError(f"'{cam_obj.name}' is a {cam_obj.type.lower()}, not a camera")
-            camera = camera_json(cam_obj, scene)
-            if tuple(camera["resolution"]) != (width, height):
-                raise ValueError(
-                    f"the camera renders {camera['resolution'][0]}x{camera['resolution'][1]} but the "
-                    f"frames are {width}x{height}; set the render resolution to the video's"
-                )
+        camera = video_camera(opts, scene, width, height)
         guidance = ""
         if opts["guidance"] == "FOLDER":
             guidance = bpy.path.abspath(opts["guidance_dir"]).strip()

@@ -35,6 +35,8 @@ __all__ = [
     "Job",
     "animate_from_video",
     "animate_from_video_defaults",
+    "transfer_motion",
+    "transfer_motion_defaults",
     "rig_from_motion",
     "rig_from_motion_defaults",
     "model_sheet",
@@ -486,6 +488,101 @@ def animate_from_video(
 
 def animate_from_video_defaults() -> dict[str, Any]:
     """The animate-from-video default config."""
+
+# ---------------------------------------------------------- motion transfer
+
+class TransferArmatureInput(TypedDict):
+    """The target's rig, parents first, in the mesh's object space:
+    `parents` i32[B] (-1 roots), `armature_from_bone_rest` f32[B,4,4] rows
+    first (rotation and translation only), `bone_lengths` f32[B], and
+    optionally `deform` bool[B] (kept on the adapted armature)."""
+
+    bone_names: list[str]
+    parents: I32Array
+    armature_from_bone_rest: F32Array
+    bone_lengths: F32Array
+    deform: NotRequired[BoolArray]
+
+class TransferBoneLength(TypedDict):
+    """One bone's adaptation: parent-head to head distance at rest and
+    adapted (metres; 0 for roots) and their ratio (the global scale for
+    bones without length)."""
+
+    bone: str
+    rest: float
+    adapted: float
+    ratio: float
+
+class TransferPayload(TypedDict):
+    """The adapted target, in the mesh's object space: the armature (the
+    given bone names, parents, rolls and deform flags; heads at the adapted
+    rest, tails moved along their bones), one action posing it per video
+    frame, the adapted rest vertices f32[V,3] (without offsets), the
+    offsets f32[V,3] (the shape key's deltas), the global scale, each
+    bone's length ratio f32[B] and its length report."""
+
+    armature: ArmaturePayload
+    actions: list[ActionPayload]
+    rest_vertices: F32Array
+    offsets: F32Array
+    global_scale: float
+    length_ratio: F32Array
+    bone_lengths: list[TransferBoneLength]
+
+class TransferReport(TypedDict):
+    """`report` is the core's (`pipeline::transfer_motion::Report`: frames,
+    gaussians, vertices, bones, pose_model, global_scale, initial_scale,
+    bone_lengths, timings, per-frame `iou`, `mean_iou`, final_losses,
+    loss_history, iterations, stage1_iterations, warnings); `camera` the
+    camera used, `camera_estimate` the search's result when the camera was
+    estimated (else None); `masks` "masks" or the segmenter's name."""
+
+    report: dict[str, Any]
+    camera: CameraJson
+    camera_estimate: dict[str, Any] | None
+    masks: str
+    fps: float
+    warnings: list[str]
+    config: dict[str, Any]
+
+def transfer_motion(
+    *,
+    positions: F32Array,
+    triangles: IndexArray,
+    colors: F32Array,
+    frames: F32Array,
+    armature: TransferArmatureInput | None = None,
+    weights: F32Array | None = None,
+    masks: F32Array | None = None,
+    segment: str | None = None,
+    camera: str | CameraJson | None = None,
+    world_from_mesh: F32Array | None = None,
+    fps: float = 24.0,
+    config: Config | None = None,
+    seed: int | None = None,
+    job: Job | None = None,
+    name: str = "transfer",
+) -> tuple[TransferPayload, TransferReport, F32Array]:
+    """Transfers a video's motion (another character, fixed camera) onto a
+    rigged target, adapting its global scale, bone lengths and shape
+    (MorphGS, paper 004, Eq. 1-5).
+
+    - `positions` f32[V,3] at rest (bind pose), object space; `triangles`
+      u32/i32[T,3]; `colors` f32[V,3] linear RGB per vertex;
+    - `armature` (see `TransferArmatureInput`) and `weights` f32[V,B],
+      every vertex weighted: required (`InputError` before any work
+      without them);
+    - `frames` f32[F,H,W,3] linear RGB, F >= 2; `masks` f32[F,H,W] in
+      [0, 1], or `segment` ("median", "key=RRGGBB");
+    - `camera` camera.json (text or dict) or None to estimate it from the
+      first mask; `world_from_mesh` f32[4,4] rows first; `fps` when the
+      camera gives none; `seed` replaces the config's when given.
+
+    Returns (payload, report, the animated mesh f32[F,V,3] in object
+    space). Releases the GIL."""
+
+def transfer_motion_defaults() -> dict[str, Any]:
+    """The motion-transfer default config."""
 
 # ------------------------------------------------------------ model sheets
 

@@ -34,12 +34,12 @@ const MAX_INFLUENCES: usize = 8;
 /// The rig argument: `armature` {"bone_names", "parents" int32[B] (-1 for
 /// roots, parents first), "armature_from_bone_rest" float32[B,4,4] rows
 /// first, rigid, in the mesh's object space, "bone_lengths" float32[B]}.
-struct Rig {
-    skeleton: Skeleton,
-    lengths: Vec<f32>,
+pub(crate) struct Rig {
+    pub(crate) skeleton: Skeleton,
+    pub(crate) lengths: Vec<f32>,
 }
 
-fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
+pub(crate) fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
     let d = arrays::dict(armature, "armature")?;
     let RestArmature {
         bone_names: names,
@@ -78,7 +78,7 @@ fn rig_of(py: Python<'_>, armature: &Bound<'_, PyAny>) -> PyResult<Rig> {
 
 /// Dense `weights` float32[V,B] (a vertex's weight on each bone, in the
 /// armature's bone order) as the strongest few per vertex, renormalised.
-fn skin_of(
+pub(crate) fn skin_of(
     py: Python<'_>,
     weights: &Bound<'_, PyAny>,
     vertices: usize,
@@ -201,13 +201,17 @@ fn payload<'py>(
 }
 
 /// Where the masks come from: given, or a segmenter run on the frames.
-enum MasksFrom {
+pub(crate) enum MasksFrom {
     Given(Vec<Vec<f32>>),
     Segmenter(Box<dyn limber_core::provider::SegmentProvider>),
 }
 
 /// Linear RGB frames as the sRGB images a segmenter takes.
-fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Result<Vec<Image>> {
+pub(crate) fn srgb_frames(
+    rgb: &[Vec<f32>],
+    width: usize,
+    height: usize,
+) -> limber_core::Result<Vec<Image>> {
     let encode = limber_core::image::colour::linear_to_srgb;
     rgb.iter()
         .map(|f| {
@@ -218,6 +222,106 @@ fn srgb_frames(rgb: &[Vec<f32>], width: usize, height: usize) -> limber_core::Re
             Image::new(width, height, data)
         })
         .collect()
+}
+
+/// The video arguments read and checked: frames, their size and where
+/// their masks come from.
+pub(crate) struct VideoArgs {
+    pub(crate) rgb: Vec<Vec<f32>>,
+    pub(crate) height: usize,
+    pub(crate) width: usize,
+    pub(crate) masks_from: MasksFrom,
+}
+
+/// Reads `frames` float32[F,H,W,3] (F >= 2) and `masks` float32[F,H,W] or
+/// a `segment` spec (one of the two); `purpose` ("animating from video")
+/// names the job in the errors.
+pub(crate) fn video_args(
+    py: Python<'_>,
+    frames: &Bound<'_, PyAny>,
+    masks: Option<&Bound<'_, PyAny>>,
+    segment: Option<&str>,
+    purpose: &str,
+) -> PyResult<VideoArgs> {
+    let (rgb, shape) = arrays::read_f32s(
+        frames,
+        "frames",
+        &[Dim::Any, Dim::Any, Dim::Any, Dim::Is(3)],
+        |data, shape| {
+            let px = (shape[1] * shape[2] * 3).max(1);
+            (
+                data.chunks(px).map(<[f32]>::to_vec).collect::<Vec<_>>(),
+                shape.to_vec(),
+            )
+        },
+    )?;
+    let (count, height, width) = (shape[0], shape[1], shape[2]);
+    if count < 2 {
+        return Err(input(
+            py,
+            format!("frames holds {count} frame; {purpose} needs at least two"),
+        ));
+    }
+    let masks_from = match (masks, segment) {
+        (Some(_), Some(_)) => {
+            return Err(input(py, "give masks= or segment=, not both"));
+        }
+        (None, None) => {
+            return Err(input(
+                py,
+                "give masks= (one mask per frame) or segment= (\"median\" finds the subject against a fixed camera's background)",
+            ));
+        }
+        (None, Some(spec)) => MasksFrom::Segmenter(
+            limber_core::provider::segment::from_spec(spec)
+                .map_err(|e| errors::to_py(py, e.into()))?,
+        ),
+        (Some(m), None) => MasksFrom::Given(arrays::read_f32s(
+            m,
+            "masks",
+            &[Dim::Is(count), Dim::Is(height), Dim::Is(width)],
+            |data, _| {
+                data.chunks((height * width).max(1))
+                    .map(<[f32]>::to_vec)
+                    .collect::<Vec<_>>()
+            },
+        )?),
+    };
+    Ok(VideoArgs {
+        rgb,
+        height,
+        width,
+        masks_from,
+    })
+}
+
+impl MasksFrom {
+    /// The masks and their source's name ("masks" or the segmenter's),
+    /// running the segmenter on the frames when there is one.
+    pub(crate) fn resolve(
+        self,
+        rgb: &[Vec<f32>],
+        width: usize,
+        height: usize,
+        job: &limber_core::Job,
+    ) -> limber_core::Result<(Vec<Vec<f32>>, String)> {
+        let count = rgb.len();
+        match self {
+            MasksFrom::Given(m) => Ok((m, "masks".to_string())),
+            MasksFrom::Segmenter(s) => {
+                job.stage("segmenting the frames");
+                let m = s.segment(&srgb_frames(rgb, width, height)?)?;
+                if m.len() != count || m.iter().any(|x| x.len() != width * height) {
+                    return Err(limber_core::Error::Provider(format!(
+                        "the {} segmenter returned {} masks for {count} frames",
+                        s.name(),
+                        m.len()
+                    )));
+                }
+                Ok((m, s.name().to_string()))
+            }
+        }
+    }
 }
 
 /// Animates a rigged static mesh from a fixed-view video (SFG, paper 000):
@@ -322,50 +426,12 @@ pub fn animate_from_video<'py>(
             }
         };
         let rig_config: rfm::Config = config_of(py, rig_config, "rig-from-motion")?;
-        let (rgb, shape) = arrays::read_f32s(
-            frames,
-            "frames",
-            &[Dim::Any, Dim::Any, Dim::Any, Dim::Is(3)],
-            |data, shape| {
-                let px = (shape[1] * shape[2] * 3).max(1);
-                (
-                    data.chunks(px).map(<[f32]>::to_vec).collect::<Vec<_>>(),
-                    shape.to_vec(),
-                )
-            },
-        )?;
-        let (count, height, width) = (shape[0], shape[1], shape[2]);
-        if count < 2 {
-            return Err(input(
-                py,
-                format!("frames holds {count} frame; animating from video needs at least two"),
-            ));
-        }
-        let masks_from = match (masks, segment) {
-            (Some(_), Some(_)) => {
-                return Err(input(py, "give masks= or segment=, not both"));
-            }
-            (None, None) => {
-                return Err(input(
-                    py,
-                    "give masks= (one mask per frame) or segment= (\"median\" finds the subject against a fixed camera's background)",
-                ));
-            }
-            (None, Some(spec)) => MasksFrom::Segmenter(
-                limber_core::provider::segment::from_spec(spec)
-                    .map_err(|e| errors::to_py(py, e.into()))?,
-            ),
-            (Some(m), None) => MasksFrom::Given(arrays::read_f32s(
-                m,
-                "masks",
-                &[Dim::Is(count), Dim::Is(height), Dim::Is(width)],
-                |data, _| {
-                    data.chunks((height * width).max(1))
-                        .map(<[f32]>::to_vec)
-                        .collect::<Vec<_>>()
-                },
-            )?),
-        };
+        let VideoArgs {
+            rgb,
+            height,
+            width,
+            masks_from,
+        } = video_args(py, frames, masks, segment, "animating from video")?;
         let camera: Option<Camera> = match camera {
             Some(c) if !c.is_none() => Some(
                 Camera::from_json(&config_json(py, Some(c))?)
@@ -396,21 +462,7 @@ pub fn animate_from_video<'py>(
         let result = py.detach(|| {
             guard_detached(|| {
                 let mesh = TriMesh::new(positions, triangles)?;
-                let (masks, mask_source) = match masks_from {
-                    MasksFrom::Given(m) => (m, "masks".to_string()),
-                    MasksFrom::Segmenter(s) => {
-                        job.stage("segmenting the frames");
-                        let m = s.segment(&srgb_frames(&rgb, width, height)?)?;
-                        if m.len() != count || m.iter().any(|x| x.len() != width * height) {
-                            return Err(limber_core::Error::Provider(format!(
-                                "the {} segmenter returned {} masks for {count} frames",
-                                s.name(),
-                                m.len()
-                            )));
-                        }
-                        (m, s.name().to_string())
-                    }
-                };
+                let (masks, mask_source) = masks_from.resolve(&rgb, width, height, &job)?;
                 let (camera, estimate) = match camera {
                     Some(c) => (c, None),
                     None => {

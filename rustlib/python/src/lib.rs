@@ -26,6 +26,7 @@ mod rig;
 mod roundtrip_fixture;
 mod shape_flow;
 mod sheet;
+mod transfer;
 
 use pyo3::prelude::*;
 
@@ -50,6 +51,8 @@ fn limber_core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<job::PyJob>()?;
     m.add_function(wrap_pyfunction!(animate::animate_from_video, m)?)?;
     m.add_function(wrap_pyfunction!(animate::animate_from_video_defaults, m)?)?;
+    m.add_function(wrap_pyfunction!(transfer::transfer_motion, m)?)?;
+    m.add_function(wrap_pyfunction!(transfer::transfer_motion_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion, m)?)?;
     m.add_function(wrap_pyfunction!(rig::rig_from_motion_defaults, m)?)?;
     m.add_function(wrap_pyfunction!(sheet::model_sheet, m)?)?;
