@@ -766,7 +766,7 @@ fn sub_m3(a: &M3<f64>, b: &M3<f64>) -> M3<f64> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::skel::fk::tests::random_skeleton;
     use crate::skel::SparseWeights;
@@ -774,7 +774,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
-    fn fixture(network: bool) -> (Model, Params) {
+    pub(crate) fn fixture(network: bool) -> (Model, Params) {
         let skel = random_skeleton(5);
         let nb = skel.len();
         let mut rng = ChaCha8Rng::seed_from_u64(6);

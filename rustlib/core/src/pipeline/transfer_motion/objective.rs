@@ -387,3 +387,134 @@ pub fn motion_terms(
     trans /= f as f64 * j;
     (smooth, trans)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::model::tests::fixture;
+    use super::*;
+    use crate::render::{Camera, CameraKind, SensorFit};
+    use limber_testkit::gradient::{max_relative_error, numeric_gradient};
+
+    fn view() -> CameraView {
+        Camera {
+            kind: CameraKind::Perspective,
+            lens_mm: 35.0,
+            sensor_width_mm: 36.0,
+            sensor_height_mm: 24.0,
+            sensor_fit: SensorFit::Auto,
+            ortho_scale: None,
+            resolution: [40, 40],
+            world_from_camera: [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 0.0, -1.0, -6.0],
+                [0.0, 1.0, 0.0, 0.3],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
+            clip_start: 0.1,
+            fps: None,
+        }
+        .view()
+        .unwrap()
+    }
+
+    fn flatten(p: &Params) -> Vec<f64> {
+        [
+            &p.scale,
+            &p.lengths,
+            &p.offsets,
+            &p.motion,
+            &p.align_rotation,
+            &p.align_translation,
+        ]
+        .iter()
+        .flat_map(|v| v.iter().copied())
+        .collect()
+    }
+
+    fn unflatten(p: &Params, x: &[f64]) -> Params {
+        let mut q = p.clone();
+        let mut i = 0;
+        for v in [
+            &mut q.scale,
+            &mut q.lengths,
+            &mut q.offsets,
+            &mut q.motion,
+            &mut q.align_rotation,
+            &mut q.align_translation,
+        ] {
+            for e in v.iter_mut() {
+                *e = x[i];
+                i += 1;
+            }
+        }
+        q
+    }
+
+    /// Eq. 2-5's Chamfer, ARAP, smoothness and transformation terms (the
+    /// render term's kernels have their own checks) against central
+    /// differences.
+    #[test]
+    fn regulariser_gradients_match_central_differences() {
+        let (model, p) = fixture(false);
+        let v = view();
+        let px = v.width * v.height;
+        let frames = 3;
+        let rgb = vec![vec![0.5f32; 3 * px]; frames];
+        let masks = vec![vec![0.0f32; px]; frames];
+        let skeleton_points: Vec<Vec<[f64; 2]>> = (0..frames)
+            .map(|f| {
+                (0..7)
+                    .map(|i| [5.0 + 4.0 * i as f64 + f as f64, 12.0 + 2.5 * i as f64])
+                    .collect()
+            })
+            .collect();
+        let nb = model.bones();
+        let segments: Vec<(usize, usize)> = (0..nb)
+            .filter_map(|b| model.rig.parents[b].map(|p| (p, b)))
+            .filter(|&(_, b)| model.rig.rest_lengths[b] > 0.0)
+            .collect();
+        let pairs = model.gaussians.neighbour_pairs(4).unwrap();
+        let targets = Targets {
+            view: &v,
+            rgb: &rgb,
+            masks: &masks,
+            skeleton_points: &skeleton_points,
+            segments: &segments,
+            points_per_bone: 3,
+            pairs: &pairs,
+        };
+        let w = Weights {
+            render: 0.0,
+            mask: 1.0,
+            chamf: 0.01,
+            arap: 1.0,
+            smooth: 0.3,
+            trans: 0.2,
+        };
+        let total = |p: &Params, grads: Option<&mut Params>| -> f64 {
+            let poses = model.poses(p).unwrap();
+            let c = model.canonical(p).unwrap();
+            let mut g = p.zeros_like();
+            let mut cg = super::super::model::CanonicalGrads::zeros(model.gaussians.len(), nb);
+            let mut pg = super::super::model::PoseGrads::zeros(frames, nb);
+            let f = model.frame(p, &c, &poses, 1).unwrap();
+            let (_, ch, ar) = frame_terms(
+                &model, p, &c, &f, &targets, &w, 1.0, &mut cg, &mut pg, &mut g,
+            )
+            .unwrap();
+            let (sm, tr) = motion_terms(&poses, p, &w, &mut pg, &mut g);
+            model.canonical_backward(p, &c, &cg, &mut g).unwrap();
+            model.poses_backward(&poses, &pg, &mut g).unwrap();
+            if let Some(out) = grads {
+                *out = g;
+            }
+            w.chamf * ch + w.arap * ar + w.smooth * sm + w.trans * tr
+        };
+        let mut grads = p.zeros_like();
+        total(&p, Some(&mut grads));
+        let x = flatten(&p);
+        let numeric = numeric_gradient(&mut |x: &[f64]| total(&unflatten(&p, x), None), &x, 1e-6);
+        let err = max_relative_error(&flatten(&grads), &numeric);
+        assert!(err < 1e-5, "relative error {err}");
+    }
+}
