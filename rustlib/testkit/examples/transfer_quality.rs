@@ -15,23 +15,36 @@ use limber_testkit::transfer::{floor, pair, score, Pair, Scores};
 
 fn line(name: &str, variant: &str, s: &Scores, extra: &str) {
     println!(
-        "| {name} | {variant} | {:.3} | {:.2} | {:.2} | {:.1} | {:.3} | {:.4} ({:.4}) | {extra} |",
-        s.mpjpe, s.pck10, s.pck20, s.bone_length_error, s.motion_error, s.jitter, s.true_jitter
+        "| {name} | {variant} | {:.3} | {:.3} | {:.2} | {:.2} | {:.1} | {:.3} | {:.4} ({:.4}) | {extra} |",
+        s.mpjpe,
+        s.mpjpe_scaled,
+        s.pck10,
+        s.pck20,
+        s.bone_length_error,
+        s.motion_error,
+        s.jitter,
+        s.true_jitter
     );
 }
 
 fn run(p: &Pair, variant: &str, config: &Config) -> Result<()> {
     let t = Instant::now();
     let (s, _, report) = score(p, config)?;
+    let stages: Vec<String> = report
+        .timings
+        .iter()
+        .map(|t| format!("{} {:.1} s", t.stage, t.seconds))
+        .collect();
     line(
         &p.name,
         variant,
         &s,
         &format!(
-            "IoU {:.3}, s {:.3}, {:.0} s",
+            "IoU {:.3}, s {:.3}, {:.0} s ({})",
             report.mean_iou,
             report.global_scale,
-            t.elapsed().as_secs_f64()
+            t.elapsed().as_secs_f64(),
+            stages.join(", ")
         ),
     );
     Ok(())
@@ -87,9 +100,32 @@ fn main() -> Result<()> {
             })?;
             ("biped, limbs x0.75, torso x1.2".into(), t, s)
         },
+        {
+            let t = limber_testkit::transfer::asset_character("CesiumMan.glb", "", frames)?;
+            // Its joints are unnamed in the file: the legs are the bones
+            // whose heads sit below 45% of its height.
+            let (lo, hi) = t.mesh.bounds();
+            let knee = lo.z + 0.45 * (hi.z - lo.z);
+            let legs: Vec<String> = t
+                .skeleton
+                .names
+                .iter()
+                .zip(&t.skeleton.armature_from_bone_rest)
+                .filter(|(_, m)| m.w_axis.z < knee)
+                .map(|(n, _)| n.clone())
+                .collect();
+            let s = synth::stretched(&t, &|n| {
+                if legs.iter().any(|l| l == n) {
+                    1.25
+                } else {
+                    1.0
+                }
+            })?;
+            ("CesiumMan, legs x1.25".into(), t, s)
+        },
     ];
-    println!("| pair | variant | MPJPE / L | PCK@0.1 | PCK@0.2 | bone length err % | motion err / L | jitter (true) | notes |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("| pair | variant | MPJPE / L | MPJPE / L, scale aligned | PCK@0.1 | PCK@0.2 | bone length err % | motion err / L | jitter / L (true) | notes |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     for (name, target, source) in cases.iter().filter(|c| c.0.contains(only.as_str())) {
         let p = pair(name, target, source, resolution)?;
         line(

@@ -188,7 +188,7 @@ pub fn stretched(c: &Character, factor: &dyn Fn(&str) -> f32) -> Result<Characte
 }
 
 /// The character of `mesh`, `skeleton` and `weights` playing `clip`.
-fn play(
+pub fn play(
     name: &str,
     mesh: TriMesh,
     skeleton: Skeleton,

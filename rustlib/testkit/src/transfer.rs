@@ -108,6 +108,10 @@ pub fn pair(name: &str, target: &Character, source: &Character, resolution: u32)
 pub struct Scores {
     /// Rest-pose MPJPE / L_char after root alignment.
     pub mpjpe: f64,
+    /// The same after root alignment and the best global scale about the
+    /// root (what Sec. D's Proposition 1 says a monocular video
+    /// determines: the proportions up to one scale).
+    pub mpjpe_scaled: f64,
     pub pck10: f64,
     pub pck20: f64,
     /// Mean |adapted - true| / true bone length, %.
@@ -255,8 +259,25 @@ pub fn scores_of(pair: &Pair, rest: &[Vec3], joints: &[Vec<Vec3>]) -> Scores {
     let parents = &pair.input.skeleton.parents;
     let (mpjpe, pck10, pck20, bone) =
         skeleton_scores(rest, &pair.source_rest, parents, pair.l_char);
+    // Least-squares scale of the root-relative joints onto the truth's.
+    let (a0, b0) = (rest[0].as_dvec3(), pair.source_rest[0].as_dvec3());
+    let (mut num, mut den) = (0.0, 0.0);
+    for (a, b) in rest.iter().zip(&pair.source_rest) {
+        let (a, b) = (a.as_dvec3() - a0, b.as_dvec3() - b0);
+        num += a.dot(b);
+        den += a.length_squared();
+    }
+    let k = if den > 0.0 { num / den } else { 1.0 };
+    let mpjpe_scaled = rest
+        .iter()
+        .zip(&pair.source_rest)
+        .map(|(a, b)| ((a.as_dvec3() - a0) * k - (b.as_dvec3() - b0)).length())
+        .sum::<f64>()
+        / rest.len().max(1) as f64
+        / pair.l_char;
     Scores {
         mpjpe,
+        mpjpe_scaled,
         pck10,
         pck20,
         bone_length_error: bone,
@@ -280,4 +301,116 @@ pub fn score(pair: &Pair, config: &Config) -> Result<(Scores, Output, Report)> {
 /// The floor: the unadapted target replaying the source's true clip.
 pub fn floor(pair: &Pair) -> Scores {
     scores_of(pair, &pair.target_rest, &pair.retargeted_joints)
+}
+
+/// A real character of `tests/fixtures` (its own skin, merged meshes) as a
+/// [`Character`] playing `frames` evenly spaced keys of its clip named like
+/// `clip`, re-expressed in the core's FK (per frame the root's world
+/// transform as `T0` and every other joint's rotation relative to its rest
+/// in its own frame; joint translations and scales the clip animates are
+/// left at rest, so the character's frames are what the core's FK of that
+/// clip gives): a source of known skeleton and motion that can be
+/// [`crate::synth::stretched`].
+pub fn asset_character(file: &str, clip: &str, frames: usize) -> Result<Character> {
+    use limber_core::io::gltf::ReadOptions;
+    use limber_core::io::gltf_edit::Source;
+    use limber_core::io::scene::Channel;
+    use limber_core::pipeline::animate_from_video::gltf_io::rig_from_source;
+
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fixtures")
+        .join(file);
+    let source = Source::read(&path, &ReadOptions::default())?;
+    let rig = rig_from_source(&source)?;
+    let scene = source.scene();
+    let found = scene
+        .clips
+        .iter()
+        .find(|c| c.name.contains(clip))
+        .ok_or_else(|| limber_core::Error::input(format!("{file} has no clip like {clip:?}")))?;
+    let sk = &scene.skeletons[rig.skeleton_index];
+    let nj = sk.joint_names.len();
+    let keys = found.times.len();
+    if keys < frames || frames < 2 {
+        return Err(limber_core::Error::input(format!(
+            "{file}: {keys} keys for {frames} frames"
+        )));
+    }
+    // Limber bone b is file joint order_of[b] (by name).
+    let order_of: Vec<usize> = rig
+        .skeleton
+        .names
+        .iter()
+        .map(|n| sk.joint_names.iter().position(|m| m == n).unwrap_or(0))
+        .collect();
+    let a = &rig.skeleton.armature_from_bone_rest;
+    let nb = rig.skeleton.len();
+    let mut clip_out = crate::synth::Clip {
+        rotations: Vec::with_capacity(frames),
+        root_rotation: Vec::with_capacity(frames),
+        root_translation: Vec::with_capacity(frames),
+        fps: 0.0,
+    };
+    for i in 0..frames {
+        let k = i * (keys - 1) / (frames - 1);
+        let mut local = sk.rest_local.clone();
+        for c in &found.channels {
+            match c {
+                Channel::Rotation {
+                    skeleton,
+                    joint,
+                    values,
+                } if *skeleton == rig.skeleton_index && *joint < nj => {
+                    if let Some(v) = values.get(k) {
+                        local[*joint].rotation = *v;
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut world = vec![Mat4::IDENTITY; nj];
+        for j in 0..nj {
+            let l = local[j].matrix();
+            world[j] = match sk.parents[j] {
+                Some(p) if p < j => world[p] * l,
+                _ => l,
+            };
+        }
+        let w: Vec<Mat4> = order_of.iter().map(|&j| world[j]).collect();
+        let mut rotations = vec![[0.0f32; 3]; nb];
+        let mut root = None;
+        for b in 0..nb {
+            match rig.skeleton.parents[b] {
+                None => {
+                    if root.is_none() {
+                        root = Some(w[b] * a[b].inverse());
+                    }
+                }
+                Some(p) => {
+                    let rest_rel = a[p].inverse() * a[b];
+                    let posed_rel = w[p].inverse() * w[b];
+                    let q = glam::Mat3::from_mat4(rest_rel).transpose()
+                        * glam::Mat3::from_mat4(posed_rel);
+                    rotations[b] = glam::Quat::from_mat3(&q)
+                        .normalize()
+                        .to_scaled_axis()
+                        .to_array();
+                }
+            }
+        }
+        let t0 = root.unwrap_or(Mat4::IDENTITY);
+        let (_, r0, t) = t0.to_scale_rotation_translation();
+        clip_out.rotations.push(rotations);
+        clip_out.root_rotation.push(r0.to_scaled_axis().to_array());
+        clip_out.root_translation.push(t.to_array());
+    }
+    let span = found.times[keys - 1] - found.times[0];
+    clip_out.fps = (frames - 1) as f32 / span.max(1e-3);
+    crate::synth::play(
+        file,
+        rig.mesh.clone(),
+        rig.skeleton.clone(),
+        rig.weights.clone(),
+        clip_out,
+    )
 }
