@@ -72,6 +72,30 @@ class LIMBER_PT_rig(bpy.types.Panel):
         layout.operator("limber.rig_from_motion", icon="BONE_DATA")
 
 
+def _draw_video_options(layout, settings):
+    """The rows of a video job's video, masks, camera and frame range
+    (``operators.animate_from_video.video_options`` and its datablocks),
+    each shown where its choice needs it."""
+    layout.prop(settings, "video_source")
+    if settings.video_source == "FOLDER":
+        layout.prop(settings, "video_dir")
+    else:
+        layout.prop(settings, "video_image")
+    layout.prop(settings, "masks")
+    if settings.masks == "FOLDER":
+        layout.prop(settings, "masks_dir")
+    elif settings.masks == "KEY":
+        layout.prop(settings, "key_color")
+    layout.prop(settings, "camera_mode")
+    if settings.camera_mode == "OBJECT":
+        layout.prop(settings, "camera")
+    layout.prop(settings, "use_all_frames")
+    if not settings.use_all_frames:
+        col = layout.column(align=True)
+        col.prop(settings, "frame_first", text="Frames First")
+        col.prop(settings, "frame_last", text="Last")
+
+
 class LIMBER_PT_animate(bpy.types.Panel):
     """Animate From Video's options (``scene.limber_animate``) and its
     button: the job runs once with them, on the worker thread (progress,
@@ -103,24 +127,7 @@ class LIMBER_PT_animate(bpy.types.Panel):
             )
         layout.use_property_split = True
         layout.use_property_decorate = False
-        layout.prop(settings, "video_source")
-        if settings.video_source == "FOLDER":
-            layout.prop(settings, "video_dir")
-        else:
-            layout.prop(settings, "video_image")
-        layout.prop(settings, "masks")
-        if settings.masks == "FOLDER":
-            layout.prop(settings, "masks_dir")
-        elif settings.masks == "KEY":
-            layout.prop(settings, "key_color")
-        layout.prop(settings, "camera_mode")
-        if settings.camera_mode == "OBJECT":
-            layout.prop(settings, "camera")
-        layout.prop(settings, "use_all_frames")
-        if not settings.use_all_frames:
-            col = layout.column(align=True)
-            col.prop(settings, "frame_first", text="Frames First")
-            col.prop(settings, "frame_last", text="Last")
+        _draw_video_options(layout, settings)
         layout.prop(settings, "guidance")
         if settings.guidance == "FOLDER":
             layout.prop(settings, "guidance_dir")
@@ -164,24 +171,7 @@ class LIMBER_PT_transfer(bpy.types.Panel):
             )
         layout.use_property_split = True
         layout.use_property_decorate = False
-        layout.prop(settings, "video_source")
-        if settings.video_source == "FOLDER":
-            layout.prop(settings, "video_dir")
-        else:
-            layout.prop(settings, "video_image")
-        layout.prop(settings, "masks")
-        if settings.masks == "FOLDER":
-            layout.prop(settings, "masks_dir")
-        elif settings.masks == "KEY":
-            layout.prop(settings, "key_color")
-        layout.prop(settings, "camera_mode")
-        if settings.camera_mode == "OBJECT":
-            layout.prop(settings, "camera")
-        layout.prop(settings, "use_all_frames")
-        if not settings.use_all_frames:
-            col = layout.column(align=True)
-            col.prop(settings, "frame_first", text="Frames First")
-            col.prop(settings, "frame_last", text="Last")
+        _draw_video_options(layout, settings)
         layout.prop(settings, "seed")
         layout.prop(settings, "config_json")
         layout.operator("limber.transfer_motion_from_video", icon="CON_ARMATURE")

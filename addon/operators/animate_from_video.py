@@ -76,14 +76,27 @@ def _over(label):
     return f"Overrides the Limber tab's {label} for this call (not given: the tab's)"
 
 
-def _options(for_operator):
-    """The options shared by the tab's settings and the operator's
-    overrides (SKIP_SAVE on the operator, so "not given" means not set)."""
+def option_style(for_operator):
+    """(extra keywords, text) of a pipeline's options: SKIP_SAVE on the
+    operator (so "not given" means not set), and `text(label,
+    description)` the option's description on the tab's settings, "Overrides
+    the Limber tab's <label> ..." on the operator."""
     extra = {"options": {"SKIP_SAVE"}} if for_operator else {}
 
     def text(label, description):
         return _over(label) if for_operator else description
 
+    return extra, text
+
+
+def video_options(for_operator, all_frames):
+    """The video, masks, camera and frame-range options of a job that reads
+    a video (video_source, video_dir, masks, masks_dir, key_color,
+    camera_mode, use_all_frames, frame_first, frame_last; what `read_video`
+    and `video_camera` read), for the tab's settings or the operator's
+    overrides; `all_frames` begins All Frames' description ("Animate from":
+    "Animate from every frame of the video; off: ...")."""
+    extra, text = option_style(for_operator)
     props = bpy.props
     return {
         "video_source": props.EnumProperty(
@@ -108,8 +121,8 @@ def _options(for_operator):
             items=_CAMERAS, default="OBJECT", **extra),
         "use_all_frames": props.BoolProperty(
             name="All Frames", default=True,
-            description=text("All Frames", "Animate from every frame of the video; off: the range "
-                             "below (positions in the sequence, 0 the first)"), **extra),
+            description=text("All Frames", f"{all_frames} every frame of the video; off: the "
+                             "range below (positions in the sequence, 0 the first)"), **extra),
         "frame_first": props.IntProperty(
             name="First Frame", min=0, default=0,
             description=text("First Frame", "Position of the first frame used (0: the first)"),
@@ -117,6 +130,77 @@ def _options(for_operator):
         "frame_last": props.IntProperty(
             name="Last Frame", min=0, default=31,
             description=text("Last Frame", "Position of the last frame used"), **extra),
+    }
+
+
+def seed_option(for_operator):
+    """The Seed option (the fit's random seed)."""
+    extra, text = option_style(for_operator)
+    return bpy.props.IntProperty(
+        name="Seed", min=0, default=0, description=text("Seed", "Random seed of the fit"), **extra)
+
+
+def config_option(for_operator, what):
+    """The Advanced Config option: extra `what` ("animate-from-video")
+    settings as a JSON object (hidden on the operator)."""
+    _, text = option_style(for_operator)
+    return bpy.props.StringProperty(
+        name="Advanced Config",
+        description=text("Advanced Config",
+                         f"Extra {what} settings as a JSON object (overrides the above)"),
+        **({"options": {"HIDDEN", "SKIP_SAVE"}} if for_operator else {}))
+
+
+def video_datablocks(for_operator):
+    """The video's image sequence and camera object ("video_image",
+    "camera"): datablock pointers on the tab's settings, datablock names
+    overriding them on the operator."""
+    if for_operator:
+        return {
+            "video_image": bpy.props.StringProperty(
+                name="Image Sequence", options={"SKIP_SAVE"},
+                description="Name of the image sequence datablock (overrides the Limber tab's)",
+            ),
+            "camera": bpy.props.StringProperty(
+                name="Camera Object", options={"SKIP_SAVE"},
+                description="Name of the camera object that filmed the video (overrides the Limber "
+                "tab's)",
+            ),
+        }
+    return {
+        "video_image": bpy.props.PointerProperty(
+            name="Image Sequence", type=bpy.types.Image,
+            description="An image datablock whose source is an image sequence",
+        ),
+        "camera": bpy.props.PointerProperty(
+            name="Camera Object", type=bpy.types.Object, poll=_is_camera,
+            description="The camera object that filmed the video (empty: the scene camera)",
+        ),
+    }
+
+
+def resolve_video_options(operator, settings, names):
+    """`operator_options.resolve` of `names` plus the video's datablocks
+    (`video_datablocks`) as names ("" for none): the operator's where the
+    call gave them (or `settings` is None), else the tab's."""
+    given = operator.properties.is_property_set
+    out = operator_options.resolve(operator, settings, names)
+    for name in ("video_image", "camera"):
+        if given(name) or settings is None:
+            out[name] = getattr(operator, name).strip()
+        else:
+            block = getattr(settings, name)
+            out[name] = block.name if block is not None else ""
+    return out
+
+
+def _options(for_operator):
+    """The options shared by the tab's settings and the operator's
+    overrides (SKIP_SAVE on the operator, so "not given" means not set)."""
+    extra, text = option_style(for_operator)
+    props = bpy.props
+    return {
+        **video_options(for_operator, "Animate from"),
         "guidance": props.EnumProperty(
             name="Shape Guidance", items=_GUIDANCE, default="NONE",
             description=text("Shape Guidance", "Optional 3D shape guidance of the fit (SFG Eq. 9)"),
@@ -139,18 +223,12 @@ def _options(for_operator):
             name="DINOv2 Weights", subtype="FILE_PATH",
             description=text("DINOv2 Weights", "The encoder's .pth file "
                              "(dinov2_vitl14_reg4_pretrain.pth)"), **extra),
-        "seed": props.IntProperty(
-            name="Seed", min=0, default=0, description=text("Seed", "Random seed of the fit"),
-            **extra),
+        "seed": seed_option(for_operator),
         "epochs": props.IntProperty(
             name="Epochs", min=1, default=200,
             description=text("Epochs", "Optimisation epochs over all frames (the paper: 200)"),
             **extra),
-        "config_json": props.StringProperty(
-            name="Advanced Config",
-            description=text("Advanced Config",
-                             "Extra animate-from-video settings as a JSON object (overrides the above)"),
-            **({"options": {"HIDDEN", "SKIP_SAVE"}} if for_operator else {})),
+        "config_json": config_option(for_operator, "animate-from-video"),
     }
 
 
@@ -161,17 +239,7 @@ class LIMBER_PG_animate_settings(bpy.types.PropertyGroup):
     """The Limber tab's Animate From Video options (``scene.limber_animate``),
     saved with the .blend."""
 
-    __annotations__ = {
-        **_options(False),
-        "video_image": bpy.props.PointerProperty(
-            name="Image Sequence", type=bpy.types.Image,
-            description="An image datablock whose source is an image sequence",
-        ),
-        "camera": bpy.props.PointerProperty(
-            name="Camera Object", type=bpy.types.Object, poll=_is_camera,
-            description="The camera object that filmed the video (empty: the scene camera)",
-        ),
-    }
+    __annotations__ = {**_options(False), **video_datablocks(False)}
 
 
 def scene_settings(context):
@@ -334,17 +402,7 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
     # Adjust Last Operation tweak would re-run the fit synchronously).
     bl_options = {"UNDO"}
 
-    __annotations__ = {
-        **_options(True),
-        "video_image": bpy.props.StringProperty(
-            name="Image Sequence", options={"SKIP_SAVE"},
-            description="Name of the image sequence datablock (overrides the Limber tab's)",
-        ),
-        "camera": bpy.props.StringProperty(
-            name="Camera Object", options={"SKIP_SAVE"},
-            description="Name of the camera object that filmed the video (overrides the Limber tab's)",
-        ),
-    }
+    __annotations__ = {**_options(True), **video_datablocks(True)}
 
     @classmethod
     def poll(cls, context):
@@ -357,16 +415,7 @@ class LIMBER_OT_animate_from_video(jobs.LimberJobOperator, bpy.types.Operator):
         """The options of this run: an option given to the call wins, else
         the scene's ``limber_animate`` setting; "video_image" and "camera"
         are datablock names ("" for none)."""
-        settings = scene_settings(context)
-        given = self.properties.is_property_set
-        out = operator_options.resolve(self, settings, _OPTION_NAMES)
-        for name in ("video_image", "camera"):
-            if given(name) or settings is None:
-                out[name] = getattr(self, name).strip()
-            else:
-                block = getattr(settings, name)
-                out[name] = block.name if block is not None else ""
-        return out
+        return resolve_video_options(self, scene_settings(context), _OPTION_NAMES)
 
     def prepare(self, context):
         obj = context.active_object

@@ -35,15 +35,17 @@ import numpy as np
 
 from .. import jobs, native, operator_options, result_copy, scene_read, scene_write, surface_colors
 from .animate_from_video import (
-    _CAMERAS,
-    _MASKS,
-    _VIDEO_SOURCES,
+    config_option,
     dense_weights,
     estimated_camera,
     find_armature,
     read_video,
+    resolve_video_options,
     rig_in_mesh_space,
+    seed_option,
     video_camera,
+    video_datablocks,
+    video_options,
 )
 from .rig_from_motion import read_rest_mesh
 
@@ -51,61 +53,13 @@ from .rig_from_motion import read_rest_mesh
 OFFSETS_KEY = "Limber Offsets"
 
 
-def _is_camera(self, obj):
-    return obj.type == "CAMERA"
-
-
 def _options(for_operator):
     """The options shared by the tab's settings and the operator's
     overrides (SKIP_SAVE on the operator, so "not given" means not set)."""
-    extra = {"options": {"SKIP_SAVE"}} if for_operator else {}
-
-    def text(label, description):
-        if for_operator:
-            return f"Overrides the Limber tab's {label} for this call (not given: the tab's)"
-        return description
-
-    props = bpy.props
     return {
-        "video_source": props.EnumProperty(
-            name="Video", description=text("Video", "Where the frames come from"),
-            items=_VIDEO_SOURCES, default="FOLDER", **extra),
-        "video_dir": props.StringProperty(
-            name="Video Folder", subtype="DIR_PATH",
-            description=text("Video Folder", "Folder of the video's frames (frame_0000.png, ...)"),
-            **extra),
-        "masks": props.EnumProperty(
-            name="Masks", description=text("Masks", "Where each frame's mask comes from"),
-            items=_MASKS, default="ALPHA", **extra),
-        "masks_dir": props.StringProperty(
-            name="Mask Folder", subtype="DIR_PATH",
-            description=text("Mask Folder", "Folder of grey mask images, one per frame"), **extra),
-        "key_color": props.FloatVectorProperty(
-            name="Key Colour", subtype="COLOR_GAMMA", size=3, min=0.0, max=1.0,
-            default=(0.0, 1.0, 0.0),
-            description=text("Key Colour", "The screen colour behind the subject"), **extra),
-        "camera_mode": props.EnumProperty(
-            name="Camera", description=text("Camera", "Which camera filmed the video"),
-            items=_CAMERAS, default="OBJECT", **extra),
-        "use_all_frames": props.BoolProperty(
-            name="All Frames", default=True,
-            description=text("All Frames", "Transfer the motion of every frame of the video; off: "
-                             "the range below (positions in the sequence, 0 the first)"), **extra),
-        "frame_first": props.IntProperty(
-            name="First Frame", min=0, default=0,
-            description=text("First Frame", "Position of the first frame used (0: the first)"),
-            **extra),
-        "frame_last": props.IntProperty(
-            name="Last Frame", min=0, default=31,
-            description=text("Last Frame", "Position of the last frame used"), **extra),
-        "seed": props.IntProperty(
-            name="Seed", min=0, default=0, description=text("Seed", "Random seed of the fit"),
-            **extra),
-        "config_json": props.StringProperty(
-            name="Advanced Config",
-            description=text("Advanced Config",
-                             "Extra motion-transfer settings as a JSON object (overrides the above)"),
-            **({"options": {"HIDDEN", "SKIP_SAVE"}} if for_operator else {})),
+        **video_options(for_operator, "Transfer the motion of"),
+        "seed": seed_option(for_operator),
+        "config_json": config_option(for_operator, "motion-transfer"),
     }
 
 
@@ -116,17 +70,7 @@ class LIMBER_PG_transfer_settings(bpy.types.PropertyGroup):
     """The Limber tab's Motion Transfer options (``scene.limber_transfer``),
     saved with the .blend."""
 
-    __annotations__ = {
-        **_options(False),
-        "video_image": bpy.props.PointerProperty(
-            name="Image Sequence", type=bpy.types.Image,
-            description="An image datablock whose source is an image sequence",
-        ),
-        "camera": bpy.props.PointerProperty(
-            name="Camera Object", type=bpy.types.Object, poll=_is_camera,
-            description="The camera object that filmed the video (empty: the scene camera)",
-        ),
-    }
+    __annotations__ = {**_options(False), **video_datablocks(False)}
 
 
 def scene_settings(context):
@@ -211,17 +155,7 @@ class LIMBER_OT_transfer_motion_from_video(jobs.LimberJobOperator, bpy.types.Ope
     # One undo step; no REGISTER (the options live in the Limber tab).
     bl_options = {"UNDO"}
 
-    __annotations__ = {
-        **_options(True),
-        "video_image": bpy.props.StringProperty(
-            name="Image Sequence", options={"SKIP_SAVE"},
-            description="Name of the image sequence datablock (overrides the Limber tab's)",
-        ),
-        "camera": bpy.props.StringProperty(
-            name="Camera Object", options={"SKIP_SAVE"},
-            description="Name of the camera object that filmed the video (overrides the Limber tab's)",
-        ),
-    }
+    __annotations__ = {**_options(True), **video_datablocks(True)}
 
     @classmethod
     def poll(cls, context):
@@ -244,16 +178,7 @@ class LIMBER_OT_transfer_motion_from_video(jobs.LimberJobOperator, bpy.types.Ope
         """The options of this run: an option given to the call wins, else
         the scene's ``limber_transfer`` setting; "video_image" and "camera"
         are datablock names ("" for none)."""
-        settings = scene_settings(context)
-        given = self.properties.is_property_set
-        out = operator_options.resolve(self, settings, _OPTION_NAMES)
-        for name in ("video_image", "camera"):
-            if given(name) or settings is None:
-                out[name] = getattr(self, name).strip()
-            else:
-                block = getattr(settings, name)
-                out[name] = block.name if block is not None else ""
-        return out
+        return resolve_video_options(self, scene_settings(context), _OPTION_NAMES)
 
     def prepare(self, context):
         arm_obj, meshes = character_of(context)

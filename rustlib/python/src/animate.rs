@@ -14,6 +14,7 @@ use limber_core::pipeline::animate_from_video::{
     self as afv, gltf_io, Config, Input, Output, ShapeFlowProvider, Video,
 };
 use limber_core::pipeline::rig_from_motion as rfm;
+use limber_core::pipeline::video_camera::CameraEstimate;
 use limber_core::render::Camera;
 use limber_core::skel::{blender::roll_from_matrix, Skeleton, SparseWeights};
 use pyo3::prelude::*;
@@ -22,7 +23,7 @@ use pyo3::types::{PyDict, PyList};
 use crate::arrays::{self, Dim};
 use crate::convert::{
     action_dict, armature_dict, config_json, config_of, job_of, json_to_py, owned, parents_out,
-    rest_armature, skin_dict, ActionArrays, ArmatureArrays, RestArmature,
+    rest_armature, skin_dict, vec3s_out, ActionArrays, ArmatureArrays, RestArmature,
 };
 use crate::errors::{self, guard, guard_detached, input};
 use crate::shape_flow::PyShapeFlow;
@@ -159,19 +160,7 @@ fn payload<'py>(
             weights.values.clone(),
         )?,
     )?;
-    let channels = pose_channels(sk, out).map_err(|e| errors::to_py(py, e.into()))?;
-    let action = ActionArrays {
-        name: name.to_string(),
-        fps,
-        frame_start: 1,
-        frames,
-        rotation_wxyz: channels.rotation_wxyz,
-        location: channels.location,
-        scale: None,
-    };
-    let actions = PyList::empty(py);
-    actions.append(action_dict(py, b, action)?)?;
-    p.set_item("actions", actions)?;
+    p.set_item("actions", pose_actions(py, sk, out, name, fps)?)?;
     if out.morph_deltas.iter().flatten().any(|d| *d != Vec3::ZERO) {
         let v = out.morph_deltas[0].len();
         let keys = PyDict::new(py);
@@ -198,6 +187,31 @@ fn payload<'py>(
         p.set_item("shape_keys", keys)?;
     }
     Ok(p)
+}
+
+/// The payload's "actions": one action named `name` posing `skeleton`
+/// with `out`'s roots and rotations (Blender's pose-bone channels), frame
+/// k at `frame_start + k` at `fps`.
+pub(crate) fn pose_actions<'py>(
+    py: Python<'py>,
+    skeleton: &Skeleton,
+    out: &Output,
+    name: &str,
+    fps: f32,
+) -> PyResult<Bound<'py, PyList>> {
+    let channels = pose_channels(skeleton, out).map_err(|e| errors::to_py(py, e.into()))?;
+    let action = ActionArrays {
+        name: name.to_string(),
+        fps,
+        frame_start: 1,
+        frames: out.rotations.len(),
+        rotation_wxyz: channels.rotation_wxyz,
+        location: channels.location,
+        scale: None,
+    };
+    let actions = PyList::empty(py);
+    actions.append(action_dict(py, skeleton.len(), action)?)?;
+    Ok(actions)
 }
 
 /// Where the masks come from: given, or a segmenter run on the frames.
@@ -324,6 +338,124 @@ impl MasksFrom {
     }
 }
 
+/// A positive, finite `fps=`, else an `InputError`.
+pub(crate) fn check_fps(py: Python<'_>, fps: f32) -> PyResult<()> {
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(input(
+            py,
+            format!("fps must be a positive number, got {fps}"),
+        ));
+    }
+    Ok(())
+}
+
+/// Reads `camera` (camera.json text or dict, Blender world; None to
+/// estimate it) and `world_from_mesh` float32[4,4] rows first (default
+/// identity; finite and invertible).
+pub(crate) fn camera_args(
+    py: Python<'_>,
+    camera: Option<&Bound<'_, PyAny>>,
+    world_from_mesh: Option<&Bound<'_, PyAny>>,
+) -> PyResult<(Option<Camera>, Mat4)> {
+    let camera: Option<Camera> = match camera {
+        Some(c) if !c.is_none() => Some(
+            Camera::from_json(&config_json(py, Some(c))?)
+                .map_err(|e| input(py, format!("camera: {e}")))?,
+        ),
+        _ => None,
+    };
+    let world_from_object = match world_from_mesh {
+        Some(m) => arrays::matrix(m, "world_from_mesh")?,
+        None => Mat4::IDENTITY,
+    };
+    if !(world_from_object.is_finite() && world_from_object.determinant().abs() > 1e-12) {
+        return Err(input(py, "world_from_mesh is singular or not finite"));
+    }
+    Ok((camera, world_from_object))
+}
+
+/// The video as the detached run resolves it before its fit (see
+/// [`VideoArgs::masks_and_camera`]): its frames and masks, and the camera
+/// that filmed them.
+pub(crate) struct Filmed {
+    pub(crate) rgb: Vec<Vec<f32>>,
+    pub(crate) height: usize,
+    pub(crate) width: usize,
+    pub(crate) masks: Vec<Vec<f32>>,
+    /// "masks" or the segmenter's name.
+    pub(crate) mask_source: String,
+    pub(crate) camera: Camera,
+    /// The estimate when no camera was given.
+    pub(crate) estimate: Option<CameraEstimate>,
+    /// The camera's frame rate, else the `fps=` given.
+    pub(crate) fps: f32,
+}
+
+/// The core's `warnings` and, when the camera `estimate` is ambiguous, its
+/// warning.
+pub(crate) fn with_estimate_warning(
+    core: &[String],
+    estimate: Option<&CameraEstimate>,
+) -> Vec<String> {
+    let mut warnings = core.to_vec();
+    warnings.extend(estimate.and_then(|e| {
+        e.ambiguity_warning("choose the camera object if the motion looks mirrored")
+    }));
+    warnings
+}
+
+impl VideoArgs {
+    /// The masks ([`MasksFrom::resolve`]) and the camera: `camera` when
+    /// given, else estimated from frame 0's mask on `mesh` at rest placed by
+    /// `world_from_object`; the fps is the camera's when it has one.
+    pub(crate) fn masks_and_camera(
+        self,
+        camera: Option<Camera>,
+        mesh: &TriMesh,
+        world_from_object: Mat4,
+        fps: f32,
+        job: &limber_core::Job,
+    ) -> limber_core::Result<Filmed> {
+        let VideoArgs {
+            rgb,
+            height,
+            width,
+            masks_from,
+        } = self;
+        let (masks, mask_source) = masks_from.resolve(&rgb, width, height, job)?;
+        let (camera, estimate) = match camera {
+            Some(c) => (c, None),
+            None => {
+                job.stage("estimating the camera");
+                let e =
+                    afv::estimate_camera(mesh, world_from_object, &masks[0], width, height, fps)?;
+                (e.camera.clone(), Some(e))
+            }
+        };
+        let fps = camera.fps.map_or(fps, |f| f as f32);
+        Ok(Filmed {
+            rgb,
+            height,
+            width,
+            masks,
+            mask_source,
+            camera,
+            estimate,
+            fps,
+        })
+    }
+}
+
+/// Every frame's mesh, `frames` of `v` vertices, as float32[F,V,3].
+pub(crate) fn animated_out<'py>(
+    py: Python<'py>,
+    frames: &[Vec<Vec3>],
+    v: usize,
+) -> PyResult<Bound<'py, PyAny>> {
+    let animated: Vec<f32> = frames.iter().flat_map(|frame| vec3s_out(frame)).collect();
+    owned(py, animated, &[frames.len(), v, 3])
+}
+
 /// Animates a rigged static mesh from a fixed-view video (SFG, paper 000):
 /// per-frame root motion and local joint rotations fitted to the frames'
 /// colour and silhouette (Eq. 8-12), guided by shape flow when guidance
@@ -398,12 +530,7 @@ pub fn animate_from_video<'py>(
         let v = positions.len();
         let config: Config = config_of(py, config, "animate-from-video")?;
         let job = job_of(job)?;
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(input(
-                py,
-                format!("fps must be a positive number, got {fps}"),
-            ));
-        }
+        check_fps(py, fps)?;
         let (colours, _) = arrays::f32_rows::<3>(colors, "colors", &[Dim::Is(v), Dim::Is(3)])?;
         let given_rig = match (armature, weights) {
             (Some(a), Some(w)) => {
@@ -426,26 +553,8 @@ pub fn animate_from_video<'py>(
             }
         };
         let rig_config: rfm::Config = config_of(py, rig_config, "rig-from-motion")?;
-        let VideoArgs {
-            rgb,
-            height,
-            width,
-            masks_from,
-        } = video_args(py, frames, masks, segment, "animating from video")?;
-        let camera: Option<Camera> = match camera {
-            Some(c) if !c.is_none() => Some(
-                Camera::from_json(&config_json(py, Some(c))?)
-                    .map_err(|e| input(py, format!("camera: {e}")))?,
-            ),
-            _ => None,
-        };
-        let world_from_object = match world_from_mesh {
-            Some(m) => arrays::matrix(m, "world_from_mesh")?,
-            None => Mat4::IDENTITY,
-        };
-        if !(world_from_object.is_finite() && world_from_object.determinant().abs() > 1e-12) {
-            return Err(input(py, "world_from_mesh is singular or not finite"));
-        }
+        let video = video_args(py, frames, masks, segment, "animating from video")?;
+        let (camera, world_from_object) = camera_args(py, camera, world_from_mesh)?;
         if let Some(dir) = guidance_dir {
             if !Path::new(dir).is_dir() {
                 return Err(input(py, format!("guidance folder {dir:?} does not exist")));
@@ -462,23 +571,8 @@ pub fn animate_from_video<'py>(
         let result = py.detach(|| {
             guard_detached(|| {
                 let mesh = TriMesh::new(positions, triangles)?;
-                let (masks, mask_source) = masks_from.resolve(&rgb, width, height, &job)?;
-                let (camera, estimate) = match camera {
-                    Some(c) => (c, None),
-                    None => {
-                        job.stage("estimating the camera");
-                        let e = afv::estimate_camera(
-                            &mesh,
-                            world_from_object,
-                            &masks[0],
-                            width,
-                            height,
-                            fps,
-                        )?;
-                        (e.camera.clone(), Some(e))
-                    }
-                };
-                let fps = camera.fps.map_or(fps, |f| f as f32);
+                let filmed = video.masks_and_camera(camera, &mesh, world_from_object, fps, &job)?;
+                let fps = filmed.fps;
                 let guidance: Option<Box<dyn ShapeFlowProvider>> = match (&guidance_dir, shape_flow)
                 {
                     (Some(dir), _) => {
@@ -492,7 +586,11 @@ pub fn animate_from_video<'py>(
                     (None, Some(object)) => {
                         job.stage("encoding the frames for the shape flow");
                         Some(Box::new(PyShapeFlow::new(
-                            object, &rgb, &masks, width, height,
+                            object,
+                            &filmed.rgb,
+                            &filmed.masks,
+                            filmed.width,
+                            filmed.height,
                         )?))
                     }
                     (None, None) => None,
@@ -503,9 +601,9 @@ pub fn animate_from_video<'py>(
                         job.stage("discovering a rig");
                         let found = discover_rig(
                             &mesh,
-                            &camera,
+                            &filmed.camera,
                             world_from_object,
-                            &masks,
+                            &filmed.masks,
                             fps,
                             &rig_config,
                             &job,
@@ -522,9 +620,13 @@ pub fn animate_from_video<'py>(
                     skeleton: rig.skeleton.clone(),
                     weights: skin.clone(),
                     colours,
-                    camera: camera.clone(),
+                    camera: filmed.camera.clone(),
                     world_from_object,
-                    video: Video { rgb, masks, fps },
+                    video: Video {
+                        rgb: filmed.rgb,
+                        masks: filmed.masks,
+                        fps,
+                    },
                     rig_source: if rig_report.is_some() {
                         "rig_from_motion".into()
                     } else {
@@ -533,15 +635,12 @@ pub fn animate_from_video<'py>(
                 };
                 let provider = guidance.as_deref();
                 let (out, report) = afv::run(&input_data, &config, provider, &job)?;
-                let mut warnings = report.warnings.clone();
-                warnings.extend(estimate.as_ref().and_then(|e| {
-                    e.ambiguity_warning("choose the camera object if the motion looks mirrored")
-                }));
+                let warnings = with_estimate_warning(&report.warnings, filmed.estimate.as_ref());
                 let report = serde_json::json!({
                     "report": report,
-                    "camera": camera,
-                    "camera_estimate": estimate,
-                    "masks": mask_source,
+                    "camera": filmed.camera,
+                    "camera_estimate": filmed.estimate,
+                    "masks": filmed.mask_source,
                     "rig_report": rig_report,
                     "fps": fps,
                     "warnings": warnings,
@@ -552,14 +651,7 @@ pub fn animate_from_video<'py>(
         });
         let (out, report, fps, skin, rig) = result.map_err(|e| errors::to_py(py, e))?;
         let payload = payload(py, &rig, &skin, &out, name, fps)?;
-        let f = out.vertices.len();
-        let animated: Vec<f32> = out
-            .vertices
-            .iter()
-            .flatten()
-            .flat_map(|p| p.to_array())
-            .collect();
-        let animated = owned(py, animated, &[f, v, 3])?.into_any();
+        let animated = animated_out(py, &out.vertices, v)?;
         Ok((payload, json_to_py(py, &report)?, animated))
     })
 }

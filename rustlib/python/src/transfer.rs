@@ -5,21 +5,21 @@
 //! The arguments are animate from video's (`crate::animate`), except that
 //! the target's rig is required: motion transfer adapts a given skeleton.
 
-use glam::{Mat3, Mat4};
+use glam::Mat3;
 use limber_core::mesh::TriMesh;
-use limber_core::pipeline::animate_from_video::pose_channels::pose_channels;
 use limber_core::pipeline::animate_from_video::{self as afv, Video};
 use limber_core::pipeline::transfer_motion::{self as tm, Config, Input, Output};
-use limber_core::render::Camera;
 use limber_core::skel::{blender::roll_from_matrix, Skeleton};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList};
+use pyo3::types::PyDict;
 
-use crate::animate::{rig_of, skin_of, video_args, Rig, VideoArgs};
+use crate::animate::{
+    animated_out, camera_args, check_fps, pose_actions, rig_of, skin_of, video_args,
+    with_estimate_warning, Rig,
+};
 use crate::arrays::{self, Dim};
 use crate::convert::{
-    action_dict, armature_dict, config_json, config_of, job_of, json_to_py, owned, parents_out,
-    vec3s_out, ActionArrays, ArmatureArrays,
+    armature_dict, config_of, job_of, json_to_py, owned, parents_out, vec3s_out, ArmatureArrays,
 };
 use crate::errors::{self, guard, guard_detached, input};
 
@@ -74,7 +74,6 @@ fn payload<'py>(
     let sk = &rig.skeleton;
     let b = sk.len();
     let v = out.rest_vertices.len();
-    let frames = out.rotations.len();
     let adapted = Skeleton::new(
         sk.names.clone(),
         sk.parents.clone(),
@@ -109,19 +108,7 @@ fn payload<'py>(
         morph_deltas: Vec::new(),
         vertices: Vec::new(),
     };
-    let channels = pose_channels(&adapted, &motion).map_err(|e| errors::to_py(py, e.into()))?;
-    let action = ActionArrays {
-        name: name.to_string(),
-        fps,
-        frame_start: 1,
-        frames,
-        rotation_wxyz: channels.rotation_wxyz,
-        location: channels.location,
-        scale: None,
-    };
-    let actions = PyList::empty(py);
-    actions.append(action_dict(py, b, action)?)?;
-    p.set_item("actions", actions)?;
+    p.set_item("actions", pose_actions(py, &adapted, &motion, name, fps)?)?;
     p.set_item(
         "rest_vertices",
         owned(py, vec3s_out(&out.rest_vertices), &[v, 3])?,
@@ -215,12 +202,7 @@ pub fn transfer_motion<'py>(
         }
         config.validate().map_err(|e| errors::to_py(py, e.into()))?;
         let job = job_of(job)?;
-        if !(fps.is_finite() && fps > 0.0) {
-            return Err(input(
-                py,
-                format!("fps must be a positive number, got {fps}"),
-            ));
-        }
+        check_fps(py, fps)?;
         let (colours, _) = arrays::f32_rows::<3>(colors, "colors", &[Dim::Is(v), Dim::Is(3)])?;
         let rig = rig_of(py, armature)?;
         let b = rig.skeleton.len();
@@ -229,65 +211,33 @@ pub fn transfer_motion<'py>(
             None => vec![true; b],
         };
         let skin = skin_of(py, weights, v, b)?;
-        let VideoArgs {
-            rgb,
-            height,
-            width,
-            masks_from,
-        } = video_args(py, frames, masks, segment, "motion transfer")?;
-        let camera: Option<Camera> = match camera {
-            Some(c) if !c.is_none() => Some(
-                Camera::from_json(&config_json(py, Some(c))?)
-                    .map_err(|e| input(py, format!("camera: {e}")))?,
-            ),
-            _ => None,
-        };
-        let world_from_object = match world_from_mesh {
-            Some(m) => arrays::matrix(m, "world_from_mesh")?,
-            None => Mat4::IDENTITY,
-        };
-        if !(world_from_object.is_finite() && world_from_object.determinant().abs() > 1e-12) {
-            return Err(input(py, "world_from_mesh is singular or not finite"));
-        }
+        let video = video_args(py, frames, masks, segment, "motion transfer")?;
+        let (camera, world_from_object) = camera_args(py, camera, world_from_mesh)?;
         let result = py.detach(|| {
             guard_detached(|| {
                 let mesh = TriMesh::new(positions, triangles)?;
-                let (masks, mask_source) = masks_from.resolve(&rgb, width, height, &job)?;
-                let (camera, estimate) = match camera {
-                    Some(c) => (c, None),
-                    None => {
-                        job.stage("estimating the camera");
-                        let e = afv::estimate_camera(
-                            &mesh,
-                            world_from_object,
-                            &masks[0],
-                            width,
-                            height,
-                            fps,
-                        )?;
-                        (e.camera.clone(), Some(e))
-                    }
-                };
-                let fps = camera.fps.map_or(fps, |f| f as f32);
+                let filmed = video.masks_and_camera(camera, &mesh, world_from_object, fps, &job)?;
+                let fps = filmed.fps;
                 let input_data = Input {
                     mesh,
                     skeleton: rig.skeleton.clone(),
                     weights: skin,
                     colours,
-                    camera: camera.clone(),
+                    camera: filmed.camera.clone(),
                     world_from_object,
-                    video: Video { rgb, masks, fps },
+                    video: Video {
+                        rgb: filmed.rgb,
+                        masks: filmed.masks,
+                        fps,
+                    },
                 };
                 let (out, report) = tm::run(&input_data, &config, &job)?;
-                let mut warnings = report.warnings.clone();
-                warnings.extend(estimate.as_ref().and_then(|e| {
-                    e.ambiguity_warning("choose the camera object if the motion looks mirrored")
-                }));
+                let warnings = with_estimate_warning(&report.warnings, filmed.estimate.as_ref());
                 let summary = serde_json::json!({
                     "report": report,
-                    "camera": camera,
-                    "camera_estimate": estimate,
-                    "masks": mask_source,
+                    "camera": filmed.camera,
+                    "camera_estimate": filmed.estimate,
+                    "masks": filmed.mask_source,
                     "fps": fps,
                     "warnings": warnings,
                     "config": config,
@@ -304,13 +254,7 @@ pub fn transfer_motion<'py>(
             ));
         }
         let payload = payload(py, &rig, deform, &out, &report, name, fps)?;
-        let f = out.vertices.len();
-        let animated: Vec<f32> = out
-            .vertices
-            .iter()
-            .flat_map(|frame| vec3s_out(frame))
-            .collect();
-        let animated = owned(py, animated, &[f, v, 3])?.into_any();
+        let animated = animated_out(py, &out.vertices, v)?;
         Ok((payload, json_to_py(py, &summary)?, animated))
     })
 }
