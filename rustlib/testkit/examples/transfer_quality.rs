@@ -58,6 +58,26 @@ fn legs(name: &str) -> bool {
 
 fn main() -> Result<()> {
     let full = std::env::args().any(|a| a == "--full");
+    if std::env::args().any(|a| a == "--runtime") {
+        // The runtime case: 32 frames at 512 x 512, the defaults.
+        let spec = Spec {
+            seed: 3,
+            detail: 1.0,
+            frames: 32,
+        };
+        let t = synth::quadruped_with(&spec)?;
+        let s = synth::stretched(&t, &|n| if legs(n) { 1.3 } else { 1.0 })?;
+        let p = pair("quadruped, legs x1.3, 32 frames at 512 px", &t, &s, 512)?;
+        println!("| pair | variant | MPJPE / L | MPJPE / L, scale aligned | PCK@0.1 | PCK@0.2 | bone length err % | motion err / L | jitter / L (true) | notes |");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
+        line(
+            &p.name,
+            "floor: unadapted target, true clip by name",
+            &floor(&p),
+            "",
+        );
+        return run(&p, "MorphGS (pose network), defaults", &Config::default());
+    }
     let (frames, resolution, iterations) = if full { (32, 512, 400) } else { (12, 256, 200) };
     let spec = Spec {
         seed: 3,

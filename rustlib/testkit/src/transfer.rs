@@ -307,15 +307,15 @@ pub fn floor(pair: &Pair) -> Scores {
 /// [`Character`] playing `frames` evenly spaced keys of its clip named like
 /// `clip`, re-expressed in the core's FK (per frame the root's world
 /// transform as `T0` and every other joint's rotation relative to its rest
-/// in its own frame; joint translations and scales the clip animates are
-/// left at rest, so the character's frames are what the core's FK of that
-/// clip gives): a source of known skeleton and motion that can be
+/// in its own frame, from the joints' world transforms at each key; only
+/// the rotation between a joint and its parent is kept, so the
+/// character's frames are what the core's FK of that clip gives): a source of known skeleton and motion that can be
 /// [`crate::synth::stretched`].
 pub fn asset_character(file: &str, clip: &str, frames: usize) -> Result<Character> {
     use limber_core::io::gltf::ReadOptions;
     use limber_core::io::gltf_edit::Source;
-    use limber_core::io::scene::Channel;
     use limber_core::pipeline::animate_from_video::gltf_io::rig_from_source;
+    use limber_core::pipeline::rig_from_motion::gltf_io::joint_world_transforms;
 
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../tests/fixtures")
@@ -329,7 +329,6 @@ pub fn asset_character(file: &str, clip: &str, frames: usize) -> Result<Characte
         .find(|c| c.name.contains(clip))
         .ok_or_else(|| limber_core::Error::input(format!("{file} has no clip like {clip:?}")))?;
     let sk = &scene.skeletons[rig.skeleton_index];
-    let nj = sk.joint_names.len();
     let keys = found.times.len();
     if keys < frames || frames < 2 {
         return Err(limber_core::Error::input(format!(
@@ -353,29 +352,7 @@ pub fn asset_character(file: &str, clip: &str, frames: usize) -> Result<Characte
     };
     for i in 0..frames {
         let k = i * (keys - 1) / (frames - 1);
-        let mut local = sk.rest_local.clone();
-        for c in &found.channels {
-            match c {
-                Channel::Rotation {
-                    skeleton,
-                    joint,
-                    values,
-                } if *skeleton == rig.skeleton_index && *joint < nj => {
-                    if let Some(v) = values.get(k) {
-                        local[*joint].rotation = *v;
-                    }
-                }
-                _ => {}
-            }
-        }
-        let mut world = vec![Mat4::IDENTITY; nj];
-        for j in 0..nj {
-            let l = local[j].matrix();
-            world[j] = match sk.parents[j] {
-                Some(p) if p < j => world[p] * l,
-                _ => l,
-            };
-        }
+        let world = joint_world_transforms(sk, rig.skeleton_index, found, k);
         let w: Vec<Mat4> = order_of.iter().map(|&j| world[j]).collect();
         let mut rotations = vec![[0.0f32; 3]; nb];
         let mut root = None;

@@ -42,6 +42,62 @@ fn frame_indices(n: usize, max: usize) -> Vec<usize> {
         .collect()
 }
 
+/// World transforms of `skeleton`'s joints (the scene's skeleton number
+/// `index`) at key `k` of `clip`: the rest local transforms, each replaced
+/// by the clip's translation, rotation or scale key where it has one, then
+/// composed parents first. An empty clip gives the rest pose.
+pub fn joint_world_transforms(
+    skeleton: &SkeletonData,
+    index: usize,
+    clip: &Clip,
+    k: usize,
+) -> Vec<Mat4> {
+    let sk = skeleton;
+    let nj = sk.joint_names.len();
+    let mut local: Vec<Trs> = sk.rest_local.clone();
+    for c in &clip.channels {
+        match c {
+            Channel::Translation {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == index && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].translation = *v;
+                }
+            }
+            Channel::Rotation {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == index && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].rotation = *v;
+                }
+            }
+            Channel::Scale {
+                skeleton,
+                joint,
+                values,
+            } if *skeleton == index && *joint < nj => {
+                if let Some(v) = values.get(k) {
+                    local[*joint].scale = *v;
+                }
+            }
+            _ => {}
+        }
+    }
+    let mut world = vec![Mat4::IDENTITY; nj];
+    for j in 0..nj {
+        let l = local[j].matrix();
+        world[j] = match sk.parents[j] {
+            Some(p) if p < j => world[p] * l,
+            _ => l,
+        };
+    }
+    world
+}
+
 /// Vertex positions of `mesh` (mesh space; world space for a skinned mesh)
 /// at key `k` of `clip`: morph targets (the mesh's default weights, as the
 /// clip overrides them) then skinning (the skeleton's rest transforms, as
@@ -79,48 +135,7 @@ pub fn sample_frame(scene: &Scene, mesh_index: usize, clip: &Clip, k: usize) -> 
             mesh.name
         ))
     })?;
-    let nj = sk.joint_names.len();
-    let mut local: Vec<Trs> = sk.rest_local.clone();
-    for c in &clip.channels {
-        match c {
-            Channel::Translation {
-                skeleton,
-                joint,
-                values,
-            } if *skeleton == skin.skeleton && *joint < nj => {
-                if let Some(v) = values.get(k) {
-                    local[*joint].translation = *v;
-                }
-            }
-            Channel::Rotation {
-                skeleton,
-                joint,
-                values,
-            } if *skeleton == skin.skeleton && *joint < nj => {
-                if let Some(v) = values.get(k) {
-                    local[*joint].rotation = *v;
-                }
-            }
-            Channel::Scale {
-                skeleton,
-                joint,
-                values,
-            } if *skeleton == skin.skeleton && *joint < nj => {
-                if let Some(v) = values.get(k) {
-                    local[*joint].scale = *v;
-                }
-            }
-            _ => {}
-        }
-    }
-    let mut world = vec![Mat4::IDENTITY; nj];
-    for j in 0..nj {
-        let l = local[j].matrix();
-        world[j] = match sk.parents[j] {
-            Some(p) if p < j => world[p] * l,
-            _ => l,
-        };
-    }
+    let world = joint_world_transforms(sk, skin.skeleton, clip, k);
     let skinning: Vec<Mat4> = world
         .iter()
         .zip(&sk.bind_from_world)

@@ -856,7 +856,8 @@ pub(crate) mod tests {
         v
     }
 
-    fn flatten(p: &Params) -> Vec<f64> {
+    /// Every parameter but the appearance's opacities and colours, flat.
+    pub(crate) fn flatten(p: &Params) -> Vec<f64> {
         [
             &p.scale,
             &p.lengths,
@@ -872,7 +873,8 @@ pub(crate) mod tests {
         .collect()
     }
 
-    fn unflatten(p: &Params, x: &[f64]) -> Params {
+    /// [`flatten`]'s inverse on top of `p`.
+    pub(crate) fn unflatten(p: &Params, x: &[f64]) -> Params {
         let mut q = p.clone();
         let mut i = 0;
         for v in [

@@ -100,6 +100,17 @@ pub fn mask_skeleton_points(
     Ok(points.into_iter().step_by(stride).collect())
 }
 
+/// The L1 norm's derivative, 0 at 0.
+fn sign(d: f64) -> f64 {
+    if d > 0.0 {
+        1.0
+    } else if d < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
 fn sigmoid(x: f64) -> f64 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -181,15 +192,6 @@ pub fn frame_terms(
     let (mut colour_loss, mut mask_loss) = (0.0f64, 0.0f64);
     let kc = w.render / (3 * px) as f64 * share;
     let km = w.render * w.mask / px as f64 * share;
-    let sign = |d: f64| {
-        if d > 0.0 {
-            1.0
-        } else if d < 0.0 {
-            -1.0
-        } else {
-            0.0
-        }
-    };
     let mut d_colour = vec![0f32; 3 * px];
     let mut d_alpha = vec![0f32; px];
     for i in 0..px {
@@ -325,15 +327,6 @@ pub fn motion_terms(
 ) -> (f64, f64) {
     let f = poses.delta.len();
     let j = poses.theta.first().map_or(0, Vec::len).max(1) as f64;
-    let sign = |d: f64| {
-        if d > 0.0 {
-            1.0
-        } else if d < 0.0 {
-            -1.0
-        } else {
-            0.0
-        }
-    };
     let mut smooth = 0.0;
     if f > 1 {
         let k = w.smooth / (f - 1) as f64;
@@ -390,7 +383,7 @@ pub fn motion_terms(
 
 #[cfg(test)]
 mod tests {
-    use super::super::model::tests::fixture;
+    use super::super::model::tests::{fixture, flatten, unflatten};
     use super::*;
     use crate::render::{Camera, CameraKind, SensorFit};
     use limber_testkit::gradient::{max_relative_error, numeric_gradient};
@@ -415,39 +408,6 @@ mod tests {
         }
         .view()
         .unwrap()
-    }
-
-    fn flatten(p: &Params) -> Vec<f64> {
-        [
-            &p.scale,
-            &p.lengths,
-            &p.offsets,
-            &p.motion,
-            &p.align_rotation,
-            &p.align_translation,
-        ]
-        .iter()
-        .flat_map(|v| v.iter().copied())
-        .collect()
-    }
-
-    fn unflatten(p: &Params, x: &[f64]) -> Params {
-        let mut q = p.clone();
-        let mut i = 0;
-        for v in [
-            &mut q.scale,
-            &mut q.lengths,
-            &mut q.offsets,
-            &mut q.motion,
-            &mut q.align_rotation,
-            &mut q.align_translation,
-        ] {
-            for e in v.iter_mut() {
-                *e = x[i];
-                i += 1;
-            }
-        }
-        q
     }
 
     /// Eq. 2-5's Chamfer, ARAP, smoothness and transformation terms (the
