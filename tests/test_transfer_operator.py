@@ -454,3 +454,131 @@ def test_panel_draws_the_options_each_choice_needs(addon):
         assert common | shown <= props, (values, props)
         assert not props & hidden, (values, props & hidden)
         assert ("operator", "limber.transfer_motion_from_video") in log
+
+
+def test_the_reloaded_blend_and_the_command_lines_glb_move_alike(addon, video, tmp_path):
+    """Issue 15: the operator's output, saved to a .blend and reloaded,
+    moves like `limber transfer`'s .glb of the same input.
+
+    One rigged tube (``_scene``: two bones, smooth vertex groups, the video
+    folder, the side camera) is the scene object the operator moves and,
+    written with the core's glTF writer from the same arrays (positions,
+    triangles, colours, weights and the bones' own rest frames, Blender's
+    ``matrix_local``), the TARGET.gltf the CLI reads; both runs take the
+    same frames, camera (``camera_json``), config and seed. The .blend is
+    saved and reloaded; the reloaded copy's evaluated mesh at each frame
+    (world space) is compared vertex by vertex with the CLI's .glb imported
+    by Blender's importer and posed at the same frame (the importer keeps
+    the file's vertex order, the target's: checked on the rest).
+
+    Tolerance: 1% of the tube's diagonal for the posed meshes, as the
+    animate cross-check. The fit is deterministic for equal inputs, but the
+    two inputs are equal only to float rounding (joint rest from a
+    quaternion and an inverse bind against Blender's bone matrices), and a
+    few Adam steps are nearly the gradient's sign, so a component near zero
+    lets rounding pick the direction: through the binding, one ulp on the
+    positions or 4e-8 on a bone rotation moves this fit by 0.17-0.75% of
+    the diagonal for each of seeds 0-7. Measured here: seeds 0-4, 6, 7
+    agree to 4e-5 of the diagonal, seed 5 to 0.64% (its adapted rest to
+    1e-5, the others' to 2e-7): the adapted rest (global scale, bone
+    lengths) is held to 1e-4. Reading the .glb a frame late fails the
+    check (measured: 1.4-5.6% of the diagonal on frames 1-5).
+
+    The target is written by the core rather than by Blender's glTF
+    exporter on purpose: the exporter's joints come back with world-aligned
+    rest frames (Blender's bones have +Y along the bone), and the fit is not
+    invariant to a joint's local frame (its rotations are stepped per local
+    component), so that pair of runs differs by up to 1.2% of the diagonal
+    at seed 5 (binding: 1.4% for identity frames against Blender's) -- a
+    different input, not rounding."""
+    import subprocess
+
+    from test_animate_cli import HANG_GUARD_S, LIMBER
+
+    if not LIMBER.exists():
+        pytest.fail(f"{LIMBER} is missing: build it with `make cli`")
+    seed = 3
+    config = {**QUICK, "seed": seed}
+    obj = _scene(video, tmp_path)
+    arm = bpy.data.objects["tube_rig"]
+    rest = np.empty(len(obj.data.vertices) * 3, np.float32)
+    obj.data.vertices.foreach_get("co", rest)
+    rest = rest.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(np.ptp(rest, axis=0)))
+
+    # The CLI's input: the same mesh, weights, colours and bone frames.
+    bones = list(arm.data.bones)
+    names = [b.name for b in bones]
+    parents = [names.index(b.parent.name) if b.parent else -1 for b in bones]
+    bone_world = [b.matrix_local for b in bones]
+    local = [w if p < 0 else bone_world[p].inverted() @ w for w, p in zip(bone_world, parents)]
+    weights = weights_of(rest)
+    target = tmp_path / "tube.gltf"
+    limber_core.write_gltf(str(target), {
+        "meshes": [{
+            "name": "tube", "positions": rest, "triangles": video[1].astype(np.uint32),
+            "colors": np.tile(np.array([*COLOUR, 1.0], np.float32), (len(rest), 1)),
+            "skin": {
+                "skeleton": 0, "joints": np.tile(np.array([0, 1, 0, 0], np.uint32), (len(rest), 1)),
+                "weights": np.concatenate([weights, np.zeros_like(weights)], axis=1),
+            },
+        }],
+        "skeletons": [{
+            "name": "tube_rig", "joint_names": names, "parents": np.array(parents, np.int32),
+            "rest_translation": np.array([m.to_translation() for m in local], np.float32),
+            "rest_rotation": np.array([m.to_quaternion() for m in local], np.float32),
+            "rest_scale": np.ones((len(bones), 3), np.float32),
+            "bind_from_world": np.array([w.inverted() for w in bone_world], np.float32),
+        }],
+    })
+    camera = addon.operators.rig_from_motion.camera_json(bpy.data.objects["side"],
+                                                         bpy.context.scene)
+    (tmp_path / "camera.json").write_text(json.dumps(camera))
+    (tmp_path / "config.json").write_text(json.dumps(config))
+
+    assert _run(tmp_path, seed=seed, config_json=json.dumps(config)) == {"FINISHED"}
+    copy = bpy.context.view_layer.objects.active
+    name = copy.name
+    path = tmp_path / "transferred.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(path))
+
+    out_glb = tmp_path / "transferred.glb"
+    run = subprocess.run(
+        [str(LIMBER), "transfer", str(target), "--video", str(tmp_path / "video"), "--camera",
+         str(tmp_path / "camera.json"), "--config", str(tmp_path / "config.json"), "--seed",
+         str(seed), "-o", str(out_glb)],
+        capture_output=True, text=True, timeout=HANG_GUARD_S,
+    )
+    assert run.returncode == 0, run.stderr
+
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    reloaded = bpy.data.objects[name]
+    assert reloaded.data.shape_keys.key_blocks["Limber Offsets"].value == 1.0
+    world = np.array(reloaded.matrix_world)
+    mine = [_evaluated(reloaded, 1 + k) @ world[:3, :3].T + world[:3, 3] for k in range(FRAMES)]
+
+    before = set(bpy.data.objects)
+    bpy.ops.import_scene.gltf(filepath=str(out_glb))
+    imported = [o for o in bpy.data.objects if o not in before]
+    # (The importer also makes an icosphere: its bone display shape.)
+    mesh = next(o for o in imported
+                if o.type == "MESH" and any(m.type == "ARMATURE" for m in o.modifiers))
+    rig = next(o for o in imported if o.type == "ARMATURE")
+    # The importer keeps the file's vertex order (the target's, Blender's):
+    # its rest is the file's.
+    (written,) = limber_core.read_gltf(str(out_glb))["meshes"]
+    basis = np.empty(len(mesh.data.vertices) * 3, np.float32)
+    mesh.data.vertices.foreach_get("co", basis)
+    np.testing.assert_allclose(basis.reshape(-1, 3), written["positions"], atol=1e-5)
+    adapted = np.empty(len(reloaded.data.vertices) * 3, np.float32)
+    reloaded.data.vertices.foreach_get("co", adapted)
+    assert np.abs(basis - adapted).max() < 1e-4 * diagonal
+    start = round(rig.animation_data.action.frame_range[0])
+    gaps = []
+    for k in range(FRAMES):
+        theirs = _evaluated(mesh, start + k)
+        world = np.array(mesh.matrix_world)
+        theirs = theirs @ world[:3, :3].T + world[:3, 3]
+        assert theirs.shape == mine[k].shape
+        gaps.append(float(np.linalg.norm(theirs - mine[k], axis=1).max()) / diagonal)
+    assert max(gaps) < 0.01, gaps
