@@ -173,3 +173,64 @@ fn the_output_file_binds_the_targets_meshes_to_the_adapted_skeleton() {
         .expect("the transfer clip");
     assert_eq!(clip.times.len(), 3);
 }
+
+#[test]
+fn exact_correspondences_pull_the_skeleton_toward_the_source() {
+    use limber_core::pipeline::transfer_motion::{
+        run_with, Correspondence, CorrespondenceProvider,
+    };
+    use limber_testkit::transfer::{scores_of, ExactCorrespondences};
+    let spec = Spec {
+        seed: 4,
+        detail: 0.6,
+        frames: 6,
+    };
+    let t = synth::quadruped_with(&spec).unwrap();
+    let s = synth::stretched(&t, &|n| if n.contains("leg") { 1.3 } else { 1.0 }).unwrap();
+    let p = pair("q", &t, &s, 96).unwrap();
+    let exact = ExactCorrespondences::of(&s, &p.input.camera, 5).unwrap();
+    let config = Config {
+        lambda_keyp: 0.05,
+        ..quick(80)
+    };
+    let score = |provider: Option<&dyn CorrespondenceProvider>| {
+        let (out, report) = run_with(&p.input, &config, provider, &Job::new()).unwrap();
+        let rest: Vec<glam::Vec3> = out
+            .armature_from_bone_rest
+            .iter()
+            .map(|m| m.w_axis.truncate())
+            .collect();
+        (scores_of(&p, &rest, &out.joints), report)
+    };
+    let (without, _) = score(None);
+    let (with, report) = score(Some(&exact));
+    assert!(report.final_losses.keyp > 0.0);
+    assert!(
+        with.motion_error < without.motion_error && with.mpjpe < without.mpjpe,
+        "with correspondences: MPJPE {} motion {}; without: {} {}",
+        with.mpjpe,
+        with.motion_error,
+        without.mpjpe,
+        without.motion_error
+    );
+    // A match past the mesh's vertices is the provider's fault, named.
+    struct Bad;
+    impl CorrespondenceProvider for Bad {
+        fn name(&self) -> &str {
+            "bad"
+        }
+        fn frames(&self) -> usize {
+            6
+        }
+        fn correspondences(&self, _: usize) -> limber_core::Result<Vec<Correspondence>> {
+            Ok(vec![Correspondence {
+                vertex: 1_000_000,
+                pixel: [1.0, 1.0],
+            }])
+        }
+    }
+    match run_with(&p.input, &config, Some(&Bad), &Job::new()) {
+        Err(Error::Provider(m)) => assert!(m.contains("vertex 1000000"), "{m}"),
+        other => panic!("expected a provider error, got {other:?}"),
+    }
+}

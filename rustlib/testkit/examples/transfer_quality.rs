@@ -11,7 +11,7 @@ use std::time::Instant;
 use limber_core::error::Result;
 use limber_core::pipeline::transfer_motion::{Config, PoseModel};
 use limber_testkit::synth::{self, Character, Spec};
-use limber_testkit::transfer::{floor, pair, score, Pair, Scores};
+use limber_testkit::transfer::{floor, pair, score_with, ExactCorrespondences, Pair, Scores};
 
 fn line(name: &str, variant: &str, s: &Scores, extra: &str) {
     println!(
@@ -28,8 +28,17 @@ fn line(name: &str, variant: &str, s: &Scores, extra: &str) {
 }
 
 fn run(p: &Pair, variant: &str, config: &Config) -> Result<()> {
+    run_with(p, variant, config, None)
+}
+
+fn run_with(
+    p: &Pair,
+    variant: &str,
+    config: &Config,
+    matches: Option<&dyn limber_core::pipeline::transfer_motion::CorrespondenceProvider>,
+) -> Result<()> {
     let t = Instant::now();
-    let (s, _, report) = score(p, config)?;
+    let (s, _, report) = score_with(p, config, matches)?;
     let stages: Vec<String> = report
         .timings
         .iter()
@@ -163,6 +172,13 @@ fn main() -> Result<()> {
                     pose_model: PoseModel::PerFrame,
                     ..config.clone()
                 },
+            )?;
+            let exact = ExactCorrespondences::of(source, &p.input.camera, 10)?;
+            run_with(
+                &p,
+                "exact correspondences (L_keyp, every 10th vertex)",
+                &config,
+                Some(&exact),
             )?;
             run(
                 &p,

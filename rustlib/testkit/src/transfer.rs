@@ -7,7 +7,7 @@ use glam::{DMat3, DVec3, Mat4, Vec3};
 use limber_core::error::Result;
 use limber_core::job::Job;
 use limber_core::mesh::TriMesh;
-use limber_core::pipeline::transfer_motion::{run, Config, Input, Output, Report};
+use limber_core::pipeline::transfer_motion::{Config, Input, Output, Report};
 use limber_core::skel::fk::{clip_forward, FkRig, Pose};
 
 use crate::synth::Character;
@@ -289,7 +289,21 @@ pub fn scores_of(pair: &Pair, rest: &[Vec3], joints: &[Vec<Vec3>]) -> Scores {
 
 /// Runs the pipeline on `pair` and scores it.
 pub fn score(pair: &Pair, config: &Config) -> Result<(Scores, Output, Report)> {
-    let (out, report) = run(&pair.input, config, &Job::new())?;
+    score_with(pair, config, None)
+}
+
+/// [`score`] with a correspondence provider for L_keyp.
+pub fn score_with(
+    pair: &Pair,
+    config: &Config,
+    correspondences: Option<&dyn limber_core::pipeline::transfer_motion::CorrespondenceProvider>,
+) -> Result<(Scores, Output, Report)> {
+    let (out, report) = limber_core::pipeline::transfer_motion::run_with(
+        &pair.input,
+        config,
+        correspondences,
+        &Job::new(),
+    )?;
     let rest: Vec<Vec3> = out
         .armature_from_bone_rest
         .iter()
@@ -390,4 +404,56 @@ pub fn asset_character(file: &str, clip: &str, frames: usize) -> Result<Characte
         rig.weights.clone(),
         clip_out,
     )
+}
+
+/// Exact 2D correspondences for L_keyp: every `stride`-th target vertex at
+/// the pixel where the source's same vertex projects (a pair of one
+/// topology, as [`crate::synth::stretched`] makes): the bound of what a
+/// feature matcher can give.
+pub struct ExactCorrespondences {
+    pub matches: Vec<Vec<limber_core::pipeline::transfer_motion::Correspondence>>,
+}
+
+impl ExactCorrespondences {
+    pub fn of(
+        source: &Character,
+        camera: &limber_core::render::Camera,
+        stride: usize,
+    ) -> Result<Self> {
+        let view = camera.view()?;
+        let matches = source
+            .frames
+            .iter()
+            .map(|f| {
+                (0..f.len())
+                    .step_by(stride.max(1))
+                    .map(|v| {
+                        let s = view.project_point(f[v].as_dvec3().to_array());
+                        limber_core::pipeline::transfer_motion::Correspondence {
+                            vertex: v as u32,
+                            pixel: [s[0], s[1]],
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Self { matches })
+    }
+}
+
+impl limber_core::pipeline::transfer_motion::CorrespondenceProvider for ExactCorrespondences {
+    fn name(&self) -> &str {
+        "exact correspondences"
+    }
+
+    fn frames(&self) -> usize {
+        self.matches.len()
+    }
+
+    fn correspondences(
+        &self,
+        frame: usize,
+    ) -> Result<Vec<limber_core::pipeline::transfer_motion::Correspondence>> {
+        Ok(self.matches[frame].clone())
+    }
 }

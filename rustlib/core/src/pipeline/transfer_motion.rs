@@ -39,6 +39,28 @@ use gaussians::RestGaussians;
 use model::{CanonicalGrads, Model, Motion, PoseGrads};
 use objective::{LossTerms, Targets, Weights};
 
+/// One 2D correspondence of L_keyp: target mesh vertex `vertex` seen at
+/// `pixel` (x right, y down, pixel centres at `i + 0.5`) of a source frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correspondence {
+    pub vertex: u32,
+    pub pixel: [f64; 2],
+}
+
+/// Where L_keyp's matches come from (MorphGS: Geo-Aware features matched
+/// between the source frames and the target's renders, a pretrained
+/// network; the classical default is none, and `lambda_keyp` then has no
+/// effect). A provider returns, per source frame, the target vertices it
+/// matched and the pixels they were matched to.
+pub trait CorrespondenceProvider: Sync {
+    /// Shown in reports and messages.
+    fn name(&self) -> &str;
+    /// Frames the provider covers (must equal the video's).
+    fn frames(&self) -> usize;
+    /// Frame `frame`'s matches (may be empty).
+    fn correspondences(&self, frame: usize) -> Result<Vec<Correspondence>>;
+}
+
 /// Everything the pipeline needs.
 #[derive(Debug, Clone)]
 pub struct Input {
@@ -146,8 +168,21 @@ fn segments(skeleton: &Skeleton, rest_lengths: &[f64]) -> Vec<(usize, usize)> {
         .collect()
 }
 
-/// Runs the pipeline (module doc). Every input check runs before any work.
+/// Runs the pipeline (module doc) without correspondences (the classical
+/// default). Every input check runs before any work.
 pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)> {
+    run_with(input, config, None, job)
+}
+
+/// [`run`] with an optional correspondence provider for L_keyp. Its
+/// matches are read and checked (frame count, vertex indices, finite
+/// pixels) before any optimisation.
+pub fn run_with(
+    input: &Input,
+    config: &Config,
+    correspondences: Option<&dyn CorrespondenceProvider>,
+    job: &Job,
+) -> Result<(Output, Report)> {
     config.validate()?;
     let view = afv::validate_rig_and_video(&afv::RigAndVideo {
         mesh: &input.mesh,
@@ -162,6 +197,36 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
     let mut timings = Vec::new();
     let (lo, hi) = input.mesh.bounds();
     let diag = f64::from((hi - lo).length());
+    let matches: Vec<Vec<Correspondence>> = match correspondences {
+        None => vec![],
+        Some(provider) => {
+            if provider.frames() != frames {
+                return Err(Error::input(format!(
+                    "the correspondences ({}) cover {} frames but the video has {frames}",
+                    provider.name(),
+                    provider.frames()
+                )));
+            }
+            let nv = input.mesh.vertex_count();
+            let mut all = Vec::with_capacity(frames);
+            for f in 0..frames {
+                let m = provider.correspondences(f)?;
+                if let Some(c) = m
+                    .iter()
+                    .find(|c| c.vertex as usize >= nv || !c.pixel.iter().all(|v| v.is_finite()))
+                {
+                    return Err(Error::Provider(format!(
+                        "the correspondences ({}) of frame {f} match vertex {} at pixel {:?}; vertices must be below {nv} and pixels finite",
+                        provider.name(),
+                        c.vertex,
+                        c.pixel
+                    )));
+                }
+                all.push(m);
+            }
+            all
+        }
+    };
 
     job.stage("initialise");
     let t = Instant::now();
@@ -237,9 +302,11 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         segments: &segments,
         points_per_bone: config.chamfer_points_per_bone,
         pairs: &pairs,
+        correspondences: &matches,
     };
     let weights = Weights {
         render: f64::from(config.lambda_render),
+        keyp: f64::from(config.lambda_keyp),
         mask: f64::from(config.mask_weight),
         chamf: f64::from(config.lambda_chamf),
         arap: f64::from(config.lambda_arap),
@@ -286,13 +353,14 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
             }
             let f = order.pop().unwrap_or(0);
             let frame = model.frame(&params, &canon, &poses, f)?;
-            let (r, c, a) = objective::frame_terms(
+            let (r, c, a, k) = objective::frame_terms(
                 &model, &params, &canon, &frame, &targets, &weights, share, &mut cg, &mut pg,
                 &mut grads,
             )?;
             terms.render += share * r;
             terms.chamfer += share * c;
             terms.arap += share * a;
+            terms.keyp += share * k;
         }
         let (smooth, trans) =
             objective::motion_terms(&poses, &params, &weights, &mut pg, &mut grads);
@@ -301,6 +369,7 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         terms.total = weights.render * terms.render
             + weights.chamf * terms.chamfer
             + weights.arap * terms.arap
+            + weights.keyp * terms.keyp
             + weights.smooth * smooth
             + weights.trans * trans;
         last = terms;

@@ -12,6 +12,9 @@
 //!   (Zhang-Suen, [`crate::image::thin`]);
 //! - `L_arap` (Eq. 5): `log(1 + | |v̄_k - v̄_n| - |x_k - x_n| |)` over
 //!   canonical neighbours, distances in target diagonals;
+//! - `L_keyp` (Eq. 1, with a correspondence provider): the mean L1 pixel
+//!   distance between each corresponding target vertex, posed and
+//!   projected, and the source pixel it was matched to;
 //!
 //! and over all frames (Eq. 2 and 4, means over frames):
 //! - `L_smooth = mean_t (Σ_j |θ_j^t - θ_j^{t-1}|_1 + |δ^t - δ^{t-1}|_1)`,
@@ -40,6 +43,7 @@ pub struct LossTerms {
     pub render: f64,
     pub chamfer: f64,
     pub arap: f64,
+    pub keyp: f64,
     pub smooth: f64,
     pub trans: f64,
     /// Eq. 1's weighted total.
@@ -50,6 +54,7 @@ pub struct LossTerms {
 #[derive(Debug, Clone, Copy)]
 pub struct Weights {
     pub render: f64,
+    pub keyp: f64,
     pub mask: f64,
     pub chamf: f64,
     pub arap: f64,
@@ -68,6 +73,9 @@ pub struct Targets<'a> {
     pub segments: &'a [(usize, usize)],
     pub points_per_bone: usize,
     pub pairs: &'a [[u32; 2]],
+    /// Per frame `(target vertex, source pixel)` matches for L_keyp (empty
+    /// without a correspondence provider).
+    pub correspondences: &'a [Vec<super::Correspondence>],
 }
 
 /// The thinned skeleton of a mask (`> 0.5`) as pixel centres, every n-th
@@ -169,7 +177,7 @@ pub fn iou(alpha: &[f32], mask: &[f32]) -> f64 {
 
 /// Per-frame terms of one rendered frame, adding their gradients (scaled
 /// by `share`, the frame's weight in the step) into the model's
-/// accumulators. Returns `(render, chamfer, arap)` unweighted.
+/// accumulators. Returns `(render, chamfer, arap, keyp)` unweighted.
 #[allow(clippy::too_many_arguments)]
 pub fn frame_terms(
     model: &Model,
@@ -182,7 +190,7 @@ pub fn frame_terms(
     cg: &mut CanonicalGrads,
     pg: &mut PoseGrads,
     grads: &mut Params,
-) -> Result<(f64, f64, f64)> {
+) -> Result<(f64, f64, f64, f64)> {
     let t = frame.frame;
     let view = targets.view;
     let px = view.width * view.height;
@@ -311,8 +319,40 @@ pub fn frame_terms(
         }
     }
     arap /= pairs.len().max(1) as f64;
+
+    // L_keyp: matched vertices, posed and projected, against their pixels.
+    let mut keyp = 0.0;
+    let matches = targets
+        .correspondences
+        .get(t)
+        .map_or(&[][..], Vec::as_slice);
+    if !matches.is_empty() && w.keyp > 0.0 {
+        let world: Vec<[f64; 3]> = matches
+            .iter()
+            .map(|m| {
+                model
+                    .world_from_object
+                    .apply(frame.centres[m.vertex as usize])
+            })
+            .collect();
+        let proj = view.project(&world)?;
+        let k = w.keyp * share / matches.len() as f64;
+        for (i, m) in matches.iter().enumerate() {
+            let s = proj.screen.xyz[i];
+            let e = [s[0] - m.pixel[0], s[1] - m.pixel[1]];
+            keyp += e[0].abs() + e[1].abs();
+            let j = proj.jacobian[i];
+            let gw = [0, 1, 2].map(|c| k * (j[0][c] * sign(e[0]) + j[1][c] * sign(e[1])));
+            let go = mtv(&w_lin, gw);
+            let v = m.vertex as usize;
+            for c in 0..3 {
+                d_centres[v][c] += go[c];
+            }
+        }
+        keyp /= matches.len() as f64;
+    }
     model.frame_backward(c, frame, &d_centres, &d_factors, &d_heads, cg, pg, grads)?;
-    Ok((render_loss, chamfer, arap))
+    Ok((render_loss, chamfer, arap, keyp))
 }
 
 /// Eq. 2 (with the alignment, module doc) and Eq. 4 over all frames, their
@@ -410,7 +450,7 @@ mod tests {
         .unwrap()
     }
 
-    /// Eq. 2-5's Chamfer, ARAP, smoothness and transformation terms (the
+    /// Eq. 1-5's keypoint, Chamfer, ARAP, smoothness and transformation terms (the
     /// render term's kernels have their own checks) against central
     /// differences.
     #[test]
@@ -434,6 +474,16 @@ mod tests {
             .filter(|&(_, b)| model.rig.rest_lengths[b] > 0.0)
             .collect();
         let pairs = model.gaussians.neighbour_pairs(4).unwrap();
+        let correspondences: Vec<Vec<super::super::Correspondence>> = (0..frames)
+            .map(|f| {
+                (0..5)
+                    .map(|i| super::super::Correspondence {
+                        vertex: (3 * i + f) as u32,
+                        pixel: [7.0 + 5.0 * i as f64, 30.0 - 3.0 * i as f64],
+                    })
+                    .collect()
+            })
+            .collect();
         let targets = Targets {
             view: &v,
             rgb: &rgb,
@@ -442,9 +492,11 @@ mod tests {
             segments: &segments,
             points_per_bone: 3,
             pairs: &pairs,
+            correspondences: &correspondences,
         };
         let w = Weights {
             render: 0.0,
+            keyp: 0.05,
             mask: 1.0,
             chamf: 0.01,
             arap: 1.0,
@@ -458,7 +510,7 @@ mod tests {
             let mut cg = super::super::model::CanonicalGrads::zeros(model.gaussians.len(), nb);
             let mut pg = super::super::model::PoseGrads::zeros(frames, nb);
             let f = model.frame(p, &c, &poses, 1).unwrap();
-            let (_, ch, ar) = frame_terms(
+            let (_, ch, ar, kp) = frame_terms(
                 &model, p, &c, &f, &targets, &w, 1.0, &mut cg, &mut pg, &mut g,
             )
             .unwrap();
@@ -468,7 +520,7 @@ mod tests {
             if let Some(out) = grads {
                 *out = g;
             }
-            w.chamf * ch + w.arap * ar + w.smooth * sm + w.trans * tr
+            w.chamf * ch + w.arap * ar + w.keyp * kp + w.smooth * sm + w.trans * tr
         };
         let mut grads = p.zeros_like();
         total(&p, Some(&mut grads));
