@@ -91,6 +91,22 @@ pub struct EwaProjection<T> {
 }
 
 impl<T: Real> EwaProjection<T> {
+    /// The projection of per-Gaussian `(mean, depth, cov)` entries.
+    fn gather(entries: Vec<([T; 2], T, [T; 3])>) -> Self {
+        let n = entries.len();
+        let mut proj = EwaProjection {
+            mean: Vec::with_capacity(n),
+            depth: Vec::with_capacity(n),
+            cov: Vec::with_capacity(n),
+        };
+        for (m, d, c) in entries {
+            proj.mean.push(m);
+            proj.depth.push(d);
+            proj.cov.push(c);
+        }
+        proj
+    }
+
     /// The projected Gaussians with their colours and opacities, ready for
     /// [`super::splat::splat_covariance`] (which validates the lengths).
     pub fn with_appearance(
@@ -360,17 +376,7 @@ pub fn project_ewa<T: Real>(view: &CameraView, g: &WorldGaussians<T>) -> Result<
     }
     let one = |i: usize| project_one(&cam, g.centre[i], g.log_scale[i], g.rotation[i]);
     let out = map_gaussians(n, one);
-    let mut proj = EwaProjection {
-        mean: Vec::with_capacity(n),
-        depth: Vec::with_capacity(n),
-        cov: Vec::with_capacity(n),
-    };
-    for (m, d, c) in out {
-        proj.mean.push(m);
-        proj.depth.push(d);
-        proj.cov.push(c);
-    }
-    Ok(proj)
+    Ok(EwaProjection::gather(out))
 }
 
 /// `one(i)` for every Gaussian in index order: sequential below
@@ -543,17 +549,7 @@ pub fn project_ewa_factored<T: Real>(
     let n = validate_factored(view, g)?;
     let cam = Cam::<T>::of(view);
     let out = map_gaussians(n, |i| project_factored_one(&cam, g.centre[i], &g.factor[i]));
-    let mut proj = EwaProjection {
-        mean: Vec::with_capacity(n),
-        depth: Vec::with_capacity(n),
-        cov: Vec::with_capacity(n),
-    };
-    for (m, d, c) in out {
-        proj.mean.push(m);
-        proj.depth.push(d);
-        proj.cov.push(c);
-    }
-    Ok(proj)
+    Ok(EwaProjection::gather(out))
 }
 
 /// Backward of [`project_ewa_factored`]: gradients of the centres and the
