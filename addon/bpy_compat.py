@@ -3,7 +3,8 @@
 Each helper detects the feature from the RNA description instead of comparing
 version numbers, so a point release that back-ports an API keeps working.
 This module imports nothing from the rest of the add-on, so `scene_read` and
-`scene_write` can load it either as a package sibling or by path.
+`scene_write` (its `compat` module) can load it either as a package sibling or
+by path.
 """
 
 import bpy

@@ -29,11 +29,18 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def load_addon_module(name):
-    """Import `addon/<name>.py` by path (works without the installed extension)."""
+    """Import `addon/<name>.py`, or the package `addon/<name>/`, by path (works
+    without the installed extension)."""
     key = f"limber_addon_{name}"
     module = sys.modules.get(key)
     if module is None:
-        spec = importlib.util.spec_from_file_location(key, os.path.join(ADDON, name + ".py"))
+        package = os.path.join(ADDON, name)
+        if os.path.isdir(package):
+            spec = importlib.util.spec_from_file_location(
+                key, os.path.join(package, "__init__.py"), submodule_search_locations=[package]
+            )
+        else:
+            spec = importlib.util.spec_from_file_location(key, os.path.join(ADDON, name + ".py"))
         module = importlib.util.module_from_spec(spec)
         sys.modules[key] = module
         spec.loader.exec_module(module)

@@ -292,14 +292,14 @@ def test_failure_midway_leaves_the_scene_as_before(mods, tmp_path, monkeypatch, 
     before = fingerprint()
     calls = {"n": 0}
     if failing == "cameras":
-        original = mods["write"]._write_cameras
+        original = mods["write"].cameras.write_cameras
 
         def broken(*args, **kwargs):
             calls["n"] += 1
             original(*args, **kwargs)  # create the cameras, then fail
             raise RuntimeError("injected failure")
 
-        monkeypatch.setattr(mods["write"], "_write_cameras", broken)
+        monkeypatch.setattr(mods["write"].cameras, "write_cameras", broken)
     else:
         def broken(*args, **kwargs):
             # By now the flat material, the slot change, the shape key value

@@ -5,8 +5,8 @@ Undo: `bpy.ops.ed.undo` cannot run in background bpy (its poll needs a
 window; `test_undo_is_not_available_headless` pins that fact, so the day it
 becomes possible this test fails and a real undo test replaces it). One undo
 step per write-back is therefore argued by design, see the module docstring
-of addon/scene_write.py: write_character pushes no undo step itself and
-every operator it calls runs nested inside the calling operator, whose
+of addon/scene_write/__init__.py: write_character pushes no undo step itself
+and every operator it calls runs nested inside the calling operator, whose
 `bl_options = {'REGISTER', 'UNDO'}` makes Blender push exactly one memfile
 step after execute(); `test_write_pushes_no_undo_step_of_its_own` checks
 the "pushes nothing itself" half through the undo history length.
@@ -366,8 +366,10 @@ def test_existing_names_are_refused(tube):
 # -------------------------------------------------------------- all or nothing
 
 
-@pytest.mark.parametrize("failing", ["_write_attributes", "_write_point_cloud", "_fill_fcurves",
-                                     "_add_armature_modifier"])
+# "module.function" of scene_write: write_character and the writers call
+# each other through their modules, so replacing the attribute takes effect.
+@pytest.mark.parametrize("failing", ["attributes.write_attributes", "point_clouds.write_point_cloud",
+                                     "fcurves.fill_fcurves", "armature.add_armature_modifier"])
 def test_failure_midway_leaves_the_scene_exactly_as_before(tube, monkeypatch, failing):
     # A pre-existing scene to protect: a second mesh, an action, a selection.
     other = mf.tube_mesh("Other", rings=3, segments=4)
@@ -376,24 +378,26 @@ def test_failure_midway_leaves_the_scene_exactly_as_before(tube, monkeypatch, fa
     bpy.data.actions.new("UserAction")
     payload = mf.character_payload(tube, bones=4, frames=5, shape_keys=2, seed=9)
     before = scene_fingerprint()
-    original = getattr(scene_write, failing)
+    module_name, failing = failing.split(".")
+    module = getattr(scene_write, module_name)
+    original = getattr(module, failing)
     calls = {"n": 0}
 
     def fail_after_some_work(*args, **kwargs):
         calls["n"] += 1
         result = original(*args, **kwargs)
         # Let the first call finish (so data exists to clean up), then fail.
-        if calls["n"] >= 2 or failing in ("_write_point_cloud", "_add_armature_modifier"):
+        if calls["n"] >= 2 or failing in ("write_point_cloud", "add_armature_modifier"):
             raise RuntimeError("injected failure")
         return result
 
-    monkeypatch.setattr(scene_write, failing, fail_after_some_work)
+    monkeypatch.setattr(module, failing, fail_after_some_work)
     with pytest.raises(RuntimeError, match="injected failure"):
         scene_write.write_character(bpy.context, tube, payload)
     assert calls["n"] >= 1
     assert scene_fingerprint() == before
     # And the same payload then writes cleanly, with the names it asked for.
-    monkeypatch.setattr(scene_write, failing, original)
+    monkeypatch.setattr(module, failing, original)
     created = scene_write.write_character(bpy.context, tube, payload)
     assert created["armature_object"] == "Body_rig"
     assert created["actions"] == ["Body_clip_0", "Body_clip_1"]
@@ -491,7 +495,7 @@ def test_write_inside_an_undo_operator(tube, test_operator, monkeypatch):
     bpy.context.view_layer.objects.active = tube
     payload = mf.character_payload(tube, bones=4, frames=3, shape_keys=2, seed=8)
     _OPERATOR_PAYLOAD["payload"] = payload
-    monkeypatch.setattr(scene_write, "_FAST_WEIGHTS_MIN_CALLS", 1)  # exercise modifier_apply too
+    monkeypatch.setattr(scene_write.skin, "FAST_WEIGHTS_MIN_CALLS", 1)  # exercise modifier_apply too
     assert test_operator() == {"FINISHED"}
     created = _OPERATOR_PAYLOAD["created"]
     assert bpy.data.objects[created["armature_object"]].type == "ARMATURE"
@@ -510,7 +514,7 @@ def test_write_inside_an_undo_operator(tube, test_operator, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("injected failure")
 
-    monkeypatch.setattr(scene_write, "_write_point_cloud", broken)
+    monkeypatch.setattr(scene_write.point_clouds, "write_point_cloud", broken)
     # Headless, an operator's ERROR report surfaces as a RuntimeError.
     with pytest.raises(RuntimeError, match="injected failure"):
         test_operator()

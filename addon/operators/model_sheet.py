@@ -215,7 +215,7 @@ def polygon_majority(tri_polygon, tri_labels, polygon_count):
 def _result_array(result, key, dtype, shape):
     if key not in result:
         raise SheetInputError(f"the core's result has no '{key}'")
-    return scene_write._array(result[key], dtype, shape, f"model_sheet result '{key}'")
+    return scene_write.checks.as_array(result[key], dtype, shape, f"model_sheet result '{key}'")
 
 
 def sheet_payload(target, tri_polygon, result, view_sources, names, decal_radius_px=DEFAULT_DECAL_RADIUS_PX):

@@ -137,7 +137,7 @@ def _copy_vertex_groups(target, groups):
 
 def _offsets_key_on(context, target, deltas, rollback):
     """The offsets as the shape key ``Limber Offsets`` at value 1 over a Basis."""
-    blocks, _ = scene_write._write_shape_keys(
+    blocks, _ = scene_write.shape_keys.write_shape_keys(
         context, target, {"names": [OFFSETS_KEY], "deltas": deltas[None], "animation": None},
         rollback,
     )
@@ -287,7 +287,7 @@ class LIMBER_OT_transfer_motion_from_video(jobs.LimberJobOperator, bpy.types.Ope
                 copy.parent = arm_obj
                 copy.matrix_parent_inverse = arm_obj.matrix_world.inverted()
                 _copy_vertex_groups(copy, part["groups"])
-                scene_write._add_armature_modifier(copy, arm_obj, rollback)
+                scene_write.armature.add_armature_modifier(copy, arm_obj, rollback)
                 keys[name] = _offsets_key_on(context, copy, rows(part, offsets, False), rollback)
                 copies.append(name)
             return {"meshes": copies, "offsets_keys": keys}
