@@ -32,6 +32,7 @@ def mods(addon):
     base = "bl_ext.user_default.limber"
     return {
         "sheet": import_module(base + ".operators.model_sheet"),
+        "sheet_io": import_module(base + ".model_sheet_io"),
         "render": import_module(base + ".layered_render"),
         "write": import_module(base + ".scene_write"),
         "read": import_module(base + ".scene_read"),
@@ -90,7 +91,7 @@ def hand_made_result(obj, mods, yaws=(0.0, 180.0)):
     """A model_sheet result for `obj` in the contract's shapes, plus its
     triangle -> polygon map and the truth used to check it."""
     mesh_data = mods["read"].read_mesh(obj, bpy.context.evaluated_depsgraph_get())
-    tri_polygon = mods["sheet"].triangle_polygons(obj.data, mesh_data["tri_loops"])
+    tri_polygon = mods["sheet_io"].triangle_polygons(obj.data, mesh_data["tri_loops"])
     polygon_labels = polygon_labels_by_height(obj.data)
     tri_labels = polygon_labels[tri_polygon]
     deformed = mesh_data["positions"] * np.float32(1.1) + np.float32([0.0, 0.0, 0.05])
@@ -174,7 +175,7 @@ def test_write_back_holds_every_layer(mods, tmp_path):
     result, tri_polygon, polygon_labels = hand_made_result(obj, mods, yaws)
     base = np.empty(len(obj.data.vertices) * 3, np.float32)
     obj.data.vertices.foreach_get("co", base)
-    created = mods["sheet"].write_sheet_result(
+    created = mods["sheet_io"].write_sheet_result(
         bpy.context, obj, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws), yaws)
     )
     mesh = obj.data
@@ -273,7 +274,7 @@ def test_cameras_of_a_scaled_object_keep_unit_scale(mods):
 
 
 def test_polygon_majority_label_and_ties(mods):
-    sheet = mods["sheet"]
+    sheet = mods["sheet_io"]
     # polygon 0: labels 2, 1, 2 -> 2 (first such triangle 0); polygon 1: tie 3 / 1 -> 1 (triangle 4).
     labels, first = sheet.polygon_majority([0, 0, 0, 1, 1], [2, 1, 2, 3, 1], 2)
     assert labels.tolist() == [2, 1] and first.tolist() == [0, 4]
@@ -310,11 +311,11 @@ def test_failure_midway_leaves_the_scene_as_before(mods, tmp_path, monkeypatch, 
 
         monkeypatch.setattr(mods["render"], "decal_material", broken)
     with pytest.raises(RuntimeError, match="injected failure"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, result, sources)
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, result, sources)
     assert calls["n"] == 1
     assert fingerprint() == before
     monkeypatch.undo()
-    created = mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, result, sources)
+    created = mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, result, sources)
     assert created["cameras"]["collection"] == "Limber Sheet Views"
 
 
@@ -331,7 +332,7 @@ def test_boundary_diagonals_of_quads_are_dropped(mods, tmp_path):
     diagonals = np.array([[corners[0], corners[2]], [corners[1], corners[3]]], np.uint32)
     sources = view_sources(drawing_files(tmp_path, yaws), yaws)
     with_diagonals = dict(result, boundary_edges=np.concatenate([result["boundary_edges"], diagonals]))
-    created = mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, with_diagonals, sources)
+    created = mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, with_diagonals, sources)
     assert created["freestyle_edges"] == len(result["boundary_edges"]) == 32
     # A pair that is neither an edge nor inside one polygon does not belong to this mesh.
     bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -340,8 +341,8 @@ def test_boundary_diagonals_of_quads_are_dropped(mods, tmp_path):
     north, south = 0, len(obj.data.vertices) - 1
     far = dict(result, boundary_edges=np.array([[north, south]], np.uint32))
     before = fingerprint()
-    with pytest.raises(mods["sheet"].SheetInputError, match="neither an edge nor in one polygon"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, far, sources)
+    with pytest.raises(mods["sheet_io"].SheetInputError, match="neither an edge nor in one polygon"):
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, far, sources)
     assert fingerprint() == before
 
 
@@ -352,21 +353,21 @@ def test_invalid_results_are_rejected_before_any_change(mods, tmp_path):
     sources = view_sources(drawing_files(tmp_path, yaws), yaws)
     before = fingerprint()
     bad = dict(result, boundary_edges=np.array([[0, 40]], np.uint32))  # not an edge
-    with pytest.raises(mods["sheet"].SheetInputError, match="neither an edge nor in one polygon"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
+    with pytest.raises(mods["sheet_io"].SheetInputError, match="neither an edge nor in one polygon"):
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     bad = dict(result, face_labels=result["face_labels"] + 3)
-    with pytest.raises(mods["sheet"].SheetInputError, match="palette has 3 colours"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
+    with pytest.raises(mods["sheet_io"].SheetInputError, match="palette has 3 colours"):
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     bad = dict(result, positions=result["positions"][:-1])
     with pytest.raises(mods["write"].PayloadError, match="'positions'"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     bad = dict(result, cameras=result["cameras"][:1])
-    with pytest.raises(mods["sheet"].SheetInputError, match="1 cameras for 2 views"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
+    with pytest.raises(mods["sheet_io"].SheetInputError, match="1 cameras for 2 views"):
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     camera = dict(sheet_camera(0.0), world_from_camera=(np.eye(4) * 2).tolist())
     bad = dict(result, cameras=[camera, result["cameras"][1]])
     with pytest.raises(mods["write"].PayloadError, match="must be a rotation|last row"):
-        mods["sheet"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
+        mods["sheet_io"].write_sheet_result(bpy.context, obj, tri_polygon, bad, sources)
     assert fingerprint() == before
 
 
@@ -407,14 +408,14 @@ def test_vertex_colours_go_to_the_core_as_srgb(mods):
     attribute.data.foreach_set("color", point.reshape(-1))
     mesh.color_attributes.active_color = attribute
     data = mods["read"].read_mesh(obj, bpy.context.evaluated_depsgraph_get())
-    got = mods["sheet"]._vertex_colours_srgb(mesh, data)
+    got = mods["sheet_io"].vertex_colours_srgb(mesh, data)
     np.testing.assert_allclose(got, mods["render"].linear_to_srgb(point[:, :3]), atol=1e-6)
     corner = mesh.color_attributes.new("CornerCol", "FLOAT_COLOR", "CORNER")
     corner_verts = data["corner_verts"].astype(np.int64)
     corner.data.foreach_set("color", point[corner_verts].reshape(-1))
     mesh.color_attributes.active_color = corner
     data = mods["read"].read_mesh(obj, bpy.context.evaluated_depsgraph_get())
-    got = mods["sheet"]._vertex_colours_srgb(mesh, data)  # corners of a vertex agree: their mean is it
+    got = mods["sheet_io"].vertex_colours_srgb(mesh, data)  # corners of a vertex agree: their mean is it
     np.testing.assert_allclose(got, mods["render"].linear_to_srgb(point[:, :3]), atol=1e-5)
 
 
@@ -425,7 +426,7 @@ def test_preview_renders_flat_colours_lines_and_visible_decals(mods, tmp_path):
     obj = uv_sphere()
     yaws = (0.0, 180.0)
     result, tri_polygon, _ = hand_made_result(obj, mods, yaws)
-    mods["sheet"].write_sheet_result(
+    mods["sheet_io"].write_sheet_result(
         bpy.context, obj, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws), yaws))
     scene = bpy.context.scene
     scene.render.engine = "BLENDER_WORKBENCH"
@@ -493,7 +494,7 @@ def test_preview_restores_render_settings_on_error(mods, tmp_path, monkeypatch):
     obj = uv_sphere()
     yaws = (0.0, 180.0)
     result, tri_polygon, _ = hand_made_result(obj, mods, yaws)
-    mods["sheet"].write_sheet_result(
+    mods["sheet_io"].write_sheet_result(
         bpy.context, obj, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws), yaws))
     scene = bpy.context.scene
     scene.render.engine = "BLENDER_WORKBENCH"
@@ -748,7 +749,7 @@ def test_operator_end_to_end_on_a_rendered_sheet(mods, tmp_path):
     result["decal_colours"] = result["decal_colours"][:0]
     result["decal_views"] = result["decal_views"][:0]
     result["cameras"] = [sheet_camera(yaw, resolution=128) for yaw in yaws]
-    mods["sheet"].write_sheet_result(
+    mods["sheet_io"].write_sheet_result(
         bpy.context, truth, tri_polygon, result, view_sources(drawing_files(tmp_path, yaws, 128), yaws))
     _, renders = mods["render"].preview_sheet(bpy.context, truth, str(tmp_path / "truth.png"), samples=4)
     sheet_dir = tmp_path / "sheet"
