@@ -21,7 +21,8 @@ panel re-runs minutes of work synchronously on every tweak (their options
 live in the Limber tab instead).
 
 The source object is protected while the job runs: ``prepare`` stores a
-``result_copy.SourceGuard`` in ``self.source_guard``; the modal loop polls
+``result_copy.SourceGuard`` (``SourceGuards`` for several sources) in
+``self.source_guard``; the modal loop polls
 it on every timer tick and cancels the worker as soon as the source is
 deleted (the job then reports that, as an error, instead of "cancelled"),
 and the write-back checks it in full (``result_copy.write_onto_copy``), so

@@ -10,10 +10,12 @@ is that convention, shared by the operators:
 - `bare_copy`: the copy itself, with the core's positions;
 - `SourceGuard`: what a job remembers of its source when it starts, checked
   before writing back so a source deleted, replaced or edited while the job
-  ran is reported instead of written onto;
+  ran is reported instead of written onto (`SourceGuards`: the same for a
+  job of several sources);
 - `write_onto_copy`: the whole write-back (check the source, copy, write,
   select, record the report), all or nothing: when writing fails the copy
-  is removed again.
+  is removed again; `write_onto_copies` the same for several sources, one
+  copy each.
 """
 
 import hashlib
@@ -55,10 +57,12 @@ def name_payload(payload, target):
     return payload
 
 
-def bare_copy(context, source, positions):
+def bare_copy(context, source, positions, matrix_world=None):
     """A bare copy of `source` (materials and UVs kept; no modifiers, vertex
     groups, shape keys, parent or animation) with the core's `positions`
-    (f32[V,3], object space), linked to the source's collections."""
+    (f32[V,3], object space), linked to the source's collections, at the
+    source's world matrix or at `matrix_world` (a mathutils.Matrix) when
+    given."""
     mesh = source.data.copy()
     mesh.name = unique_name(bpy.data.meshes, f"{source.data.name}_limber")
     obj = bpy.data.objects.new(unique_name(bpy.data.objects, f"{source.name}_limber"), mesh)
@@ -71,7 +75,7 @@ def bare_copy(context, source, positions):
         mesh.animation_data_clear()
         mesh.vertices.foreach_set("co", np.ascontiguousarray(positions, np.float32).reshape(-1))
         mesh.update()
-        obj.matrix_world = source.matrix_world.copy()
+        obj.matrix_world = (source.matrix_world if matrix_world is None else matrix_world).copy()
         collections = source.users_collection or (context.scene.collection,)
         for collection in collections:
             collection.objects.link(obj)
@@ -164,6 +168,26 @@ class SourceGuard:
         return obj
 
 
+class SourceGuards:
+    """The sources of a job that reads several objects: a `SourceGuard` of
+    each, in order. `lost()` is the first lost source's reason (None while
+    all exist), `check(error)` the list of source objects, each checked by
+    `SourceGuard.check`."""
+
+    def __init__(self, objects):
+        self.guards = [SourceGuard(obj) for obj in objects]
+
+    def lost(self):
+        for guard in self.guards:
+            reason = guard.lost()
+            if reason is not None:
+                return reason
+        return None
+
+    def check(self, error=ValueError):
+        return [guard.check(error) for guard in self.guards]
+
+
 def write_onto_copy(context, source, positions, write, report, error=ValueError):
     """Writes a result onto a bare copy of the job's source object.
 
@@ -204,3 +228,52 @@ def write_onto_copy(context, source, positions, write, report, error=ValueError)
         default=str,
     )
     return source, target, created
+
+
+def write_onto_copies(context, sources, positions, write, report, matrices=None, record=None,
+                      error=ValueError):
+    """Writes one result onto bare copies of several source objects.
+
+    `sources` is the job's `SourceGuards` (checked first: a source deleted,
+    replaced or edited while the job ran raises `error` and nothing is
+    written); `positions` the copies' f32[V,3] object-space positions, one
+    per source; `matrices` their world matrices (mathutils.Matrix; default
+    each source's own). `write(copies)` writes the result onto the copies
+    and returns its dict of created names; if it raises, every copy is
+    removed and the error propagates. Afterwards the copies are the selected
+    objects, the first one active, and the report is recorded under
+    ``window_manager[LAST_REPORT]`` as {"object", "source" (the first copy
+    and its source), "objects", "sources" (all, in order), "created",
+    "report"} plus the items of `record`.
+
+    Returns (sources, copies, created).
+    """
+    objects = sources.check(error)
+    matrices = matrices or [None] * len(objects)
+    copies = []
+    try:
+        for source, points, matrix in zip(objects, positions, matrices):
+            copies.append(bare_copy(context, source, points, matrix))
+        created = write(copies)
+    except Exception:
+        for copy in reversed(copies):
+            remove_copy(copy)
+        raise
+    for obj in context.view_layer.objects:
+        obj.select_set(False)
+    for copy in copies:
+        copy.select_set(True)
+    context.view_layer.objects.active = copies[0]
+    context.window_manager[LAST_REPORT] = json.dumps(
+        {
+            "object": copies[0].name,
+            "source": objects[0].name,
+            "objects": [copy.name for copy in copies],
+            "sources": [source.name for source in objects],
+            "created": created,
+            "report": report,
+            **(record or {}),
+        },
+        default=str,
+    )
+    return objects, copies, created

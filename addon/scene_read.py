@@ -520,6 +520,77 @@ def sample_mesh_animation(obj, depsgraph, frame_start, frame_end, context=None):
     return frames
 
 
+def sample_meshes(objects, frame_start, frame_end, context=None):
+    """Evaluated vertices and world matrices of several objects at each frame
+    of [frame_start, frame_end], one frame change per frame for all of them.
+
+    Returns one dict per object, in `objects`' order: "positions" f32[F,V,3]
+    in the object's space (what `sample_mesh_animation` gives), and
+    "world_from_object" f32[F,4,4], the evaluated world matrix at each frame
+    (it moves for a child of an animated bone, object or constraint). Both
+    together give the world positions (`to_world`). The scene's current
+    frame is restored afterwards. Raises SceneDataError for a non-mesh or
+    a vertex count that changes between frames.
+    """
+    objects = list(objects)
+    if not objects or any(obj is None for obj in objects):
+        raise SceneDataError("sample_meshes: give the objects to sample")
+    frame_start, frame_end = int(frame_start), int(frame_end)
+    if frame_end < frame_start:
+        raise SceneDataError(
+            f"sample_meshes: frame_end ({frame_end}) is before frame_start ({frame_start})"
+        )
+    context = context or bpy.context
+    scene = context.scene
+    count = frame_end - frame_start + 1
+    saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
+    out = [None] * len(objects)
+    try:
+        for offset, frame in enumerate(range(frame_start, frame_end + 1)):
+            scene.frame_set(frame)
+            depsgraph = context.evaluated_depsgraph_get()
+            for index, obj in enumerate(objects):
+                evaluated = obj.evaluated_get(depsgraph)
+                mesh = evaluated.to_mesh()
+                try:
+                    if mesh is None:
+                        raise SceneDataError(
+                            f"sample_meshes: '{obj.name}' has no mesh at frame {frame}"
+                        )
+                    vertices = len(mesh.vertices)
+                    if out[index] is None:
+                        out[index] = {
+                            "positions": np.empty((count, vertices, 3), dtype=np.float32),
+                            "world_from_object": np.empty((count, 4, 4), dtype=np.float32),
+                        }
+                    elif vertices != out[index]["positions"].shape[1]:
+                        raise SceneDataError(
+                            f"sample_meshes: '{obj.name}' has {vertices} vertices at frame "
+                            f"{frame} but {out[index]['positions'].shape[1]} at frame "
+                            f"{frame_start}; sample only animations with constant topology"
+                        )
+                    mesh.vertices.foreach_get("co", out[index]["positions"][offset].reshape(-1))
+                    out[index]["world_from_object"][offset] = _matrix(evaluated.matrix_world)
+                finally:
+                    evaluated.to_mesh_clear()
+    finally:
+        scene.frame_set(saved_frame, subframe=saved_subframe)
+    return out
+
+
+def to_world(positions, world_from_object):
+    """Object-space `positions` f32[..., V, 3] moved into world space by
+    `world_from_object` f32[4,4] (one matrix) or f32[F,4,4] (one per frame of
+    f32[F,V,3] positions), computed in float64, returned as float32."""
+    matrix = np.asarray(world_from_object, dtype=np.float64)
+    points = np.asarray(positions, dtype=np.float64)
+    if matrix.ndim == 2:
+        moved = points @ matrix[:3, :3].T + matrix[:3, 3]
+    else:
+        moved = np.einsum("fvj,fij->fvi", points, matrix[:, :3, :3]) + matrix[:, None, :3, 3]
+    return np.ascontiguousarray(moved, dtype=np.float32)
+
+
 # ----------------------------------------------------------- image sequences
 
 _IMAGE_EXTENSIONS = {".png", ".jpg", ".jpeg", ".exr"}

@@ -295,6 +295,51 @@ def test_sample_shape_key_and_armature_animation(empty_scene):
     np.testing.assert_allclose(frames, expected, atol=1e-5)
 
 
+def test_sample_meshes_reads_each_object_and_its_world_matrix(empty_scene):
+    """Several objects at one frame change per frame: object-space vertices
+    as sample_mesh_animation gives them, and the world matrix each frame;
+    to_world puts them where Blender shows them."""
+    scene = bpy.context.scene
+    carrier = bpy.data.objects.new("Carrier", None)
+    scene.collection.objects.link(carrier)
+    carrier.location = (0.0, 0.0, 0.0)
+    carrier.keyframe_insert("location", frame=1)
+    carrier.location = (1.0, 2.0, 0.5)
+    carrier.rotation_euler = (0.0, 0.0, 0.7)
+    carrier.keyframe_insert("location", frame=4)
+    carrier.keyframe_insert("rotation_euler", frame=4)
+    carried = mf.tube_mesh("Carried", rings=4, segments=5)
+    carried.parent = carrier
+    carried.scale = (2.0, 2.0, 2.0)
+    still = mf.tube_mesh("Still", rings=3, segments=4)
+    still.location = (-1.0, 0.0, 0.0)
+    scene.frame_set(2)
+    got = scene_read.sample_meshes([carried, still], 1, 4)
+    assert scene.frame_current == 2
+    assert [g["positions"].shape for g in got] == [
+        (4, len(carried.data.vertices), 3), (4, len(still.data.vertices), 3)
+    ]
+    for obj, sample in zip((carried, still), got):
+        np.testing.assert_array_equal(
+            sample["positions"], scene_read.sample_mesh_animation(obj, None, 1, 4)
+        )
+        assert sample["world_from_object"].shape == (4, 4, 4)
+    world = scene_read.to_world(got[0]["positions"], got[0]["world_from_object"])
+    for offset, frame in enumerate(range(1, 5)):
+        scene.frame_set(frame)
+        matrix = carried.matrix_world
+        want = np.array([matrix @ v.co for v in carried.data.vertices], np.float32)
+        np.testing.assert_allclose(world[offset], want, atol=1e-5)
+        np.testing.assert_allclose(got[0]["world_from_object"][offset], np.array(matrix), atol=1e-6)
+        np.testing.assert_allclose(
+            scene_read.to_world(got[1]["positions"][offset], got[1]["world_from_object"][offset]),
+            got[1]["positions"][offset] + np.array([-1.0, 0.0, 0.0], np.float32), atol=1e-6,
+        )
+    assert np.abs(world[3] - world[0]).max() > 0.5
+    with pytest.raises(scene_read.SceneDataError, match="before frame_start"):
+        scene_read.sample_meshes([carried], 4, 1)
+
+
 def test_sample_alembic_mesh_cache(empty_scene, tmp_path):
     obj = mf.tube_mesh("Wave", rings=5, segments=5)
     payload = mf.character_payload(obj, bones=1, frames=4, shape_keys=1, seed=6,

@@ -2,9 +2,10 @@
 
 The motion comes from one of three sources (the ``source`` property):
 
-- ``EXAMPLE``: the active mesh's own animation, sampled from the evaluated
-  mesh over a frame range (any deformer: armature, shape keys, mesh cache,
-  geometry nodes);
+- ``EXAMPLE``: the selected meshes' own animation, sampled from the
+  evaluated meshes over a frame range (any deformer: armature, shape keys,
+  mesh cache, geometry nodes; and whatever carries the object, such as the
+  bone a rigid part is parented to);
 - ``VIDEO``: a folder of ``frame_0000.png``, ... whose alpha is the mask,
   filmed by a fixed camera object of the scene (its camera.json is built
   from the object, Blender's own terms; DESIGN.md section 3);
@@ -13,18 +14,38 @@ The motion comes from one of three sources (the ``source`` property):
   local checkpoint folder.
 
 It runs ``limber_core.rig_from_motion`` (a skeleton, skin weights and an
-action learned from that motion, RfM paper 001) and writes the result onto a
-bare copy of the mesh at its rest shape (armatures in their rest position,
-the shape-key basis; see `read_rest_mesh`): an armature, one vertex group per
-bone, an Armature modifier and the fitted action. The source object is left
-as it was. Progress shows in the status bar; Esc cancels (``jobs``).
+action learned from that motion, RfM paper 001) once, on the selection
+(`rig_selection`: the active mesh first, then the other selected meshes by
+name):
+
+- one mesh whose world matrix stays put over the frames (or any one mesh
+  for a video or a score) is rigged in its own object space, and the result
+  goes onto a bare copy of it at its rest shape (armatures in their rest
+  position, the shape-key basis; see `read_rest_mesh`): an armature, one
+  vertex group per bone, an Armature modifier and the fitted action;
+- several meshes, or one its parent carries (a child of an animated bone,
+  as Blender's glTF importer makes a character's rigid parts), are read in
+  world space, each at rest and at every frame, and merged into one mesh
+  for the core (vertices concatenated in selection order, up world +Z), as
+  ``limber rig`` merges a file's meshes. Meshes whose vertices never move
+  over the frames are left out with a warning naming them (unless none
+  moves: then the core says the motion never moves the mesh). The result is
+  one new armature (at the world origin, carrying the action) and a bare
+  copy of each rigged mesh at its rest world placement, parented to that
+  armature (object parent: a bone parent is not kept, the skin alone moves
+  the copy) with its own rows of the skin as vertex groups and an Armature
+  modifier.
+
+The source objects are left as they were. Progress shows in the status bar;
+Esc cancels (``jobs``). The report names the objects rigged and those left
+out (``limber_last_report`` has them as "sources" and "left_out").
 
 The options live in the Limber tab (``scene.limber_rig``,
 `LIMBER_PG_rig_settings`), so the job runs once, on the worker thread; the
 operator's own properties are overrides for scripts (an option given to the
 call wins over the scene setting, see `LIMBER_OT_rig_from_motion.resolved_options`).
 A source deleted or changed while the job runs is reported and nothing is
-written (``result_copy.SourceGuard``).
+written (``result_copy.SourceGuard``, ``SourceGuards``).
 """
 
 import math
@@ -32,14 +53,14 @@ import os
 
 import bpy
 import numpy as np
-from mathutils import Vector
+from mathutils import Matrix, Vector
 
 from .. import jobs, native, operator_options, result_copy, scene_read, scene_write
 from ..preferences import rig_settings
 
 
 _SOURCES = (
-    ("EXAMPLE", "Animation", "The active mesh's own animation over the frame range"),
+    ("EXAMPLE", "Animation", "The selected meshes' own animation over the frame range"),
     ("VIDEO", "Video", "A masked image sequence from a fixed camera"),
     ("SCORE", "Text (Video Diffusion)", "A text prompt through a local video-diffusion model"),
 )
@@ -80,8 +101,8 @@ class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
     )
     use_animation_range: bpy.props.BoolProperty(
         name="Animation's Range",
-        description="Learn from the frames the mesh's animation covers (its action, else the "
-        "scene's range); off: the Start and End frames below",
+        description="Learn from the frames the meshes' animation covers (their actions, else "
+        "the scene's range); off: the Start and End frames below",
         default=True,
     )
     frame_start: bpy.props.IntProperty(
@@ -136,9 +157,9 @@ def _over(label):
 
 
 class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
-    """Learn a skeleton, skin weights and an action from the active mesh's
+    """Learn a skeleton, skin weights and an action from the selected meshes'
     motion (Limber tab > Rig From Motion options) and write them onto a copy
-    of the mesh"""
+    of each mesh"""
 
     bl_idname = "limber.rig_from_motion"
     bl_label = "Rig From Motion"
@@ -212,10 +233,11 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             cls, context, "Select the mesh to rig (make it the active object)", "Rig From Motion"
         )
 
-    def resolved_options(self, context):
+    def resolved_options(self, context, objects=None):
         """The options this run uses, as a dict of `_OPTIONS` plus
         "frame_start", "frame_end" and "camera" (an object name, "" for the
-        scene camera), by the rule above."""
+        scene camera), by the rule above. `objects`: the meshes rigged
+        (default `rig_selection`), whose animation gives the default range."""
         settings = scene_settings(context)
         given = self.properties.is_property_set
         out = operator_options.resolve(self, settings, _OPTIONS)
@@ -223,12 +245,15 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             out["camera"] = self.camera.strip()
         else:
             out["camera"] = settings.camera.name if settings.camera is not None else ""
-        # The action that moves the mesh gives the default range (a glTF
+        # The action that moves the meshes gives the default range (a glTF
         # import keeps the scene's 1-250 however short its clip); a mesh
         # cache or a driver-only rig has no action, so the scene's range.
         if settings is None or settings.use_animation_range:
             scene = context.scene
-            found = _animation_range(context.active_object)
+            if objects is None:
+                active = context.active_object
+                objects = rig_selection(context) if active is not None and active.type == "MESH" else []
+            found = animation_range_of(objects)
             start, end = found if found is not None else (scene.frame_start, scene.frame_end)
         else:
             start, end = settings.frame_start, settings.frame_end
@@ -237,11 +262,9 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         return out
 
     def prepare(self, context):
-        obj = context.active_object
-        if obj is None or obj.type != "MESH":
-            raise ValueError("select the mesh to rig (make it the active object)")
+        objects = rig_selection(context)
         scene = context.scene
-        opts = self.resolved_options(context)
+        opts = self.resolved_options(context, objects)
         source = opts["source"]
         start, end = opts["frame_start"], opts["frame_end"]
         if source == "EXAMPLE" and end <= start:
@@ -264,46 +287,60 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         }
         config.update(operator_options.advanced_config(opts["config_json"]))
         rest_frame = start if source == "EXAMPLE" else scene.frame_current
-        rest = read_rest_mesh(obj, context, rest_frame)
-        vertex_count = len(obj.data.vertices)
-        if rest["positions"].shape[0] != vertex_count:
-            raise ValueError(
-                f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
-                f"{rest['positions'].shape[0]}); apply or disable them first"
-            )
-        inputs = {
-            "positions": rest["positions"],
-            "triangles": rest["triangles"],
-            "fps": scene.render.fps / scene.render.fps_base,
-            "name": obj.name,
-            "grounded": bool(opts["grounded"]),
-            "config": config,
-        }
-        up = object_up(obj)
-        if up is not None:
-            inputs["up"] = up
+        rests = read_rest_meshes(objects, context, rest_frame)
+        for obj, rest in zip(objects, rests):
+            vertex_count = len(obj.data.vertices)
+            if rest["positions"].shape[0] != vertex_count:
+                raise ValueError(
+                    f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
+                    f"{rest['positions'].shape[0]}); apply or disable them first"
+                )
         self._warnings = []
+        self._left_out = []
+        samples = None
         if source == "EXAMPLE":
-            muted = muted_motion_warning(obj)
+            muted = muted_motion_warning_for(objects)
             if muted is not None:
                 self.report({"WARNING"}, muted)
                 self._warnings.append(muted)
-            inputs["frames"] = scene_read.sample_mesh_animation(
-                obj, context.evaluated_depsgraph_get(), start, end, context
-            )
-        elif source == "VIDEO":
+            samples = scene_read.sample_meshes(objects, start, end, context)
+        # One mesh whose world matrix stays put is rigged in its own object
+        # space, as it always was; several meshes, or one that its parent
+        # (a bone, an animated object) carries around, in world space.
+        world = len(objects) > 1 or (
+            samples is not None and not _fixed_matrix(samples[0]["world_from_object"])
+        )
+        if world:
+            inputs = self._world_inputs(objects, rests, samples, start, end)
+        else:
+            obj, rest = objects[0], rests[0]
+            inputs = {"positions": rest["positions"], "triangles": rest["triangles"], "name": obj.name}
+            up = object_up(obj)
+            if up is not None:
+                inputs["up"] = up
+            if samples is not None:
+                inputs["frames"] = samples[0]["positions"]
+            self._parts = None
+            # Taken last, after reading and sampling restored the scene.
+            self.source_guard = result_copy.SourceGuard(obj)
+            self._rest = rest["positions"]
+            self._world_from_mesh = np.array([list(row) for row in obj.matrix_world], dtype=np.float32)
+        inputs.update({
+            "fps": scene.render.fps / scene.render.fps_base,
+            "grounded": bool(opts["grounded"]),
+            "config": config,
+        })
+        if source == "VIDEO":
             masks, grey = read_video(bpy.path.abspath(opts["video_dir"]), bool(opts["video_shaded"]))
             camera = self._camera_object(context, opts["camera"])
             cam = camera_json(camera, scene)
             inputs["video"] = masks
             inputs["camera"] = cam
             inputs["fps"] = cam["fps"]
-            inputs["world_from_mesh"] = np.array(
-                [list(row) for row in obj.matrix_world], dtype=np.float32
-            )
+            inputs["world_from_mesh"] = self._world_from_mesh
             if grey is not None:
                 inputs["video_grey"] = grey
-        else:
+        elif source == "SCORE":
             prompt = opts["prompt"].strip()
             if not prompt:
                 raise ValueError("give a prompt describing the motion to distil")
@@ -312,10 +349,69 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             inputs["score"] = modelscope_t2v.ModelScopeScore(bpy.path.abspath(opts["checkpoint"]))
             inputs["score_name"] = "modelscope-t2v"
             inputs["prompts"] = [prompt]
-        # Taken last, after read_rest_mesh and sampling restored the scene.
-        self.source_guard = result_copy.SourceGuard(obj)
-        self._rest = rest["positions"]
         self._frame_start = start if source == "EXAMPLE" else scene.frame_start
+        self._frame_range = (start, end)
+        return inputs
+
+    def _world_inputs(self, objects, rests, samples, start, end):
+        """The core's mesh (and frames) of `objects` merged in world space,
+        vertices concatenated in their order, up world +Z; objects that never
+        move over the frames are left out (all of them kept when none moves:
+        the core then says the motion never moves the mesh). Records the parts
+        for the write-back."""
+        rest_world = [scene_read.to_world(r["positions"], r["world_from_object"]) for r in rests]
+        keep = list(range(len(objects)))
+        frames = None
+        if samples is not None:
+            for obj, rest, sample in zip(objects, rests, samples):
+                if sample["positions"].shape[1] != rest["positions"].shape[0]:
+                    raise ValueError(
+                        f"'{obj.name}' has {sample['positions'].shape[1]} vertices in the frames "
+                        f"but {rest['positions'].shape[0]} at rest; apply or disable the "
+                        "modifiers that change its vertex count"
+                    )
+            frames = [scene_read.to_world(s["positions"], s["world_from_object"]) for s in samples]
+            tolerance = STILL_FRACTION * max(_diagonal(np.concatenate(rest_world)), 1e-6)
+            moving = [i for i in keep if _moves(frames[i], tolerance)]
+            if moving and len(moving) < len(keep):
+                still = [objects[i] for i in keep if i not in moving]
+                keep = moving
+                why = f"its vertices never move over frames {start}..{end}"
+                self._left_out = [{"object": obj.name, "why": why} for obj in still]
+                message = (
+                    f"left out {_names(still)}: {'its' if len(still) == 1 else 'their'} vertices "
+                    f"never move over frames {start}..{end}, so the motion says nothing of "
+                    f"{'its' if len(still) == 1 else 'their'} joints"
+                )
+                self.report({"WARNING"}, message)
+                self._warnings.append(message)
+        parts, triangles, first = [], [], 0
+        for i in keep:
+            count = rest_world[i].shape[0]
+            tris = rests[i]["triangles"].astype(np.int64)
+            if np.linalg.det(rests[i]["world_from_object"][:3, :3].astype(np.float64)) < 0.0:
+                tris = tris[:, ::-1]  # a mirroring placement turns the faces inside out
+            triangles.append(tris + first)
+            parts.append({
+                "name": objects[i].name,
+                "rest": rests[i]["positions"],
+                "world_from_object": rests[i]["world_from_object"],
+                "first": first,
+                "count": count,
+            })
+            first += count
+        inputs = {
+            "positions": np.ascontiguousarray(np.concatenate([rest_world[i] for i in keep])),
+            "triangles": np.ascontiguousarray(np.concatenate(triangles), dtype=np.uint32),
+            "name": objects[keep[0]].name,
+            "up": np.array([0.0, 0.0, 1.0], dtype=np.float32),
+        }
+        if frames is not None:
+            inputs["frames"] = np.ascontiguousarray(np.concatenate([frames[i] for i in keep], axis=1))
+        self._parts = parts
+        # Taken last, after reading and sampling restored the scene.
+        self.source_guard = result_copy.SourceGuards([objects[i] for i in keep])
+        self._world_from_mesh = np.eye(4, dtype=np.float32)
         return inputs
 
     def _camera_object(self, context, name):
@@ -338,6 +434,8 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             report["warnings"] = [*warnings, *report.get("warnings", [])]
         for action in payload.get("actions", []):
             action["frame_start"] = int(self._frame_start)
+        if getattr(self, "_parts", None) is not None:
+            return self._finish_world(context, payload, report)
 
         def write(target):
             writable = result_copy.name_payload(payload, target)
@@ -346,18 +444,95 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         source, target, _ = result_copy.write_onto_copy(
             context, self.source_guard, self._rest, write, report
         )
-        rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
-        iou = (report.get("video_iou_final") or [None])[0]
-        if rmse is not None:
-            quality = f"fit RMSE {rmse:.2f}% of the diagonal"
-        elif iou is not None:
-            quality = f"silhouette IoU {iou:.3f}"
-        else:
-            quality = f"motion from {report['sources'][0]}"
         return (
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
-            f"{report['frames']} frames, {quality}"
+            f"{report['frames']} frames, {_quality(report)}"
         )
+
+    def _finish_world(self, context, payload, report):
+        """A world-space result onto a copy of each rigged object: one new
+        armature at the world origin (the payload is in world space), each
+        copy at its object's rest world matrix with its own rows of the skin
+        as vertex groups and an Armature modifier on that armature, parented
+        to it (object parent: the skin alone moves it)."""
+        parts = self._parts
+        skin = payload["skin"]
+        bone_names = list(payload["armature"]["bone_names"])
+
+        def rows(part):
+            block = slice(part["first"], part["first"] + part["count"])
+            return {"indices": skin["indices"][block], "weights": skin["weights"][block]}
+
+        def write(copies):
+            primary, others = copies[0], copies[1:]
+            # Checked before anything is written (write_character checks the primary's).
+            plans = [
+                scene_write.skin.check_skin(rows(part), copy.data, copy, bone_names)
+                for part, copy in zip(parts[1:], others)
+            ]
+
+            def bind_others(context, target, created, rollback):
+                arm_obj = bpy.data.objects[created["armature_object"]]
+                groups = {}
+                for copy, plan in zip(others, plans):
+                    old_parent, old_inverse = copy.parent, copy.matrix_parent_inverse.copy()
+
+                    def unparent(copy=copy, parent=old_parent, inverse=old_inverse):
+                        copy.parent = parent
+                        copy.matrix_parent_inverse = inverse
+
+                    rollback.add(f"unparent {copy.name}", unparent)
+                    copy.parent = arm_obj
+                    copy.parent_type = "OBJECT"
+                    copy.matrix_parent_inverse = arm_obj.matrix_world.inverted()
+                    groups[copy.name] = scene_write.skin.write_weights(
+                        context, copy, bone_names, plan, rollback
+                    )
+                    scene_write.armature.add_armature_modifier(copy, arm_obj, rollback)
+                return {"meshes": [target.name, *groups]}
+
+            writable = result_copy.name_payload(
+                {"armature": payload["armature"], "skin": rows(parts[0]),
+                 "actions": payload["actions"]},
+                primary,
+            )
+            created = scene_write.write_character(
+                context, primary, writable, extra_writers=(bind_others,)
+            )
+            # The copies were made at the origin, where the armature goes;
+            # each now takes its object's rest placement under it.
+            for part, copy in zip(parts, copies):
+                copy.matrix_world = Matrix(part["world_from_object"].tolist())
+            return created
+
+        left_out = getattr(self, "_left_out", [])
+        sources, copies, created = result_copy.write_onto_copies(
+            context, self.source_guard, [part["rest"] for part in parts], write, report,
+            matrices=[Matrix.Identity(4) for _ in parts], record={"left_out": left_out},
+        )
+        text = (
+            f"Limber rigged {_names(sources)} as {_names(copies)} on the new armature "
+            f"'{created['armature_object']}': {report['bones']} bones from {report['frames']} "
+            f"frames, {_quality(report)}"
+        )
+        if left_out:
+            start, end = self._frame_range
+            text += (
+                f"; left out, never moving over frames {start}..{end}: "
+                + ", ".join(f"'{item['object']}'" for item in left_out)
+            )
+        return text
+
+
+def _quality(report):
+    """The report's measure of the fit, as words."""
+    rmse = (report.get("fit_rmse_percent_diagonal") or [None])[0]
+    iou = (report.get("video_iou_final") or [None])[0]
+    if rmse is not None:
+        return f"fit RMSE {rmse:.2f}% of the diagonal"
+    if iou is not None:
+        return f"silhouette IoU {iou:.3f}"
+    return f"motion from {report['sources'][0]}"
 
 
 def object_up(obj):
@@ -381,27 +556,112 @@ def read_rest_mesh(obj, context, frame):
     in the rest as it is in every sampled frame, and a mesh cache gives its
     frame). As `limber rig` takes a glTF skin's rest pose: a posed first
     frame would put limbs off their mirror images, which Eq. 14 and the
-    .L/.R names need. The scene is restored afterwards."""
-    scene = context.scene
+    .L/.R names need. The scene is restored afterwards. Its
+    "world_from_object" is the object's evaluated world matrix at rest (see
+    `read_rest_meshes`)."""
+    return read_rest_meshes([obj], context, frame)[0]
+
+
+def _rest_armatures(obj):
+    """The armature data blocks put in their rest position for `obj`'s rest:
+    those of its Armature modifiers and of every armature among its parents
+    (a child of a bone, or of an object under one, stands at the bone's rest)."""
     armatures = {m.object.data for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None}
-    if obj.parent is not None and obj.parent.type == "ARMATURE":
-        armatures.add(obj.parent.data)
-    saved_pose = [(data, data.pose_position) for data in armatures]
-    saved_only, saved_index = obj.show_only_shape_key, obj.active_shape_key_index
+    parent = obj.parent
+    while parent is not None:
+        if parent.type == "ARMATURE":
+            armatures.add(parent.data)
+        parent = parent.parent
+    return armatures
+
+
+def read_rest_meshes(objects, context, frame):
+    """`read_rest_mesh` of several objects, read at one frame change: every
+    armature deforming or carrying any of them in its rest position and only
+    each object's shape-key basis showing. One `scene_read.read_mesh` dict
+    per object, in order, whose "world_from_object" f32[4,4] is the
+    object's evaluated world matrix at rest (a child of a bone at the bone's
+    rest). The scene is restored afterwards."""
+    scene = context.scene
+    armatures = {}
+    for obj in objects:
+        for data in _rest_armatures(obj):
+            armatures.setdefault(data.as_pointer(), data)
+    saved_pose = [(data, data.pose_position) for data in armatures.values()]
+    saved_keys = [(obj, obj.show_only_shape_key, obj.active_shape_key_index) for obj in objects]
     saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
     try:
         for data, _ in saved_pose:
             data.pose_position = "REST"
-        if obj.data.shape_keys is not None:
-            obj.show_only_shape_key = True
-            obj.active_shape_key_index = 0
+        for obj in objects:
+            if obj.data.shape_keys is not None:
+                obj.show_only_shape_key = True
+                obj.active_shape_key_index = 0
         scene.frame_set(frame)
-        return scene_read.read_mesh(obj, context.evaluated_depsgraph_get())
+        depsgraph = context.evaluated_depsgraph_get()
+        out = []
+        for obj in objects:
+            rest = scene_read.read_mesh(obj, depsgraph)
+            rest["world_from_object"] = np.ascontiguousarray(
+                np.array(obj.evaluated_get(depsgraph).matrix_world, dtype=np.float32)
+            )
+            out.append(rest)
+        return out
     finally:
         for data, position in saved_pose:
             data.pose_position = position
-        obj.show_only_shape_key, obj.active_shape_key_index = saved_only, saved_index
+        for obj, only, index in saved_keys:
+            obj.show_only_shape_key, obj.active_shape_key_index = only, index
         scene.frame_set(saved_frame, subframe=saved_subframe)
+
+
+def rig_selection(context):
+    """The mesh objects one run rigs: the active mesh first, then every other
+    selected mesh by name (non-mesh objects in the selection are ignored).
+    ValueError when the active object is no mesh."""
+    active = context.active_object
+    if active is None or active.type != "MESH":
+        raise ValueError("select the mesh to rig (make it the active object)")
+    view_layer = context.view_layer
+    others = sorted(
+        (
+            obj for obj in view_layer.objects
+            if obj.type == "MESH" and obj != active and obj.select_get(view_layer=view_layer)
+        ),
+        key=lambda obj: obj.name,
+    )
+    return [active, *others]
+
+
+# Below this fraction of the selection's rest diagonal an object's largest
+# displacement over the frames counts as none (the core's own still check
+# uses the same fraction of the diagonal).
+STILL_FRACTION = 1e-5
+
+
+def _diagonal(points):
+    if points.shape[0] == 0:
+        return 0.0
+    return float(np.linalg.norm(points.max(axis=0).astype(np.float64) - points.min(axis=0)))
+
+
+def _moves(frames, tolerance):
+    """Whether world-space `frames` f32[F,V,3] move any vertex by more than
+    `tolerance` away from the first frame."""
+    if frames.shape[0] < 2 or frames.shape[1] == 0:
+        return False
+    return float(np.abs(frames[1:] - frames[:1]).max()) > tolerance
+
+
+def _fixed_matrix(matrices):
+    """Whether the per-frame world matrices f32[F,4,4] are all the first (up
+    to float32 rounding of its largest entry)."""
+    tolerance = 1e-6 * max(1.0, float(np.abs(matrices[0]).max()))
+    return bool(np.abs(matrices - matrices[:1]).max() <= tolerance)
+
+
+def _names(objects):
+    return ", ".join(f"'{obj.name}'" for obj in objects)
 
 
 def _motion_holders(obj):
@@ -482,6 +742,46 @@ def muted_motion_warning(obj):
         "play them, so the rig would learn from a still mesh; unmute the track (or make its "
         "action the active one) and run again"
     )
+
+
+def muted_motion_warning_for(objects):
+    """`muted_motion_warning` of several objects rigged together: one warning
+    naming every muted track that would move any of them (each holder once:
+    parts of one character share its armature), or None when none has any.
+    Objects that only muted tracks move are named; they stand still in the
+    sampled frames (and are left out as such)."""
+    objects = list(objects)
+    if len(objects) == 1:
+        return muted_motion_warning(objects[0])
+    found = {}
+    for obj in objects:
+        for holder, names in muted_motion_tracks(obj):
+            found.setdefault(holder, names)
+    if not found:
+        return None
+    named = "; ".join(
+        f"'{holder}': " + ", ".join(f"'{name}'" for name in names) for holder, names in found.items()
+    )
+    still = [obj for obj in objects if muted_motion_tracks(obj) and not _plays_motion(obj)]
+    if not still:
+        return (
+            f"muted NLA tracks are not sampled ({named}); only the active action and unmuted "
+            "tracks give the motion: unmute a track to learn from it"
+        )
+    return (
+        f"{_names(still)} {'is' if len(still) == 1 else 'are'} moved only by muted NLA tracks "
+        f"({named}): the sampled frames do not play them; unmute the track (or make its action "
+        "the active one) and run again"
+    )
+
+
+def animation_range_of(objects):
+    """(start, end) frames covering the animation of every object in
+    `objects` (each as `_animation_range`), None when no action moves any."""
+    spans = [span for span in (_animation_range(obj) for obj in objects) if span is not None]
+    if not spans:
+        return None
+    return min(s[0] for s in spans), max(s[1] for s in spans)
 
 
 def _animation_range(obj):
