@@ -271,7 +271,7 @@ def test_rig_rejects_a_bad_config(tmp_path):
 def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
     """RobotExpressive (from ../shared/assets, CC0, in tests/fixtures) is rigid parts, each skinned
     to one joint: its torso moves rigidly through all 14 clips, which the
-    rig must reproduce almost exactly (first animated mesh: a foot)."""
+    rig must reproduce almost exactly (rigged alone with --mesh)."""
     out = tmp_path / "torso.glb"
     report = tmp_path / "report.json"
     cfg = tmp_path / "quick.json"
@@ -291,6 +291,46 @@ def test_rig_picks_a_mesh_by_name_and_reproduces_a_robot_part(tmp_path):
     missing = limber("rig", FIXTURES / "RobotExpressive.glb", "--mesh", "Tail", "-o", tmp_path / "x.glb")
     assert missing.returncode == 2 and "no mesh named \"Tail\"" in missing.stderr and "Torso" in missing.stderr
     assert not (tmp_path / "x.glb").exists()
+
+
+def test_rig_takes_the_whole_character_and_names_what_it_leaves_out(tmp_path):
+    """Without --mesh, every mesh the clips move is rigged as one body with
+    one skin: all 14 of RobotExpressive's mesh nodes (rigid parts under
+    joints, and the head with its morph targets), each keeping its
+    vertices; a static mesh is left out and named (every_kind's Prop)."""
+    from test_gltf_validator import validate
+
+    out = tmp_path / "robot.glb"
+    report = tmp_path / "report.json"
+    cfg = tmp_path / "tiny.json"
+    cfg.write_text(json.dumps({"voxel_resolution": 64, "smoothing_sigma": 1.5,
+                               "warmup_steps_per_motion": 10, "refine_steps": 60,
+                               "skin_solve_rounds": 1, "skin_round_steps": 30}))
+    r = limber("rig", FIXTURES / "RobotExpressive.glb", "-o", out, "--report", report, "--config", cfg)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(report.read_text())
+    src = json.loads(limber("info", FIXTURES / "RobotExpressive.glb").stdout)
+    assert [m["name"] for m in rep["meshes"]] == [m["name"] for m in src["meshes"]]
+    assert rep["meshes_left_out"] == []
+    assert rep["report"]["vertices"] == sum(m["vertices"] for m in src["meshes"])
+    assert rep["report"]["frames"] <= 120, "the frame budget over all 14 clips"
+    assert len(rep["fit_rmse_percent_diagonal"]) == 14
+    dst = json.loads(limber("info", out).stdout)
+    assert [(m["name"], m["vertices"]) for m in dst["meshes"]] == [(m["name"], m["vertices"]) for m in src["meshes"]]
+    rigged = {m["skeleton"] for m in dst["meshes"]}
+    assert len(rigged) == 1 and None not in rigged, "one skin for every part"
+    assert len(dst["clips"]) == 14
+    (val,) = validate([out])
+    assert val["errors"] == 0, val["messages"][:5]
+
+    prop = tmp_path / "every_kind.json"
+    r = limber("rig", FIXTURES / "every_kind.gltf", "-o", tmp_path / "ek.glb", "--report", prop,
+               "--config", FIXTURES / "rig_quick.json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(prop.read_text())
+    assert [m["name"] for m in rep["meshes"]] == ["Body"]
+    assert [m["name"] for m in rep["meshes_left_out"]] == ["Prop"]
+    assert "static" in rep["meshes_left_out"][0]["why"]
 
 
 def test_progress_json_lines_end_at_one_and_auto_is_silent_off_a_terminal(tmp_path):

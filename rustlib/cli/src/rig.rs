@@ -15,9 +15,10 @@ use crate::common::{
 };
 use crate::progress::{run_job, Phase, Phases};
 
-/// Discover a skeleton and skin weights from an animated mesh's clips (rig
-/// from motion). OUT keeps the mesh's vertices and gets the skin and one
-/// skeletal clip per input clip.
+/// Discover a skeleton and skin weights from an animated character's clips
+/// (rig from motion). Every mesh the clips move is rigged as one body; OUT
+/// keeps the meshes' vertices and gets one skin and one skeletal clip per
+/// input clip.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The animated character (.glb or .gltf).
@@ -26,7 +27,7 @@ pub struct Args {
     /// Where to write the rigged character.
     #[arg(short, long, value_name = "OUT.glb")]
     pub output: PathBuf,
-    /// Rig the mesh with this name instead of the first animated one.
+    /// Rig only the mesh with this name instead of the whole character.
     #[arg(long, value_name = "NAME")]
     pub mesh: Option<String>,
     #[command(flatten)]
@@ -173,11 +174,16 @@ pub struct RigOptions<'a> {
     pub read: ReadOptions,
 }
 
-/// Frames sampled per clip at most (evenly spaced over the clip's keys).
-const RIG_MAX_FRAMES: usize = 60;
+/// Frames sampled from the clips (evenly spaced over each clip's keys): at
+/// most 60 of one clip, 120 of all (a file of 14 clips gives about 8 of
+/// each; the fit's cost per step grows with the frames it holds).
+const RIG_FRAMES: gltf_io::FrameBudget = gltf_io::FrameBudget {
+    per_clip: 60,
+    total: 120,
+};
 
-/// Rigs one asset: reads `input`, discovers the skin from its first animated
-/// mesh, writes `output` (and `report`, if given) atomically, and returns the
+/// Rigs one asset: reads `input`, discovers the skin of the character its
+/// clips animate, writes `output` (and `report`, if given) atomically, and returns the
 /// pipeline's warnings. Used by `limber rig` and by each asset of
 /// `limber batch rig`.
 pub fn rig_one(
@@ -202,7 +208,8 @@ pub fn rig_one(
 fn video_motion(
     args: &VideoArgs,
     frames_dir: &Path,
-    mesh: &limber_core::io::scene::MeshData,
+    mesh: &limber_core::mesh::TriMesh,
+    world_from_mesh: glam::Mat4,
     job: &Job,
 ) -> Result<(rfm::Motion, Option<CameraEstimate>), Error> {
     use limber_core::io::images::{linear_to_srgb, read_frames_dir, MaskSource};
@@ -258,12 +265,7 @@ fn video_motion(
             let world: Vec<[f64; 3]> = mesh
                 .positions
                 .iter()
-                .map(|&p| {
-                    mesh.world_from_mesh
-                        .transform_point3(p)
-                        .as_dvec3()
-                        .to_array()
-                })
+                .map(|&p| world_from_mesh.transform_point3(p).as_dvec3().to_array())
                 .collect();
             let mut estimate = estimate_camera(
                 &world,
@@ -287,7 +289,7 @@ fn video_motion(
         ground: Ground::Grounded,
         source: MotionSource::Video(VideoSource {
             camera,
-            world_from_mesh: mesh.world_from_mesh,
+            world_from_mesh,
             masks,
             grey,
         }),
@@ -318,16 +320,13 @@ fn rig_with(
             },
         ) => {
             let mut found = gltf_io::rest_from_scene(scene, options.mesh)?;
-            let mesh = scene
-                .meshes
-                .get(found.mesh_index)
-                .ok_or_else(|| Error::input("the file has no mesh to rig"))?;
-            let (motion, estimated) = video_motion(v, frames, mesh, job)?;
+            let (motion, estimated) =
+                video_motion(v, frames, &found.input.mesh, found.world_from_object, job)?;
             found.input.motions.push(motion);
             estimate = estimated;
             found
         }
-        _ => gltf_io::input_from_scene(scene, RIG_MAX_FRAMES, options.mesh)?,
+        _ => gltf_io::input_from_scene(scene, RIG_FRAMES, options.mesh)?,
     };
     let (out, report) = rfm::run(&found.input, config, job)?;
     job.stage("writing the output");
@@ -352,7 +351,11 @@ fn rig_with(
                 "fnv1a64": crate::batch::fnv1a(&input_bytes),
             },
             "output": output.display().to_string(),
-            "mesh": scene.meshes[found.mesh_index].name,
+            "meshes": found.parts.iter().map(|p| serde_json::json!({
+                "name": p.name,
+                "vertices": p.vertex_count,
+            })).collect::<Vec<_>>(),
+            "meshes_left_out": found.left_out,
             "joints": {
                 "dense": report.dense_joints,
                 "active_after_pruning": report.active_joints_after_pruning,

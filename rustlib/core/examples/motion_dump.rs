@@ -52,8 +52,15 @@ fn run() -> Result<(), String> {
     let (rest, triangles, frames, true_bones) =
         if source.ends_with(".glb") || source.ends_with(".gltf") {
             let scene = gltf_io::read_path(Path::new(source)).map_err(|e| e.to_string())?;
-            let found =
-                rig_gltf::input_from_scene(&scene, MAX_FRAMES, None).map_err(|e| e.to_string())?;
+            let found = rig_gltf::input_from_scene(
+                &scene,
+                rig_gltf::FrameBudget {
+                    per_clip: MAX_FRAMES,
+                    total: usize::MAX,
+                },
+                None,
+            )
+            .map_err(|e| e.to_string())?;
             let motion = found.input.motions.first().ok_or("no clip")?;
             let MotionSource::Example { frames } = &motion.source else {
                 return Err("the first motion is not an example motion".into());

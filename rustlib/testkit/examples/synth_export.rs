@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use glam::{Mat4, Quat, Vec3};
 use limber_core::io::gltf;
 use limber_core::io::scene::{Channel, Clip, MeshData, Scene, SkeletonData, SkinBinding, Trs};
-use limber_core::pipeline::rig_from_motion::gltf_io::input_from_scene;
+use limber_core::pipeline::rig_from_motion::gltf_io::{input_from_scene, FrameBudget};
 use limber_testkit::synth::{self, Character};
 
 fn quat_of(w: [f32; 3]) -> Quat {
@@ -133,7 +133,7 @@ fn scene_of(ch: &Character) -> Scene {
 /// Largest distance between the file's LBS-sampled frames and the truth.
 fn roundtrip_error(path: &Path, ch: &Character) -> Result<f32, String> {
     let scene = gltf::read_path(path).map_err(|e| e.to_string())?;
-    let found = input_from_scene(&scene, usize::MAX, None).map_err(|e| e.to_string())?;
+    let found = input_from_scene(&scene, FrameBudget::ALL, None).map_err(|e| e.to_string())?;
     let m = match found.input.motions.first().map(|m| &m.source) {
         Some(limber_core::pipeline::rig_from_motion::MotionSource::Example { frames }) => frames,
         _ => return Err("no example motion read back".into()),

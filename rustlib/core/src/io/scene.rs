@@ -37,6 +37,19 @@ pub struct MeshData {
     pub world_from_mesh: Mat4,
 }
 
+/// One scene mesh's share of several meshes merged into one (vertices
+/// concatenated in scene-mesh order), as the pipelines that take a whole
+/// character merge its meshes and split their results back.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize)]
+pub struct MeshPart {
+    /// Index into the source's [`Scene::meshes`].
+    pub mesh: usize,
+    pub name: String,
+    /// Its first vertex in the merged mesh.
+    pub first_vertex: usize,
+    pub vertex_count: usize,
+}
+
 /// A named set of per-vertex position offsets.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct MorphTarget {

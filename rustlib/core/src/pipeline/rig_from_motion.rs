@@ -674,7 +674,8 @@ pub fn run(input: &Input, config: &Config, job: &Job) -> Result<(Output, Report)
         sparse: config.w_sparse,
         sym: config.w_sym,
     };
-    let warm_steps = config.warmup_steps_per_motion * input.motions.len();
+    let warm_steps =
+        (config.warmup_steps_per_motion * input.motions.len()).min(config.warmup_steps_max);
     let warm_stage = fit::Stage {
         name: "warm-up",
         steps: warm_steps,
@@ -1536,7 +1537,15 @@ mod asset_tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../tests/fixtures/RobotExpressive.glb");
         let scene = crate::io::gltf::read_path(&path).unwrap();
-        let found = gltf_io::input_from_scene(&scene, 60, Some("Torso")).unwrap();
+        let found = gltf_io::input_from_scene(
+            &scene,
+            gltf_io::FrameBudget {
+                per_clip: 60,
+                total: usize::MAX,
+            },
+            Some("Torso"),
+        )
+        .unwrap();
         let mut input = found.input.clone();
         input.motions.truncate(2);
         let config = Config {

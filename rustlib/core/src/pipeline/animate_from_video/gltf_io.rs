@@ -41,6 +41,7 @@ use crate::error::{Error, Result};
 use crate::io::gltf::{self, ReadOptions};
 use crate::io::gltf_edit::{Binding, Source};
 use crate::io::images::{decode_image, list_numbered, LinearImage};
+pub use crate::io::scene::MeshPart;
 use crate::io::scene::{Channel, Clip, MorphTarget, Scene, SkeletonData, Trs};
 use crate::mesh::TriMesh;
 use crate::pipeline::rig_from_motion::gltf_io::sample_frame;
@@ -52,17 +53,6 @@ pub const CLIP_NAME: &str = "animate_from_video";
 /// Colour of a vertex whose primitive has neither a material nor
 /// `COLOR_0` (Blender's default material grey).
 pub const DEFAULT_GREY: f32 = 0.8;
-
-/// One scene mesh's share of the merged mesh.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct MeshPart {
-    /// Index into the source's [`Scene::meshes`].
-    pub mesh: usize,
-    pub name: String,
-    /// Its first vertex in the merged mesh.
-    pub first_vertex: usize,
-    pub vertex_count: usize,
-}
 
 /// Scene meshes merged into one rest mesh (vertices concatenated in
 /// scene-mesh order), with their colours and parts.

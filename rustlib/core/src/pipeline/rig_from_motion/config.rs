@@ -93,6 +93,13 @@ pub struct Config {
     /// Warm-up steps per motion ("2000 steps, scaling with the number of
     /// prompts").
     pub warmup_steps_per_motion: usize,
+    /// Most warm-up steps in all (8000: four motions' worth). The paper
+    /// scales the warm-up with its prompts, a few per character; a file
+    /// of 14 clips would need 28000 steps, each costing more with every
+    /// clip's frames, so time would grow with the square of the clip count.
+    /// With the cap (and the CLI's frame budget over all clips) it stops
+    /// growing past four motions.
+    pub warmup_steps_max: usize,
     /// Refinement steps after pruning (3000).
     pub refine_steps: usize,
     /// Learning rate of rotations and radii at the start of warm-up (1e-3),
@@ -248,6 +255,7 @@ impl Default for Config {
             w_sparse: 5.0,
             w_data: 1000.0,
             warmup_steps_per_motion: 2000,
+            warmup_steps_max: 8000,
             refine_steps: 3000,
             lr_kinematics_start: 1e-3,
             lr_kinematics_end: 1e-4,
