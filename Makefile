@@ -54,7 +54,11 @@ cli:
 demo: setup extension cli
 	$(PY) .ci/with_extension.py --extension-dir $(BUILD)/extension -- demo --out $(OUT) --fixture $(FIXTURE)
 
+# Formatting and clippy (warnings are errors; the allowed lints and why are
+# in Cargo.toml) before the tests.
 test-rust:
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets -- -D warnings
 	cargo test --workspace
 
 # The type stub against the built module (mypy's stubtest; seconds).

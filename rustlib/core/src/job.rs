@@ -3,7 +3,7 @@
 //! (a Blender modal operator, the CLI's progress line).
 
 use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
-use std::sync::Mutex;
+use std::sync::{Mutex, MutexGuard, PoisonError};
 
 use crate::error::{Error, Result};
 
@@ -46,7 +46,8 @@ impl Job {
 
     /// Enters a named stage and resets its fraction to 0.
     pub fn stage(&self, name: &str) {
-        if let Ok(mut s) = self.stage.lock() {
+        {
+            let mut s = lock(&self.stage);
             s.clear();
             s.push_str(name);
         }
@@ -75,7 +76,7 @@ impl Job {
 
     /// The current (stage, fraction).
     pub fn progress(&self) -> (String, f32) {
-        let stage = self.stage.lock().map(|s| s.clone()).unwrap_or_default();
+        let stage = lock(&self.stage).clone();
         (
             stage,
             f32::from_bits(self.fraction_bits.load(Ordering::Relaxed)),
@@ -84,15 +85,22 @@ impl Job {
 
     /// Records a warning for the user (replayed by Blender's `self.report`).
     pub fn warn(&self, msg: impl Into<String>) {
-        if let Ok(mut w) = self.warnings.lock() {
-            w.push(msg.into());
-        }
+        lock(&self.warnings).push(msg.into());
     }
 
     /// All warnings recorded so far, oldest first.
     pub fn warnings(&self) -> Vec<String> {
-        self.warnings.lock().map(|w| w.clone()).unwrap_or_default()
+        lock(&self.warnings).clone()
     }
+}
+
+/// Locks `m`, recovering from poison: a thread that panicked while holding
+/// one of the job's locks left a whole `String` or `Vec` behind (each
+/// update is a single call), so its contents are still worth reading, and
+/// dropping a warning or a stage name because of someone else's panic would
+/// hide what the user needs to see.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 #[cfg(test)]

@@ -1413,7 +1413,7 @@ mod tests {
         let src = input.armature.as_ref().unwrap();
         let rest_obj = &arm.object_from_bone_rest;
         for f in 0..a.frames {
-            let mut posed = vec![Mat4::IDENTITY; 2];
+            let mut posed = [Mat4::IDENTITY; 2];
             for i in 0..2 {
                 let k = f * 2 + i;
                 let [w, x, y, z] = a.rotation_quaternion[k];

@@ -626,11 +626,10 @@ pub fn quadruped_with(spec: &Spec) -> Result<Character> {
     let mut clip = empty_clip(b.bone_count(), spec.frames);
     for t in 0..spec.frames {
         let ph = phase(t, spec.frames, &v);
-        for (i, &(up, lo, sx, _, front)) in legs.iter().enumerate() {
+        for &(up, lo, sx, _, front) in &legs {
             // Trot: front-left with back-right, front-right with back-left.
             let diagonal = (front as usize + (sx < 0.0) as usize) % 2;
             let q = ph + std::f32::consts::PI * diagonal as f32;
-            let _ = i;
             clip.rotations[t][up] = [-0.4 * v.amplitude * q.sin(), 0.0, 0.0];
             let bend = 0.35 * v.amplitude * (1.0 - q.cos()) * 0.5;
             clip.rotations[t][lo] = [if front { bend } else { -bend }, 0.0, 0.0];

@@ -583,7 +583,7 @@ fn cubic_spline_midpoint_matches_hermite_formula() {
         1.0,
     );
     // h00 = h01 = 1/2, h10 = 1/8, h11 = -1/8 at s = 1/2; td = 2.
-    let expected = 0.5 * 0.0 + 0.125 * 2.0 * 1.0 + 0.5 * 1.0 + (-0.125) * 2.0 * (-1.0);
+    let expected = 0.5 * 0.0 + 0.125 * 2.0 * 1.0 + 0.5 * 1.0 + 0.125 * 2.0;
     assert!((got[0] - expected).abs() < 1e-6, "{got:?}");
 }
 

@@ -57,11 +57,7 @@ impl Neighbours {
     }
     /// Number of queries.
     pub fn query_count(&self) -> usize {
-        if self.k == 0 {
-            0
-        } else {
-            self.indices.len() / self.k
-        }
+        self.indices.len().checked_div(self.k).unwrap_or(0)
     }
 }
 

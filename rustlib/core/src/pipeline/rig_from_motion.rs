@@ -102,6 +102,9 @@ impl std::fmt::Debug for ScoreSource {
 }
 
 /// Where a motion comes from.
+// A handful of motions per run, built once: boxing the large variant would
+// buy nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum MotionSource {
     /// Example motion: vertex positions per frame, same count and order as
@@ -355,11 +358,11 @@ fn validate(input: &Input, config: &Config) -> Result<()> {
                 let [t0, t1] = config.sds_t_range;
                 let [e0, e1] = config.sds_elevation_deg;
                 let [d0, d1] = config.sds_distance;
-                if !(t0 > 0.0 && t0 <= t1 && t1 < 1.0)
-                    || !(-90.0 < e0 && e0 <= e1 && e1 < 90.0)
-                    || !(d0 > 1.0 && d0 <= d1)
-                    || !(config.sds_fov_deg > 1.0 && config.sds_fov_deg < 170.0)
-                {
+                let t_range = t0 > 0.0 && t0 <= t1 && t1 < 1.0;
+                let elevation = -90.0 < e0 && e0 <= e1 && e1 < 90.0;
+                let distance = d0 > 1.0 && d0 <= d1;
+                let fov = config.sds_fov_deg > 1.0 && config.sds_fov_deg < 170.0;
+                if !(t_range && elevation && distance && fov) {
                     return Err(Error::input(
                         "sds_t_range must lie in (0, 1), sds_elevation_deg in (-90, 90), sds_distance above 1 (the character spans [-1, 1]) and sds_fov_deg in (1, 170), each range ordered low to high",
                     ));

@@ -118,11 +118,15 @@ mod tests {
         let f = |v: f32| 0.5 * 2.0 * (v - 0.2f32).powi(2);
         let h = 1e-3;
         let numeric = (f(0.5 + h) - f(0.5 - h)) / (2.0 * h);
-        let g0 = q.score(&[x.clone()], "", "", 0.5, 100.0).unwrap();
+        let g0 = q
+            .score(std::slice::from_ref(&x), "", "", 0.5, 100.0)
+            .unwrap();
         assert!((g0[0] - numeric).abs() < 1e-3, "{} vs {numeric}", g0[0]);
         assert_eq!(g0.len(), 6);
         // The second call is answered against the second view's target.
-        let g1 = q.score(&[x.clone()], "", "", 0.5, 100.0).unwrap();
+        let g1 = q
+            .score(std::slice::from_ref(&x), "", "", 0.5, 100.0)
+            .unwrap();
         assert!(g1.iter().all(|&v| v == 0.0));
         assert_eq!(q.calls(), 2);
         // A wrong clip length is a provider error.

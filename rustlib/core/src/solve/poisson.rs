@@ -455,7 +455,7 @@ mod tests {
         let mut j = sys.jacobians_of(&pos).unwrap();
         // Perturb away from the consistent field so the solve does real work.
         for (f, jf) in j.iter_mut().enumerate() {
-            jf[(f % 3) as usize][((f / 3) % 3) as usize] += 0.1 * (f as f64).sin();
+            jf[f % 3][(f / 3) % 3] += 0.1 * (f as f64).sin();
         }
         let weights: Vec<DVec3> = (0..pos.len())
             .map(|i| DVec3::new((i as f64).sin(), (i as f64 * 0.5).cos(), 0.3 * i as f64))

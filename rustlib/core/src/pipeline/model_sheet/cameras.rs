@@ -1273,12 +1273,21 @@ pub(crate) mod tests {
         let job = Job::new();
         let cfg = CameraConfig::default();
         let empty = Mask::empty(16, 16).unwrap();
-        let e = fit_cameras(&mesh, None, &[empty.clone()], None, &[0.0], &cfg, &job).unwrap_err();
+        let e = fit_cameras(
+            &mesh,
+            None,
+            std::slice::from_ref(&empty),
+            None,
+            &[0.0],
+            &cfg,
+            &job,
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("empty"), "{e}");
         let e = fit_cameras(
             &mesh,
             None,
-            &[empty.clone()],
+            std::slice::from_ref(&empty),
             None,
             &[0.0, 90.0],
             &cfg,

@@ -1149,7 +1149,7 @@ mod tests {
         assert!(bottom.len() > 100, "{} unseen bottom faces", bottom.len());
         for &t in &unseen {
             let z = centroid(&s.mesh, t).z;
-            assert!(z < -0.5 || z > 0.95, "unseen face {t} at z {z}");
+            assert!(!(-0.5..=0.95).contains(&z), "unseen face {t} at z {z}");
             assert_eq!(
                 c.face_labels[t],
                 if z < 0.0 { 2 } else { 0 },

@@ -101,7 +101,7 @@ mod tests {
             .parents
             .iter()
             .enumerate()
-            .all(|(i, p)| p.map_or(true, |p| p < i)));
+            .all(|(i, p)| p.is_none_or(|p| p < i)));
     }
 
     #[test]

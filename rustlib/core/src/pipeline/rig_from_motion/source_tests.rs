@@ -197,7 +197,7 @@ fn video_loss_gradient_matches_central_differences() {
             );
             worst = worst.max(err / scale.max(1e-6));
         };
-        for i in [3 + 1, 6 + 2, 9 + 3 + 0, 9 + 6 + 1] {
+        for i in [3 + 1, 6 + 2, 9 + 3, 9 + 6 + 1] {
             let (mut a, mut m) = (model.clone(), model.clone());
             a.rotations[i] += h;
             m.rotations[i] -= h;
