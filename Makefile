@@ -12,7 +12,7 @@ WHEEL_STAMP   := $(BUILD)/wheels/.built
 EXT_STAMP     := $(BUILD)/extension/.built
 FIXTURE       := tests/fixtures/CesiumMan.glb
 
-.PHONY: setup wheel extension cli demo test test-rust test-python stubtest bench clean dist dist-setup
+.PHONY: setup wheel extension cli demo pictures test test-rust test-python stubtest bench clean dist dist-setup
 
 $(VENV)/.ok: requirements-dev.txt
 	@command -v $(PYTHON) >/dev/null || { echo "Limber needs Python 3.11 ($(PYTHON) not found); install it or set PYTHON=..."; exit 1; }
@@ -53,6 +53,11 @@ cli:
 # rig from motion on CesiumMan's walk: out/demo.blend, out/demo.glb, out/demo.png.
 demo: setup extension cli
 	$(PY) .ci/with_extension.py --extension-dir $(BUILD)/extension -- demo --out $(OUT) --fixture $(FIXTURE)
+
+# The README's pictures of the Limber tab's panels, drawn from their layout
+# (docs/panels/*.svg; tests/test_panel_pictures.py checks they are current).
+pictures: setup extension
+	$(PY) .ci/panel_pictures.py --extension-dir $(BUILD)/extension --out docs/panels
 
 # Formatting and clippy (warnings are errors; the allowed lints and why are
 # in Cargo.toml) before the tests.
