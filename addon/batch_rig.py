@@ -146,7 +146,8 @@ def _rig_open_file(args, config):
             # Every option given: a file's saved Limber-tab settings
             # (scene.limber_rig) must not change what the batch does.
             result = bpy.ops.limber.rig_from_motion(
-                source="EXAMPLE", grounded=True, frame_start=start, frame_end=end,
+                source="EXAMPLE", clips="TIMELINE", grounded=True, frame_start=start,
+                frame_end=end,
                 seed=int(config["seed"]), config_json=json.dumps(config),
             )
         except RuntimeError as error:

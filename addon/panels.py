@@ -48,11 +48,14 @@ class LIMBER_PT_rig(bpy.types.Panel):
         layout.use_property_decorate = False
         layout.prop(settings, "source")
         if settings.source == "EXAMPLE":
-            layout.prop(settings, "use_animation_range")
-            if not settings.use_animation_range:
-                col = layout.column(align=True)
-                col.prop(settings, "frame_start", text="Frame Start")
-                col.prop(settings, "frame_end", text="End")
+            layout.prop(settings, "clips")
+            # Every clip is sampled over its own range; the frame range is the timeline's.
+            if settings.clips == "TIMELINE":
+                layout.prop(settings, "use_animation_range")
+                if not settings.use_animation_range:
+                    col = layout.column(align=True)
+                    col.prop(settings, "frame_start", text="Frame Start")
+                    col.prop(settings, "frame_end", text="End")
         elif settings.source == "VIDEO":
             layout.prop(settings, "video_dir")
             layout.prop(settings, "camera")

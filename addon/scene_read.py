@@ -14,6 +14,7 @@ path (tests do that); it has no relative imports except the optional
 `bpy_compat` sibling, which it can also load by path.
 """
 
+import math
 import os
 import re
 
@@ -532,22 +533,34 @@ def sample_meshes(objects, frame_start, frame_end, context=None):
     frame is restored afterwards. Raises SceneDataError for a non-mesh or
     a vertex count that changes between frames.
     """
-    objects = list(objects)
-    if not objects or any(obj is None for obj in objects):
-        raise SceneDataError("sample_meshes: give the objects to sample")
     frame_start, frame_end = int(frame_start), int(frame_end)
     if frame_end < frame_start:
         raise SceneDataError(
             f"sample_meshes: frame_end ({frame_end}) is before frame_start ({frame_start})"
         )
+    return sample_meshes_at(objects, range(frame_start, frame_end + 1), context)
+
+
+def sample_meshes_at(objects, frames, context=None):
+    """`sample_meshes` at the given frames (numbers, in order; a fractional
+    frame is set as the whole frame plus a subframe), one frame change per
+    frame for all objects. Same return value, F = len(frames); the scene's
+    current frame (and subframe) is restored afterwards."""
+    objects = list(objects)
+    if not objects or any(obj is None for obj in objects):
+        raise SceneDataError("sample_meshes: give the objects to sample")
+    frames = [float(frame) for frame in frames]
+    if not frames:
+        raise SceneDataError("sample_meshes: give at least one frame")
     context = context or bpy.context
     scene = context.scene
-    count = frame_end - frame_start + 1
+    count = len(frames)
     saved_frame, saved_subframe = scene.frame_current, scene.frame_subframe
     out = [None] * len(objects)
     try:
-        for offset, frame in enumerate(range(frame_start, frame_end + 1)):
-            scene.frame_set(frame)
+        for offset, frame in enumerate(frames):
+            whole = math.floor(frame)
+            scene.frame_set(int(whole), subframe=frame - whole)
             depsgraph = context.evaluated_depsgraph_get()
             for index, obj in enumerate(objects):
                 evaluated = obj.evaluated_get(depsgraph)
@@ -555,7 +568,7 @@ def sample_meshes(objects, frame_start, frame_end, context=None):
                 try:
                     if mesh is None:
                         raise SceneDataError(
-                            f"sample_meshes: '{obj.name}' has no mesh at frame {frame}"
+                            f"sample_meshes: '{obj.name}' has no mesh at frame {frame:g}"
                         )
                     vertices = len(mesh.vertices)
                     if out[index] is None:
@@ -566,8 +579,8 @@ def sample_meshes(objects, frame_start, frame_end, context=None):
                     elif vertices != out[index]["positions"].shape[1]:
                         raise SceneDataError(
                             f"sample_meshes: '{obj.name}' has {vertices} vertices at frame "
-                            f"{frame} but {out[index]['positions'].shape[1]} at frame "
-                            f"{frame_start}; sample only animations with constant topology"
+                            f"{frame:g} but {out[index]['positions'].shape[1]} at frame "
+                            f"{frames[0]:g}; sample only animations with constant topology"
                         )
                     mesh.vertices.foreach_get("co", out[index]["positions"][offset].reshape(-1))
                     out[index]["world_from_object"][offset] = _matrix(evaluated.matrix_world)

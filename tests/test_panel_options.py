@@ -117,7 +117,9 @@ def test_an_option_given_to_the_call_overrides_the_scene(addon, monkeypatch):
     config = calls[-1]["config"]
     assert config["max_bones"] == 3 and calls[-1]["grounded"] is False
     assert calls[-1]["frames"].shape[0] == FRAMES  # the animation's range
-    # The settings' own frame range once the animation's is switched off.
+    # The settings' own frame range once the animation's is switched off
+    # (the timeline's: every clip is sampled over its own range).
+    settings.clips = "TIMELINE"
     settings.use_animation_range = False
     settings.frame_start, settings.frame_end = 2, 5
     with pytest.raises(RuntimeError, match="inputs seen"):
@@ -235,7 +237,7 @@ def test_rig_panel_draws_the_options_of_each_source(addon):
     assert panel.bl_parent_id == "LIMBER_PT_main" and panel.bl_category == "Limber"
     settings = bpy.context.scene.limber_rig
     expected = {
-        "EXAMPLE": {"use_animation_range", "solve_skin"},
+        "EXAMPLE": {"clips", "solve_skin"},
         "VIDEO": {"video_dir", "camera", "video_shaded"},
         "SCORE": {"prompt", "checkpoint"},
     }
@@ -249,9 +251,13 @@ def test_rig_panel_draws_the_options_of_each_source(addon):
         assert not props & others, (source, props & others)
         assert ("operator", "limber.rig_from_motion") in log
     settings.source = "EXAMPLE"
+    # Every clip (the default) is sampled over its own range: no frame range.
     settings.use_animation_range = False
     props = {name for kind, name in _draw(panel) if kind == "prop"}
-    assert {"frame_start", "frame_end"} <= props
+    assert not {"use_animation_range", "frame_start", "frame_end"} & props, props
+    settings.clips = "TIMELINE"
+    props = {name for kind, name in _draw(panel) if kind == "prop"}
+    assert {"use_animation_range", "frame_start", "frame_end"} <= props
 
 
 # ------------------------------------------------------ source protection

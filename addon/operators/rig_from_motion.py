@@ -3,9 +3,16 @@
 The motion comes from one of three sources (the ``source`` property):
 
 - ``EXAMPLE``: the selected meshes' own animation, sampled from the
-  evaluated meshes over a frame range (any deformer: armature, shape keys,
-  mesh cache, geometry nodes; and whatever carries the object, such as the
-  bone a rigid part is parented to);
+  evaluated meshes (any deformer: armature, shape keys, mesh cache,
+  geometry nodes; and whatever carries the object, such as the bone a rigid
+  part is parented to). By default (``clips`` 'ALL') every clip, as
+  ``limber rig`` takes a glTF file's clips: each action that animates the
+  meshes (the active one and those in NLA tracks, muted or not) played
+  alone over its own frame range, within the CLI's frame budget (60 frames
+  of one clip, 120 in all), and one output action per clip named after it,
+  the first active and the others stashed (``motion_clips``); 'TIMELINE'
+  (or a frame range given to the call) samples what the timeline plays
+  over a frame range, as before;
 - ``VIDEO``: a folder of ``frame_0000.png``, ... whose alpha is the mask,
   filmed by a fixed camera object of the scene (its camera.json is built
   from the object, Blender's own terms; DESIGN.md section 3);
@@ -36,9 +43,12 @@ name):
   the copy) with its own rows of the skin as vertex groups and an Armature
   modifier.
 
-The source objects are left as they were. Progress shows in the status bar;
-Esc cancels (``jobs``). The report names the objects rigged and those left
-out (``limber_last_report`` has them as "sources" and "left_out").
+The source objects are left as they were (playing the clips one by one
+changes the holders' active actions and NLA mute flags only while sampling;
+`motion_clips.playing` puts them and the frame back). Progress shows in the
+status bar; Esc cancels (``jobs``). The report names the objects rigged and
+those left out (``limber_last_report`` has them as "sources" and
+"left_out"), and the clips learnt from (the report's "clips").
 
 The options live in the Limber tab (``scene.limber_rig``,
 `LIMBER_PG_rig_settings`), so the job runs once, on the worker thread; the
@@ -55,7 +65,7 @@ import bpy
 import numpy as np
 from mathutils import Matrix, Vector
 
-from .. import jobs, native, operator_options, result_copy, scene_read, scene_write
+from .. import jobs, motion_clips, native, operator_options, result_copy, scene_read, scene_write
 from ..preferences import rig_settings
 
 
@@ -63,6 +73,17 @@ _SOURCES = (
     ("EXAMPLE", "Animation", "The selected meshes' own animation over the frame range"),
     ("VIDEO", "Video", "A masked image sequence from a fixed camera"),
     ("SCORE", "Text (Video Diffusion)", "A text prompt through a local video-diffusion model"),
+)
+
+
+_CLIPS = (
+    ("ALL", "Every Clip",
+     "Every action that animates the meshes (the active one and those in NLA tracks, muted "
+     "or not), each played alone over its own frame range: one output action per clip, named "
+     "after it (as limber rig takes a file's clips)"),
+    ("TIMELINE", "Timeline",
+     "What the timeline plays (the active action and unmuted NLA tracks) over the frame "
+     "range: one output action"),
 )
 
 
@@ -98,6 +119,10 @@ class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
         name="Checkpoint",
         description="Local folder of a ModelScope text-to-video checkpoint (never downloaded)",
         subtype="DIR_PATH",
+    )
+    clips: bpy.props.EnumProperty(
+        name="Clips", description="Which motion of the meshes' animation to learn from",
+        items=_CLIPS, default="ALL",
     )
     use_animation_range: bpy.props.BoolProperty(
         name="Animation's Range",
@@ -143,7 +168,7 @@ class LIMBER_PG_rig_settings(bpy.types.PropertyGroup):
 
 # Options the operator reads from the scene settings unless given explicitly
 # (the camera is resolved apart: a name on the operator, an object in the settings).
-_OPTIONS = ("source", "video_dir", "video_shaded", "prompt", "checkpoint", "seed", "warmup_steps",
+_OPTIONS = ("source", "clips", "video_dir", "video_shaded", "prompt", "checkpoint", "seed", "warmup_steps",
             "refine_steps", "max_bones", "solve_skin", "grounded", "config_json")
 
 
@@ -176,9 +201,15 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
     # never fills them in from the last run, so "not given" means not set.
     # The frame range not given comes from the settings: the animation's
     # range when "Animation's Range" is on, else their start and end frames.
+    # A frame range given to the call (with no clips given) plays the
+    # timeline over it: clips='TIMELINE'.
     source: bpy.props.EnumProperty(
         name="Source", description=_over("Source"), items=_SOURCES, default="EXAMPLE",
         options={"SKIP_SAVE"},
+    )
+    clips: bpy.props.EnumProperty(
+        name="Clips", description=_over("Clips") + "; a frame range given to the call with no "
+        "clips given means the timeline", items=_CLIPS, default="ALL", options={"SKIP_SAVE"},
     )
     video_dir: bpy.props.StringProperty(
         name="Video Folder", description=_over("Video Folder"), subtype="DIR_PATH",
@@ -259,6 +290,8 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             start, end = settings.frame_start, settings.frame_end
         out["frame_start"] = int(self.frame_start if given("frame_start") else start)
         out["frame_end"] = int(self.frame_end if given("frame_end") else end)
+        if not given("clips") and (given("frame_start") or given("frame_end")):
+            out["clips"] = "TIMELINE"
         return out
 
     def prepare(self, context):
@@ -267,12 +300,19 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         opts = self.resolved_options(context, objects)
         source = opts["source"]
         start, end = opts["frame_start"], opts["frame_end"]
-        if source == "EXAMPLE" and end <= start:
+        # Every clip (the default): each action moving the meshes, played
+        # alone over its own range (motion_clips); none found (a mesh
+        # cache, drivers): the timeline over the frame range, as TIMELINE.
+        clips = []
+        if source == "EXAMPLE" and opts["clips"] == "ALL":
+            clips = motion_clips.find_clips(objects)
+        timeline = source == "EXAMPLE" and not clips
+        if timeline and end <= start:
             raise ValueError(
                 f"frame range {start}..{end} has fewer than 2 frames; motion needs at least 2"
             )
         preferred, max_frames = rig_settings(context)
-        if source == "EXAMPLE" and end - start + 1 > max_frames:
+        if timeline and end - start + 1 > max_frames:
             raise ValueError(
                 f"frame range {start}..{end} has {end - start + 1} frames, more than Max Frames "
                 f"({max_frames}) in Limber's preferences; shorten the range or raise Max Frames"
@@ -286,19 +326,26 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             "solve_skin_weights": bool(opts["solve_skin"]),
         }
         config.update(operator_options.advanced_config(opts["config_json"]))
-        rest_frame = start if source == "EXAMPLE" else scene.frame_current
-        rests = read_rest_meshes(objects, context, rest_frame)
-        for obj, rest in zip(objects, rests):
-            vertex_count = len(obj.data.vertices)
-            if rest["positions"].shape[0] != vertex_count:
-                raise ValueError(
-                    f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
-                    f"{rest['positions'].shape[0]}); apply or disable them first"
-                )
         self._warnings = []
         self._left_out = []
+        self._clips = None
+        self._span = f"frames {start}..{end}"
         samples = None
-        if source == "EXAMPLE":
+        if clips:
+            # The core takes one example motion through this binding: the
+            # clips' frames go in one after another and the fitted action is
+            # cut back into one action per clip (finish). The fit treats
+            # example frames independently (no temporal term unless
+            # example_physics), so that is the fit of one motion per clip
+            # but for the warm-up's length, which the core scales by the
+            # motions it is given: scaled here as it would be.
+            config["warmup_steps_per_motion"] = _warmup_steps(config, len(clips))
+            rests, samples = self._sample_clips(objects, clips, max_frames, context)
+        else:
+            rest_frame = start if source == "EXAMPLE" else scene.frame_current
+            rests = read_rest_meshes(objects, context, rest_frame)
+            _check_rests(objects, rests)
+        if timeline:
             muted = muted_motion_warning_for(objects)
             if muted is not None:
                 self.report({"WARNING"}, muted)
@@ -353,6 +400,51 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         self._frame_range = (start, end)
         return inputs
 
+    def _sample_clips(self, objects, clips, max_frames, context):
+        """(rests, samples) of `objects` over every clip in `clips`
+        (`motion_clips.find_clips`), each played alone: the rest read while
+        the first clip plays, at its first frame; the samples one dict per
+        object as `scene_read.sample_meshes` gives, the clips' frames one
+        after another (`motion_clips.allot` frames of each, evenly spaced
+        over its range). Records the clips for the write-back (`_clips`).
+        The holders' actions, tracks and the frame are restored after."""
+        scene = context.scene
+        scene_fps = scene.render.fps / scene.render.fps_base
+        counts = motion_clips.allot(
+            [motion_clips.clip_keys(clip) for clip in clips],
+            total=min(motion_clips.TOTAL_FRAMES, max_frames),
+        )
+        per_clip = []
+        with motion_clips.playing(objects, clips, scene) as play:
+            play(clips[0])
+            rests = read_rest_meshes(objects, context, math.floor(clips[0]["frame_start"]))
+            _check_rests(objects, rests)
+            for clip, count in zip(clips, counts):
+                play(clip)
+                frames = motion_clips.clip_frames(clip, count)
+                per_clip.append(scene_read.sample_meshes_at(objects, frames, context))
+        self._clips = []
+        for clip, count in zip(clips, counts):
+            span = clip["frame_end"] - clip["frame_start"]
+            self._clips.append({
+                "name": clip["name"],
+                "actions": clip["actions"],
+                "frame_range": [clip["frame_start"], clip["frame_end"]],
+                "frames": count,
+                # The frames' spacing as a frame rate: the action's keys land
+                # on the sampled frames (scene_write's frames_axis).
+                "fps": scene_fps * (count - 1) / span if count > 1 and span > 0 else scene_fps,
+            })
+        samples = [
+            {
+                key: np.ascontiguousarray(np.concatenate([clip[i][key] for clip in per_clip]))
+                for key in ("positions", "world_from_object")
+            }
+            for i in range(len(objects))
+        ]
+        self._span = f"any of the {len(clips)} clips" if len(clips) > 1 else f"clip '{clips[0]['name']}'"
+        return rests, samples
+
     def _world_inputs(self, objects, rests, samples, start, end):
         """The core's mesh (and frames) of `objects` merged in world space,
         vertices concatenated in their order, up world +Z; objects that never
@@ -376,11 +468,11 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
             if moving and len(moving) < len(keep):
                 still = [objects[i] for i in keep if i not in moving]
                 keep = moving
-                why = f"its vertices never move over frames {start}..{end}"
+                why = f"its vertices never move over {self._span}"
                 self._left_out = [{"object": obj.name, "why": why} for obj in still]
                 message = (
                     f"left out {_names(still)}: {'its' if len(still) == 1 else 'their'} vertices "
-                    f"never move over frames {start}..{end}, so the motion says nothing of "
+                    f"never move over {self._span}, so the motion says nothing of "
                     f"{'its' if len(still) == 1 else 'their'} joints"
                 )
                 self.report({"WARNING"}, message)
@@ -432,8 +524,13 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         warnings = getattr(self, "_warnings", [])
         if warnings:
             report["warnings"] = [*warnings, *report.get("warnings", [])]
-        for action in payload.get("actions", []):
-            action["frame_start"] = int(self._frame_start)
+        clips = getattr(self, "_clips", None)
+        if clips:
+            payload["actions"] = _clip_actions(payload.get("actions", []), clips)
+            report["clips"] = [{k: v for k, v in clip.items() if k != "fps"} for clip in clips]
+        else:
+            for action in payload.get("actions", []):
+                action["frame_start"] = int(self._frame_start)
         if getattr(self, "_parts", None) is not None:
             return self._finish_world(context, payload, report)
 
@@ -446,7 +543,7 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         )
         return (
             f"Limber rigged '{source.name}' as '{target.name}': {report['bones']} bones from "
-            f"{report['frames']} frames, {_quality(report)}"
+            f"{report['frames']} frames, {_quality(report)}{_clips_text(clips)}"
         )
 
     def _finish_world(self, context, payload, report):
@@ -513,15 +610,68 @@ class LIMBER_OT_rig_from_motion(jobs.LimberJobOperator, bpy.types.Operator):
         text = (
             f"Limber rigged {_names(sources)} as {_names(copies)} on the new armature "
             f"'{created['armature_object']}': {report['bones']} bones from {report['frames']} "
-            f"frames, {_quality(report)}"
+            f"frames, {_quality(report)}{_clips_text(getattr(self, '_clips', None))}"
         )
         if left_out:
-            start, end = self._frame_range
             text += (
-                f"; left out, never moving over frames {start}..{end}: "
+                f"; left out, never moving over {self._span}: "
                 + ", ".join(f"'{item['object']}'" for item in left_out)
             )
         return text
+
+
+def _check_rests(objects, rests):
+    for obj, rest in zip(objects, rests):
+        vertex_count = len(obj.data.vertices)
+        if rest["positions"].shape[0] != vertex_count:
+            raise ValueError(
+                f"'{obj.name}': its modifiers change the vertex count ({vertex_count} -> "
+                f"{rest['positions'].shape[0]}); apply or disable them first"
+            )
+
+
+def _warmup_steps(config, motions):
+    """The warm-up steps per motion that give one concatenated motion the
+    warm-up the core gives `motions` motions: the per-motion steps times
+    their number, capped at ``warmup_steps_max`` where the core has one."""
+    steps = int(config["warmup_steps_per_motion"]) * motions
+    cap = config.get("warmup_steps_max")
+    if cap is None:
+        cap = native.core().rig_from_motion_defaults().get("warmup_steps_max")
+    return steps if cap is None else min(steps, int(cap))
+
+
+def _clip_actions(actions, clips):
+    """The core's one action over every clip's frames, cut into one action
+    per clip (`_clips`): named after the clip, at its own first frame, keyed
+    at the frames it was sampled at. Anything else than one action over all
+    the clips' frames is left as it is (the writer checks it, after the
+    source guard)."""
+    if len(actions) != 1:
+        return actions
+    (whole,) = actions
+    channels = [
+        key for key in ("rotation_quaternion", "location", "scale") if whole.get(key) is not None
+    ]
+    total = sum(clip["frames"] for clip in clips)
+    if not channels or any(len(whole[key]) != total for key in channels):
+        return actions
+    out, first = [], 0
+    for clip in clips:
+        count = clip["frames"]
+        spec = {"name": clip["name"], "fps": clip["fps"], "frame_start": clip["frame_range"][0]}
+        for key in channels:
+            spec[key] = np.ascontiguousarray(whole[key][first:first + count])
+        out.append(spec)
+        first += count
+    return out
+
+
+def _clips_text(clips):
+    """The report's list of the clips learnt from ("" for the timeline)."""
+    if not clips:
+        return ""
+    return "; clips: " + ", ".join(f"'{clip['name']}' ({clip['frames']} frames)" for clip in clips)
 
 
 def _quality(report):
@@ -668,13 +818,7 @@ def _motion_holders(obj):
     """The data blocks whose animation moves `obj`, in the order
     `_animation_range` looks at them: armatures deforming it (modifier or
     parent), its shape keys, the object itself."""
-    holders = [m.object for m in obj.modifiers if m.type == "ARMATURE" and m.object is not None]
-    if obj.parent is not None and obj.parent.type == "ARMATURE":
-        holders.append(obj.parent)
-    if obj.data.shape_keys is not None:
-        holders.append(obj.data.shape_keys)
-    holders.append(obj)
-    return holders
+    return motion_clips.motion_holders(obj)
 
 
 def muted_motion_tracks(obj):
