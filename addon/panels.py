@@ -23,8 +23,9 @@ class LIMBER_PT_main(bpy.types.Panel):
         layout = self.layout
         native.draw_problem(layout)
         obj = context.active_object
-        if obj is None or obj.type != "MESH":
-            layout.column(align=True).label(text="Select a mesh character", icon="INFO")
+        # Motion Transfer also takes the rig itself (an armature).
+        if obj is None or obj.type not in {"MESH", "ARMATURE"}:
+            layout.column(align=True).label(text="Select a mesh character or its armature", icon="INFO")
 
 
 class LIMBER_PT_rig(bpy.types.Panel):

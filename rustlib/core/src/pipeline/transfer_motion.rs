@@ -12,6 +12,7 @@
 //!   offsets frozen in stage 1 (Sec. D.4);
 //! - `evaluate`: per-frame silhouette IoU against the masks.
 
+pub mod alignment;
 pub mod config;
 pub mod gaussians;
 pub mod gltf_io;
@@ -34,6 +35,7 @@ use crate::pipeline::animate_from_video::{self as afv, render::Look, Video};
 use crate::render::{Camera, EdgeTopology};
 use crate::skel::{Skeleton, SparseWeights};
 
+use alignment::AlignmentBasis;
 pub use config::{Config, PoseModel};
 use gaussians::RestGaussians;
 use model::{CanonicalGrads, Model, Motion, PoseGrads};
@@ -332,6 +334,24 @@ pub fn run_with(
         constant("alignment rotation", config.lr_alignment),
         constant("alignment translation", config.lr_alignment),
     ])?;
+    let basis = match config.alignment_knots {
+        0 => None,
+        k => Some(AlignmentBasis::new(frames, k.min(frames.max(2)))?),
+    };
+    // A smooth alignment starts from the smooth path nearest the masks'
+    // per-frame translations (their centroids move with the limbs, not only
+    // with the body).
+    let align_start = (
+        vec![0.0; params.align_rotation.len()],
+        vec![0.0; params.align_translation.len()],
+    );
+    let mut align_coef = match &basis {
+        Some(b) => (
+            b.fit(&params.align_rotation, 3),
+            b.fit(&params.align_translation, 3),
+        ),
+        None => (Vec::new(), Vec::new()),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(config.seed ^ 0x7a5f);
     let mut order: Vec<usize> = Vec::new();
     let mut history = Vec::with_capacity(config.iterations);
@@ -339,6 +359,10 @@ pub fn run_with(
     let nb = model.bones();
     for it in 0..config.iterations {
         job.step(it, config.iterations)?;
+        if let Some(b) = &basis {
+            params.align_rotation = b.expand(&align_start.0, &align_coef.0, 3);
+            params.align_translation = b.expand(&align_start.1, &align_coef.1, 3);
+        }
         let poses = model.poses(&params)?;
         let canon = model.canonical(&params)?;
         let mut grads = params.zeros_like();
@@ -392,14 +416,30 @@ pub fn run_with(
         adam.step(7, &mut params.rotation, &grads.rotation)?;
         adam.step(8, &mut params.opacity_logit, &grads.opacity_logit)?;
         adam.step(9, &mut params.colour, &grads.colour)?;
-        adam.step(10, &mut params.align_rotation, &grads.align_rotation)?;
-        adam.step(11, &mut params.align_translation, &grads.align_translation)?;
+        match &basis {
+            Some(b) => {
+                adam.step(10, &mut align_coef.0, &b.project(&grads.align_rotation, 3))?;
+                adam.step(
+                    11,
+                    &mut align_coef.1,
+                    &b.project(&grads.align_translation, 3),
+                )?;
+            }
+            None => {
+                adam.step(10, &mut params.align_rotation, &grads.align_rotation)?;
+                adam.step(11, &mut params.align_translation, &grads.align_translation)?;
+            }
+        }
         if !params.scale[0].is_finite() || params.scale[0] <= 0.0 {
             return Err(Error::numerical(format!(
                 "the global scale left the positive numbers at step {it} ({}); lower lr_scale",
                 params.scale[0]
             )));
         }
+    }
+    if let Some(b) = &basis {
+        params.align_rotation = b.expand(&align_start.0, &align_coef.0, 3);
+        params.align_translation = b.expand(&align_start.1, &align_coef.1, 3);
     }
     stage_timer(&mut timings, "optimise", t);
 

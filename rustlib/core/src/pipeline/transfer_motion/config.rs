@@ -101,6 +101,12 @@ pub struct Config {
     /// translation (diagonals); the motion network's rate (the paper gives
     /// none of its own).
     pub lr_alignment: f64,
+    /// Knots of the alignment's change over time
+    /// ([`super::alignment::AlignmentBasis`]): 0 leaves it free per frame,
+    /// as A.3 writes it; `K >= 2` makes it piecewise linear in time over
+    /// `K` evenly spaced knots (at most one per frame), starting from the
+    /// nearest such path to the masks' per-frame placement.
+    pub alignment_knots: usize,
     /// 3DGS defaults: positions (offsets, in diagonals: 3DGS's 0.00016
     /// times the scene extent), scaling, rotation, opacity, colour.
     pub lr_offsets: f64,
@@ -139,6 +145,7 @@ impl Default for Config {
             lr_decay_every: 1000,
             lr_decay_start: 1000,
             lr_alignment: 0.005,
+            alignment_knots: 0,
             lr_offsets: 0.00016,
             lr_log_scale: 0.005,
             lr_rotation: 0.001,
@@ -176,6 +183,11 @@ impl Config {
             if n == 0 {
                 return Err(Error::input(format!("{name} must be at least 1")));
             }
+        }
+        if self.alignment_knots == 1 {
+            return Err(Error::input(
+                "alignment_knots must be 0 (free per frame) or at least 2",
+            ));
         }
         if self.stage1_iterations > self.iterations {
             return Err(Error::input(format!(
