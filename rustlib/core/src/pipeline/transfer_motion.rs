@@ -334,10 +334,10 @@ pub fn run_with(
         constant("alignment rotation", config.lr_alignment),
         constant("alignment translation", config.lr_alignment),
     ])?;
-    let basis = match config.alignment_knots {
-        0 => None,
-        k => Some(AlignmentBasis::new(frames, k.min(frames.max(2)))?),
-    };
+    let basis = config
+        .alignment_knots(frames)
+        .map(|k| AlignmentBasis::new(frames, k))
+        .transpose()?;
     // A smooth alignment starts from the smooth path nearest the masks'
     // per-frame translations (their centroids move with the limbs, not only
     // with the body).

@@ -188,6 +188,21 @@ mod tests {
     }
 
     #[test]
+    fn the_default_puts_a_knot_every_four_frames() {
+        use crate::pipeline::transfer_motion::config::Config;
+        let c = Config::default();
+        assert_eq!(c.alignment_knots(12), Some(4));
+        assert_eq!(c.alignment_knots(32), Some(9));
+        assert_eq!(c.alignment_knots(2), Some(2));
+        assert_eq!(c.alignment_knots(1), Some(2));
+        let free = Config {
+            alignment_frames_per_knot: 0,
+            ..c
+        };
+        assert_eq!(free.alignment_knots(12), None);
+    }
+
+    #[test]
     fn too_few_knots_are_refused() {
         assert!(AlignmentBasis::new(10, 1).is_err());
         assert!(AlignmentBasis::new(0, 3).is_err());

@@ -101,12 +101,16 @@ pub struct Config {
     /// translation (diagonals); the motion network's rate (the paper gives
     /// none of its own).
     pub lr_alignment: f64,
-    /// Knots of the alignment's change over time
-    /// ([`super::alignment::AlignmentBasis`]): 0 leaves it free per frame,
-    /// as A.3 writes it; `K >= 2` makes it piecewise linear in time over
-    /// `K` evenly spaced knots (at most one per frame), starting from the
-    /// nearest such path to the masks' per-frame placement.
-    pub alignment_knots: usize,
+    /// Frames per knot of the alignment's path over time
+    /// ([`super::alignment::AlignmentBasis`], [`Config::alignment_knots`]):
+    /// 0 leaves the alignment free per frame, as A.3 writes it; `n >= 1`
+    /// makes it piecewise linear in time with a knot every `n` frames,
+    /// starting from the nearest such path to the masks' per-frame
+    /// placement. 4, measured (bench/RESULTS.md, 12 frames, 4 knots, against
+    /// free per frame): jitter 4.1x -> 1.6x the truth's on the stretched
+    /// quadruped, 6.5x -> 1.2x on the biped, 1.3x -> 0.7x on CesiumMan,
+    /// MPJPE 0.086 -> 0.072, 0.117 -> 0.094 and 0.228 -> 0.230 L.
+    pub alignment_frames_per_knot: usize,
     /// 3DGS defaults: positions (offsets, in diagonals: 3DGS's 0.00016
     /// times the scene extent), scaling, rotation, opacity, colour.
     pub lr_offsets: f64,
@@ -145,7 +149,7 @@ impl Default for Config {
             lr_decay_every: 1000,
             lr_decay_start: 1000,
             lr_alignment: 0.005,
-            alignment_knots: 0,
+            alignment_frames_per_knot: 4,
             lr_offsets: 0.00016,
             lr_log_scale: 0.005,
             lr_rotation: 0.001,
@@ -170,6 +174,19 @@ impl Config {
         l
     }
 
+    /// Knots of the alignment's path for `frames` frames: `None` when it is
+    /// free per frame, else a knot every `alignment_frames_per_knot` frames,
+    /// the first and last frames included (at least 2, at most one per
+    /// frame).
+    pub fn alignment_knots(&self, frames: usize) -> Option<usize> {
+        let n = self.alignment_frames_per_knot;
+        (n > 0).then(|| {
+            (frames.saturating_sub(1).div_ceil(n) + 1)
+                .min(frames)
+                .max(2)
+        })
+    }
+
     /// Every setting checked, with a message naming it.
     pub fn validate(&self) -> Result<()> {
         for (name, n) in [
@@ -183,11 +200,6 @@ impl Config {
             if n == 0 {
                 return Err(Error::input(format!("{name} must be at least 1")));
             }
-        }
-        if self.alignment_knots == 1 {
-            return Err(Error::input(
-                "alignment_knots must be 0 (free per frame) or at least 2",
-            ));
         }
         if self.stage1_iterations > self.iterations {
             return Err(Error::input(format!(
