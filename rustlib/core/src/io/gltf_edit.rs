@@ -38,7 +38,7 @@ use super::accessor::{read_f32, read_u32};
 use super::gltf::{quat_to_gltf, scale_axes_swap, vec_to_gltf};
 use super::gltf_read::{build_nodes, Nodes, Origins, Parsed};
 use super::gltf_write::{base64, clean_influences};
-use super::scene::{Channel, Clip, MorphTarget, PointSet, Scene, SkeletonData};
+use super::scene::{Channel, Clip, MeshPart, MorphTarget, PointSet, Scene, SkeletonData};
 use super::uri::{ReadOptions, Resolver};
 use crate::error::{Error, Result};
 
@@ -385,6 +385,26 @@ pub struct Binding {
     pub mesh: usize,
     pub joints: Vec<[u16; 4]>,
     pub weights: Vec<[f32; 4]>,
+}
+
+impl Binding {
+    /// Scene mesh `part.mesh` bound with its rows of a merged mesh's skin:
+    /// `k` (joint, weight) pairs per vertex in `indices` / `values` (row
+    /// major over the merged vertices), the first 4 kept, zero-padded.
+    /// `part` must lie inside the rows (the caller checks the lengths).
+    pub fn of_part(part: &MeshPart, k: usize, indices: &[u32], values: &[f32]) -> Self {
+        let rows = part.first_vertex..part.first_vertex + part.vertex_count;
+        Self {
+            mesh: part.mesh,
+            joints: rows
+                .clone()
+                .map(|v| std::array::from_fn(|i| if i < k { indices[v * k + i] as u16 } else { 0 }))
+                .collect(),
+            weights: rows
+                .map(|v| std::array::from_fn(|i| if i < k { values[v * k + i] } else { 0.0 }))
+                .collect(),
+        }
+    }
 }
 
 /// What a rigging pipeline adds to a file (rig from motion today; animate

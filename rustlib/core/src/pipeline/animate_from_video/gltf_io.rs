@@ -659,29 +659,7 @@ pub(crate) fn bind_and_animate_joints<'s>(
     let bindings: Vec<Binding> = rig
         .parts
         .iter()
-        .map(|part| {
-            let rows = part.first_vertex..part.first_vertex + part.vertex_count;
-            Binding {
-                mesh: part.mesh,
-                joints: rows
-                    .clone()
-                    .map(|v| {
-                        std::array::from_fn(|i| {
-                            if i < w.k {
-                                w.indices[v * w.k + i] as u16
-                            } else {
-                                0
-                            }
-                        })
-                    })
-                    .collect(),
-                weights: rows
-                    .map(|v| {
-                        std::array::from_fn(|i| if i < w.k { w.values[v * w.k + i] } else { 0.0 })
-                    })
-                    .collect(),
-            }
-        })
+        .map(|part| Binding::of_part(part, w.k, &w.indices, &w.values))
         .collect();
     let mut edit = source.edit();
     let skel_index = edit.add_skeleton(&skeleton)?;

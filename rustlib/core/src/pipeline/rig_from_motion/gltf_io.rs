@@ -541,35 +541,7 @@ pub fn rigging(scene: &Scene, found: &SceneMotion, out: &Output) -> Result<Riggi
     let bindings = found
         .parts
         .iter()
-        .map(|part| {
-            let rows = part.first_vertex..part.first_vertex + part.vertex_count;
-            Binding {
-                mesh: part.mesh,
-                joints: rows
-                    .clone()
-                    .map(|v| {
-                        std::array::from_fn(|i| {
-                            if i < k {
-                                out.weight_indices[v * k + i] as u16
-                            } else {
-                                0
-                            }
-                        })
-                    })
-                    .collect(),
-                weights: rows
-                    .map(|v| {
-                        std::array::from_fn(|i| {
-                            if i < k {
-                                out.weight_values[v * k + i]
-                            } else {
-                                0.0
-                            }
-                        })
-                    })
-                    .collect(),
-            }
-        })
+        .map(|part| Binding::of_part(part, k, &out.weight_indices, &out.weight_values))
         .collect();
     let a = &out.armature_from_bone_rest;
     let rest_rel: Vec<Mat4> = (0..nb)
