@@ -161,7 +161,7 @@ mod tests {
         let dims = 3;
         let coef: Vec<f64> = (0..12).map(|i| (i as f64 * 0.7).sin()).collect();
         let g: Vec<f64> = (0..21).map(|i| (i as f64 * 1.3).cos()).collect();
-        let a = b.expand(&vec![0.0; 21], &coef, dims);
+        let a = b.expand(&[0.0; 21], &coef, dims);
         let lhs: f64 = a.iter().zip(&g).map(|(x, y)| x * y).sum();
         let pg = b.project(&g, dims);
         let rhs: f64 = coef.iter().zip(&pg).map(|(x, y)| x * y).sum();
@@ -174,7 +174,7 @@ mod tests {
     fn fit_recovers_a_piecewise_linear_path_and_smooths_a_shaking_one() {
         let b = AlignmentBasis::new(13, 4).unwrap();
         let coef: Vec<f64> = (0..8).map(|i| (i as f64).powi(2) * 0.1).collect();
-        let path = b.expand(&vec![0.0; 26], &coef, 2);
+        let path = b.expand(&[0.0; 26], &coef, 2);
         let back = b.fit(&path, 2);
         for (x, y) in coef.iter().zip(&back) {
             assert!((x - y).abs() < 1e-6, "{coef:?} vs {back:?}");
