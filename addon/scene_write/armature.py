@@ -6,7 +6,7 @@ import numpy as np
 
 from .checks import PayloadError, as_array, check_name, check_unique
 from .compat import bpy_compat
-from .scene_state import collection_for, make_active
+from .scene_state import collection_for, make_active, new_modifier
 
 MIN_BONE_LENGTH = 1e-4  # Blender deletes shorter edit bones when leaving edit mode
 
@@ -106,17 +106,12 @@ def write_armature(context, target_obj, spec, rollback):
 
 def add_armature_modifier(target_obj, arm_obj, rollback):
     """Armature modifier at the top of the stack, deforming by vertex groups."""
-    modifier = target_obj.modifiers.new("Armature", "ARMATURE")
-    modifier_name = modifier.name
-
-    def remove_modifier():
-        found = target_obj.modifiers.get(modifier_name)
-        if found is not None:
-            target_obj.modifiers.remove(found)
-
-    rollback.add("remove Armature modifier", remove_modifier)
+    modifier = new_modifier(target_obj, "Armature", "ARMATURE", rollback, "remove Armature modifier")
     modifier.object = arm_obj
     modifier.use_vertex_groups = True
     modifier.use_bone_envelopes = False
+    # Read before the move: a modifier's Python reference may not survive a
+    # reorder of the stack.
+    name = modifier.name
     bpy_compat.move_modifier_first(target_obj, modifier)
-    return modifier_name
+    return name

@@ -50,3 +50,18 @@ def collection_for(context, target_obj):
         if collection == scene_collection or collection.as_pointer() in in_scene:
             return collection
     return scene_collection
+
+
+def new_modifier(target_obj, name, kind, rollback, label):
+    """A new modifier on `target_obj`, removed again (by its name, which
+    Blender may have made unique) if the write rolls back."""
+    modifier = target_obj.modifiers.new(name, kind)
+    modifier_name = modifier.name
+
+    def remove_modifier():
+        found = target_obj.modifiers.get(modifier_name)
+        if found is not None:
+            target_obj.modifiers.remove(found)
+
+    rollback.add(label, remove_modifier)
+    return modifier

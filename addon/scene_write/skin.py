@@ -6,7 +6,7 @@ import bpy
 import numpy as np
 
 from .checks import PayloadError, as_array
-from .scene_state import make_active
+from .scene_state import make_active, new_modifier
 
 FAST_WEIGHTS_MIN_CALLS = 60_000  # fewer (bone, weight) pairs: add() calls beat the node tree
 
@@ -125,22 +125,14 @@ def _weights_by_nodes(context, target_obj, bone_names, skin, rollback):
         geometry = store.outputs["Geometry"]
     tree.links.new(geometry, group_out.inputs[0])
 
-    modifier = target_obj.modifiers.new(prefix + "mod", "NODES")
-    modifier_name = modifier.name
-
-    def remove_modifier():
-        found = target_obj.modifiers.get(modifier_name)
-        if found is not None:
-            target_obj.modifiers.remove(found)
-
-    rollback.add("remove temporary weight modifier", remove_modifier)
+    modifier = new_modifier(target_obj, prefix + "mod", "NODES", rollback, "remove temporary weight modifier")
     # Hidden from the viewport so the depsgraph updates around the operator
     # do not evaluate it; modifier_apply still evaluates it once.
     modifier.show_viewport = False
     modifier.node_group = tree
     make_active(context, target_obj)
     with context.temp_override(object=target_obj, active_object=target_obj):
-        result = bpy.ops.object.modifier_apply(modifier=modifier_name)
+        result = bpy.ops.object.modifier_apply(modifier=modifier.name)
     if "FINISHED" not in result:
         raise RuntimeError(f"applying the weight node tree on '{target_obj.name}' failed")
     drop_attributes()
